@@ -1,0 +1,3 @@
+from pointglip_data.cli.main import entry
+
+entry()

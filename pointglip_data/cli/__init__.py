@@ -1,0 +1,1 @@
+"""The `pointglip` command line: a thin layer that parses flags, calls library functions and prints."""

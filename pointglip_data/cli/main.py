@@ -1,0 +1,92 @@
+"""The `pointglip` entry point: builds the typer app from the command modules and turns errors into one line."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import warnings
+from collections.abc import Sequence
+
+import click
+import typer
+
+from pointglip_data import __version__
+from pointglip_data.errors import PointglipError
+
+# One module per command group; each defines `register(app: typer.Typer) -> None`.
+COMMAND_MODULES = (
+    "pointglip_data.cli.info",
+    "pointglip_data.cli.synth",
+    "pointglip_data.cli.convert",
+    "pointglip_data.cli.fewshot",
+    "pointglip_data.cli.evaluate",
+    "pointglip_data.cli.detector",
+    "pointglip_data.cli.pose",
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"pointglip-data {__version__}")
+        raise typer.Exit()
+
+
+def build_app() -> typer.Typer:
+    app = typer.Typer(
+        name="pointglip",
+        help=(
+            "pointglip-data: nuScenes-format lidar to six-camera depth maps and COCO boxes, few-shot splits, "
+            "a grounding detector, a pycocotools-exact evaluator and RGB-D pose estimation.\n\n"
+            "Every command works on the embedded synthetic dataset: start with `pointglip synth --out data`."
+        ),
+        no_args_is_help=True,
+        add_completion=False,
+        pretty_exceptions_enable=False,
+        context_settings={"help_option_names": ["-h", "--help"]},
+    )
+
+    @app.callback()
+    def _root(
+        version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+    ) -> None:
+        """pointglip-data command line."""
+
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(app)
+    return app
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    sys.stderr.write(f"warning: {message}\n")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (0 ok, 1-8 a PointglipError subclass, 2 usage, 130 interrupted)."""
+    warnings.showwarning = _show_warning
+    app = build_app()
+    try:
+        rv = app(args=list(argv) if argv is not None else None, prog_name="pointglip", standalone_mode=False)
+    except PointglipError as exc:
+        sys.stderr.write(f"error: {_one_line(str(exc))}\n")
+        return exc.exit_code
+    except click.exceptions.ClickException as exc:
+        exc.show()
+        return exc.exit_code
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        sys.stderr.write("error: interrupted\n")
+        return 130
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    return rv if isinstance(rv, int) else 0
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def entry() -> None:  # pragma: no cover - thin wrapper
+    sys.exit(main())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    entry()

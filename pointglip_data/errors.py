@@ -1,0 +1,71 @@
+"""The exception hierarchy. The CLI turns each into a one-line message and an exit code.
+
+Every error names where the problem is (file, table, token, field) in its message, so a user can fix the input
+without reading a traceback.
+"""
+
+from __future__ import annotations
+
+
+class PointglipError(Exception):
+    """Base of every error the toolkit raises on purpose (bad input, bad settings, unusable environment)."""
+
+    exit_code = 1
+
+
+class UsageError(PointglipError):
+    """An option or argument that cannot work (K <= 0, a percent outside (0, 100], an unknown class name)."""
+
+    exit_code = 2
+
+
+class DatasetFormatError(PointglipError):
+    """A nuScenes dataroot that is missing, malformed or inconsistent (a table, a token, a field, a .pcd.bin)."""
+
+    exit_code = 3
+
+
+class CocoFormatError(PointglipError):
+    """A COCO ground-truth or results file that is not what it claims to be."""
+
+    exit_code = 4
+
+
+class OutputError(PointglipError):
+    """An output location that cannot be written, or that holds results made with other settings."""
+
+    exit_code = 5
+
+
+class ModelError(PointglipError):
+    """A checkpoint, weights folder or prompt that the detector cannot use."""
+
+    exit_code = 6
+
+
+class PoseInputError(PointglipError):
+    """An RGB-D frame, intrinsics, box, mesh or template that pose estimation cannot use."""
+
+    exit_code = 7
+
+
+class MissingDependencyError(PointglipError):
+    """An optional dependency (an extra such as `pose` or `detector`) that is not installed."""
+
+    exit_code = 8
+
+
+def require(module: str, extra: str):
+    """Import an optional dependency, or raise MissingDependencyError naming the extra that provides it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise MissingDependencyError(
+            f"{module} is not installed ({exc}); install the '{extra}' extra: pip install 'pointglip-data[{extra}]'"
+        ) from exc
+
+
+class PointglipWarning(UserWarning):
+    """Something was repaired or approximated (a near-unit quaternion normalised, K not reachable exactly)."""

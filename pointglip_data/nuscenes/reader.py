@@ -1,0 +1,312 @@
+"""Open a nuScenes-format dataroot and read keyframes: `open_dataset(dataroot, version)`.
+
+The reader loads the 13 tables (see `tables.py`), validates them as a whole (see `validate.py`), builds vectorised
+reverse indexes (sample -> keyframe sample_data per channel, sample -> annotations), and hands out frozen records.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pointglip_data.errors import DatasetFormatError, PointglipWarning
+from pointglip_data.geometry.transforms import apply_transform
+from pointglip_data.nuscenes.pcd import load_pcd_bin
+from pointglip_data.nuscenes.records import (
+    CAMERAS,
+    LIDAR,
+    Annotations,
+    Calibration,
+    EgoPose,
+    Keyframe,
+    SensorData,
+    transform_sensor_to_sensor,
+)
+from pointglip_data.nuscenes.tables import TABLE_NAMES, Table, load_table
+from pointglip_data.nuscenes.validate import Problem, check_geometry, check_references
+
+DEFAULT_VERSION = "v1.0-mini"
+
+
+@dataclass(frozen=True)
+class Sweeps:
+    """Aggregated lidar sweeps in the keyframe's lidar frame, as the devkit's `from_file_multisweep` makes them."""
+
+    points: np.ndarray  # (N, 5) float32: x, y, z (keyframe lidar frame, metres), intensity, ring
+    time_lag: np.ndarray  # (N,) float32, seconds from each point's sweep to the keyframe (>= 0)
+    num_sweeps: int
+
+
+def open_dataset(
+    dataroot: str | os.PathLike[str], version: str = DEFAULT_VERSION, *, strict: bool = True
+) -> NuScenesReader:
+    """Load and validate `dataroot/version/*.json`.
+
+    strict=True raises DatasetFormatError on the first error-level problem and emits warnings for repairs;
+    strict=False collects every problem in `reader.problems` (what `pointglip info` prints).
+    """
+    root = Path(dataroot)
+    if not root.is_dir():
+        raise DatasetFormatError(f"{root}: dataroot not found")
+    table_root = root / version
+    if not table_root.is_dir():
+        found = sorted(p.name for p in root.iterdir() if p.is_dir() and p.name.startswith("v"))
+        hint = f"; versions here: {', '.join(found)}" if found else ""
+        raise DatasetFormatError(f"{table_root}: version folder '{version}' not found{hint}")
+    tables = {name: load_table(table_root, name) for name in TABLE_NAMES}
+    problems: list[Problem] = []
+    for t in tables.values():
+        try:
+            t._index  # noqa: B018 - builds the token index and detects duplicate tokens
+        except DatasetFormatError as exc:
+            if strict:
+                raise
+            problems.append(Problem("error", str(exc)))
+    problems += check_references(tables)
+    problems += check_geometry(tables)
+    if strict:
+        for p in problems:
+            if p.level == "error":
+                raise DatasetFormatError(p.message)
+        for p in problems:
+            warnings.warn(p.message, PointglipWarning, stacklevel=2)
+    return NuScenesReader(root, version, tables, problems)
+
+
+class NuScenesReader:
+    """Indexed access to a loaded dataroot. Build it with `open_dataset`."""
+
+    def __init__(self, dataroot: Path, version: str, tables: dict[str, Table], problems: list[Problem]) -> None:
+        self.dataroot = dataroot
+        self.version = version
+        self.tables = tables
+        self.problems = problems
+        self._build_indexes()
+
+    # ------------------------------------------------------------------ indexes
+    def _build_indexes(self) -> None:
+        t = self.tables
+        sd, cs, sensor, sample = t["sample_data"], t["calibrated_sensor"], t["sensor"], t["sample"]
+        self._sd_cs = cs.rows(sd["calibrated_sensor_token"])
+        self._sd_ep = t["ego_pose"].rows(sd["ego_pose_token"])
+        self._cs_sensor = sensor.rows(cs["sensor_token"])
+        sensor_of_sd = np.where(self._sd_cs >= 0, self._cs_sensor[np.maximum(self._sd_cs, 0)], -1)
+        self._sd_channel = np.where(sensor_of_sd >= 0, sensor["channel"][np.maximum(sensor_of_sd, 0)], b"")
+        # keyframe sample_data grouped by sample row
+        sd_sample = sample.rows(sd["sample_token"])
+        key = np.flatnonzero(sd["is_key_frame"] & (sd_sample >= 0))
+        order = np.argsort(sd_sample[key], kind="stable")
+        self._key_sd = key[order]
+        self._key_sd_sample = sd_sample[self._key_sd]
+        # annotations grouped by sample row
+        ann = t["sample_annotation"]
+        ann_sample = sample.rows(ann["sample_token"])
+        self._ann_order = np.argsort(ann_sample, kind="stable")
+        self._ann_sample_sorted = ann_sample[self._ann_order]
+        inst_rows = t["instance"].rows(ann["instance_token"])
+        cat_rows = t["category"].rows(t["instance"]["category_token"])
+        ann_cat = np.where(inst_rows >= 0, cat_rows[np.maximum(inst_rows, 0)], -1)
+        self._ann_category = ann_cat
+        # samples ordered by scene (scene table order), then time
+        scene_rows = t["scene"].rows(sample["scene_token"])
+        self._sample_order = np.lexsort((sample["timestamp"], scene_rows))
+        self._sample_scene = scene_rows
+
+    # ------------------------------------------------------------------ listings
+    @property
+    def sample_tokens(self) -> list[str]:
+        """All sample tokens, grouped by scene (in scene table order) and sorted by timestamp."""
+        s = self.tables["sample"]
+        return [s["token"][i].decode() for i in self._sample_order]
+
+    def scene_names(self) -> list[str]:
+        sc = self.tables["scene"]
+        return [sc.text("name", i) for i in range(len(sc))]
+
+    def scene_name_of(self, sample_token: str) -> str:
+        row = self.tables["sample"].row(sample_token)
+        return self.tables["scene"].text("name", int(self._sample_scene[row]))
+
+    def sample_tokens_of_scenes(self, scene_names: set[str] | list[str]) -> list[str]:
+        wanted = set(scene_names)
+        sc = self.tables["scene"]
+        s = self.tables["sample"]
+        return [
+            s["token"][i].decode() for i in self._sample_order if sc.text("name", int(self._sample_scene[i])) in wanted
+        ]
+
+    @functools.cached_property
+    def category_names(self) -> list[str]:
+        c = self.tables["category"]
+        return [c.text("name", i) for i in range(len(c))]
+
+    # ------------------------------------------------------------------ records
+    def calibration(self, cs_row: int) -> Calibration:
+        cs, sensor = self.tables["calibrated_sensor"], self.tables["sensor"]
+        srow = int(self._cs_sensor[cs_row])
+        K = cs["camera_intrinsic"][cs_row]
+        return Calibration(
+            token=cs.text("token", cs_row),
+            sensor_token=cs.text("sensor_token", cs_row),
+            channel=sensor.text("channel", srow),
+            modality=sensor.text("modality", srow),
+            translation=cs["translation"][cs_row].copy(),
+            rotation=cs["rotation"][cs_row].copy(),
+            intrinsic=None if np.isnan(K).all() else K.copy(),
+        )
+
+    def ego_pose(self, ep_row: int) -> EgoPose:
+        ep = self.tables["ego_pose"]
+        return EgoPose(
+            token=ep.text("token", ep_row),
+            timestamp=int(ep["timestamp"][ep_row]),
+            translation=ep["translation"][ep_row].copy(),
+            rotation=ep["rotation"][ep_row].copy(),
+        )
+
+    def sensor_data(self, token: str) -> SensorData:
+        """The sample_data record `token` with its calibration and ego pose."""
+        return self._sensor_data_row(self.tables["sample_data"].row(token))
+
+    def _sensor_data_row(self, row: int) -> SensorData:
+        sd = self.tables["sample_data"]
+        return SensorData(
+            token=sd.text("token", row),
+            sample_token=sd.text("sample_token", row),
+            channel=self._sd_channel[row].decode(),
+            filename=sd.text("filename", row),
+            fileformat=sd.text("fileformat", row),
+            width=int(sd["width"][row]),
+            height=int(sd["height"][row]),
+            timestamp=int(sd["timestamp"][row]),
+            is_key_frame=bool(sd["is_key_frame"][row]),
+            prev=sd.text("prev", row),
+            next=sd.text("next", row),
+            calibration=self.calibration(int(self._sd_cs[row])),
+            ego_pose=self.ego_pose(int(self._sd_ep[row])),
+        )
+
+    def keyframe_channels(self, sample_token: str) -> dict[str, str]:
+        """channel -> keyframe sample_data token of one sample (like the devkit's `sample['data']`)."""
+        row = self.tables["sample"].row(sample_token)
+        lo, hi = np.searchsorted(self._key_sd_sample, [row, row + 1])
+        sd = self.tables["sample_data"]
+        return {self._sd_channel[r].decode(): sd.text("token", int(r)) for r in self._key_sd[lo:hi]}
+
+    def annotations(self, sample_token: str) -> Annotations:
+        row = self.tables["sample"].row(sample_token)
+        lo, hi = np.searchsorted(self._ann_sample_sorted, [row, row + 1])
+        rows = self._ann_order[lo:hi]
+        ann, cat = self.tables["sample_annotation"], self.tables["category"]
+        names = tuple(cat.text("name", int(self._ann_category[r])) for r in rows)
+        return Annotations(
+            tokens=tuple(ann.text("token", int(r)) for r in rows),
+            instance_tokens=tuple(ann.text("instance_token", int(r)) for r in rows),
+            category_names=names,
+            visibility_tokens=tuple(ann.text("visibility_token", int(r)) for r in rows),
+            attribute_tokens=tuple(tuple(ann["attribute_tokens"][int(r)]) for r in rows),
+            translation=ann["translation"][rows].copy(),
+            size=ann["size"][rows].copy(),
+            rotation=ann["rotation"][rows].copy(),
+            num_lidar_pts=ann["num_lidar_pts"][rows].copy(),
+            num_radar_pts=ann["num_radar_pts"][rows].copy(),
+        )
+
+    def keyframe(self, sample_token: str) -> Keyframe:
+        """Everything a converter needs about one keyframe; DatasetFormatError if LIDAR_TOP or a camera is absent."""
+        s = self.tables["sample"]
+        row = s.row(sample_token)
+        channels = self.keyframe_channels(sample_token)
+        if LIDAR not in channels:
+            raise DatasetFormatError(f"{s.path}: sample {sample_token} has no {LIDAR} keyframe in sample_data")
+        missing = [c for c in CAMERAS if c not in channels]
+        if missing:
+            raise DatasetFormatError(
+                f"{s.path}: sample {sample_token} has no keyframe sample_data for {', '.join(missing)}"
+            )
+        scene_row = int(self._sample_scene[row])
+        return Keyframe(
+            token=sample_token,
+            timestamp=int(s["timestamp"][row]),
+            scene_token=s.text("scene_token", row),
+            scene_name=self.tables["scene"].text("name", scene_row),
+            dataroot=self.dataroot,
+            lidar=self.sensor_data(channels[LIDAR]),
+            cameras={c: self.sensor_data(channels[c]) for c in CAMERAS},
+            annotations=self.annotations(sample_token),
+        )
+
+    def keyframes(self, sample_tokens: list[str] | None = None) -> Iterator[Keyframe]:
+        for token in self.sample_tokens if sample_tokens is None else sample_tokens:
+            yield self.keyframe(token)
+
+    # ------------------------------------------------------------------ point clouds
+    def load_lidar(self, data: SensorData) -> np.ndarray:
+        """The sweep of a LIDAR sample_data as (N, 5) float32 in its own lidar frame."""
+        return load_pcd_bin(self.dataroot / data.filename, context=f"sample {data.sample_token}")
+
+    def load_sweeps(self, keyframe: Keyframe, num_sweeps: int, *, min_distance: float = 1.0) -> Sweeps:
+        """Up to `num_sweeps` sweeps (the keyframe and its predecessors) in the keyframe's lidar frame.
+
+        Matches nuscenes-devkit `LidarPointCloud.from_file_multisweep`: each sweep drops points within
+        `min_distance` of its sensor in x and y, then moves through its own ego pose to the keyframe's.
+        """
+        if num_sweeps < 1:
+            raise ValueError("num_sweeps must be >= 1")
+        ref = keyframe.lidar
+        ref_time = ref.timestamp
+        current = ref
+        clouds, lags = [], []
+        for _ in range(num_sweeps):
+            pts = self.load_lidar(current)
+            keep = ~((np.abs(pts[:, 0]) < min_distance) & (np.abs(pts[:, 1]) < min_distance))
+            pts = pts[keep]
+            T = transform_sensor_to_sensor(current, ref)
+            out = pts.copy()
+            out[:, :3] = apply_transform(T, pts[:, :3].astype(np.float64)).astype(np.float32)
+            clouds.append(out)
+            lags.append(np.full(len(out), 1e-6 * (ref_time - current.timestamp), dtype=np.float32))
+            if not current.prev:
+                break
+            current = self.sensor_data(current.prev)
+        return Sweeps(np.concatenate(clouds), np.concatenate(lags), len(clouds))
+
+    # ------------------------------------------------------------------ summary
+    def summary(self) -> dict:
+        """Counts for `pointglip info`: scenes, keyframes, sweeps, annotations per category, sensors."""
+        t = self.tables
+        sd = t["sample_data"]
+        lidar = self._sd_channel == LIDAR.encode()
+        per_cat: dict[str, int] = {}
+        if len(self._ann_category):
+            valid = self._ann_category[self._ann_category >= 0]
+            counts = np.bincount(valid, minlength=len(t["category"]))
+            per_cat = {t["category"].text("name", i): int(c) for i, c in enumerate(counts) if c}
+        sensors = {}
+        for i in range(len(t["sensor"])):
+            ch = t["sensor"]["channel"][i]
+            sensors[ch.decode()] = {
+                "modality": t["sensor"].text("modality", i),
+                "sample_data": int((self._sd_channel == ch).sum()),
+                "keyframes": int(((self._sd_channel == ch) & sd["is_key_frame"]).sum()),
+            }
+        return {
+            "dataroot": str(self.dataroot),
+            "version": self.version,
+            "scenes": len(t["scene"]),
+            "keyframes": len(t["sample"]),
+            "lidar_sweeps": int(lidar.sum()),
+            "lidar_keyframes": int((lidar & sd["is_key_frame"]).sum()),
+            "sample_data": len(sd),
+            "annotations": len(t["sample_annotation"]),
+            "instances": len(t["instance"]),
+            "categories": per_cat,
+            "sensors": sensors,
+            "problems": [{"level": p.level, "message": p.message} for p in self.problems],
+        }

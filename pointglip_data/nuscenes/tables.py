@@ -1,0 +1,376 @@
+"""The 13 nuScenes tables, loaded into compact column arrays and indexed by token.
+
+The devkit keeps every table as a list of Python dicts. At v1.0-trainval scale (2.6M sample_data rows, 1.17M
+annotations) that costs several GB, so this loader streams each JSON file in blocks, parses whole records with
+orjson, and keeps each field as one numpy column: tokens as fixed-width bytes, vectors as (N, 3) / (N, 4) float64.
+Lookups by token are binary searches over a sorted copy of the token column.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+
+from pointglip_data.errors import DatasetFormatError
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a table: its name, how it is stored, and the table a token field points to."""
+
+    name: str
+    kind: str  # token | ref | str | text | int | float | bool | vec3 | vec4 | refs | intrinsic
+    ref: str | None = None
+    optional: bool = False
+    allow_empty: bool = False  # a ref that may be "" (prev/next at the ends of a chain, unknown visibility)
+    dangling_ok: bool = False  # map.log_tokens: the official mini split lists logs it does not ship
+
+
+def _f(name: str, kind: str, ref: str | None = None, **kw: Any) -> Field:
+    return Field(name, kind, ref, **kw)
+
+
+TABLES: dict[str, tuple[Field, ...]] = {
+    "category": (_f("token", "token"), _f("name", "str"), _f("description", "text"), _f("index", "int", optional=True)),
+    "attribute": (_f("token", "token"), _f("name", "str"), _f("description", "text")),
+    "visibility": (_f("token", "token"), _f("level", "str"), _f("description", "text")),
+    "instance": (
+        _f("token", "token"),
+        _f("category_token", "ref", "category"),
+        _f("nbr_annotations", "int"),
+        _f("first_annotation_token", "ref", "sample_annotation"),
+        _f("last_annotation_token", "ref", "sample_annotation"),
+    ),
+    "sensor": (_f("token", "token"), _f("channel", "str"), _f("modality", "str")),
+    "calibrated_sensor": (
+        _f("token", "token"),
+        _f("sensor_token", "ref", "sensor"),
+        _f("translation", "vec3"),
+        _f("rotation", "vec4"),
+        _f("camera_intrinsic", "intrinsic"),
+    ),
+    "ego_pose": (_f("token", "token"), _f("timestamp", "int"), _f("rotation", "vec4"), _f("translation", "vec3")),
+    "log": (
+        _f("token", "token"),
+        _f("logfile", "str"),
+        _f("vehicle", "str"),
+        _f("date_captured", "str"),
+        _f("location", "str"),
+    ),
+    "scene": (
+        _f("token", "token"),
+        _f("log_token", "ref", "log"),
+        _f("nbr_samples", "int"),
+        _f("first_sample_token", "ref", "sample"),
+        _f("last_sample_token", "ref", "sample"),
+        _f("name", "str"),
+        _f("description", "text"),
+    ),
+    "sample": (
+        _f("token", "token"),
+        _f("timestamp", "int"),
+        _f("prev", "ref", "sample", allow_empty=True),
+        _f("next", "ref", "sample", allow_empty=True),
+        _f("scene_token", "ref", "scene"),
+    ),
+    "sample_data": (
+        _f("token", "token"),
+        _f("sample_token", "ref", "sample"),
+        _f("ego_pose_token", "ref", "ego_pose"),
+        _f("calibrated_sensor_token", "ref", "calibrated_sensor"),
+        _f("timestamp", "int"),
+        _f("fileformat", "str"),
+        _f("is_key_frame", "bool"),
+        _f("height", "int"),
+        _f("width", "int"),
+        _f("filename", "str"),
+        _f("prev", "ref", "sample_data", allow_empty=True),
+        _f("next", "ref", "sample_data", allow_empty=True),
+    ),
+    "sample_annotation": (
+        _f("token", "token"),
+        _f("sample_token", "ref", "sample"),
+        _f("instance_token", "ref", "instance"),
+        _f("visibility_token", "ref", "visibility", allow_empty=True),
+        _f("attribute_tokens", "refs", "attribute"),
+        _f("translation", "vec3"),
+        _f("size", "vec3"),
+        _f("rotation", "vec4"),
+        _f("prev", "ref", "sample_annotation", allow_empty=True),
+        _f("next", "ref", "sample_annotation", allow_empty=True),
+        _f("num_lidar_pts", "int"),
+        _f("num_radar_pts", "int"),
+    ),
+    "map": (_f("token", "token"), _f("log_tokens", "refs", "log", dangling_ok=True), _f("category", "str"), _f("filename", "str")),
+}
+
+TABLE_NAMES: tuple[str, ...] = tuple(TABLES)
+
+BLOCK_BYTES = 64 << 20
+_WHITESPACE = b" \t\r\n"
+
+
+class Table:
+    """One nuScenes table as columns: `table["translation"]` is an (N, 3) float64 array, token fields are bytes."""
+
+    def __init__(self, name: str, path: Path, columns: dict[str, Any], n: int) -> None:
+        self.name = name
+        self.path = path
+        self.columns = columns
+        self.n = n
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, field: str) -> Any:
+        return self.columns[field]
+
+    def __contains__(self, field: str) -> bool:
+        return field in self.columns
+
+    @functools.cached_property
+    def _index(self) -> tuple[np.ndarray, np.ndarray]:
+        tokens = self.columns["token"]
+        order = np.argsort(tokens, kind="stable")
+        sorted_tokens = tokens[order]
+        if len(sorted_tokens) > 1:
+            dup = np.flatnonzero(sorted_tokens[1:] == sorted_tokens[:-1])
+            if len(dup):
+                token = sorted_tokens[dup[0]].decode()
+                raise DatasetFormatError(f"{self.path}: table {self.name} has token {token} more than once")
+        return order, sorted_tokens
+
+    def rows(self, tokens: np.ndarray) -> np.ndarray:
+        """Row numbers (int64) of `tokens` (bytes array); -1 where a token is not in the table."""
+        tokens = np.asarray(tokens)
+        if tokens.dtype.kind == "U":
+            tokens = np.char.encode(tokens, "ascii")
+        order, sorted_tokens = self._index
+        if len(sorted_tokens) == 0:
+            return np.full(tokens.shape, -1, dtype=np.int64)
+        pos = np.searchsorted(sorted_tokens, tokens)
+        pos_c = np.minimum(pos, len(sorted_tokens) - 1)
+        found = sorted_tokens[pos_c] == tokens
+        return np.where(found, order[pos_c], -1).astype(np.int64)
+
+    def row(self, token: str) -> int:
+        """Row number of one token; DatasetFormatError naming the table if absent."""
+        r = int(self.rows(np.array([token.encode("ascii", "replace")]))[0])
+        if r < 0:
+            raise DatasetFormatError(f"{self.path}: no {self.name} with token {token}")
+        return r
+
+    def text(self, field: str, row: int) -> str:
+        """Field `field` of row `row` as str (bytes columns are decoded)."""
+        v = self.columns[field][row]
+        return v.decode("utf-8") if isinstance(v, bytes) else str(v)
+
+
+def load_table(table_root: Path, name: str) -> Table:
+    """Load `table_root/<name>.json` into a Table, with one-line DatasetFormatErrors for anything malformed."""
+    path = table_root / f"{name}.json"
+    if not path.is_file():
+        raise DatasetFormatError(f"{path}: table {name} is missing")
+    fields = TABLES[name]
+    parts: dict[str, list[Any]] = {f.name: [] for f in fields}
+    n = 0
+    for records in iter_record_chunks(path):
+        if records and not all(type(r) is dict for r in records):
+            bad = next(i for i, r in enumerate(records) if type(r) is not dict)
+            raise DatasetFormatError(f"{path}: record {n + bad} of table {name} is not a JSON object")
+        for f in fields:
+            parts[f.name].append(_column(path, name, f, records, n))
+        n += len(records)
+    columns: dict[str, Any] = {}
+    for f in fields:
+        chunks = [c for c in parts[f.name] if c is not None]
+        if f.optional and len(chunks) < len(parts[f.name]):
+            continue  # an optional field missing from some records is dropped altogether
+        columns[f.name] = _concat(f, chunks)
+    return Table(name, path, columns, n)
+
+
+def _empty(f: Field) -> Any:
+    return {
+        "token": np.zeros(0, "S32"), "ref": np.zeros(0, "S32"), "str": np.zeros(0, "S1"), "text": [],
+        "int": np.zeros(0, np.int64), "float": np.zeros(0), "bool": np.zeros(0, bool), "vec3": np.zeros((0, 3)),
+        "vec4": np.zeros((0, 4)), "refs": [], "intrinsic": np.zeros((0, 3, 3)),
+    }[f.kind]  # fmt: skip
+
+
+def _concat(f: Field, chunks: list[Any]) -> Any:
+    if not chunks:
+        return _empty(f)
+    if f.kind in ("text", "refs"):
+        return [v for c in chunks for v in c]
+    return np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
+
+
+def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) -> Any:
+    """Turn one field of a chunk of records into a column; None when an optional field is absent."""
+    try:
+        values = [r[f.name] for r in records]
+    except KeyError:
+        if f.optional:
+            return None
+        i = next(i for i, r in enumerate(records) if f.name not in r)
+        raise DatasetFormatError(f"{path}: {_where(table, records, i, offset)} has no field '{f.name}'") from None
+
+    def bad(allowed: tuple[type, ...], what: str) -> None:
+        i = next(i for i, v in enumerate(values) if type(v) not in allowed)
+        raise DatasetFormatError(
+            f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be {what}, got {values[i]!r}"
+        )
+
+    kind = f.kind
+    if kind in ("token", "ref", "str"):
+        if set(map(type, values)) - {str}:
+            bad((str,), "a string")
+        try:
+            return np.array(values, dtype="S") if values else np.zeros(0, "S1")
+        except UnicodeEncodeError:
+            if kind == "str":
+                return np.array(values, dtype=object)
+            i = next(i for i, v in enumerate(values) if not v.isascii())
+            raise DatasetFormatError(f"{path}: {_where(table, records, i, offset)} field '{f.name}' is not an ASCII token") from None
+    if kind == "text":
+        if set(map(type, values)) - {str}:
+            bad((str,), "a string")
+        return values
+    if kind == "int":
+        if set(map(type, values)) - {int}:
+            bad((int,), "an integer")
+        return np.array(values, dtype=np.int64)
+    if kind == "float":
+        if set(map(type, values)) - {int, float}:
+            bad((int, float), "a number")
+        return np.array(values, dtype=np.float64)
+    if kind == "bool":
+        if set(map(type, values)) - {bool}:
+            bad((bool,), "true or false")
+        return np.array(values, dtype=bool)
+    if kind in ("vec3", "vec4"):
+        width = 3 if kind == "vec3" else 4
+        try:
+            arr = np.array(values, dtype=np.float64)
+        except (ValueError, TypeError):
+            arr = None
+        if arr is None or arr.shape != (len(values), width):
+            i = next(
+                (i for i, v in enumerate(values) if not _is_numbers(v, width)),
+                0,
+            )
+            raise DatasetFormatError(
+                f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be {width} numbers, got {values[i]!r}"
+            )
+        return arr
+    if kind == "refs":
+        for i, v in enumerate(values):
+            if type(v) is not list or any(type(t) is not str for t in v):
+                raise DatasetFormatError(
+                    f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be a list of tokens, got {v!r}"
+                )
+        return values
+    if kind == "intrinsic":
+        out = np.full((len(values), 3, 3), np.nan)
+        for i, v in enumerate(values):
+            if v == []:
+                continue
+            if not (type(v) is list and len(v) == 3 and all(_is_numbers(row, 3) for row in v)):
+                raise DatasetFormatError(
+                    f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be [] or a 3x3 matrix, got {v!r}"
+                )
+            out[i] = v
+        return out
+    raise AssertionError(kind)
+
+
+def _is_numbers(v: Any, width: int) -> bool:
+    return type(v) is list and len(v) == width and all(type(x) in (int, float) for x in v)
+
+
+def _where(table: str, records: list[dict], i: int, offset: int) -> str:
+    token = records[i].get("token") if isinstance(records[i], dict) else None
+    return f"{table} record {offset + i}" + (f" (token {token})" if isinstance(token, str) else "")
+
+
+def iter_record_chunks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[list[dict]]:
+    """Yield the records of a JSON array file in chunks, never holding more than about one block of text.
+
+    Record boundaries are found with numpy over the raw bytes: braces outside strings (quotes toggle the string
+    state, backslash-escaped quotes excepted) give the depth; a top-level record ends where depth returns to 0.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(block_bytes)
+        stripped = head.lstrip(_WHITESPACE)
+        if not stripped:
+            raise DatasetFormatError(f"{path}: empty file (expected a JSON array of records)")
+        if stripped[:1] != b"[":
+            raise DatasetFormatError(f"{path}: not a JSON array of records (starts with {stripped[:20]!r})")
+        consumed = len(head) - len(stripped) + 1  # file offset of buf[0]
+        buf = stripped[1:]
+        eof = len(head) < block_bytes
+        while True:
+            starts, ends = _record_bounds(buf)
+            if len(ends):
+                lo, hi = int(starts[0]), int(ends[-1]) + 1
+                between = buf[:lo].strip(_WHITESPACE)
+                if between not in (b"", b","):
+                    raise DatasetFormatError(f"{path}: malformed JSON at byte {consumed} (unexpected {between[:20]!r})")
+                chunk = buf[lo:hi]
+                try:
+                    records = orjson.loads(b"[" + chunk + b"]")
+                except orjson.JSONDecodeError as exc:
+                    at = consumed + lo + max(exc.pos - 1, 0)
+                    raise DatasetFormatError(f"{path}: malformed JSON at line {_line_of(path, at)} ({exc.msg})") from None
+                yield records
+                consumed += hi
+                buf = buf[hi:]
+            if eof:
+                break
+            more = fh.read(block_bytes)
+            eof = len(more) < block_bytes
+            buf = buf + more
+        tail = buf.strip(_WHITESPACE)
+        if tail.startswith(b","):
+            tail = tail[1:].lstrip(_WHITESPACE)
+        if tail != b"]":
+            raise DatasetFormatError(
+                f"{path}: malformed or truncated JSON at line {_line_of(path, consumed)} (expected ']' to close the array)"
+            )
+
+
+def _record_bounds(buf: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end offsets of the complete top-level objects in `buf` (which starts outside any record)."""
+    arr = np.frombuffer(buf, dtype=np.uint8)
+    if arr.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    is_quote = arr == 34
+    if 92 in arr:  # backslashes: a quote preceded by an odd run of them is escaped
+        is_bs = arr == 92
+        idx = np.arange(arr.size)
+        last_non_bs = np.maximum.accumulate(np.where(is_bs, -1, idx))
+        q = np.flatnonzero(is_quote & (idx > 0))
+        run = (q - 1) - last_non_bs[q - 1]
+        is_quote[q[run % 2 == 1]] = False
+    outside = (np.cumsum(is_quote) & 1) == 0
+    opens = (arr == 123) & outside
+    closes = (arr == 125) & outside
+    depth = np.cumsum(opens.astype(np.int32) - closes.astype(np.int32))
+    ends = np.flatnonzero(closes & (depth == 0))
+    if ends.size == 0:
+        return np.zeros(0, np.int64), ends
+    starts = np.flatnonzero(opens & (depth == 1))
+    starts = starts[starts < ends[-1]]
+    return starts, ends
+
+
+def _line_of(path: Path, offset: int) -> int:
+    with open(path, "rb") as fh:
+        return fh.read(offset).count(b"\n") + 1

@@ -1,0 +1,39 @@
+"""Shared fixtures: run the CLI in-process, locate the real nuScenes fixture, make small synthetic datasets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+REAL_FIXTURE = ROOT.parent / "shared" / "fixtures" / "nuscenes-real"
+
+
+@dataclass
+class CliResult:
+    code: int
+    out: str
+    err: str
+
+
+@pytest.fixture
+def cli(capsys):
+    """`cli("info", path)` runs `pointglip info path` in-process and returns its exit code, stdout and stderr."""
+    from pointglip_data.cli.main import main
+
+    def run(*args: object) -> CliResult:
+        capsys.readouterr()
+        code = main([str(a) for a in args])
+        captured = capsys.readouterr()
+        return CliResult(code, captured.out, captured.err)
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def real_fixture() -> Path:
+    if not (REAL_FIXTURE / "v1.0-mini").is_dir():
+        pytest.skip(f"real nuScenes fixture not found at {REAL_FIXTURE} (see shared/README.md)")
+    return REAL_FIXTURE
