@@ -1,0 +1,421 @@
+"""`make_splits(coco, config)`: run the protocol for every (K or p, seed) and assemble each split as a COCO dict
+plus its manifest entry (boxes per class, classes short of K, unlabeled objects, overshoot, hold-out overlap).
+
+A split is described by two arrays over sampling units before it becomes COCO: `unit_taken` (U,) bool and
+`labels` (U, C) bool, "the split carries class c's boxes in unit u". Everything written follows from them.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pointglip_data import __version__
+from pointglip_data.errors import PointglipWarning, UsageError
+from pointglip_data.fewshot.coco import CocoSource, box_counts, group_images, load_coco
+from pointglip_data.fewshot.config import SAMPLER_VERSION, FewshotConfig, format_percent
+from pointglip_data.fewshot.holdout import Holdout, make_holdout, overlap
+from pointglip_data.fewshot.protocols import (
+    STREAM_IMAGES,
+    STREAM_INSTANCES,
+    STREAM_PERCENT,
+    first_k_per_class,
+    percent_count,
+    take_instances,
+    take_percent,
+    unit_order,
+)
+
+MANIFEST_FORMAT = "pointglip-splits"
+MANIFEST_VERSION = 1
+
+
+@dataclass(frozen=True, eq=False)
+class Split:
+    """One training split: `coco` is the COCO dict to write as `<name>.json`; `stats` its manifest entry."""
+
+    name: str
+    protocol: str
+    value: int | float
+    seed: int
+    coco: dict[str, Any]
+    stats: dict[str, Any]
+
+    @property
+    def file_name(self) -> str:
+        return f"{self.name}.json"
+
+
+@dataclass(frozen=True, eq=False)
+class SplitsResult:
+    """Every split of one run, the validation set (a COCO dict when sampled with `val_images`), and the warnings."""
+
+    config: FewshotConfig
+    source: CocoSource
+    splits: tuple[Split, ...]
+    validation: dict[str, Any] | None
+    validation_record: dict[str, Any]
+    warnings: tuple[str, ...]
+    pool_units: int
+    num_units: int
+
+    def __getitem__(self, name: str) -> Split:
+        for split in self.splits:
+            if split.name == name or split.file_name == name:
+                return split
+        raise KeyError(name)
+
+    def manifest(self, file_hashes: Mapping[str, str] | None = None) -> dict[str, Any]:
+        """The splits_manifest.json content; `file_hashes` (file name -> SHA-256) fills each split's `sha256`."""
+        hashes = file_hashes or {}
+        src = self.source
+        splits = [{"file": s.file_name, "sha256": hashes.get(s.file_name), **s.stats} for s in self.splits]
+        validation = dict(self.validation_record) if self.validation_record else None
+        if validation is not None and validation.get("mode") == "sampled":
+            validation["sha256"] = hashes.get("val.json")
+        return {
+            "format": MANIFEST_FORMAT,
+            "version": MANIFEST_VERSION,
+            "sampler_version": SAMPLER_VERSION,
+            "pointglip_data_version": __version__,
+            "source": {
+                "file": src.name,
+                "sha256": src.sha256,
+                "images": src.num_images,
+                "annotations": len(src.ann_records),
+                "crowd_annotations": int(src.ann_crowd.sum()),
+                "categories": src.num_classes,
+                "units": self.num_units,
+                "pool_units": self.pool_units,
+            },
+            "config": self.config.to_record(),
+            "validation": validation,
+            "warnings": list(self.warnings),
+            "splits": splits,
+        }
+
+
+def make_splits(coco: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, config: FewshotConfig) -> SplitsResult:
+    """Make every split the settings ask for from a COCO file (path, parsed dict or CocoSource). Pure: writes nothing.
+
+    Short classes are warned about (PointglipWarning) or, with `config.strict`, raise UsageError.
+    """
+    src = load_coco(coco)
+    if src.num_classes == 0:
+        raise UsageError(f"{src.name}: the file has no categories, nothing to sample")
+    unit_of_image, unit_keys = group_images(src, config.group_by)
+    counts = box_counts(src, unit_of_image, len(unit_keys))
+    holdout = make_holdout(src, config, unit_of_image, unit_keys)
+    notes: list[str] = []
+    targets = _target_classes(src, config, counts[holdout.pool], bool(holdout.record), notes)
+    ctx = _Context(src, config, unit_of_image, unit_keys, counts, targets, holdout)
+
+    splits: list[Split] = []
+    for seed in config.seeds:
+        if config.protocol == "instances":
+            splits.extend(_instances_splits(ctx, seed))
+        elif config.protocol == "images":
+            splits.extend(_images_splits(ctx, seed))
+        else:
+            splits.extend(_percent_splits(ctx, seed))
+    splits.sort(key=lambda s: (s.value, s.seed))
+
+    for split in splits:
+        msg = _short_message(split)
+        if msg is None:
+            continue
+        if config.strict:
+            raise UsageError(f"{msg}; drop --strict to accept fewer")
+        notes.append(msg)
+    for note in notes:
+        warnings.warn(note, PointglipWarning, stacklevel=2)
+    validation = _validation_coco(ctx) if holdout.record.get("mode") == "sampled" else None
+    return SplitsResult(
+        config=config,
+        source=src,
+        splits=tuple(splits),
+        validation=validation,
+        validation_record=holdout.record,
+        warnings=tuple(notes),
+        pool_units=int(holdout.pool.sum()),
+        num_units=len(unit_keys),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _Context:
+    src: CocoSource
+    config: FewshotConfig
+    unit_of_image: np.ndarray  # (N,) int64
+    unit_keys: list[Any]  # U keys
+    counts: np.ndarray  # (U, C) int64 non-crowd boxes
+    targets: np.ndarray  # (T,) int64 category indices sampled
+    holdout: Holdout
+
+    @property
+    def num_units(self) -> int:
+        return len(self.unit_keys)
+
+
+def _target_classes(src: CocoSource, config: FewshotConfig, pool_counts: np.ndarray, held: bool, notes: list[str]) -> np.ndarray:
+    """Category indices to sample, from `--classes` (names or ids) or all; empty ones fail or are skipped."""
+    if config.classes is None:
+        targets = np.arange(src.num_classes, dtype=np.int64)
+    else:
+        by_name = {n: i for i, n in enumerate(src.cat_names)}
+        by_id = {str(int(c)): i for i, c in enumerate(src.cat_ids)}
+        chosen = []
+        for token in config.classes:
+            idx = by_name.get(token, by_id.get(token))
+            if idx is None:
+                known = ", ".join(src.cat_names[:30]) + (", ..." if src.num_classes > 30 else "")
+                raise UsageError(f"--classes: unknown class '{token}' in {src.name} (known: {known})")
+            chosen.append(idx)
+        targets = np.array(sorted(set(chosen)), dtype=np.int64)
+    if config.protocol == "percent" and not config.stratify:
+        return targets
+    boxes = pool_counts.sum(axis=0)[targets]
+    empty = targets[boxes == 0]
+    if len(empty):
+        where = " outside the validation hold-out" if held else ""
+        described = ", ".join(f"'{src.cat_names[c]}' (id {int(src.cat_ids[c])})" for c in empty)
+        if not config.skip_empty_classes:
+            raise UsageError(
+                f"{src.name}: category {described} has no non-crowd boxes{where}; "
+                "leave it out with --classes or pass --skip-empty-classes"
+            )
+        notes.append(f"skipping {len(empty)} empty categor{'y' if len(empty) == 1 else 'ies'}: {described}")
+        targets = targets[boxes > 0]
+        if not len(targets):
+            raise UsageError(f"{src.name}: every sampled category is empty{where}")
+    return targets
+
+
+def _instances_splits(ctx: _Context, seed: int) -> list[Split]:
+    cfg = ctx.config
+    taken_by_class: dict[int, np.ndarray] = {}
+    orders: dict[int, np.ndarray] = {}
+    out = []
+    for k in cfg.shots:
+        labels = np.zeros((ctx.num_units, ctx.src.num_classes), dtype=bool)
+        for c in ctx.targets.tolist():
+            cat_id = int(ctx.src.cat_ids[c])
+            candidates = np.flatnonzero(ctx.holdout.pool & (ctx.counts[:, c] > 0))
+            if cfg.nested:
+                if c not in orders:
+                    orders[c] = unit_order(seed, (STREAM_INSTANCES, cat_id), candidates)
+                taken, _ = take_instances(ctx.counts[:, c], orders[c], k, taken_by_class.get(c))
+                taken_by_class[c] = taken
+            else:
+                order = unit_order(seed, (STREAM_INSTANCES, cat_id, k), candidates)
+                taken, _ = take_instances(ctx.counts[:, c], order, k)
+            labels[:, c] = taken
+        out.append(_assemble(ctx, "instances", k, seed, labels.any(axis=1), labels))
+    return out
+
+
+def _images_splits(ctx: _Context, seed: int) -> list[Split]:
+    cfg = ctx.config
+    candidates = np.flatnonzero(ctx.holdout.pool & (ctx.counts[:, ctx.targets].sum(axis=1) > 0))
+    out = []
+    for k in cfg.shots:
+        stream = (STREAM_IMAGES,) if cfg.nested else (STREAM_IMAGES, k)
+        order = unit_order(seed, stream, candidates)
+        presence = ctx.counts[order][:, ctx.targets] > 0
+        unit_taken = np.zeros(ctx.num_units, dtype=bool)
+        unit_taken[order[first_k_per_class(presence, k)]] = True
+        out.append(_assemble(ctx, "images", k, seed, unit_taken, _all_targets(ctx, unit_taken)))
+    return out
+
+
+def _percent_splits(ctx: _Context, seed: int) -> list[Split]:
+    cfg = ctx.config
+    candidates = np.flatnonzero(ctx.holdout.pool)
+    out = []
+    for p in cfg.percents:
+        stream = (STREAM_PERCENT,) if cfg.nested else (STREAM_PERCENT, int(round(float(p) * 1e6)))
+        order = unit_order(seed, stream, candidates)
+        presence = ctx.counts[order][:, ctx.targets] > 0 if cfg.stratify else None
+        chosen = take_percent(order, percent_count(len(order), p), presence)
+        unit_taken = np.zeros(ctx.num_units, dtype=bool)
+        unit_taken[order[chosen]] = True
+        out.append(_assemble(ctx, "percent", p, seed, unit_taken, _all_targets(ctx, unit_taken)))
+    return out
+
+
+def _all_targets(ctx: _Context, unit_taken: np.ndarray) -> np.ndarray:
+    labels = np.zeros((ctx.num_units, ctx.src.num_classes), dtype=bool)
+    labels[np.ix_(unit_taken, ctx.targets)] = True
+    return labels
+
+
+def split_name(protocol: str, value: int | float, seed: int) -> str:
+    """File stem of a split: instances_10shot_seed3, images_10shot_seed3, percent_5_seed0."""
+    if protocol == "percent":
+        return f"percent_{format_percent(value)}_seed{seed}"
+    return f"{protocol}_{int(value)}shot_seed{seed}"
+
+
+def _assemble(
+    ctx: _Context, protocol: str, value: int | float, seed: int, unit_taken: np.ndarray, labels: np.ndarray
+) -> Split:
+    """Turn (unit_taken, labels) into the split's COCO dict and manifest entry."""
+    src, cfg = ctx.src, ctx.config
+    target_only = protocol == "instances" and cfg.multi_class == "target-only"
+    name = split_name(protocol, value, seed)
+
+    image_taken = unit_taken[ctx.unit_of_image]  # (N,)
+    labels_of_image = labels[ctx.unit_of_image] & image_taken[:, None]  # (N, C)
+    ann_in = image_taken[src.ann_image]  # (M,)
+    ann_labeled = labels_of_image[src.ann_image, src.ann_cat]  # (M,)
+    boxes = ~src.ann_crowd & ann_labeled
+    crowd = src.ann_crowd & (ann_labeled if target_only else ann_in)
+    if target_only:
+        # Each (image, class) entry leaves out the image's boxes of every other class, labeled elsewhere or not.
+        entries_of_image = labels_of_image.sum(axis=1)
+        unlabeled_weight = np.where(~src.ann_crowd & ann_in, entries_of_image[src.ann_image] - ann_labeled, 0)
+    else:
+        unlabeled_weight = (~src.ann_crowd & ann_in & ~ann_labeled).astype(np.int64)
+
+    C = src.num_classes
+    boxes_per_class = np.bincount(src.ann_cat[boxes], minlength=C)
+    crowd_per_class = np.bincount(src.ann_cat[crowd], minlength=C)
+    unlabeled_per_class = np.bincount(src.ann_cat, weights=unlabeled_weight, minlength=C).astype(np.int64)
+    has_box = np.zeros((src.num_images, C), dtype=bool)
+    has_box[src.ann_image[boxes], src.ann_cat[boxes]] = True
+    images_per_class = has_box.sum(axis=0)
+    units_per_class = (ctx.counts[unit_taken] > 0).sum(axis=0)
+
+    is_target = np.zeros(C, dtype=bool)
+    is_target[ctx.targets] = True
+    classes, short_names = [], []
+    for c in range(C):
+        entry: dict[str, Any] = {
+            "id": int(src.cat_ids[c]),
+            "name": src.cat_names[c],
+            "sampled": bool(is_target[c]),
+            "target": int(value) if (is_target[c] and protocol != "percent") else None,
+            "boxes": int(boxes_per_class[c]),
+            "images": int(images_per_class[c]),
+            "units": int(units_per_class[c]),
+            "crowd": int(crowd_per_class[c]),
+            "unlabeled": int(unlabeled_per_class[c]),
+            "short": None,
+            "overshoot": None,
+        }
+        if is_target[c] and protocol != "percent":
+            reached = entry["boxes"] if protocol == "instances" else entry["units"]
+            entry["short"] = max(0, int(value) - reached)
+            if entry["short"]:
+                short_names.append(src.cat_names[c])
+            if protocol == "images":
+                entry["overshoot"] = max(0, reached - int(value))
+        classes.append(entry)
+
+    num_entries = int(labels_of_image.sum()) if target_only else int(image_taken.sum())
+    stats = {
+        "name": name,
+        "protocol": protocol,
+        "multi_class": cfg.multi_class if protocol == "instances" else None,
+        "k": int(value) if protocol != "percent" else None,
+        "percent": value if protocol == "percent" else None,
+        "seed": seed,
+        "images": int(image_taken.sum()),
+        "entries": num_entries,
+        "units": int(unit_taken.sum()),
+        "annotations": int(boxes.sum() + crowd.sum()),
+        "boxes": int(boxes.sum()),
+        "crowd": int(crowd.sum()),
+        "classes_short": short_names,
+        "unlabeled_objects": int(unlabeled_per_class.sum()),
+        "overshoot": int(sum(e["overshoot"] or 0 for e in classes)) if protocol == "images" else None,
+        "validation_overlap": overlap(src, ctx.holdout, image_taken, ctx.unit_of_image, ctx.unit_keys),
+        "classes": classes,
+    }
+    info = _info_block(ctx, name, protocol, value, seed)
+    if target_only:
+        images, annotations = _target_only_records(src, labels_of_image, boxes | crowd)
+    else:
+        images = [src.image_records[i] for i in np.flatnonzero(image_taken)]
+        annotations = [src.ann_records[j] for j in np.flatnonzero(boxes | crowd)]
+    return Split(name, protocol, value, seed, _coco_dict(src, info, images, annotations), stats)
+
+
+def _target_only_records(
+    src: CocoSource, labels_of_image: np.ndarray, keep: np.ndarray
+) -> tuple[list[dict], list[dict]]:
+    """TFA's layout in one file: one image entry per (image, class), ids renumbered 1..E in (image id, category)
+    order, each carrying `source_image_id` and `target_category_id`; annotations keep their ids."""
+    img_idx, cat_idx = np.nonzero(labels_of_image)
+    entry_id = np.zeros(labels_of_image.shape, dtype=np.int64)
+    entry_id[img_idx, cat_idx] = np.arange(1, len(img_idx) + 1)
+    images = []
+    for new_id, i, c in zip(range(1, len(img_idx) + 1), img_idx.tolist(), cat_idx.tolist()):
+        rec = src.image_records[i]
+        images.append({**rec, "id": new_id, "source_image_id": rec["id"], "target_category_id": int(src.cat_ids[c])})
+    kept = np.flatnonzero(keep)
+    new_image_ids = entry_id[src.ann_image[kept], src.ann_cat[kept]].tolist()
+    annotations = [{**src.ann_records[j], "image_id": e} for j, e in zip(kept.tolist(), new_image_ids)]
+    return images, annotations
+
+
+def _info_block(ctx: _Context, name: str, protocol: str, value: int | float, seed: int) -> dict[str, Any]:
+    src, cfg = ctx.src, ctx.config
+    return {
+        "description": f"pointglip fewshot split {name}",
+        "protocol": protocol,
+        "multi_class": cfg.multi_class if protocol == "instances" else None,
+        "k": int(value) if protocol != "percent" else None,
+        "percent": value if protocol == "percent" else None,
+        "seed": seed,
+        "nested": cfg.nested,
+        "stratify": cfg.stratify if protocol == "percent" else None,
+        "group_by": cfg.group_by,
+        "classes": [src.cat_names[c] for c in ctx.targets.tolist()],
+        "sampler_version": SAMPLER_VERSION,
+        "pointglip_data_version": __version__,
+        "source_file": src.name,
+        "source_sha256": src.sha256,
+        "source_info": src.dataset.get("info"),
+        "validation": dict(ctx.holdout.record) if ctx.holdout.record else None,
+    }
+
+
+def _coco_dict(src: CocoSource, info: dict, images: list, annotations: list) -> dict[str, Any]:
+    extra = {k: v for k, v in src.dataset.items() if k not in ("info", "images", "annotations", "categories")}
+    return {"info": info, **extra, "images": images, "annotations": annotations, "categories": list(src.cat_records)}
+
+
+def _validation_coco(ctx: _Context) -> dict[str, Any]:
+    """val.json for a sampled hold-out: its images with every annotation (all classes, crowd included)."""
+    src = ctx.src
+    held = ctx.holdout.held_images
+    info = {
+        "description": "pointglip fewshot validation hold-out",
+        "protocol": "validation",
+        "seed": ctx.config.val_seed,
+        "group_by": ctx.config.group_by,
+        "sampler_version": SAMPLER_VERSION,
+        "pointglip_data_version": __version__,
+        "source_file": src.name,
+        "source_sha256": src.sha256,
+        "source_info": src.dataset.get("info"),
+        "validation": dict(ctx.holdout.record),
+    }
+    images = [src.image_records[i] for i in np.flatnonzero(held)]
+    annotations = [src.ann_records[j] for j in np.flatnonzero(held[src.ann_image])]
+    return _coco_dict(src, info, images, annotations)
+
+
+def _short_message(split: Split) -> str | None:
+    short = [c for c in split.stats["classes"] if c["short"]]
+    if not short:
+        return None
+    unit = "instances" if split.protocol == "instances" else "images"
+    got = ", ".join(f"{c['name']} {c['target'] - c['short']}/{c['target']}" for c in short)
+    return f"{split.name}: {len(short)} class(es) short of K={split.value} {unit}: {got}"
