@@ -7,7 +7,7 @@ import numpy as np
 from pointglip_data.geometry.transforms import quaternion_to_matrix
 
 # Corner order of the nuScenes devkit's Box.corners(): the first four face forward (+x), the last four backward.
-_CORNER_SIGNS = np.array(
+CORNER_SIGNS = np.array(
     [
         [1, 1, 1, 1, -1, -1, -1, -1],  # x: length / 2
         [1, -1, -1, 1, 1, -1, -1, 1],  # y: width / 2
@@ -22,7 +22,7 @@ def box_corners(center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray) 
     center = np.asarray(center, dtype=np.float64).reshape(-1, 3)
     size = np.asarray(size_wlh, dtype=np.float64).reshape(-1, 3)
     half_lwh = 0.5 * size[:, [1, 0, 2]]
-    local = _CORNER_SIGNS[None, :, :] * half_lwh[:, None, :]  # (M, 8, 3)
+    local = CORNER_SIGNS[None, :, :] * half_lwh[:, None, :]  # (M, 8, 3)
     rot = quaternion_to_matrix(np.asarray(rotation, dtype=np.float64).reshape(-1, 4))
     return np.einsum("mij,mkj->mki", rot, local) + center[:, None, :]
 
@@ -33,19 +33,28 @@ def points_in_boxes(
     """Boolean mask (M, N): which points (N, 3) lie inside (or on) each box, with the devkit's corner-vector test.
 
     The devkit's `points_in_box` projects p - corner0 on the three box edges from corner 0; doing the same here
-    keeps counts identical on boundary points, which a box-frame test would not guarantee.
+    keeps counts identical on boundary points, which a box-frame test would not guarantee. Only points within each
+    box's bounding sphere along x (found by binary search over the x-sorted points) are tested.
     """
     points = np.asarray(points, dtype=np.float64)
     corners = box_corners(center, size_wlh, rotation)  # (M, 8, 3)
+    m, n = corners.shape[0], points.shape[0]
+    out = np.zeros((m, n), dtype=bool)
+    if m == 0 or n == 0:
+        return out
     p1 = corners[:, 0]
     axes = np.stack([corners[:, 4] - p1, corners[:, 1] - p1, corners[:, 3] - p1], axis=1)  # (M, 3 edges, 3)
     sq = np.einsum("mij,mij->mi", axes, axes)  # (M, 3)
-    m = corners.shape[0]
-    out = np.zeros((m, points.shape[0]), dtype=bool)
-    chunk = max(1024, (1 << 22) // max(m, 1))  # bounds the (M, chunk, 3) temporaries to ~100 MB
-    for start in range(0, points.shape[0], chunk):
-        pts = points[start : start + chunk]
-        rel = pts[None, :, :] - p1[:, None, :]  # (M, n, 3)
-        proj = np.einsum("mnj,mij->mni", rel, axes)  # (M, n, 3)
-        out[:, start : start + chunk] = np.all((proj >= 0) & (proj <= sq[:, None, :]), axis=2)
+    radius = 0.5 * np.linalg.norm(np.asarray(size_wlh, dtype=np.float64).reshape(-1, 3), axis=1) + 1e-6
+    mid = corners.mean(axis=1)
+    order = np.argsort(points[:, 0], kind="stable")
+    xs = points[order, 0]
+    lo = np.searchsorted(xs, mid[:, 0] - radius, side="left")
+    hi = np.searchsorted(xs, mid[:, 0] + radius, side="right")
+    for b in range(m):
+        if hi[b] <= lo[b]:
+            continue
+        idx = order[lo[b] : hi[b]]
+        proj = (points[idx] - p1[b]) @ axes[b].T  # (k, 3)
+        out[b, idx] = np.all((proj >= 0) & (proj <= sq[b]), axis=1)
     return out

@@ -103,11 +103,9 @@ def check_geometry(tables: dict[str, Table]) -> list[Problem]:
     for name, fields in TABLES.items():
         table = tables[name]
         for f in fields:
-            if f.kind not in ("vec3", "vec4", "intrinsic", "int"):
+            if f.kind not in ("vec3", "vec4", "intrinsic") or f.name not in table.columns:
                 continue
             col = table[f.name]
-            if f.kind == "int":
-                continue
             values = col.reshape(len(col), -1)
             finite = np.isfinite(values)
             if f.kind == "intrinsic":

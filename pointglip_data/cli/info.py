@@ -1,0 +1,90 @@
+"""`pointglip info`: what a nuScenes-format dataroot holds, and any problems found in it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from pointglip_data.cli.console import make_table, print_json, stdout
+from pointglip_data.nuscenes.reader import DEFAULT_VERSION, open_dataset
+from pointglip_data.nuscenes.validate import check_lidar_file
+
+
+def register(app: typer.Typer) -> None:
+    app.command("info")(info)
+
+
+def info(
+    dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot (holds VERSION/*.json, samples/, sweeps/)."),
+    version: str = typer.Option(DEFAULT_VERSION, "--version", "-v", help="Table folder inside the dataroot, e.g. v1.0-trainval, v1.0-synth."),
+    check_files: bool = typer.Option(True, "--check-files/--no-check-files", help="Check that keyframe lidar and camera files exist (and lidar sizes)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only problems."),
+) -> int:
+    """Summarise a dataroot: scenes, keyframes, sweeps, annotations per category, sensors, and problems.
+
+    Exits 0 when the tables are usable, 3 when a problem makes them unusable (each printed on one line).
+    """
+    reader = open_dataset(dataroot, version, strict=False)
+    summary = reader.summary()
+    if check_files:
+        summary["problems"] += [{"level": p[0], "message": p[1]} for p in _file_problems(reader)]
+    errors = [p for p in summary["problems"] if p["level"] == "error"]
+    if as_json:
+        print_json(summary)
+    elif quiet:
+        for p in summary["problems"]:
+            typer.echo(f"{p['level']}: {p['message']}", err=True)
+    else:
+        con = stdout()
+        con.print(f"[bold]{summary['dataroot']}[/] version [bold]{summary['version']}[/]")
+        con.print(
+            make_table(
+                None,
+                ["", "count"],
+                [
+                    ("scenes", summary["scenes"]),
+                    ("keyframes (samples)", summary["keyframes"]),
+                    ("lidar sweeps (all)", summary["lidar_sweeps"]),
+                    ("sample_data rows", summary["sample_data"]),
+                    ("annotations", summary["annotations"]),
+                    ("instances", summary["instances"]),
+                ],
+            )
+        )
+        con.print(make_table("annotations per category", ["category", "boxes"], sorted(summary["categories"].items())))
+        con.print(
+            make_table(
+                "sensors",
+                ["channel", "modality", "sample_data", "keyframes"],
+                [(ch, s["modality"], s["sample_data"], s["keyframes"]) for ch, s in sorted(summary["sensors"].items())],
+            )
+        )
+        if summary["problems"]:
+            con.print(f"[bold]{len(summary['problems'])} problem(s):[/]")
+            for p in summary["problems"]:
+                con.print(f"  {p['level']}: {p['message']}", markup=False)
+        else:
+            con.print("no problems found")
+    return 3 if errors else 0
+
+
+def _file_problems(reader) -> list[tuple[str, str]]:  # noqa: ANN001
+    """Missing or malformed keyframe files; missing camera images are warnings (depth maps do not need them)."""
+    sd = reader.tables["sample_data"]
+    keyframe = sd["is_key_frame"]
+    problems: list[tuple[str, str]] = []
+    missing_images = []
+    for row in map(int, keyframe.nonzero()[0]):
+        path = reader.dataroot / sd.text("filename", row)
+        if sd.text("fileformat", row) == "pcd":
+            why = check_lidar_file(path)
+            if why:
+                problems.append(("error", why))
+        elif not path.exists():
+            missing_images.append(path)
+    if missing_images:
+        more = f" (and {len(missing_images) - 1} more)" if len(missing_images) > 1 else ""
+        problems.append(("warning", f"{missing_images[0]}: camera image is missing{more}"))
+    return problems
