@@ -1,0 +1,166 @@
+"""`evaluate(gt, detections)`: COCO bbox mAP identical to pycocotools' COCOeval, plus TP/FP/FN counts."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from pointglip_data.errors import UsageError
+from pointglip_data.evaluate.accumulate import accumulate
+from pointglip_data.evaluate.coco import CocoDetections, CocoGroundTruth, load_detections, load_ground_truth
+from pointglip_data.evaluate.matching import FALSE_POSITIVE, TRUE_POSITIVE, group_detections, match_detections
+from pointglip_data.evaluate.report import CategoryResult, Counts, EvalReport
+from pointglip_data.evaluate.settings import (
+    COCO_AREA_RANGES,
+    COCO_IOU_THRESHOLDS,
+    COCO_MAX_DETS,
+    COCO_RECALL_THRESHOLDS,
+    EvalSettings,
+)
+from pointglip_data.evaluate.summary import summary_stats
+
+
+def evaluate(
+    gt: Any,
+    detections: Any,
+    *,
+    iou_thresholds: Sequence[float] = COCO_IOU_THRESHOLDS,
+    max_dets: Sequence[int] = COCO_MAX_DETS,
+    area_ranges: Sequence[tuple[str, float, float]] = COCO_AREA_RANGES,
+    recall_thresholds: Sequence[float] = COCO_RECALL_THRESHOLDS,
+    categories: Sequence[int | str] | None = None,
+    score_threshold: float = 0.5,
+    count_iou: float = 0.5,
+    skip_invalid: bool = False,
+    allow_empty: bool = False,
+) -> EvalReport:
+    """Score COCO detections against COCO ground truth exactly as pycocotools' COCOeval (iouType "bbox") does.
+
+    gt: a COCO file path, a COCO dict, a pycocotools COCO object or a `CocoGroundTruth` (load once with
+    `load_ground_truth` to reuse across calls). detections: a results file path, a results list, a dict of columns
+    {image_id, category_id, bbox, score}, an (N, 7) array, or `CocoDetections`. categories: ids or names of the
+    ground-truth categories to evaluate (None: all). skip_invalid: drop malformed results (counted in the report)
+    instead of raising CocoFormatError; allow_empty: accept no detections (every AP is then 0).
+    """
+    settings_args = dict(iou_thresholds=tuple(iou_thresholds), recall_thresholds=tuple(recall_thresholds),
+                         max_dets=tuple(max_dets), area_ranges=tuple(area_ranges), score_threshold=score_threshold,
+                         count_iou=count_iou)
+    EvalSettings(**settings_args)  # fail on bad settings before reading any file
+    started = time.perf_counter()
+    truth = load_ground_truth(gt)
+    dets = load_detections(detections, truth, skip_invalid=skip_invalid, allow_empty=allow_empty)
+    category_ids = None if categories is None else resolve_categories(truth, categories)
+    settings = EvalSettings(**settings_args, category_ids=category_ids)
+    return evaluate_arrays(truth, dets, settings, started=started)
+
+
+def resolve_categories(truth: CocoGroundTruth, categories: Sequence[int | str]) -> tuple[int, ...]:
+    """Ground-truth category ids for a list of ids or names (as `--categories car,truck` or `1,3` gives them)."""
+    by_name = {name: int(cid) for cid, name in zip(truth.category_ids, truth.category_names)}
+    known = set(int(c) for c in truth.category_ids)
+    ids = []
+    for c in categories:
+        if isinstance(c, str) and c.strip() in by_name:
+            ids.append(by_name[c.strip()])
+            continue
+        try:
+            cid = int(c)
+        except (TypeError, ValueError):
+            cid = None
+        if cid is None or cid not in known or isinstance(c, bool):
+            names = ", ".join(f"{name} ({cid})" for name, cid in by_name.items())
+            raise UsageError(f"unknown category {c!r}: {truth.source} has {names or 'no categories'}")
+        ids.append(cid)
+    if not ids:
+        raise UsageError("no categories selected")
+    return tuple(sorted(set(ids)))
+
+
+def evaluate_arrays(
+    truth: CocoGroundTruth, dets: CocoDetections, settings: EvalSettings, *, started: float | None = None
+) -> EvalReport:
+    """`evaluate` on already loaded and validated inputs."""
+    started = time.perf_counter() if started is None else started
+    cat_ids = truth.category_ids if settings.category_ids is None else np.asarray(settings.category_ids, np.int64)
+    # Map ground-truth category indices to 0..K-1 over the evaluated categories (-1: not evaluated).
+    cat_slot = np.full(truth.category_ids.size, -1, np.int64)
+    cat_slot[truth.category_index(cat_ids)] = np.arange(cat_ids.size)
+    num_images = truth.num_images
+
+    gt_cat = cat_slot[truth.ann_category_index]
+    gt_sel = np.flatnonzero(gt_cat >= 0)
+    gt_group_unsorted = gt_cat[gt_sel] * num_images + truth.ann_image_index[gt_sel]
+    gt_order = gt_sel[np.argsort(gt_group_unsorted, kind="stable")]  # file order inside each group
+    gt_group = cat_slot[truth.ann_category_index[gt_order]] * num_images + truth.ann_image_index[gt_order]
+    gt_area = truth.areas[gt_order]
+    gt_crowd = truth.iscrowd[gt_order]
+    area_lo = np.array([lo for _, lo, _ in settings.area_ranges])
+    area_hi = np.array([hi for _, _, hi in settings.area_ranges])
+    gt_regular = ~gt_crowd[None, :] & ~((gt_area[None, :] < area_lo[:, None]) | (gt_area[None, :] > area_hi[:, None]))
+    gt_cat_sorted = gt_group // max(num_images, 1)
+    num_regular = np.stack([np.bincount(gt_cat_sorted[r], minlength=cat_ids.size) for r in gt_regular], axis=1)
+
+    det_cat_all = cat_slot[dets.category_index]
+    det_sel = np.flatnonzero(det_cat_all >= 0)
+    grouped = group_detections(dets.image_index[det_sel], det_cat_all[det_sel], dets.scores[det_sel], num_images,
+                               settings.max_dets[-1])
+    det_idx = det_sel[grouped.det]
+    boxes = dets.boxes_xywh[det_idx]
+    det_area = boxes[:, 2] * boxes[:, 3]  # pycocotools' loadRes: area = w * h of the result box
+    det_outside = (det_area[None, :] < area_lo[:, None]) | (det_area[None, :] > area_hi[:, None])
+
+    iou_thresholds = np.asarray(settings.iou_thresholds, np.float64)
+    count_t = np.flatnonzero(iou_thresholds == settings.count_iou)
+    match_thresholds = iou_thresholds if count_t.size else np.r_[iou_thresholds, settings.count_iou]
+    count_t = int(count_t[0]) if count_t.size else iou_thresholds.size
+    state = match_detections(
+        grouped, boxes, gt_group, truth.boxes_xywh[gt_order], gt_crowd, gt_regular, truth.ann_ids[gt_order] != 0,
+        det_outside, match_thresholds,
+    )
+    det_cat = det_cat_all[det_idx]
+    det_score = dets.scores[det_idx]
+    acc = accumulate(
+        state[:, : iou_thresholds.size], det_cat, dets.image_index[det_idx], grouped.rank, det_score, num_regular,
+        np.asarray(settings.recall_thresholds, np.float64), settings.max_dets,
+    )
+    area_labels = settings.area_labels
+    stats = summary_stats(acc.precision, acc.recall, iou_thresholds, area_labels, settings.max_dets)
+
+    # TP/FP/FN at (count_iou, score_threshold, first area range), over the detections pycocotools keeps.
+    counted = det_score >= settings.score_threshold
+    count_state = state[0, count_t]
+    tp = np.bincount(det_cat[counted & (count_state == TRUE_POSITIVE)], minlength=cat_ids.size)
+    fp = np.bincount(det_cat[counted & (count_state == FALSE_POSITIVE)], minlength=cat_ids.size)
+    fn = num_regular[:, 0] - tp
+    num_dets = np.bincount(det_cat_all[det_sel], minlength=cat_ids.size)
+    num_gt = np.bincount(gt_cat[gt_sel], minlength=cat_ids.size)
+    names = [truth.category_names[i] for i in truth.category_index(cat_ids)]
+    per_class = []
+    for k, (cid, name) in enumerate(zip(cat_ids.tolist(), names)):
+        s = summary_stats(acc.precision[:, :, k : k + 1], acc.recall[:, k : k + 1], iou_thresholds, area_labels,
+                          settings.max_dets)
+        per_class.append(CategoryResult(
+            id=cid, name=name, num_ground_truth=int(num_gt[k]), num_detections=int(num_dets[k]),
+            ap=float(s[0]), ap50=float(s[1]), ap75=float(s[2]), ar100=float(s[8]),
+            counts=Counts.of(int(tp[k]), int(fp[k]), int(fn[k])),
+        ))  # fmt: skip
+    return EvalReport(
+        settings=settings,
+        stats=tuple(float(v) for v in stats),
+        categories=tuple(per_class),
+        counts=Counts.of(int(tp.sum()), int(fp.sum()), int(fn.sum())),
+        precision=acc.precision,
+        recall=acc.recall,
+        scores=acc.scores,
+        ground_truth=truth.source,
+        results=dets.source,
+        num_images=num_images,
+        num_ground_truth=int(gt_sel.size),
+        num_detections=int(det_sel.size),
+        num_skipped=dets.num_skipped,
+        skipped_examples=dets.skipped_reasons,
+        seconds=time.perf_counter() - started,
+    )
