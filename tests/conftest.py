@@ -37,3 +37,23 @@ def real_fixture() -> Path:
     if not (REAL_FIXTURE / "v1.0-mini").is_dir():
         pytest.skip(f"real nuScenes fixture not found at {REAL_FIXTURE} (see shared/README.md)")
     return REAL_FIXTURE
+
+
+@pytest.fixture(scope="session")
+def tiny_synth(tmp_path_factory) -> Path:
+    """A small synthetic dataroot (1 scene x 2 keyframes, no sweeps, no camera images); treat it as read-only."""
+    from pointglip_data.synth import SynthConfig, generate
+
+    root = tmp_path_factory.mktemp("tiny-synth")
+    generate(SynthConfig(scenes=1, samples_per_scene=2, sweeps=False, camera_images=False, objects_per_scene=30), root)
+    return root
+
+
+@pytest.fixture
+def synth_copy(tiny_synth, tmp_path) -> Path:
+    """A private, writable copy of `tiny_synth` for tests that break it."""
+    import shutil
+
+    dst = tmp_path / "data"
+    shutil.copytree(tiny_synth, dst)
+    return dst

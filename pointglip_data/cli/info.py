@@ -31,12 +31,12 @@ def info(
     if check_files:
         summary["problems"] += [{"level": p[0], "message": p[1]} for p in _file_problems(reader)]
     errors = [p for p in summary["problems"] if p["level"] == "error"]
+    # problems go to stderr, one line each, so scripts can grep them and `--json` stays parseable
+    for p in summary["problems"]:
+        typer.echo(f"{p['level']}: {p['message']}", err=True)
     if as_json:
         print_json(summary)
-    elif quiet:
-        for p in summary["problems"]:
-            typer.echo(f"{p['level']}: {p['message']}", err=True)
-    else:
+    elif not quiet:
         con = stdout()
         con.print(f"[bold]{summary['dataroot']}[/] version [bold]{summary['version']}[/]")
         con.print(
@@ -61,12 +61,8 @@ def info(
                 [(ch, s["modality"], s["sample_data"], s["keyframes"]) for ch, s in sorted(summary["sensors"].items())],
             )
         )
-        if summary["problems"]:
-            con.print(f"[bold]{len(summary['problems'])} problem(s):[/]")
-            for p in summary["problems"]:
-                con.print(f"  {p['level']}: {p['message']}", markup=False)
-        else:
-            con.print("no problems found")
+        n_warn = len(summary["problems"]) - len(errors)
+        con.print(f"{len(errors)} error(s), {n_warn} warning(s)" + (" (listed on stderr)" if summary["problems"] else ""))
     return 3 if errors else 0
 
 

@@ -9,6 +9,7 @@ Lookups by token are binary searches over a sorted copy of the token column.
 from __future__ import annotations
 
 import functools
+import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -327,8 +328,13 @@ def iter_record_chunks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[l
                 try:
                     records = orjson.loads(b"[" + chunk + b"]")
                 except orjson.JSONDecodeError as exc:
-                    at = consumed + lo + max(exc.pos - 1, 0)
-                    raise DatasetFormatError(f"{path}: malformed JSON at line {_line_of(path, at)} ({exc.msg})") from None
+                    # Python's json (which the devkit uses) also accepts NaN, Infinity and 1e999; parse those so
+                    # the geometry checks can name the non-finite field instead of reporting "malformed JSON".
+                    try:
+                        records = json.loads(b"[" + chunk + b"]")
+                    except ValueError:
+                        at = consumed + lo + max(exc.pos - 1, 0)
+                        raise DatasetFormatError(f"{path}: malformed JSON at line {_line_of(path, at)} ({exc.msg})") from None
                 yield records
                 consumed += hi
                 buf = buf[hi:]
