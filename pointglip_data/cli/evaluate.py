@@ -1,9 +1,131 @@
-"""CLI commands for this stage (filled in by the stage's issue)."""
+"""`pointglip evaluate`: COCO bbox mAP identical to pycocotools, with per-class tables, counts and a report folder."""
 
 from __future__ import annotations
 
+import dataclasses
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
 import typer
+
+from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
+from pointglip_data.errors import OutputError, UsageError
+
+HELP = """Score COCO detections against COCO ground truth: the 12 COCO numbers, identical to pycocotools' COCOeval
+(iouType bbox), per-class AP / AP50 / AP75 / AR100, and TP / FP / FN at one IoU and score threshold.
+
+\b
+  --gt        a COCO ground-truth file (e.g. convert's coco_val.json, or any COCO file)
+  --results   a COCO results list: [{image_id, category_id, bbox: [x, y, w, h], score}, ...]
+  --out       a report folder: report.json (schemas/report.schema.json), report.md,
+              plots/pr_curves.png and plots/ap_per_class.png
+
+Bad result entries (unknown image or category, NaN or infinite values, negative sizes, missing fields) stop the
+run with the entry's index and field; --skip-invalid drops them and reports how many.
+Example: pointglip evaluate --gt out/coco_val.json --results dets.json --out report --categories car,truck
+"""
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to `app`."""
+    app.command("evaluate", help=HELP, no_args_is_help=True)(evaluate_command)
+
+
+def evaluate_command(
+    gt: Path = typer.Option(..., "--gt", help="COCO ground-truth file.", show_default=False),
+    results: Path = typer.Option(..., "--results", help="COCO results file (a JSON list of detections).",
+                                 show_default=False),
+    out: Optional[Path] = typer.Option(None, "--out", help="Report folder to write (nothing is written without it).",
+                                       show_default=False),
+    categories: Optional[str] = typer.Option(
+        None, "--categories", help="Evaluate only these categories: names or ids, comma list (e.g. car,truck or 1,3).",
+        show_default=False,
+    ),
+    iou_thresholds: Optional[str] = typer.Option(
+        None, "--iou-thresholds", help="IoU thresholds, comma list (default: COCO's 0.50:0.05:0.95).",
+        show_default=False,
+    ),
+    max_dets: str = typer.Option("1,10,100", "--max-dets", help="Detection caps per image and category (three or more)."),
+    score_threshold: float = typer.Option(0.5, "--score-threshold", help="Score from which detections are counted as TP/FP."),
+    count_iou: float = typer.Option(0.5, "--count-iou", help="IoU at which TP/FP/FN are counted."),
+    skip_invalid: bool = typer.Option(False, "--skip-invalid", help="Drop invalid result entries (with a count) instead of failing."),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots into --out."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a report already in --out."),
+    json_out: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout (no tables)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
+) -> None:
+    from pointglip_data.evaluate import EvalSettings, evaluate_arrays, load_detections, load_ground_truth
+    from pointglip_data.evaluate.evaluator import resolve_categories
+    from pointglip_data.evaluate.settings import COCO_IOU_THRESHOLDS
+    from pointglip_data.evaluate.writer import REPORT_JSON, write_report
+
+    ious = COCO_IOU_THRESHOLDS if iou_thresholds is None else _floats(iou_thresholds, "--iou-thresholds")
+    settings = EvalSettings(iou_thresholds=ious, max_dets=_ints(max_dets, "--max-dets"),
+                            score_threshold=score_threshold, count_iou=count_iou)
+    if out is not None and (out / REPORT_JSON).exists() and not overwrite:
+        raise OutputError(f"{out}: already holds a report ({REPORT_JSON}); pass --overwrite to replace it")
+    show_progress = not (quiet or json_out) and sys.stderr.isatty()
+    steps = 4 if out is not None else 3
+    with progress_bar(show_progress) as progress:
+        task = progress.add_task("evaluate: ground truth", total=steps)
+        started = time.perf_counter()
+        truth = load_ground_truth(gt)
+        progress.update(task, advance=1, description="evaluate: results")
+        dets = load_detections(results, truth, skip_invalid=skip_invalid)
+        if categories is not None:
+            names = [c.strip() for c in categories.split(",") if c.strip()]
+            settings = dataclasses.replace(settings, category_ids=resolve_categories(truth, names))
+        progress.update(task, advance=1, description="evaluate: matching")
+        report = evaluate_arrays(truth, dets, settings, started=started)
+        progress.update(task, advance=1, description="evaluate: writing report")
+        files = write_report(report, out, plots=plots, overwrite=overwrite) if out is not None else None
+        progress.update(task, advance=1 if out is not None else 0, description="evaluate: done")
+    if json_out:
+        print_json(report.to_dict())
+    elif not quiet:
+        _print_tables(report, files.json.parent if files else None)
+
+
+def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalReport
+    from pointglip_data.evaluate.report import stat_labels
+    from pointglip_data.evaluate.summary import STAT_NAMES
+
+    console = stdout()
+    if not console.is_terminal:
+        console.width = max(console.width, 120)  # piped output: keep whole class names and numbers
+    rows = [[name, label, _metric(v)] for name, label, v in zip(STAT_NAMES, stat_labels(report.settings), report.stats)]
+    title = (f"evaluate: {report.num_detections:,} detections on {report.num_images:,} images, "
+             f"{report.num_ground_truth:,} ground-truth boxes ({report.seconds:.2f} s)")
+    console.print(make_table(title, ["metric", "pycocotools label", "value"], rows))
+    s = report.settings
+    body = [[c.name, c.num_ground_truth, c.num_detections, _metric(c.ap), _metric(c.ap50), _metric(c.ap75),
+             _metric(c.ar100), c.counts.tp, c.counts.fp, c.counts.fn] for c in report.categories]
+    c = report.counts
+    body.append(["all", report.num_ground_truth, report.num_detections, _metric(report.stats[0]),
+                 _metric(report.stats[1]), _metric(report.stats[2]), _metric(report.stats[8]), c.tp, c.fp, c.fn])
+    console.print(make_table(
+        f"per class (TP/FP/FN at IoU >= {s.count_iou:g}, score >= {s.score_threshold:g})",
+        ["class", "gt", "dets", "AP", "AP50", "AP75", "AR100", "TP", "FP", "FN"], body,
+    ))
+    if out is not None:
+        console.print(f"report: {out / 'report.json'}, {out / 'report.md'}")
+
+
+def _metric(v: float) -> str:
+    return "-" if v < 0 else f"{v:.4f}"
+
+
+def _floats(text: str, option: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise UsageError(f"{option}: expected a comma list of numbers, got '{text}'") from None
+
+
+def _ints(text: str, option: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise UsageError(f"{option}: expected a comma list of integers, got '{text}'") from None

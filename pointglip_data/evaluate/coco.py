@@ -9,10 +9,14 @@ and records how many were dropped. The array code downstream trusts these record
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import json
 import os
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -98,10 +102,15 @@ def load_ground_truth(source: Any) -> CocoGroundTruth:
     """Read and validate COCO ground truth from a path, a COCO dict, a pycocotools COCO object or a CocoGroundTruth."""
     if isinstance(source, CocoGroundTruth):
         return source
+    with _gc_paused():
+        return _load_ground_truth(source)
+
+
+def _load_ground_truth(source: Any) -> CocoGroundTruth:
     name = "ground truth"
     if isinstance(source, (str, os.PathLike)):
         name = str(source)
-        source = read_json(source, error=CocoFormatError, what="COCO ground-truth file")
+        source = _read_json(source, "COCO ground-truth file")
     elif not isinstance(source, Mapping) and isinstance(getattr(source, "dataset", None), Mapping):
         source = source.dataset  # a pycocotools / faster-coco-eval COCO object
     if not isinstance(source, Mapping):
@@ -194,10 +203,15 @@ def load_detections(
     """
     if isinstance(source, CocoDetections):
         return source
+    with _gc_paused():
+        return _load_detections(source, gt, skip_invalid=skip_invalid, allow_empty=allow_empty)
+
+
+def _load_detections(source: Any, gt: CocoGroundTruth, *, skip_invalid: bool, allow_empty: bool) -> CocoDetections:
     name = "results"
     if isinstance(source, (str, os.PathLike)):
         name = str(source)
-        source = read_json(source, error=CocoFormatError, what="COCO results file")
+        source = _read_json(source, "COCO results file")
     if isinstance(source, np.ndarray):
         source = _columns_from_numpy(source, name)
     records: list[Any] | None = None
@@ -232,6 +246,12 @@ def load_detections(
     if malformed:
         dets = replace(dets, num_skipped=dets.num_skipped + len(malformed),
                        skipped_reasons=tuple((malformed + list(dets.skipped_reasons))[:_MAX_REASONS]))
+    if dets.num_skipped:
+        warnings.warn(
+            f"{name}: dropped {dets.num_skipped} invalid result entries (first: {name}{dets.skipped_reasons[0]})",
+            PointglipWarning,
+            stacklevel=3,
+        )
     if dets.num_detections == 0 and not allow_empty:
         if dets.num_skipped:
             raise CocoFormatError(f"{name}: no valid detections left after dropping {dets.num_skipped} invalid entries")
@@ -314,6 +334,32 @@ def _record_problem(record: Any) -> str | None:
         if problem is not None:
             return f"{f}: {problem}"
     return None
+
+
+def _read_json(path: str | os.PathLike[str], what: str) -> Any:
+    """Parse a JSON file; also accepts the NaN / Infinity tokens Python's `json.dump` writes (and pycocotools'
+    `json.load` reads), so that the entry holding one is named by validation instead of failing the whole file."""
+    try:
+        return read_json(path, error=CocoFormatError, what=what)
+    except CocoFormatError as exc:
+        try:
+            return json.loads(Path(path).read_bytes())
+        except (OSError, ValueError):
+            raise exc from None
+
+
+@contextlib.contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Pause the cyclic garbage collector while JSON is parsed and turned into arrays: a results file makes ~10^6
+    containers (none in a cycle), and the collections their allocation triggers would take longer than the parse.
+    The parsed objects are freed (by reference counting) before collection resumes."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def _columns_from_numpy(array: np.ndarray, name: str) -> dict[str, Any]:

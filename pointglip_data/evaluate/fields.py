@@ -30,6 +30,8 @@ class FieldProblem(Exception):
 
 def number_problem(value: Any, *, integer: bool) -> str | None:
     """Why `value` is not a finite JSON number (an integer one if `integer`), or None if it is."""
+    if value is None:
+        return "null is not a number"
     if isinstance(value, (bool, np.bool_)):
         return f"{value!r} is a boolean, not a number"
     if not isinstance(value, Real):
@@ -39,9 +41,9 @@ def number_problem(value: Any, *, integer: bool) -> str | None:
             return f"{value} does not fit in a 64-bit integer"
         return None
     if math.isnan(value):
-        return "is NaN"
+        return "NaN is not a finite number"
     if math.isinf(value):
-        return f"is {'+' if value > 0 else '-'}infinite"
+        return f"{'-' if value < 0 else ''}inf is not a finite number"
     if integer and not float(value).is_integer():
         return f"{value!r} is not an integer"
     return None
@@ -50,13 +52,14 @@ def number_problem(value: Any, *, integer: bool) -> str | None:
 def box_problem(value: Any) -> str | None:
     """Why `value` is not a box [x, y, w, h] of four finite numbers with w, h >= 0, or None if it is."""
     if not isinstance(value, (list, tuple, np.ndarray)):
-        return f"{_short(value)} is {_kind(value)}, not a list [x, y, w, h]"
+        return f"{_short(value)} is {_kind(value)}, not a list [x, y, w, h]" if value is not None else (
+            "null is not a list [x, y, w, h]")
     if len(value) != 4:
-        return f"has {len(value)} values, expected 4 [x, y, w, h]"
+        return f"{len(value)} values, expected 4 [x, y, w, h]"
     for name, v in zip(("x", "y", "w", "h"), value):
         problem = number_problem(v, integer=False)
         if problem is not None:
-            return f"{name} {problem}"
+            return f"{name} = {problem}"
     if value[2] < 0 or value[3] < 0:
         return f"negative width or height (w={value[2]!r}, h={value[3]!r})"
     return None

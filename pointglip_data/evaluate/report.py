@@ -96,7 +96,7 @@ class EvalReport:
     num_detections: int
     num_skipped: int
     skipped_examples: tuple[str, ...]
-    seconds: float
+    seconds: float  # wall time of the evaluation (not written to report.json, whose bytes depend only on inputs)
 
     @property
     def summary(self) -> dict[str, float]:
@@ -147,7 +147,6 @@ class EvalReport:
             "counts": {"iou": self.settings.count_iou, "score_threshold": self.settings.score_threshold,
                        **self.counts.to_dict()},
             "categories": [c.to_dict() for c in self.categories],
-            "seconds": self.seconds,
         }
         if curves:
             curves_khr = self.pr_curves()
@@ -176,10 +175,13 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
         "",
         "## Summary",
         "",
-        "| Metric | Value |",
-        "|---|---:|",
+        "| Metric | pycocotools summary line | Value |",
+        "|---|---|---:|",
     ]
-    lines += [f"| {name} `{label}` | {_num(v)} |" for name, label, v in zip(STAT_NAMES, stat_labels(s), report.stats)]
+    lines += [
+        f"| {name} | {label.replace('|', chr(92) + '|')} | {_num(v)} |"  # a bare | would split the table cell
+        for name, label, v in zip(STAT_NAMES, stat_labels(s), report.stats)
+    ]
     c = report.counts
     lines += [
         "",
