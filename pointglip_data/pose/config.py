@@ -1,0 +1,156 @@
+"""Settings of the pose stage: one frozen dataclass per step, gathered in `PoseConfig` and recorded in pose.json."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+from pointglip_data.errors import UsageError
+
+CLUSTER_CHOICES = ("iou", "centre", "largest")
+
+
+@dataclass(frozen=True)
+class TemplateSettings:
+    """Template building: mesh sampling density, voxel filter, feature scale and keypoint count."""
+
+    samples: int = 20000
+    voxel_size: float = 0.004
+    feature_radius: float = 0.012
+    keypoints: int = 256
+    icp_distance: float = 0.01
+
+
+@dataclass(frozen=True)
+class SegmentSettings:
+    """Segmentation of the object inside a 2D box.
+
+    voxel_size and feature_radius should match the template's. The dominant plane is removed only when it reaches
+    the box's border (`plane_border_fraction` of the border points are plane inliers), so an object face filling
+    the box is kept. cluster: "iou" (the cluster whose pixel extent covers most of the box), "centre" (most points
+    in the box's central half) or "largest".
+    """
+
+    voxel_size: float = 0.004
+    feature_radius: float = 0.012
+    min_depth_m: float = 0.1
+    max_depth_m: float = 5.0
+    remove_plane: bool = True
+    plane_threshold_m: float = 0.006
+    plane_iterations: int = 64
+    plane_border_fraction: float = 0.3
+    dbscan_eps_m: float = 0.012
+    dbscan_min_points: int = 6
+    cluster: str = "iou"
+    min_points: int = 20
+
+
+@dataclass(frozen=True)
+class LikelihoodSettings:
+    """Per-point coherence of an observed point with its nearest template point (PCL-style 1 / (1 + w d^2)).
+
+    Each criterion can be switched off for the ablation; with distance off, only the `max_distance_m` gate
+    remains. hsv weights follow PCL's HSVColorCoherence (hue is circular); value gets a low weight because the
+    template's albedo is unshaded. The template field is a voxel grid of `field_resolution_m`; template features
+    are quantised to at most `feature_codes` codes for the lookup-table scoring.
+    """
+
+    use_distance: bool = True
+    use_curvature: bool = True
+    use_hsv: bool = True
+    distance_sigma_m: float = 0.003
+    max_distance_m: float = 0.01
+    curvature_sigma: float = 0.03
+    hsv_sigma: float = 0.15
+    hue_weight: float = 1.0
+    saturation_weight: float = 0.5
+    value_weight: float = 0.1
+    field_resolution_m: float = 0.002
+    field_margin_m: float = 0.015
+    feature_codes: int = 64
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    """The particle filter.
+
+    sigma_*: resampling noise at the first iteration (published defaults 0.01 m and 0.4 rad), multiplied by
+    `shrink` after every iteration down to the floors. `ess_fraction`: the weights' sharpness is annealed so the
+    effective sample size is this share of the particles. `kld`: adapt the particle count after resampling by KLD
+    sampling (as PCL's KLDAdaptiveParticleFilter) between `min_particles` and `particles`. `points`: observed
+    points scored per particle (a fixed random subset of the segment); `scene_points` replaces it without the 2D
+    box, where the object is a small share of the whole scene. backend: "numpy" or "torch".
+    """
+
+    particles: int = 3000
+    iterations: int = 8
+    sigma_translation_m: float = 0.01
+    sigma_rotation_rad: float = 0.4
+    shrink: float = 0.6
+    min_sigma_translation_m: float = 0.001
+    min_sigma_rotation_rad: float = 0.02
+    init_sigma_translation_m: float = 0.01
+    ess_fraction: float = 0.1
+    kld: bool = True
+    kld_epsilon: float = 0.2
+    kld_bin_translation_m: float = 0.005
+    kld_bin_rotation_rad: float = 0.1
+    min_particles: int = 200
+    points: int = 128
+    scene_points: int = 1024
+    refine_icp: bool = False
+    icp_distance_m: float = 0.01
+    backend: str = "numpy"
+    track_sigma_translation_m: float = 0.005
+    track_sigma_rotation_rad: float = 0.05
+    track_iterations: int = 3
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """Everything that decides a pose estimate; written into pose.json so each output says how it was made."""
+
+    segment: SegmentSettings = field(default_factory=SegmentSettings)
+    likelihood: LikelihoodSettings = field(default_factory=LikelihoodSettings)
+    filter: FilterSettings = field(default_factory=FilterSettings)
+    use_box: bool = True
+    seed: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def with_changes(self, **changes: Any) -> PoseConfig:
+        """A copy with fields changed by dotted name: `with_changes(**{"filter.particles": 500, "seed": 1})`."""
+        top: dict[str, Any] = {}
+        nested: dict[str, dict[str, Any]] = {}
+        for key, value in changes.items():
+            if "." in key:
+                part, name = key.split(".", 1)
+                nested.setdefault(part, {})[name] = value
+            else:
+                top[key] = value
+        for part, values in nested.items():
+            if part not in ("segment", "likelihood", "filter"):
+                raise UsageError(f"unknown settings group {part!r}")
+            current = getattr(self, part)
+            known = {f.name for f in fields(current)}
+            unknown = set(values) - known
+            if unknown:
+                raise UsageError(f"unknown {part} setting(s): {', '.join(sorted(unknown))}")
+            top[part] = replace(current, **values)
+        return replace(self, **top)
+
+    def check(self) -> PoseConfig:
+        """Raise UsageError on settings that cannot work; return self."""
+        f, s = self.filter, self.segment
+        if f.particles < 1 or f.iterations < 1 or f.points < 3:
+            raise UsageError("filter: particles and iterations must be >= 1 and points >= 3")
+        if f.backend not in ("numpy", "torch"):
+            raise UsageError(f"filter.backend must be 'numpy' or 'torch', got {f.backend!r}")
+        if s.cluster not in CLUSTER_CHOICES:
+            raise UsageError(f"segment.cluster must be one of {', '.join(CLUSTER_CHOICES)}, got {s.cluster!r}")
+        if s.voxel_size <= 0 or s.feature_radius <= 0:
+            raise UsageError("segment: voxel_size and feature_radius must be > 0")
+        if not 0 < f.ess_fraction <= 1:
+            raise UsageError("filter.ess_fraction must be in (0, 1]")
+        return self

@@ -1,0 +1,105 @@
+"""Point-cloud features shared by the template and the segment: voxel filter, normals and curvature, farthest point
+sampling, HSV colour. Pure functions on arrays (points in metres, colours RGB in [0, 1]).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def voxel_filter(
+    points: np.ndarray, voxel_size: float, *extra: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """Average points (N, 3) and any per-point arrays (N, ...) within cubic voxels of `voxel_size` metres.
+
+    Returns the averaged points (M, 3) followed by the averaged extras, in the order of first occurrence of each
+    voxel (deterministic). Like PCL's VoxelGrid filter: one centroid per occupied voxel.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0 or voxel_size <= 0:
+        return (points, *extra)
+    keys = np.floor(points / voxel_size).astype(np.int64)
+    _, first, inverse, counts = np.unique(keys, axis=0, return_index=True, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    # np.unique sorts voxels lexicographically; reorder them by first occurrence so output order follows input order.
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    inverse = rank[inverse]
+    counts = counts[order]
+    out = []
+    for arr in (points, *extra):
+        arr = np.asarray(arr, dtype=np.float64)
+        flat = arr.reshape(len(arr), -1)
+        sums = np.zeros((len(counts), flat.shape[1]))
+        np.add.at(sums, inverse, flat)
+        out.append((sums / counts[:, None]).reshape((len(counts),) + arr.shape[1:]))
+    return tuple(out)
+
+
+def normals_and_curvature(
+    points: np.ndarray, radius: float, max_neighbors: int = 24, viewpoint: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Normals (N, 3) and curvature (N,) from the covariance of each point's neighbours within `radius` metres.
+
+    Curvature is the surface variation l0 / (l0 + l1 + l2) of the covariance eigenvalues l0 <= l1 <= l2 (0 on a
+    plane, at most 1/3). Up to `max_neighbors` nearest neighbours inside the radius are used, so both the template
+    and a segment, filtered with the same voxel size, see the same scale. Normals point towards `viewpoint` when
+    given (a camera at the origin of the points' frame: `np.zeros(3)`); points with fewer than 3 neighbours get a
+    zero normal and curvature 0.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    n = len(points)
+    if n == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    k = min(max_neighbors, n)
+    dist, idx = cKDTree(points).query(points, k=k, distance_upper_bound=radius)
+    dist = dist.reshape(n, k)
+    idx = idx.reshape(n, k)
+    valid = np.isfinite(dist)
+    idx = np.where(valid, idx, 0)
+    w = valid.astype(np.float64)
+    count = w.sum(axis=1)
+    nbrs = points[idx]  # (N, k, 3)
+    mean = np.einsum("nk,nkd->nd", w, nbrs) / np.maximum(count, 1)[:, None]
+    centred = (nbrs - mean[:, None, :]) * w[..., None]
+    cov = np.einsum("nki,nkj->nij", centred, centred) / np.maximum(count, 1)[:, None, None]
+    evals, evecs = np.linalg.eigh(cov)  # ascending eigenvalues
+    evals = np.maximum(evals, 0.0)
+    total = evals.sum(axis=1)
+    ok = (count >= 3) & (total > 0)
+    curvature = np.where(ok, evals[:, 0] / np.where(ok, total, 1.0), 0.0)
+    normals = np.where(ok[:, None], evecs[:, :, 0], 0.0)
+    if viewpoint is not None:
+        flip = np.einsum("nd,nd->n", normals, np.asarray(viewpoint, dtype=np.float64) - points) < 0
+        normals[flip] *= -1
+    return normals, curvature
+
+
+def farthest_point_sampling(points: np.ndarray, k: int, rng: np.random.Generator | None = None) -> np.ndarray:
+    """Indices (k,) of `k` points (N, 3) chosen by farthest point sampling (PointNet++'s sampling step).
+
+    Starts from a random point (from `rng`) or from point 0; each step adds the point farthest from those chosen.
+    Vectorised over points, one step per chosen point.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    n = len(points)
+    if k > n:
+        raise ValueError(f"cannot pick {k} keypoints from {n} points")
+    chosen = np.empty(k, dtype=np.int64)
+    chosen[0] = 0 if rng is None else int(rng.integers(n))
+    nearest = np.sum((points - points[chosen[0]]) ** 2, axis=1)
+    for i in range(1, k):
+        chosen[i] = int(np.argmax(nearest))
+        np.minimum(nearest, np.sum((points - points[chosen[i]]) ** 2, axis=1), out=nearest)
+    return chosen
+
+
+def rgb_to_hsv(colors: np.ndarray) -> np.ndarray:
+    """HSV (N, 3) float32 with hue, saturation and value all in [0, 1] from RGB colours (N, 3) in [0, 1]."""
+    rgb = np.clip(np.asarray(colors, dtype=np.float32), 0.0, 1.0).reshape(-1, 1, 3)
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV).reshape(-1, 3)  # float input: H in degrees [0, 360)
+    hsv[:, 0] /= 360.0
+    return hsv

@@ -1,0 +1,147 @@
+"""Template building: sample a coloured point cloud from a mesh, optionally align and merge partial scans to it by
+ICP, voxel filter, estimate normals and curvature, and pick keypoints by farthest point sampling.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pointglip_data.errors import PoseInputError, require
+from pointglip_data.pose.config import TemplateSettings
+from pointglip_data.pose.features import farthest_point_sampling, normals_and_curvature, voxel_filter
+from pointglip_data.pose.records import Template
+
+
+def check_mesh(vertices: np.ndarray, triangles: np.ndarray, where: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) float64 and triangles (F, 3) int64 of a usable mesh, or PoseInputError naming `where`:
+    no triangles, indices out of range, non-finite vertices, or zero total area."""
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if len(triangles) == 0 or len(vertices) < 3:
+        raise PoseInputError(f"{where}: mesh is empty ({len(vertices)} vertices, {len(triangles)} triangles)")
+    if not np.all(np.isfinite(vertices)):
+        raise PoseInputError(f"{where}: mesh has non-finite vertex coordinates")
+    if triangles.min() < 0 or triangles.max() >= len(vertices):
+        raise PoseInputError(f"{where}: triangle indices out of range 0..{len(vertices) - 1}")
+    a, b, c = (vertices[triangles[:, i]] for i in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum()
+    extent = vertices[triangles.reshape(-1)].max(axis=0) - vertices[triangles.reshape(-1)].min(axis=0)
+    if area <= 1e-12 or np.sort(extent)[1] <= 1e-9:
+        raise PoseInputError(f"{where}: mesh is degenerate (total area {area:.3g} m^2, extent {np.round(extent, 6).tolist()} m)")
+    return vertices, triangles
+
+
+def sample_mesh(
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    face_colors: np.ndarray,
+    n: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`n` points sampled uniformly by area on a mesh, with their face's colour and outward normal.
+
+    vertices: (V, 3); triangles: (F, 3); face_colors: (F, 3) RGB in [0, 1]. Returns points (n, 3),
+    colors (n, 3), normals (n, 3).
+    """
+    a, b, c = (vertices[triangles[:, i]] for i in range(3))
+    cross = np.cross(b - a, c - a)
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    face = rng.choice(len(triangles), size=n, p=area / area.sum())
+    r1 = np.sqrt(rng.random(n))[:, None]
+    r2 = rng.random(n)[:, None]
+    points = (1 - r1) * a[face] + r1 * (1 - r2) * b[face] + r1 * r2 * c[face]
+    normals = cross[face] / np.maximum(2 * area[face], 1e-300)[:, None]
+    return points, np.asarray(face_colors, dtype=np.float64)[face], normals
+
+
+def align_scan_icp(
+    scan_points: np.ndarray, reference_points: np.ndarray, reference_normals: np.ndarray, T_init: np.ndarray, distance: float
+) -> tuple[np.ndarray, float]:
+    """Point-to-plane ICP (Open3D) of a partial scan onto the reference cloud from `T_init` (4x4,
+    T_ref_from_scan). Returns the refined T_ref_from_scan and the ICP fitness (share of scan points matched)."""
+    o3d = require("open3d", "pose")
+    reg = o3d.pipelines.registration
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan_points))
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(reference_points))
+    target.normals = o3d.utility.Vector3dVector(reference_normals)
+    result = reg.registration_icp(
+        source, target, distance, np.asarray(T_init, dtype=np.float64), reg.TransformationEstimationPointToPlane(),
+        reg.ICPConvergenceCriteria(max_iteration=50),
+    )
+    return np.asarray(result.transformation), float(result.fitness)
+
+
+def build_template(
+    points: np.ndarray,
+    colors: np.ndarray,
+    normals: np.ndarray | None,
+    settings: TemplateSettings,
+    rng: np.random.Generator,
+    *,
+    symmetry: str = "none",
+    name: str = "template",
+    where: str = "template",
+) -> Template:
+    """Voxel filter a coloured cloud in its object frame, estimate normals (when not given) and curvature, and pick
+    `settings.keypoints` keypoints by farthest point sampling; PoseInputError naming `where` when fewer points are
+    left than keypoints requested."""
+    points = np.asarray(points, dtype=np.float64)
+    if normals is None:
+        points, colors = voxel_filter(points, settings.voxel_size, colors)
+        normals, curvature = normals_and_curvature(points, settings.feature_radius)
+        # Without a mesh, orient normals away from the cloud's centre (right for the convex-ish objects scanned).
+        flip = np.einsum("nd,nd->n", normals, points - points.mean(axis=0)) < 0
+        normals[flip] *= -1
+    else:
+        points, colors, normals = voxel_filter(points, settings.voxel_size, colors, normals)
+        normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        _, curvature = normals_and_curvature(points, settings.feature_radius)
+    if len(points) < settings.keypoints:
+        raise PoseInputError(
+            f"{where}: only {len(points)} points after the {settings.voxel_size * 1000:g} mm voxel filter, fewer than "
+            f"the {settings.keypoints} keypoints requested (lower --keypoints or --voxel)"
+        )
+    keypoints = farthest_point_sampling(points, settings.keypoints, rng)
+    return Template(
+        points, np.clip(colors, 0, 1), normals, curvature, keypoints, settings.voxel_size, settings.feature_radius,
+        symmetry, name,
+    )
+
+
+def template_from_mesh(
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    face_colors: np.ndarray,
+    settings: TemplateSettings,
+    rng: np.random.Generator,
+    *,
+    scans: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = (),
+    symmetry: str = "none",
+    name: str = "template",
+    where: str = "mesh",
+) -> tuple[Template, list[float]]:
+    """A template from a coloured mesh, with optional partial scans merged in.
+
+    scans: (points_scan (M, 3), colors (M, 3), T_obj_from_scan_init (4, 4)) each; every scan is aligned to the
+    mesh's sampled cloud by point-to-plane ICP and its points (with their observed colours) are added. Returns the
+    template and each scan's ICP fitness.
+    """
+    vertices, triangles = check_mesh(vertices, triangles, where)
+    points, colors, normals = sample_mesh(vertices, triangles, face_colors, settings.samples, rng)
+    fitness = []
+    all_points, all_colors, all_normals = [points], [colors], [normals]
+    for scan_points, scan_colors, T_init in scans:
+        T, fit = align_scan_icp(scan_points, points, normals, T_init, settings.icp_distance)
+        fitness.append(fit)
+        aligned = scan_points @ T[:3, :3].T + T[:3, 3]
+        # Scan points take the normal of their nearest mesh sample: measured colour, modelled geometry.
+        _, nearest = cKDTree(points).query(aligned)
+        all_points.append(aligned)
+        all_colors.append(np.asarray(scan_colors, dtype=np.float64))
+        all_normals.append(normals[nearest])
+    template = build_template(
+        np.concatenate(all_points), np.concatenate(all_colors), np.concatenate(all_normals), settings, rng,
+        symmetry=symmetry, name=name, where=where,
+    )
+    return template, fitness
