@@ -23,7 +23,8 @@ from pointglip_data.io.jsonio import dumps_json
 
 @dataclass(frozen=True, eq=False)
 class CocoSource:
-    """A validated COCO detection file.
+    """A validated COCO detection file. `name`: the file name recorded in outputs; `where`: the path as given, for
+    error messages.
 
     image_ids: (N,) int64 ascending; image_records: the N image dicts in that order.
     cat_ids: (C,) int64 as listed; cat_names: C names; cat_records: the C category dicts.
@@ -32,6 +33,7 @@ class CocoSource:
     """
 
     name: str
+    where: str
     sha256: str
     dataset: Mapping[str, Any]
     image_ids: np.ndarray
@@ -59,7 +61,7 @@ class CocoSource:
         for i, v in enumerate(values):
             if v is _MISSING or not isinstance(v, (str, int)) or isinstance(v, bool):
                 what = "no field" if v is _MISSING else f"a non-string, non-integer value {v!r} in field"
-                raise CocoFormatError(f"{self.name}: image id {int(self.image_ids[i])} has {what} '{field}'")
+                raise CocoFormatError(f"{self.where}: image id {int(self.image_ids[i])} has {what} '{field}'")
         return values
 
 
@@ -76,9 +78,8 @@ def load_coco(source: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, *
     if isinstance(source, Mapping):
         label = name or "<memory>"
         digest = hashlib.sha256(dumps_json(dict(source), indent=False)).hexdigest()
-        return _index(source, label, digest)
+        return _index(source, label, label, digest)
     path = Path(source)
-    label = name or path.name
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
@@ -91,10 +92,12 @@ def load_coco(source: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, *
         data = orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
         raise CocoFormatError(f"{path}: not JSON ({exc})") from None
-    return _index(data, label, hashlib.sha256(raw).hexdigest())
+    return _index(data, str(path), name or path.name, hashlib.sha256(raw).hexdigest())
 
 
-def _index(data: Any, name: str, sha256: str) -> CocoSource:
+def _index(data: Any, where: str, label: str, sha256: str) -> CocoSource:
+    """Validate and index; errors name the file as given (`where`), the record keeps only its name (`label`)."""
+    name = where
     if not isinstance(data, Mapping):
         raise CocoFormatError(f"{name}: not a COCO file (top level is {type(data).__name__}, expected an object)")
     for key in ("images", "annotations", "categories"):
@@ -136,7 +139,8 @@ def _index(data: Any, name: str, sha256: str) -> CocoSource:
 
     ann_order = np.argsort(ann_ids_raw, kind="stable")
     return CocoSource(
-        name=name,
+        name=label,
+        where=where,
         sha256=sha256,
         dataset=data,
         image_ids=image_ids,

@@ -58,7 +58,7 @@ def _sampled_holdout(
 ) -> Holdout:
     n = int(config.val_images)
     if n >= src.num_images:
-        raise UsageError(f"--val-images {n}: {src.name} has only {src.num_images} images, none would be left to train on")
+        raise UsageError(f"--val-images {n}: {src.where} has only {src.num_images} images, none would be left to train on")
     images_per_unit = np.bincount(unit_of_image, minlength=num_units)
     order = unit_order(config.val_seed, (STREAM_VALIDATION,), np.arange(num_units))
     held_units = np.zeros(num_units, dtype=bool)
@@ -94,7 +94,7 @@ def _file_holdout(src: CocoSource, config: FewshotConfig, unit_of_image: np.ndar
         val_groups = frozenset(val.image_field(config.group_by))
         held_units |= np.fromiter((k in val_groups for k in unit_keys), dtype=bool, count=len(unit_keys))
     if held_units.all():
-        raise UsageError(f"--val-split {config.val_split}: every image of {src.name} is in the validation set")
+        raise UsageError(f"--val-split {config.val_split}: every image of {src.where} is in the validation set")
     excluded = held_units[unit_of_image]
     record = {
         "mode": "file",

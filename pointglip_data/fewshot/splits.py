@@ -107,7 +107,7 @@ def make_splits(coco: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, c
     """
     src = load_coco(coco)
     if src.num_classes == 0:
-        raise UsageError(f"{src.name}: the file has no categories, nothing to sample")
+        raise UsageError(f"{src.where}: the file has no categories, nothing to sample")
     unit_of_image, unit_keys = group_images(src, config.group_by)
     counts = box_counts(src, unit_of_image, len(unit_keys))
     holdout = make_holdout(src, config, unit_of_image, unit_keys)
@@ -186,13 +186,13 @@ def _target_classes(src: CocoSource, config: FewshotConfig, pool_counts: np.ndar
         described = ", ".join(f"'{src.cat_names[c]}' (id {int(src.cat_ids[c])})" for c in empty)
         if not config.skip_empty_classes:
             raise UsageError(
-                f"{src.name}: category {described} has no non-crowd boxes{where}; "
+                f"{src.where}: category {described} has no non-crowd boxes{where}; "
                 "leave it out with --classes or pass --skip-empty-classes"
             )
         notes.append(f"skipping {len(empty)} empty categor{'y' if len(empty) == 1 else 'ies'}: {described}")
         targets = targets[boxes > 0]
         if not len(targets):
-            raise UsageError(f"{src.name}: every sampled category is empty{where}")
+            raise UsageError(f"{src.where}: every sampled category is empty{where}")
     return targets
 
 
