@@ -210,7 +210,7 @@ class NuScenesReader:
             instance_tokens=tuple(ann.text("instance_token", int(r)) for r in rows),
             category_names=names,
             visibility_tokens=tuple(ann.text("visibility_token", int(r)) for r in rows),
-            attribute_tokens=tuple(tuple(ann["attribute_tokens"][int(r)]) for r in rows),
+            attribute_tokens=tuple(tuple(ann["attribute_tokens"][int(r)]) for r in rows),  # TokenLists rows
             translation=ann["translation"][rows].copy(),
             size=ann["size"][rows].copy(),
             rotation=ann["rotation"][rows].copy(),

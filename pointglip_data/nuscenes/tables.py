@@ -113,7 +113,32 @@ TABLES: dict[str, tuple[Field, ...]] = {
 
 TABLE_NAMES: tuple[str, ...] = tuple(TABLES)
 
-BLOCK_BYTES = 64 << 20
+BLOCK_BYTES = 16 << 20  # parsed records of one block cost ~10x its size in Python objects; keep it modest
+
+
+@dataclass(frozen=True, eq=False)
+class TokenLists:
+    """A column of token lists (attribute_tokens, log_tokens) stored flat: row i is values[offsets[i]:offsets[i+1]]."""
+
+    values: np.ndarray  # (K,) bytes tokens
+    offsets: np.ndarray  # (N + 1,) int64
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    def __getitem__(self, row: int) -> list[str]:
+        return [v.decode() for v in self.values[self.offsets[row] : self.offsets[row + 1]]]
+
+    @property
+    def owners(self) -> np.ndarray:
+        """(K,) row of each flat value."""
+        return np.repeat(np.arange(len(self)), np.diff(self.offsets))
+
+    @staticmethod
+    def concat(parts: list[TokenLists]) -> TokenLists:
+        values = np.concatenate([p.values for p in parts]) if parts else np.zeros(0, "S32")
+        sizes = np.concatenate([np.diff(p.offsets) for p in parts]) if parts else np.zeros(0, np.int64)
+        return TokenLists(values, np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))
 _WHITESPACE = b" \t\r\n"
 
 
@@ -201,15 +226,18 @@ def _empty(f: Field) -> Any:
     return {
         "token": np.zeros(0, "S32"), "ref": np.zeros(0, "S32"), "str": np.zeros(0, "S1"), "text": [],
         "int": np.zeros(0, np.int64), "float": np.zeros(0), "bool": np.zeros(0, bool), "vec3": np.zeros((0, 3)),
-        "vec4": np.zeros((0, 4)), "refs": [], "intrinsic": np.zeros((0, 3, 3)),
+        "vec4": np.zeros((0, 4)), "refs": TokenLists(np.zeros(0, "S32"), np.zeros(1, np.int64)),
+        "intrinsic": np.zeros((0, 3, 3)),
     }[f.kind]  # fmt: skip
 
 
 def _concat(f: Field, chunks: list[Any]) -> Any:
     if not chunks:
         return _empty(f)
-    if f.kind in ("text", "refs"):
+    if f.kind == "text":
         return [v for c in chunks for v in c]
+    if f.kind == "refs":
+        return TokenLists.concat(chunks)
     return np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
 
 
@@ -272,12 +300,18 @@ def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) 
             )
         return arr
     if kind == "refs":
-        for i, v in enumerate(values):
-            if type(v) is not list or any(type(t) is not str for t in v):
-                raise DatasetFormatError(
-                    f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be a list of tokens, got {v!r}"
-                )
-        return values
+        if set(map(type, values)) - {list}:
+            bad((list,), "a list of tokens")
+        flat = [t for v in values for t in v]
+        if set(map(type, flat)) - {str}:
+            i = next(i for i, v in enumerate(values) if any(type(t) is not str for t in v))
+            raise DatasetFormatError(
+                f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be a list of tokens, got {values[i]!r}"
+            )
+        sizes = np.fromiter(map(len, values), dtype=np.int64, count=len(values))
+        return TokenLists(
+            np.array(flat, dtype="S") if flat else np.zeros(0, "S32"), np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        )
     if kind == "intrinsic":
         out = np.full((len(values), 3, 3), np.nan)
         for i, v in enumerate(values):
@@ -353,28 +387,39 @@ def iter_record_chunks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[l
 
 
 def _record_bounds(buf: bytes) -> tuple[np.ndarray, np.ndarray]:
-    """Start and end offsets of the complete top-level objects in `buf` (which starts outside any record)."""
+    """Start and end offsets of the complete top-level objects in `buf` (which starts outside any record).
+
+    Works on the positions of quotes and braces only (a few percent of the bytes), so a block costs two byte
+    comparisons and some small arrays, not block-sized cumulative sums.
+    """
     arr = np.frombuffer(buf, dtype=np.uint8)
-    if arr.size == 0:
+    quotes = np.flatnonzero(arr == 34)
+    if quotes.size and (arr[np.maximum(quotes - 1, 0)] == 92).any():
+        quotes = quotes[~_escaped(arr, quotes)]
+    braces = np.flatnonzero((arr == 123) | (arr == 125))
+    if braces.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    is_quote = arr == 34
-    if 92 in arr:  # backslashes: a quote preceded by an odd run of them is escaped
-        is_bs = arr == 92
-        idx = np.arange(arr.size)
-        last_non_bs = np.maximum.accumulate(np.where(is_bs, -1, idx))
-        q = np.flatnonzero(is_quote & (idx > 0))
-        run = (q - 1) - last_non_bs[q - 1]
-        is_quote[q[run % 2 == 1]] = False
-    outside = (np.cumsum(is_quote) & 1) == 0
-    opens = (arr == 123) & outside
-    closes = (arr == 125) & outside
-    depth = np.cumsum(opens.astype(np.int32) - closes.astype(np.int32))
-    ends = np.flatnonzero(closes & (depth == 0))
+    outside = (np.searchsorted(quotes, braces) & 1) == 0  # an even number of quotes before: not in a string
+    braces = braces[outside]
+    step = np.where(arr[braces] == 123, 1, -1).astype(np.int64)
+    depth = np.cumsum(step)
+    ends = braces[(step < 0) & (depth == 0)]
     if ends.size == 0:
         return np.zeros(0, np.int64), ends
-    starts = np.flatnonzero(opens & (depth == 1))
-    starts = starts[starts < ends[-1]]
-    return starts, ends
+    starts = braces[(step > 0) & (depth == 1)]
+    return starts[starts < ends[-1]], ends
+
+
+def _escaped(arr: np.ndarray, quotes: np.ndarray) -> np.ndarray:
+    """Which quote positions are escaped: preceded by an odd run of backslashes."""
+    escaped = np.zeros(quotes.size, dtype=bool)
+    for k in np.flatnonzero((quotes > 0) & (arr[np.maximum(quotes - 1, 0)] == 92)):
+        i, run = int(quotes[k]) - 1, 0
+        while i >= 0 and arr[i] == 92:
+            run += 1
+            i -= 1
+        escaped[k] = run % 2 == 1
+    return escaped
 
 
 def _line_of(path: Path, offset: int) -> int:

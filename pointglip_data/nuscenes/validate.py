@@ -63,19 +63,17 @@ def check_references(tables: dict[str, Table]) -> list[Problem]:
                     )
             else:
                 lists = table[f.name]
-                flat = [t for lst in lists for t in lst]
-                if not flat:
+                if len(lists.values) == 0:
                     continue
-                owner = np.repeat(np.arange(len(lists)), [len(lst) for lst in lists])
-                rows = target.rows(np.array(flat, dtype="S"))
+                rows = target.rows(lists.values)
                 idx = np.flatnonzero(rows < 0)
                 if idx.size:
-                    i = int(owner[idx[0]])
+                    i = int(lists.owners[idx[0]])
                     problems.append(
                         Problem(
                             "error",
                             f"{table.path}: {name} {_token(table, i)} field '{f.name}' lists a {f.ref} that does "
-                            f"not exist ({flat[int(idx[0])]}){_summarise(idx.size)}",
+                            f"not exist ({lists.values[idx[0]].decode()}){_summarise(idx.size)}",
                         )
                     )
     problems += _check_logs_have_maps(tables)
@@ -85,7 +83,7 @@ def check_references(tables: dict[str, Table]) -> list[Problem]:
 def _check_logs_have_maps(tables: dict[str, Table]) -> list[Problem]:
     # The devkit maps every log to a map while indexing and fails on a log that no map lists.
     log, maps = tables["log"], tables["map"]
-    listed = {t for lst in maps["log_tokens"] for t in lst}
+    listed = set(maps["log_tokens"].values.astype(str))
     missing = [i for i in range(len(log)) if log.text("token", i) not in listed]
     if not missing:
         return []
