@@ -119,14 +119,18 @@ def fewshot(
 def _print_summary(manifest: dict, out: Path) -> None:
     console = stdout()
     splits = manifest["splits"]
-    is_images = manifest["config"]["protocol"] == "images"
-    columns = ["split", "images", "boxes", "crowd", "short of K", "unlabeled"] + (["overshoot"] if is_images else [])
+    protocol = manifest["config"]["protocol"]
+    is_images = protocol == "images"
+    columns = ["split", "images", "boxes", "crowd"] + (["short of K"] if protocol != "percent" else [])
+    columns += ["unlabeled"] + (["overshoot"] if is_images else [])
     if manifest["validation"]:
         columns.append("val overlap")
     rows = []
     for s in splits:
-        row = [s["name"], s["entries"] if s["entries"] != s["images"] else s["images"], s["boxes"], s["crowd"],
-               ", ".join(s["classes_short"]) or "-", s["unlabeled_objects"]]
+        row = [s["name"], s["entries"], s["boxes"], s["crowd"]]
+        if protocol != "percent":
+            row.append(", ".join(s["classes_short"]) or "-")
+        row.append(s["unlabeled_objects"])
         if is_images:
             row.append(s["overshoot"])
         if manifest["validation"]:
@@ -148,7 +152,7 @@ def _print_summary(manifest: dict, out: Path) -> None:
                 if c["unlabeled"]:
                     cell += f" (+{c['unlabeled']} unlab.)"
                 if c["overshoot"]:
-                    cell += f" [+{c['overshoot']} img]"
+                    cell += f" [{c['overshoot']} over K]"
                 cells.append(cell if c["sampled"] or c["boxes"] or c["unlabeled"] else "-")
             body.append([cat["name"], *cells])
         console.print(_wide_first_column(make_table(f"boxes per class, seed {first_seed} (+ unlabeled objects)", cols, body), body))

@@ -130,7 +130,7 @@ def make_splits(coco: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, c
         if msg is None:
             continue
         if config.strict:
-            raise UsageError(f"{msg}; drop --strict to accept fewer")
+            raise UsageError(f"{msg}; drop --strict to accept this")
         notes.append(msg)
     for note in notes:
         warnings.warn(note, PointglipWarning, stacklevel=2)
@@ -241,10 +241,13 @@ def _percent_splits(ctx: _Context, seed: int) -> list[Split]:
         stream = (STREAM_PERCENT,) if cfg.nested else (STREAM_PERCENT, int(round(float(p) * 1e6)))
         order = unit_order(seed, stream, candidates)
         presence = ctx.counts[order][:, ctx.targets] > 0 if cfg.stratify else None
-        chosen = take_percent(order, percent_count(len(order), p), presence)
+        requested = percent_count(len(order), p)
+        chosen = take_percent(order, requested, presence)
         unit_taken = np.zeros(ctx.num_units, dtype=bool)
         unit_taken[order[chosen]] = True
-        out.append(_assemble(ctx, "percent", p, seed, unit_taken, _all_targets(ctx, unit_taken)))
+        split = _assemble(ctx, "percent", p, seed, unit_taken, _all_targets(ctx, unit_taken))
+        split.stats["requested_units"] = requested
+        out.append(split)
     return out
 
 
@@ -334,6 +337,7 @@ def _assemble(
         "classes_short": short_names,
         "unlabeled_objects": int(unlabeled_per_class.sum()),
         "overshoot": int(sum(e["overshoot"] or 0 for e in classes)) if protocol == "images" else None,
+        "requested_units": None,
         "validation_overlap": overlap(src, ctx.holdout, image_taken, ctx.unit_of_image, ctx.unit_keys),
         "classes": classes,
     }
@@ -413,7 +417,15 @@ def _validation_coco(ctx: _Context) -> dict[str, Any]:
 
 
 def _short_message(split: Split) -> str | None:
-    short = [c for c in split.stats["classes"] if c["short"]]
+    stats = split.stats
+    if split.protocol == "percent":
+        if stats["units"] <= stats["requested_units"]:
+            return None
+        return (
+            f"{split.name}: keeping one unit of every class takes {stats['units']} units, "
+            f"more than the {stats['requested_units']} that make {format_percent(split.value)}%"
+        )
+    short = [c for c in stats["classes"] if c["short"]]
     if not short:
         return None
     unit = "instances" if split.protocol == "instances" else "images"
