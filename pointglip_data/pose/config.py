@@ -79,7 +79,8 @@ class FilterSettings:
     effective sample size is this share of the particles. `kld`: adapt the particle count after resampling by KLD
     sampling (as PCL's KLDAdaptiveParticleFilter) between `min_particles` and `particles`. `points`: observed
     points scored per particle (a fixed random subset of the segment); `scene_points` replaces it without the 2D
-    box, where the object is a small share of the whole scene. backend: "numpy" or "torch".
+    box, where the object is a small share of the whole scene. Coarse to fine: the first `coarse_iterations` score
+    only `coarse_fraction` of those points. backend: "numpy" or "torch".
     """
 
     particles: int = 3000
@@ -98,6 +99,8 @@ class FilterSettings:
     min_particles: int = 200
     points: int = 128
     scene_points: int = 1024
+    coarse_iterations: int = 4
+    coarse_fraction: float = 0.5
     refine_icp: bool = False
     icp_distance_m: float = 0.01
     backend: str = "numpy"

@@ -20,22 +20,23 @@ def voxel_filter(
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0 or voxel_size <= 0:
         return (points, *extra)
-    keys = np.floor(points / voxel_size).astype(np.int64)
-    _, first, inverse, counts = np.unique(keys, axis=0, return_index=True, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    # np.unique sorts voxels lexicographically; reorder them by first occurrence so output order follows input order.
+    cells = np.floor(points / voxel_size).astype(np.int64)
+    cells -= cells.min(axis=0)
+    dims = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]  # exact 1-D key: 1-D unique is fast
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    # np.unique sorts voxels by key; renumber them by first occurrence so the output follows the input's order.
     order = np.argsort(first, kind="stable")
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
-    inverse = rank[inverse]
-    counts = counts[order]
+    inverse = rank[inverse.reshape(-1)]
+    counts = np.bincount(inverse, minlength=len(order)).astype(np.float64)
     out = []
     for arr in (points, *extra):
         arr = np.asarray(arr, dtype=np.float64)
         flat = arr.reshape(len(arr), -1)
-        sums = np.zeros((len(counts), flat.shape[1]))
-        np.add.at(sums, inverse, flat)
-        out.append((sums / counts[:, None]).reshape((len(counts),) + arr.shape[1:]))
+        sums = np.stack([np.bincount(inverse, weights=flat[:, j], minlength=len(order)) for j in range(flat.shape[1])], 1)
+        out.append((sums / counts[:, None]).reshape((len(order),) + arr.shape[1:]))
     return tuple(out)
 
 

@@ -133,14 +133,19 @@ class Observation:
 
     @classmethod
     def from_segment(cls, segment: Segment, max_points: int, rng: np.random.Generator) -> Observation:
-        """A fixed random subset of at most `max_points` segment points (the voxel filter already spreads them)."""
+        """A fixed random subset of at most `max_points` segment points in random order (the voxel filter already
+        spreads them)."""
         n = len(segment.points_cam)
-        take = np.sort(rng.choice(n, size=max_points, replace=False)) if n > max_points else np.arange(n)
+        take = rng.choice(n, size=min(max_points, n), replace=False)
         return cls(
             segment.points_cam[take].astype(np.float32),
             segment.curvature[take].astype(np.float32),
             rgb_to_hsv(segment.colors[take]),
         )
+
+    def head(self, n: int) -> Observation:
+        """The first `n` points (a random subset too: the points are in random order)."""
+        return Observation(self.points_cam[:n], self.curvature[:n], self.hsv[:n])
 
     @property
     def features(self) -> np.ndarray:
@@ -291,7 +296,7 @@ def annealed_weights(scores: np.ndarray, ess_fraction: float) -> tuple[np.ndarra
     lo, hi = 0.0, 1.0
     while 1.0 / np.sum(weights(hi) ** 2) > target and hi < 1e7:
         lo, hi = hi, hi * 4
-    for _ in range(20):
+    for _ in range(12):  # ESS within a few % of the target is plenty
         mid = 0.5 * (lo + hi)
         if 1.0 / np.sum(weights(mid) ** 2) > target:
             lo = mid

@@ -14,10 +14,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import norm as normal_dist
 
 from pointglip_data.errors import require
-from pointglip_data.geometry.transforms import invert_transform, make_transform, matrix_to_quaternion
+from pointglip_data.geometry.transforms import invert_transform, make_transform
 from pointglip_data.pose.config import FilterSettings, LikelihoodSettings, PoseConfig
 from pointglip_data.pose.likelihood import (
     Observation,
@@ -31,6 +30,10 @@ from pointglip_data.pose.rotations import mean_rotation, perturb_rotations, rand
 
 # Farthest point sampling orders keypoints so that any prefix is well spread: 64 suffice to judge visibility.
 _VISIBILITY_KEYPOINTS = 64
+_Z_99 = 2.3263478740408408  # the standard normal's 0.99 quantile (KLD sampling's confidence)
+_CELL_HASH = np.array(
+    [73856093, 19349663, 83492791, 25165843, 50331653, 12582917, 100663319, 67108859, 33554393], dtype=np.int64
+)
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,12 @@ class Particles:
 
     def __len__(self) -> int:
         return len(self.weights)
+
+    @classmethod
+    def from_pose(cls, T_cam_from_obj: np.ndarray) -> Particles:
+        """A one-particle set at a known pose (e.g. the previous frame's estimate) to use as a tracking prior."""
+        T = np.asarray(T_cam_from_obj, dtype=np.float64)
+        return cls(T[None, :3, :3].copy(), T[None, :3, 3].copy(), np.ones(1))
 
 
 def visible_centroid_translations(template: Template, rotations: np.ndarray, anchors_cam: np.ndarray) -> np.ndarray:
@@ -84,30 +93,29 @@ def systematic_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -
     return np.minimum(np.searchsorted(np.cumsum(weights), positions), len(weights) - 1)
 
 
-def kld_sample_size(
-    rotations: np.ndarray, translations: np.ndarray, settings: FilterSettings
-) -> int:
+def kld_sample_size(rotations: np.ndarray, translations: np.ndarray, settings: FilterSettings) -> int:
     """How many of these (already resampled, shuffled) particles KLD sampling keeps (Fox 2003, as PCL's
     KLDAdaptiveParticleFilter): the smallest n with n >= bound(k(n)), k(n) the histogram bins the first n occupy,
-    bound(k) = (k - 1) / (2 eps) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z_0.99)^3."""
-    q = matrix_to_quaternion(rotations)  # w >= 0 hemisphere; |dq| ~ angle / 2
+    bound(k) = (k - 1) / (2 eps) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z_0.99)^3, at least min_particles.
+
+    Bins: translation cells of kld_bin_translation_m; rotation cells on the first two columns of the rotation
+    matrix (their entries move by about the angle for small rotations) of kld_bin_rotation_rad.
+    """
     cells = np.concatenate(
         [
             np.floor(translations / settings.kld_bin_translation_m),
-            np.floor(q / (0.5 * settings.kld_bin_rotation_rad)),
+            np.floor(rotations[:, :, :2].reshape(-1, 6) / settings.kld_bin_rotation_rad),
         ],
         axis=1,
     ).astype(np.int64)
-    # One int64 hash per 7-D cell (wrapping arithmetic; a collision only merges two bins): 1-D unique is fast.
+    # One int64 hash per 9-D cell (wrapping arithmetic; a collision only merges two bins): 1-D unique is fast.
     with np.errstate(over="ignore"):
-        keys = cells @ np.array([73856093, 19349663, 83492791, 25165843, 50331653, 12582917, 100663319], dtype=np.int64)
+        keys = cells @ _CELL_HASH
     _, first = np.unique(keys, return_index=True)
     new_bin = np.zeros(len(keys), dtype=np.int64)
     new_bin[first] = 1
-    k = np.cumsum(new_bin)
-    km1 = np.maximum(k - 1, 1).astype(np.float64)
-    z = normal_dist.ppf(0.99)
-    bound = km1 / (2 * settings.kld_epsilon) * (1 - 2 / (9 * km1) + np.sqrt(2 / (9 * km1)) * z) ** 3
+    km1 = np.maximum(np.cumsum(new_bin) - 1, 1).astype(np.float64)
+    bound = km1 / (2 * settings.kld_epsilon) * (1 - 2 / (9 * km1) + np.sqrt(2 / (9 * km1)) * _Z_99) ** 3
     bound = np.maximum(bound, settings.min_particles)
     enough = np.nonzero(np.arange(1, len(keys) + 1) >= bound)[0]
     return int(enough[0] + 1) if len(enough) else len(keys)
@@ -199,8 +207,10 @@ class PoseFilter:
             iterations, sigma_t, sigma_r = s.track_iterations, s.track_sigma_translation_m, s.track_sigma_rotation_rad
         rots, trans = particles.rotations, particles.translations
         counts = []
+        n_coarse = max(3, int(round(s.coarse_fraction * len(obs.points_cam))))
+        coarse = obs.head(n_coarse)
         for it in range(iterations):
-            scores = self.score(rots, trans, obs)
+            scores = self.score(rots, trans, coarse if it < s.coarse_iterations and prior is None else obs)
             weights, _ = annealed_weights(scores, s.ess_fraction)
             counts.append(len(weights))
             if it == iterations - 1:

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from pointglip_data.errors import require
 from pointglip_data.pose.config import PoseConfig
 from pointglip_data.pose.particle_filter import Particles, PoseFilter
 from pointglip_data.pose.records import PoseEstimate, RGBDFrame, Segment
@@ -24,6 +25,7 @@ def estimate_pose(
     """Pose of `pose_filter`'s template in `frame`. With `pose_filter.config.use_box` False (or no box) the whole
     frame is the segment (no 2D preprocessing). timings_ms (wall clock) gets "preprocess"
     (segmentation) next to the filter's entries, and "total"."""
+    require("open3d", "pose")  # import before the clock starts: its first import takes about a second
     config: PoseConfig = pose_filter.config
     use_box = config.use_box and box_xyxy is not None
     t0 = time.perf_counter()

@@ -12,19 +12,28 @@ from pointglip_data.geometry.transforms import matrix_to_quaternion, quaternion_
 
 
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) from rotation vectors (..., 3) by Rodrigues' formula (exact at angle 0)."""
+    """Rotation matrices (..., 3, 3) from rotation vectors (..., 3): R = cos(a) I + sin(a) [k]x + (1 - cos(a)) k k^T,
+    with unit axis k and angle a (exact at angle 0)."""
     rotvec = np.asarray(rotvec, dtype=np.float64)
     angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
     # sin(a)/a and (1-cos(a))/a^2 by their series near 0 so tiny noise steps stay exact.
     small = angle < 1e-6
     a = np.where(small, 1.0, angle)
-    sinc = np.where(small, 1.0 - angle**2 / 6.0, np.sin(a) / a)
-    cosc = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(a)) / a**2)
+    sinc = np.where(small, 1.0 - angle**2 / 6.0, np.sin(a) / a)[..., 0]
+    cosc = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(a)) / a**2)[..., 0]
+    cos = np.cos(angle)[..., 0]
     x, y, z = np.moveaxis(rotvec, -1, 0)
-    zero = np.zeros_like(x)
-    K = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(rotvec.shape[:-1] + (3, 3))
-    eye = np.broadcast_to(np.eye(3), K.shape)
-    return eye + sinc[..., None] * K + cosc[..., None] * (K @ K)
+    sx, sy, sz = sinc * x, sinc * y, sinc * z
+    cxy, cxz, cyz = cosc * x * y, cosc * x * z, cosc * y * z
+    m = np.stack(
+        [
+            cos + cosc * x * x, cxy - sz, cxz + sy,
+            cxy + sz, cos + cosc * y * y, cyz - sx,
+            cxz - sy, cyz + sx, cos + cosc * z * z,
+        ],
+        axis=-1,
+    )  # fmt: skip
+    return m.reshape(rotvec.shape[:-1] + (3, 3))
 
 
 def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
