@@ -1,9 +1,227 @@
-"""CLI commands for this stage (filled in by the stage's issue)."""
+"""`pointglip train`, `pointglip detect` and `pointglip demo`: the grounding detector from the command line."""
 
 from __future__ import annotations
 
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
 import typer
+
+from pointglip_data.cli.console import make_table, print_json, progress_bar, stderr, stdout
+from pointglip_data.errors import OutputError, UsageError
+
+TRAIN_HELP = """Train the built-in grounding detector on a COCO split (e.g. a fewshot split of convert's output).
+
+GLIP's design at CPU scale: a small CNN + FPN over the depth rendering, the prompt encoded by the pretrained
+all-MiniLM-L6-v2 (frozen), bidirectional image-text fusion, and region-word alignment scores trained with a
+token-level focal loss, GIoU and centerness. Early stopping on validation AP50 (--patience, the paper's 8).
+
+\b
+Writes into --out: best.pt, last.pt (checkpoints with their config), metrics.json (one record per epoch),
+config.json. --resume continues an interrupted run exactly; the same --seed gives the same weights.
+Example: pointglip train --train splits/instances_10shot_seed0.json --val out/coco_val.json --images out --out run
+"""
+
+DETECT_HELP = """Detect the classes named in a prompt on the images of a COCO file; write standard COCO results.
+
+\b
+--prompt "car. truck. traffic cone" (GLIP's '. ') or "car, truck" (the paper's ', '); default: the checkpoint's
+classes (builtin) or the COCO file's categories. A name absent from the COCO file gets a new category id.
+\b
+Backends: builtin (--checkpoint from `pointglip train`), hf-grounding-dino and hf-owlv2 (--weights DIR: a
+Hugging Face model folder on disk, loaded offline; GPU when present), and two baselines: random-boxes and
+depth-blob (a non-learned detector of depth-discontinuity blobs).
+Example: pointglip detect --checkpoint run/best.pt --images out/coco_val.json --out dets.json
+"""
+
+DEMO_HELP = """Run the whole pipeline on a fresh synthetic dataset and print the evaluation table.
+
+synth -> convert (--scale 0.25) -> fewshot (10-shot, instances) -> train -> detect -> evaluate -> report, in a
+few minutes on CPU. Everything stays in --out (data/, converted/, splits/, run/, dets.json, report/).
+--tiny runs a minimal version (seconds to a minute) as CI does.
+"""
 
 
 def register(app: typer.Typer) -> None:
-    """Add this stage's commands to `app`."""
+    """Add `train`, `detect` and `demo` to `app`."""
+    app.command("train", help=TRAIN_HELP, no_args_is_help=True)(train)
+    app.command("detect", help=DETECT_HELP, no_args_is_help=True)(detect)
+    app.command("demo", help=DEMO_HELP)(demo)
+
+
+def _show_progress(quiet: bool, json_out: bool) -> bool:
+    return not (quiet or json_out) and sys.stderr.isatty()
+
+
+def train(
+    train_json: Path = typer.Option(..., "--train", help="COCO training split.", show_default=False),
+    val_json: Path = typer.Option(..., "--val", help="COCO validation file (early stopping on its AP50).",
+                                  show_default=False),
+    images: Optional[Path] = typer.Option(None, "--images", help="Folder the images' file names are relative to "
+                                          "(convert's output folder); default: the --train file's folder.",
+                                          show_default=False),
+    out: Path = typer.Option(..., "--out", help="Run folder for checkpoints and metrics.", show_default=False),
+    epochs: int = typer.Option(60, "--epochs", help="Maximum epochs."),
+    patience: int = typer.Option(8, "--patience", help="Stop after this many epochs without a better val AP50."),
+    batch: int = typer.Option(8, "--batch", help="Images per step."),
+    lr: float = typer.Option(2e-3, "--lr", help="AdamW learning rate (warmup, then cosine decay)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of weights, data order and augmentation."),
+    image_size: int = typer.Option(320, "--image-size", help="Long side of the network input in pixels (x32)."),
+    image_field: str = typer.Option("file_name", "--image-field",
+                                    help="Image field to train on: file_name (depth) or camera_file_name (camera "
+                                    "images; validation stays on depth: the paper's transfer setting)."),
+    text_encoder: str = typer.Option("minilm", "--text-encoder",
+                                     help="minilm (pretrained, open vocabulary) or class-embedding (closed set)."),
+    separator: str = typer.Option(". ", "--separator", help="Prompt separator: '. ' (GLIP) or ', ' (the paper)."),
+    fusion_layers: int = typer.Option(1, "--fusion-layers", help="Bidirectional fusion layers (0 disables fusion)."),
+    backbone: str = typer.Option("small", "--backbone", help="small (from scratch) or resnet18 (torchvision layout)."),
+    backbone_weights: Optional[Path] = typer.Option(None, "--backbone-weights", help="A torchvision-format "
+                                                    "resnet18 state dict on disk to start from.", show_default=False),
+    val_max_images: int = typer.Option(150, "--val-max-images", help="Score this many (seeded) val images per "
+                                       "epoch; 0 = all."),
+    min_epochs: int = typer.Option(0, "--min-epochs", help="Never stop early before this epoch."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from last.pt."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a run already in --out."),
+    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
+) -> None:
+    from pointglip_data.detector.config import ModelConfig, TrainConfig
+
+    if resume and overwrite:
+        raise UsageError("--resume and --overwrite exclude each other")
+    cfg = TrainConfig(
+        model=ModelConfig(image_max_side=image_size, text_encoder=text_encoder, prompt_separator=separator,
+                          fusion_layers=fusion_layers, backbone=backbone),
+        epochs=epochs, patience=patience, batch_size=batch, lr=lr, seed=seed, image_field=image_field,
+        val_max_images=val_max_images, min_epochs=min_epochs,
+    ).validate()
+    result = run_training(cfg, train_json, val_json, images if images is not None else train_json.parent, out,
+                          backbone_weights=str(backbone_weights) if backbone_weights else None, resume=resume,
+                          overwrite=overwrite, show_progress=_show_progress(quiet, json_out), quiet=quiet or json_out)
+    summary = {"out": str(out), "best_epoch": result.best_epoch, "best_val_ap50": result.best_ap50,
+               "epochs_run": result.epochs_run, "stopped": result.stopped, "seconds": round(result.seconds, 1)}
+    if json_out:
+        print_json(summary)
+    elif not quiet:
+        rows = [[k, v] for k, v in summary.items()]
+        stdout().print(make_table(f"train: {train_json.name} -> {out}", ["", "value"], rows))
+
+
+def run_training(cfg, train_json, val_json, images, out, *, backbone_weights=None, resume=False, overwrite=False,
+                 show_progress=False, quiet=False, val_images_root=None):  # noqa: ANN001
+    """`detector.train.train` with a progress bar (loss, validation AP50, ETA) and a line per epoch."""
+    from pointglip_data.detector.train import train as train_detector
+
+    with progress_bar(show_progress) as progress:
+        task = progress.add_task("training", total=None)
+        state = {"best": None}
+
+        def on_step(info: dict) -> None:
+            progress.update(task, total=cfg.epochs * info["steps"], advance=1,
+                            description=f"epoch {info['epoch']}/{cfg.epochs} loss {info['loss']:.3f}"
+                            + (f" best AP50 {state['best']:.3f}" if state["best"] is not None else ""))
+
+        def on_epoch(rec: dict) -> None:
+            if rec["best"]:
+                state["best"] = rec["val_ap50"]
+            if not quiet and not show_progress:
+                stderr().print(f"epoch {rec['epoch']}: loss {rec['loss']:.3f} val AP50 {rec['val_ap50']:.3f}"
+                               f"{' (best)' if rec['best'] else ''} [{rec['train_seconds'] + rec['val_seconds']:.1f}s]")
+
+        return train_detector(cfg, train_json, val_json, images, out, val_images_root=val_images_root,
+                              backbone_weights=backbone_weights, resume=resume, overwrite=overwrite,
+                              on_step=on_step, on_epoch=on_epoch)
+
+
+def detect(
+    images: Path = typer.Option(..., "--images", help="COCO file listing the images to run on.", show_default=False),
+    out: Path = typer.Option(..., "--out", help="Results file (COCO results JSON).", show_default=False),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="builtin: best.pt / last.pt or a run "
+                                              "folder.", show_default=False),
+    backend: str = typer.Option("builtin", "--backend", help="builtin, hf-grounding-dino, hf-owlv2, random-boxes "
+                                "or depth-blob."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="hf-* backends: a saved model folder.",
+                                           show_default=False),
+    prompt: Optional[str] = typer.Option(None, "--prompt", help="Class names, e.g. \"car. truck. traffic cone\".",
+                                         show_default=False),
+    image_root: Optional[Path] = typer.Option(None, "--image-root", help="Folder the file names are relative to; "
+                                              "default: the COCO file's folder.", show_default=False),
+    image_field: str = typer.Option("file_name", "--image-field", help="file_name (depth) or camera_file_name."),
+    score_thr: float = typer.Option(0.05, "--score-thr", help="Drop detections scoring below this."),
+    nms_iou: float = typer.Option(0.6, "--nms-iou", help="Per-class NMS IoU threshold."),
+    max_dets: int = typer.Option(100, "--max-dets", help="Keep at most this many detections per image."),
+    batch: int = typer.Option(4, "--batch", help="Images per forward pass."),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: cuda when present).",
+                                         show_default=False),
+    seed: int = typer.Option(0, "--seed", help="random-boxes: seed of the boxes."),
+    size_prior: Optional[Path] = typer.Option(None, "--size-prior", help="random-boxes: a COCO training file whose "
+                                              "box sizes the random boxes follow.", show_default=False),
+    with_names: bool = typer.Option(False, "--with-names", help="Add category_name to every result."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out file."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
+) -> None:
+    from pointglip_data.detector.data import load_coco
+    from pointglip_data.detector.infer import DetectSettings, checked_names, open_backend, resolve_categories
+    from pointglip_data.detector.infer import detect as run_detect
+    from pointglip_data.detector.prompt import parse_prompt
+    from pointglip_data.io.jsonio import write_json
+    from pointglip_data.io.schema import validate
+
+    settings = DetectSettings(score_thr=score_thr, nms_iou=nms_iou, max_dets=max_dets, batch_size=batch).validate()
+    if out.exists() and not overwrite:
+        raise OutputError(f"{out}: exists (pass --overwrite to replace it)")
+    names = parse_prompt(prompt) if prompt is not None else None
+    coco = load_coco(images, image_root, image_field=image_field)
+    model = open_backend(backend, checkpoint=str(checkpoint) if checkpoint else None,
+                         weights=str(weights) if weights else None, device=device, seed=seed,
+                         train_json=str(size_prior) if size_prior else None)
+    if names is None:
+        names = list(getattr(model, "class_names", None) or coco.categories.values())
+    names = checked_names(model, names)
+    category_ids = resolve_categories(names, coco.categories)
+    absent = any(cid not in coco.categories for cid in category_ids)
+    t0 = time.perf_counter()
+    with progress_bar(_show_progress(quiet, json_out)) as progress:
+        task = progress.add_task(f"detect ({backend})", total=len(coco.images))
+        results = run_detect(model, coco.images, names, category_ids, settings,
+                             on_batch=lambda n: progress.advance(task, n), with_names=with_names or absent)
+    validate(results, "detections")
+    write_json(out, results, indent=False)
+    seconds = time.perf_counter() - t0
+    counts = {n: 0 for n in names}
+    for r in results:
+        counts[names[category_ids.index(r["category_id"])]] += 1
+    summary = {"out": str(out), "backend": backend, "images": len(coco.images), "detections": len(results),
+               "per_class": counts, "seconds": round(seconds, 2)}
+    if json_out:
+        print_json(summary)
+    elif not quiet:
+        rows = [[n, cid, counts[n]] for n, cid in zip(names, category_ids)]
+        stdout().print(make_table(f"detect ({backend}): {len(results)} detections on {len(coco.images)} images "
+                                  f"in {seconds:.1f}s -> {out}", ["class", "category id", "detections"], rows))
+
+
+def demo(
+    out: Path = typer.Option(Path("demo"), "--out", help="Folder for every stage's output."),
+    tiny: bool = typer.Option(False, "--tiny", help="A minimal run (CI): fewer scenes, epochs and images."),
+    shots: int = typer.Option(10, "--shots", help="K of the instances few-shot split."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every stage."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the maximum epochs.", show_default=False),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Start over in an existing --out."),
+    json_out: bool = typer.Option(False, "--json", help="Print the evaluation summary as JSON on stdout."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the final evaluation table."),
+) -> None:
+    from pointglip_data.detector.demo import DemoConfig, run_demo
+
+    cfg = DemoConfig.tiny(seed=seed, shots=shots) if tiny else DemoConfig(seed=seed, shots=shots)
+    if epochs is not None:
+        cfg = cfg.with_epochs(epochs)
+    outcome = run_demo(cfg, out, overwrite=overwrite, log=None if (quiet or json_out) else stderr().print,
+                       show_progress=_show_progress(quiet, json_out))
+    if json_out:
+        print_json(outcome.summary)
+        return
+    stdout().print(outcome.table)

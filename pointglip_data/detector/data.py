@@ -1,0 +1,243 @@
+"""COCO detection data for the detector: loading and checking a COCO file, images at reduced resolution, augmentation.
+
+Images are decoded once, resized so their long side is `image_max_side` and kept in memory as uint8 (few-shot
+splits and validation subsets are small). Training samples get a horizontal flip and a scale jitter with a random
+crop or placement on a fixed canvas; all randomness comes from the numpy Generator passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pointglip_data.detector.prompt import normalize_name
+from pointglip_data.errors import CocoFormatError, UsageError
+from pointglip_data.io.jsonio import read_json
+
+MIN_BOX_SIDE = 2.0  # input pixels; smaller remnants of cropped boxes are dropped
+MIN_KEPT_FRACTION = 0.3  # a box cut by a crop is kept while at least this share of it stays inside
+
+
+@dataclass(frozen=True)
+class CocoImage:
+    """One image of a COCO file: its id, path on disk (resolved), size in pixels, and its 16-bit depth map
+    (convert's `depth_file`) where the record names one."""
+
+    id: int
+    path: Path
+    width: int
+    height: int
+    depth_path: Path | None = None
+
+
+@dataclass(frozen=True)
+class ImageBoxes:
+    """The annotations of one image: `boxes_xywh` (G, 4) float64 COCO pixels, `category_ids` (G,) int64,
+    `crowd` (G,) bool."""
+
+    boxes_xywh: np.ndarray
+    category_ids: np.ndarray
+    crowd: np.ndarray
+
+
+@dataclass(frozen=True)
+class CocoSet:
+    """A COCO file read and checked: images (in file order), categories {id: name}, boxes per image id."""
+
+    source: Path
+    images: tuple[CocoImage, ...]
+    categories: dict[int, str]
+    boxes: dict[int, ImageBoxes]
+    raw: dict
+
+    def category_id_by_name(self) -> dict[str, int]:
+        return {normalize_name(n): cid for cid, n in self.categories.items()}
+
+
+def _field(obj: dict, key: str, kind: type | tuple[type, ...], where: str, path: Path):
+    if not isinstance(obj, dict) or key not in obj:
+        raise CocoFormatError(f"{path}: {where} has no '{key}' field")
+    value = obj[key]
+    if not isinstance(value, kind) or isinstance(value, bool):
+        raise CocoFormatError(f"{path}: {where} field '{key}' is {type(value).__name__}, expected {kind}")
+    return value
+
+
+def load_coco(path: str | Path, images_root: str | Path | None = None, *, image_field: str = "file_name",
+              check_files: bool = True) -> CocoSet:
+    """Read a COCO file; image paths resolve against `images_root` (default: the file's folder).
+
+    Raises CocoFormatError naming the entry and field of a malformed file, and UsageError when images are missing.
+    """
+    path = Path(path)
+    data = read_json(path, error=CocoFormatError, what="COCO file")
+    if not isinstance(data, dict):
+        raise CocoFormatError(f"{path}: a COCO file is a JSON object, found {type(data).__name__}")
+    root = Path(images_root) if images_root is not None else path.parent
+    for key in ("images", "categories"):
+        if not isinstance(data.get(key), list):
+            raise CocoFormatError(f"{path}: no '{key}' list")
+    categories: dict[int, str] = {}
+    for i, cat in enumerate(data["categories"]):
+        cid = _field(cat, "id", int, f"categories[{i}]", path)
+        categories[cid] = _field(cat, "name", str, f"categories[{i}]", path)
+    images = []
+    for i, img in enumerate(data["images"]):
+        where = f"images[{i}]"
+        name = img.get(image_field) if isinstance(img, dict) else None
+        if not isinstance(name, str):
+            raise CocoFormatError(f"{path}: {where} has no '{image_field}' field (a file name)")
+        depth = img.get("depth_file")
+        images.append(CocoImage(_field(img, "id", int, where, path), root / name,
+                                _field(img, "width", int, where, path), _field(img, "height", int, where, path),
+                                root / depth if isinstance(depth, str) else None))
+    image_ids = {im.id for im in images}
+    per_image: dict[int, list] = {im.id: [] for im in images}
+    for i, ann in enumerate(data.get("annotations", [])):
+        where = f"annotations[{i}]"
+        image_id = _field(ann, "image_id", int, where, path)
+        cid = _field(ann, "category_id", int, where, path)
+        bbox = _field(ann, "bbox", list, where, path)
+        if image_id not in image_ids:
+            raise CocoFormatError(f"{path}: {where} names image {image_id}, which is not in 'images'")
+        if cid not in categories:
+            raise CocoFormatError(f"{path}: {where} names category {cid}, which is not in 'categories'")
+        if len(bbox) != 4 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in bbox):
+            raise CocoFormatError(f"{path}: {where} field 'bbox' is not 4 finite numbers")
+        per_image[image_id].append((bbox, cid, bool(ann.get("iscrowd", 0))))
+    boxes = {
+        iid: ImageBoxes(
+            np.array([r[0] for r in rows], dtype=np.float64).reshape(-1, 4),
+            np.array([r[1] for r in rows], dtype=np.int64),
+            np.array([r[2] for r in rows], dtype=bool),
+        )
+        for iid, rows in per_image.items()
+    }
+    if check_files:
+        missing = [im for im in images if not im.path.is_file()]
+        if missing:
+            raise UsageError(
+                f"{path}: {len(missing)} of {len(images)} images are missing on disk, first: image {missing[0].id} "
+                f"at {missing[0].path} (check --images, the folder '{image_field}' is relative to)"
+            )
+    return CocoSet(path, tuple(images), categories, boxes, data)
+
+
+def canvas_size(width: int, height: int, max_side: int) -> tuple[float, int, int]:
+    """Scale that brings the long side to `max_side`, and the canvas (W, H) rounded up to multiples of 32."""
+    scale = max_side / max(width, height)
+    return scale, _ceil32(width * scale), _ceil32(height * scale)
+
+
+def _ceil32(x: float) -> int:
+    return int(math.ceil(round(x) / 32.0) * 32)
+
+
+def read_image_rgb(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB; a grey or 16-bit file is converted; an unreadable one raises UsageError."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise UsageError(f"{path}: cannot read image")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+class ImageCache:
+    """Decoded images resized to the model's scale: `get(image) -> ((h, w, 3) uint8, scale)`; kept in memory unless
+    `keep` is False (one pass over a large set)."""
+
+    def __init__(self, max_side: int, *, keep: bool = True) -> None:
+        self.max_side = max_side
+        self.keep = keep
+        self._store: dict[Path, tuple[np.ndarray, float]] = {}
+
+    def get(self, image: CocoImage) -> tuple[np.ndarray, float]:
+        hit = self._store.get(image.path)
+        if hit is None:
+            rgb = read_image_rgb(image.path)
+            h, w = rgb.shape[:2]
+            scale = self.max_side / max(w, h)
+            size = (max(1, round(w * scale)), max(1, round(h * scale)))
+            hit = (cv2.resize(rgb, size, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR), scale)
+            if self.keep:
+                self._store[image.path] = hit
+        return hit
+
+
+@dataclass(frozen=True)
+class Sample:
+    """A model input: `image` (H, W, 3) uint8 on the canvas, `boxes_xyxy` (G, 4) float32 input pixels, `labels` (G,)
+    class indices, `crowd_xyxy` (K, 4), and the transform back to the original image: x_orig = (x - offset) / scale."""
+
+    image: np.ndarray
+    boxes_xyxy: np.ndarray
+    labels: np.ndarray
+    crowd_xyxy: np.ndarray
+    scale: float
+    offset_xy: tuple[float, float]
+    image_id: int
+
+
+def make_sample(
+    image: CocoImage,
+    cache: ImageCache,
+    boxes: ImageBoxes,
+    label_of_category: dict[int, int],
+    canvas_wh: tuple[int, int],
+    rng: np.random.Generator | None = None,
+    *,
+    hflip: bool = True,
+    scale_jitter: tuple[float, float] = (1.0, 1.0),
+) -> Sample:
+    """Place one image on a `canvas_wh` canvas; with `rng`, flip and jitter its scale (crop or random placement)."""
+    base, scale = cache.get(image)
+    keep = np.array([c in label_of_category for c in boxes.category_ids], dtype=bool)
+    xyxy = boxes.boxes_xywh.copy()
+    xyxy[:, 2:] += xyxy[:, :2]
+    xyxy *= scale
+    pixels = base
+    cw, ch = canvas_wh
+    offset = np.zeros(2)
+    jitter = 1.0
+    if rng is not None:
+        lo, hi = scale_jitter
+        jitter = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+        if hflip and rng.random() < 0.5:
+            pixels = pixels[:, ::-1]
+            xyxy = np.stack((base.shape[1] - xyxy[:, 2], xyxy[:, 1], base.shape[1] - xyxy[:, 0], xyxy[:, 3]), axis=1)
+        if jitter != 1.0:
+            size = (max(1, round(pixels.shape[1] * jitter)), max(1, round(pixels.shape[0] * jitter)))
+            pixels = cv2.resize(np.ascontiguousarray(pixels), size, interpolation=cv2.INTER_LINEAR)
+            xyxy = xyxy * jitter
+        slack = np.array([cw - pixels.shape[1], ch - pixels.shape[0]], dtype=np.float64)
+        offset = np.round(rng.uniform(np.minimum(slack, 0), np.maximum(slack, 0)))
+    canvas = np.zeros((ch, cw, 3), dtype=np.uint8)
+    ox, oy = int(offset[0]), int(offset[1])
+    # Paste the overlap of the (shifted) image and the canvas.
+    sx0, sy0 = max(0, -ox), max(0, -oy)
+    dx0, dy0 = max(0, ox), max(0, oy)
+    w = min(pixels.shape[1] - sx0, cw - dx0)
+    h = min(pixels.shape[0] - sy0, ch - dy0)
+    if w > 0 and h > 0:
+        canvas[dy0 : dy0 + h, dx0 : dx0 + w] = pixels[sy0 : sy0 + h, sx0 : sx0 + w]
+    xyxy = xyxy + np.array([ox, oy, ox, oy], dtype=np.float64)
+    clipped = np.clip(xyxy, 0, [cw, ch, cw, ch])
+    area = np.prod(np.clip(xyxy[:, 2:] - xyxy[:, :2], 0, None), axis=1)
+    kept_area = np.prod(np.clip(clipped[:, 2:] - clipped[:, :2], 0, None), axis=1)
+    sides = clipped[:, 2:] - clipped[:, :2]
+    visible = (sides.min(axis=1) >= MIN_BOX_SIDE) & (kept_area >= MIN_KEPT_FRACTION * np.maximum(area, 1e-9))
+    crowd = boxes.crowd
+    real = keep & ~crowd & visible
+    labels = np.array([label_of_category[c] for c in boxes.category_ids[real]], dtype=np.int64)
+    return Sample(
+        canvas,
+        clipped[real].astype(np.float32),
+        labels,
+        clipped[keep & crowd].astype(np.float32),
+        scale * jitter,
+        (float(ox), float(oy)),
+        image.id,
+    )
