@@ -70,6 +70,12 @@ def fewshot(
     ),
     val_key: str = typer.Option("file_name", "--val-key", help="Image field matching --val-split images to the source."),
     val_seed: int = typer.Option(0, "--val-seed", help="Seed of the --val-images draw (the same hold-out for every seed)."),
+    val_group_by: Optional[str] = typer.Option(
+        None, "--val-group-by",
+        help="Hold out images sharing this field's value together (default: --group-by), e.g. sample_token, "
+        "while the splits still sample single images.",
+        show_default=False,
+    ),
     out: Path = typer.Option(Path("splits"), "--out", help="Output folder."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs in --out."),
     json_out: bool = typer.Option(False, "--json", help="Print the manifest as JSON on stdout (no table)."),
@@ -99,6 +105,7 @@ def fewshot(
         val_split=val_split,
         val_key=val_key,
         val_seed=val_seed,
+        val_group_by=val_group_by,
         skip_empty_classes=skip_empty_classes,
     )
     if stratify and protocol != "percent":

@@ -165,11 +165,15 @@ def _require_objects(records: list, key: str, name: str) -> None:
 def _int_field(records: Sequence[dict], key: str, field: str, name: str) -> np.ndarray:
     """The integer `field` of every record as (n,) int64; a missing or non-integer value names its index."""
     values = [rec.get(field) for rec in records]
-    if all(type(v) is int for v in values):
-        try:
-            return np.asarray(values, dtype=np.int64).reshape(len(values))
-        except OverflowError:
-            pass
+    try:
+        # One C-level pass: a list of plain ints becomes an integer array; None, floats and strings do not.
+        arr = np.array(values)
+        if arr.dtype.kind == "i" and arr.shape == (len(values),):
+            return arr.astype(np.int64, copy=False)
+    except (OverflowError, ValueError):
+        pass
+    if not values:
+        return np.zeros(0, dtype=np.int64)
     for i, v in enumerate(values):
         if type(v) is not int:
             got = "nothing" if v is None else repr(v)
@@ -212,11 +216,14 @@ def _lookup(sorted_ids: np.ndarray, wanted: np.ndarray, field: str, table: str, 
 def _check_bboxes(anns: Sequence[dict], name: str) -> None:
     boxes = [a.get("bbox") for a in anns]
     try:
-        arr = np.asarray(boxes, dtype=np.float64).reshape(len(boxes), 4)
-        good = True
-    except (ValueError, TypeError):
+        arr = np.array(boxes)
+        good = arr.dtype.kind in "iuf" and arr.shape == (len(boxes), 4)
+    except (ValueError, TypeError, OverflowError):
         good = False
-    if good and all(type(b) is list and len(b) == 4 for b in boxes):
+    if not boxes:
+        return
+    if good:
+        arr = arr.astype(np.float64, copy=False)
         bad = ~np.isfinite(arr).all(axis=1) | (arr[:, 2] < 0) | (arr[:, 3] < 0)
         if not bad.any():
             return
@@ -238,6 +245,12 @@ def _check_bboxes(anns: Sequence[dict], name: str) -> None:
 
 def _crowd_flags(anns: Sequence[dict], name: str) -> np.ndarray:
     flags = [a.get("iscrowd", 0) for a in anns]
+    try:
+        arr = np.array(flags)
+        if arr.dtype.kind in "ib" and arr.shape == (len(flags),) and ((arr == 0) | (arr == 1)).all():
+            return arr.astype(bool)
+    except (ValueError, TypeError, OverflowError):
+        pass
     for i, f in enumerate(flags):
         if f not in (0, 1) or isinstance(f, float):
             raise CocoFormatError(f"{name}: annotations[{i}].iscrowd: expected 0 or 1, got {f!r}")

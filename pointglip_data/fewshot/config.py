@@ -32,8 +32,9 @@ class FewshotConfig:
     classes: names or ids of the classes to sample (None: all categories). stratify: percent splits keep at least one
         image of every sampled class. strict: fail instead of warning when a class cannot get K.
     group_by: an image field (e.g. "sample_token"); images sharing its value are sampled as one unit.
-    val_images / val_split: a held-out validation set (N sampled units, or a COCO file) no training split touches;
-        val_key: the image field that identifies an image across files (val_split); val_seed: seeds the hold-out.
+    val_images / val_split: a held-out validation set (N sampled images, or a COCO file) no training split touches;
+        val_key: the image field that identifies an image across files (val_split); val_seed: seeds the hold-out;
+        val_group_by: the hold-out keeps images sharing this field's value together (default: group_by).
     skip_empty_classes: drop sampled classes that have no non-crowd box (with a warning) instead of failing.
     """
 
@@ -51,6 +52,7 @@ class FewshotConfig:
     val_split: Path | None = None
     val_key: str = "file_name"
     val_seed: int = 0
+    val_group_by: str | None = None
     skip_empty_classes: bool = False
 
     def __post_init__(self) -> None:
@@ -89,8 +91,11 @@ class FewshotConfig:
             if not names or any(not n for n in names):
                 raise UsageError("--classes needs a comma-separated list of class names or ids")
             object.__setattr__(self, "classes", tuple(dict.fromkeys(names)))
-        if self.group_by is not None and not str(self.group_by).strip():
-            raise UsageError("--group-by needs an image field name")
+        for flag, value in (("--group-by", self.group_by), ("--val-group-by", self.val_group_by)):
+            if value is not None and not str(value).strip():
+                raise UsageError(f"{flag} needs an image field name")
+        if self.val_group_by is not None and self.val_images is None and self.val_split is None:
+            raise UsageError("--val-group-by needs --val-images or --val-split")
         if self.val_split is not None:
             object.__setattr__(self, "val_split", Path(self.val_split))
 

@@ -110,10 +110,12 @@ def make_splits(coco: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, c
         raise UsageError(f"{src.where}: the file has no categories, nothing to sample")
     unit_of_image, unit_keys = group_images(src, config.group_by)
     counts = box_counts(src, unit_of_image, len(unit_keys))
-    holdout = make_holdout(src, config, unit_of_image, unit_keys)
+    holdout = make_holdout(src, config)
+    pool = holdout.pool(unit_of_image, len(unit_keys))
+    record = {**holdout.record, "excluded_images": int((~pool[unit_of_image]).sum())} if holdout.record else {}
     notes: list[str] = []
-    targets = _target_classes(src, config, counts[holdout.pool], bool(holdout.record), notes)
-    ctx = _Context(src, config, unit_of_image, unit_keys, counts, targets, holdout)
+    targets = _target_classes(src, config, counts[pool], bool(record), notes)
+    ctx = _Context(src, config, unit_of_image, unit_keys, counts, targets, holdout, pool, record)
 
     splits: list[Split] = []
     for seed in config.seeds:
@@ -134,15 +136,15 @@ def make_splits(coco: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, c
         notes.append(msg)
     for note in notes:
         warnings.warn(note, PointglipWarning, stacklevel=2)
-    validation = _validation_coco(ctx) if holdout.record.get("mode") == "sampled" else None
+    validation = _validation_coco(ctx) if record.get("mode") == "sampled" else None
     return SplitsResult(
         config=config,
         source=src,
         splits=tuple(splits),
         validation=validation,
-        validation_record=holdout.record,
+        validation_record=record,
         warnings=tuple(notes),
-        pool_units=int(holdout.pool.sum()),
+        pool_units=int(pool.sum()),
         num_units=len(unit_keys),
     )
 
@@ -156,6 +158,8 @@ class _Context:
     counts: np.ndarray  # (U, C) int64 non-crowd boxes
     targets: np.ndarray  # (T,) int64 category indices sampled
     holdout: Holdout
+    pool: np.ndarray  # (U,) bool units training may use
+    validation_record: dict[str, Any]  # the hold-out as the manifest and info blocks record it ({} without one)
 
     @property
     def num_units(self) -> int:
@@ -205,7 +209,7 @@ def _instances_splits(ctx: _Context, seed: int) -> list[Split]:
         labels = np.zeros((ctx.num_units, ctx.src.num_classes), dtype=bool)
         for c in ctx.targets.tolist():
             cat_id = int(ctx.src.cat_ids[c])
-            candidates = np.flatnonzero(ctx.holdout.pool & (ctx.counts[:, c] > 0))
+            candidates = np.flatnonzero(ctx.pool & (ctx.counts[:, c] > 0))
             if cfg.nested:
                 if c not in orders:
                     orders[c] = unit_order(seed, (STREAM_INSTANCES, cat_id), candidates)
@@ -221,7 +225,7 @@ def _instances_splits(ctx: _Context, seed: int) -> list[Split]:
 
 def _images_splits(ctx: _Context, seed: int) -> list[Split]:
     cfg = ctx.config
-    candidates = np.flatnonzero(ctx.holdout.pool & (ctx.counts[:, ctx.targets].sum(axis=1) > 0))
+    candidates = np.flatnonzero(ctx.pool & (ctx.counts[:, ctx.targets].sum(axis=1) > 0))
     out = []
     for k in cfg.shots:
         stream = (STREAM_IMAGES,) if cfg.nested else (STREAM_IMAGES, k)
@@ -235,7 +239,7 @@ def _images_splits(ctx: _Context, seed: int) -> list[Split]:
 
 def _percent_splits(ctx: _Context, seed: int) -> list[Split]:
     cfg = ctx.config
-    candidates = np.flatnonzero(ctx.holdout.pool)
+    candidates = np.flatnonzero(ctx.pool)
     out = []
     for p in cfg.percents:
         stream = (STREAM_PERCENT,) if cfg.nested else (STREAM_PERCENT, int(round(float(p) * 1e6)))
@@ -338,7 +342,7 @@ def _assemble(
         "unlabeled_objects": int(unlabeled_per_class.sum()),
         "overshoot": int(sum(e["overshoot"] or 0 for e in classes)) if protocol == "images" else None,
         "requested_units": None,
-        "validation_overlap": overlap(src, ctx.holdout, image_taken, ctx.unit_of_image, ctx.unit_keys),
+        "validation_overlap": overlap(src, ctx.holdout, image_taken),
         "classes": classes,
     }
     info = _info_block(ctx, name, protocol, value, seed)
@@ -386,7 +390,7 @@ def _info_block(ctx: _Context, name: str, protocol: str, value: int | float, see
         "source_file": src.name,
         "source_sha256": src.sha256,
         "source_info": src.dataset.get("info"),
-        "validation": dict(ctx.holdout.record) if ctx.holdout.record else None,
+        "validation": dict(ctx.validation_record) if ctx.validation_record else None,
     }
 
 
@@ -409,7 +413,7 @@ def _validation_coco(ctx: _Context) -> dict[str, Any]:
         "source_file": src.name,
         "source_sha256": src.sha256,
         "source_info": src.dataset.get("info"),
-        "validation": dict(ctx.holdout.record),
+        "validation": dict(ctx.validation_record),
     }
     images = [src.image_records[i] for i in np.flatnonzero(held)]
     annotations = [src.ann_records[j] for j in np.flatnonzero(held[src.ann_image])]

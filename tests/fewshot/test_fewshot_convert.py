@@ -107,6 +107,26 @@ def test_group_by_sample_token_keeps_keyframes_whole(tmp_path, convert_coco, wri
             check_split_against_source(source, split, entry, recount)
 
 
+def test_keyframe_hold_out_with_per_image_splits(tmp_path, convert_coco, write_coco, cli, recount):
+    source = convert_coco(num_keyframes=30, seed=4)
+    path = write_coco(source)
+    r = cli("fewshot", path, "--shots", "1,5", "--seeds", "0-1", "--val-images", "20", "--val-group-by", "sample_token",
+            "--out", tmp_path / "s", "--json")
+    assert r.code == 0, r.err
+    manifest = orjson.loads(r.out)
+    assert manifest["validation"]["group_by"] == "sample_token" and manifest["validation"]["images"] == 24
+    val_tokens = {im["sample_token"] for im in load(tmp_path / "s" / "val.json")["images"]}
+    assert len(val_tokens) == 4
+    for entry in manifest["splits"]:
+        split = load(tmp_path / "s" / entry["file"])
+        assert not {im["sample_token"] for im in split["images"]} & val_tokens
+        assert entry["validation_overlap"] == {"images": 0, "groups": 0}
+        # single images are sampled: 1-shot takes one image per class, not whole keyframes
+        if entry["k"] == 1:
+            assert entry["images"] <= len(source["categories"])
+        check_split_against_source(source, split, entry, recount)
+
+
 def test_val_split_file_keeps_its_keyframes_out(tmp_path, convert_coco, write_coco, cli):
     source = convert_coco(num_keyframes=20, seed=3)
     # A validation file sharing three keyframes with the source, but listing only two of each one's cameras.

@@ -138,12 +138,14 @@ def test_nested_splits_lie_inside_larger_ones(coco, protocol, grouped, seed):
 
 
 @PROPS
-@given(coco=coco_files(), protocol=st.sampled_from(["instances", "images", "percent"]), grouped=st.booleans(),
-       data=st.data())
-def test_no_split_touches_the_validation_set(coco, protocol, grouped, data):
+@given(coco=coco_files(), protocol=st.sampled_from(["instances", "images", "percent"]),
+       grouping=st.sampled_from(["none", "both", "hold-out only"]), data=st.data())
+def test_no_split_touches_the_validation_set(coco, protocol, grouping, data):
     n_val = data.draw(st.integers(1, len(coco["images"]) - 1))
-    kw = dict(protocol=protocol, shots=(1, 3), percents=(50, 100), seeds=(0, 1), val_images=n_val, val_seed=data.draw(st.integers(0, 9)),
-              group_by="sample_token" if grouped else None)
+    grouped = grouping != "none"
+    kw = dict(protocol=protocol, shots=(1, 3), percents=(50, 100), seeds=(0, 1), val_images=n_val,
+              val_seed=data.draw(st.integers(0, 9)), group_by="sample_token" if grouping == "both" else None,
+              val_group_by="sample_token" if grouping == "hold-out only" else None)
     res = run_with_holdout(coco, **kw)
     _, group_of = source_index(coco)
     val_ids = {im["id"] for im in res.validation["images"]}
