@@ -99,15 +99,15 @@ def _precision_at_recall_points(
     num_iou, _ = tp.shape
     num_cats, num_rec = dets.counts.size, recall_thresholds.size
     seg_start = np.cumsum(dets.counts) - dets.counts
-    fp_cum = np.cumsum(fp, axis=1, dtype=np.int32)
-    fp_before_seg = np.where(seg_start > 0, fp_cum[:, np.maximum(seg_start - 1, 0)], 0)  # (T, K)
+    fp_before_pos = np.zeros((num_iou, tp.shape[1] + 1), dtype=np.int32)  # false positives before each position
+    np.cumsum(fp, axis=1, dtype=np.int32, out=fp_before_pos[:, 1:])
     ev_t, ev_pos = np.nonzero(tp)  # every true positive, by (t, position): runs of (t, category)
     ev_cat = dets.category[ev_pos]
     ev_run = ev_t * num_cats + ev_cat
     run_count = np.bincount(ev_run, minlength=num_iou * num_cats)
     run_start = np.cumsum(run_count) - run_count
     j = np.arange(ev_run.size) - run_start[ev_run] + 1  # the event is the j-th true positive of its run
-    fp_before = fp_cum[ev_t, ev_pos] - fp_before_seg[ev_t, ev_cat]
+    fp_before = fp_before_pos[ev_t, ev_pos] - fp_before_pos[ev_t, seg_start[ev_cat]]
     pr = j / (fp_before + j + _EPS)  # the same operations as pycocotools: tp / (fp + tp + eps)
 
     safe_npig = np.maximum(npig, 1)
