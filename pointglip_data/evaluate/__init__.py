@@ -12,6 +12,7 @@ from pointglip_data.evaluate.iou import box_iou_xywh
 from pointglip_data.evaluate.report import CategoryResult, Counts, EvalReport
 from pointglip_data.evaluate.settings import EvalSettings
 from pointglip_data.evaluate.summary import STAT_NAMES
+from pointglip_data.evaluate.writer import ReportFiles, write_report
 
 __all__ = [
     "STAT_NAMES",
@@ -21,10 +22,12 @@ __all__ = [
     "Counts",
     "EvalReport",
     "EvalSettings",
+    "ReportFiles",
     "box_iou_xywh",
     "evaluate",
     "evaluate_arrays",
     "load_detections",
     "load_ground_truth",
     "resolve_categories",
+    "write_report",
 ]

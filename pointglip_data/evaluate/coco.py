@@ -212,6 +212,10 @@ def _load_detections(source: Any, gt: CocoGroundTruth, *, skip_invalid: bool, al
     if isinstance(source, (str, os.PathLike)):
         name = str(source)
         source = _read_json(source, "COCO results file")
+        if not isinstance(source, list):
+            hint = " (a COCO ground-truth file?)" if isinstance(source, dict) and "annotations" in source else ""
+            raise CocoFormatError(f"{name}: expected a COCO results list of {{image_id, category_id, bbox, score}} "
+                                  f"objects, got a JSON {_json_kind(source)}{hint}")
     if isinstance(source, np.ndarray):
         source = _columns_from_numpy(source, name)
     records: list[Any] | None = None
@@ -362,6 +366,11 @@ def _gc_paused() -> Iterator[None]:
             gc.enable()
 
 
+def _json_kind(value: Any) -> str:
+    return {dict: "object", list: "list", str: "string", bool: "boolean", type(None): "null"}.get(
+        type(value), "number")
+
+
 def _columns_from_numpy(array: np.ndarray, name: str) -> dict[str, Any]:
     """pycocotools' `loadNumpyAnnotations` layout: (N, 7) rows [image_id, x, y, w, h, score, category_id]."""
     if array.ndim != 2 or array.shape[1] != 7:
@@ -380,7 +389,7 @@ def _unique_ids(ids: np.ndarray, name: str, table: str) -> np.ndarray:
     sorted_ids = ids[order]
     dup = np.flatnonzero(sorted_ids[1:] == sorted_ids[:-1])
     if dup.size:
-        first, second = sorted(int(order[dup[0]]), int(order[dup[0] + 1]))
+        first, second = sorted((int(order[dup[0]]), int(order[dup[0] + 1])))
         raise CocoFormatError(f"{name}: {table}[{second}].id: duplicate id {ids[second]} (also {table}[{first}])")
     return sorted_ids
 
