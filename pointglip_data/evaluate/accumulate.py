@@ -101,7 +101,7 @@ def _precision_at_recall_points(
     seg_start = np.cumsum(dets.counts) - dets.counts
     fp_before_pos = np.zeros((num_iou, tp.shape[1] + 1), dtype=np.int32)  # false positives before each position
     np.cumsum(fp, axis=1, dtype=np.int32, out=fp_before_pos[:, 1:])
-    ev_t, ev_pos = np.nonzero(tp)  # every true positive, by (t, position): runs of (t, category)
+    ev_t, ev_pos = np.divmod(np.flatnonzero(tp), tp.shape[1])  # every true positive, by (t, position)
     ev_cat = dets.category[ev_pos]
     ev_run = ev_t * num_cats + ev_cat
     run_count = np.bincount(ev_run, minlength=num_iou * num_cats)

@@ -1,0 +1,196 @@
+#!/usr/bin/env python
+"""Benchmark `pointglip_data.evaluate` against pycocotools and faster-coco-eval on seeded synthetic COCO sets.
+
+For each size (default 500, 5,000 and 20,000 images; 10 classes, ~15 ground-truth boxes and ~100 detections per
+image, most detections jittered copies of ground truth) it writes gt.json and dets.json once, then runs each
+evaluator --repeats times, every run in a fresh subprocess: the run loads both files and computes the 12 statistics
+exactly as a user would (COCO(...) + loadRes + evaluate/accumulate/summarize for the peers). Reported per evaluator:
+the median wall time (and its CPU time), the median time after loading, and the peak resident memory of the
+subprocess (ru_maxrss from wait4, so every evaluator is measured alone). Finally it checks that all three agree on
+the 12 statistics (max |difference|) and that our per-class AP equals pycocotools'.
+
+    .venv/bin/python tools/bench_eval.py                          # all sizes, all evaluators, 3 repeats
+    .venv/bin/python tools/bench_eval.py --sizes 500 --repeats 1  # a quick look
+    .venv/bin/python tools/bench_eval.py --peers-max-images 5000  # skip the peers above 5,000 images
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+EVALUATORS = ("ours", "pycocotools", "faster-coco-eval")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", default="500,5000,20000", help="Image counts, comma list.")
+    parser.add_argument("--repeats", type=int, default=3, help="Runs per evaluator and size (median reported).")
+    parser.add_argument("--evaluators", default=",".join(EVALUATORS), help="Comma list of: " + ", ".join(EVALUATORS))
+    parser.add_argument("--peers-max-images", type=int, default=None,
+                        help="Run pycocotools and faster-coco-eval only up to this many images (ours runs always).")
+    parser.add_argument("--seed", type=int, default=0, help="Seed of the synthetic sets.")
+    parser.add_argument("--work", type=Path, default=None, help="Folder for the generated files (default: a temp dir).")
+    parser.add_argument("--json-out", type=Path, default=None, help="Also write every measurement as JSON here.")
+    parser.add_argument("--worker", choices=EVALUATORS, help=argparse.SUPPRESS)
+    parser.add_argument("--gt", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--results", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker:
+        return _worker(args.worker, args.gt, args.results)
+
+    sizes = [int(s) for s in args.sizes.split(",")]
+    evaluators = [e.strip() for e in args.evaluators.split(",")]
+    unknown = set(evaluators) - set(EVALUATORS)
+    if unknown:
+        parser.error(f"unknown evaluators: {', '.join(sorted(unknown))}")
+    with tempfile.TemporaryDirectory(prefix="bench_eval_") as tmp:
+        work = args.work or Path(tmp)
+        rows = [_bench_size(n, evaluators, args, work) for n in sizes]
+    _print_table(rows, args)
+    if args.json_out:
+        args.json_out.write_text(json.dumps({"command": " ".join(sys.argv), "machine": _machine(), "sizes": rows},
+                                            indent=2))
+    return 0
+
+
+def _bench_size(num_images: int, evaluators: list[str], args: argparse.Namespace, work: Path) -> dict:
+    import numpy as np
+    import orjson
+
+    from pointglip_data.evaluate.synthetic import SyntheticSpec, make_case
+
+    folder = work / f"n{num_images}"
+    folder.mkdir(parents=True, exist_ok=True)
+    gt_path, res_path = folder / "gt.json", folder / "dets.json"
+    gt, results = make_case(SyntheticSpec(num_images=num_images), np.random.default_rng(args.seed))
+    gt_path.write_bytes(orjson.dumps(gt))
+    res_path.write_bytes(orjson.dumps(results))
+    row = {"images": num_images, "ground_truth": len(gt["annotations"]), "detections": len(results), "runs": {}}
+    del gt, results
+    for name in evaluators:
+        if name != "ours" and args.peers_max_images is not None and num_images > args.peers_max_images:
+            continue
+        runs = []
+        for i in range(args.repeats):
+            print(f"[{num_images} images] {name} run {i + 1}/{args.repeats} ...", file=sys.stderr, flush=True)
+            runs.append(_run_worker(name, gt_path, res_path))
+        row["runs"][name] = runs
+    row["agreement"] = _agreement(row["runs"])
+    return row
+
+
+def _run_worker(name: str, gt_path: Path, res_path: Path) -> dict:
+    """One measurement in a fresh interpreter; peak RSS from the kernel's accounting of that child alone."""
+    cmd = [sys.executable, __file__, "--worker", name, "--gt", str(gt_path), "--results", str(res_path)]
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here, so Popen must not wait again
+        if proc.returncode != 0:
+            err.seek(0)
+            raise RuntimeError(f"{name} failed ({proc.returncode}): {err.read().decode().strip()[-2000:]}")
+        out.seek(0)
+        result = json.loads(out.read())
+    result["peak_rss_mb"] = usage.ru_maxrss / 1024  # KiB on Linux
+    return result
+
+
+def _worker(name: str, gt_path: Path, res_path: Path) -> int:
+    import contextlib
+    import io
+
+    import numpy as np
+
+    if name == "ours":
+        from pointglip_data.evaluate import evaluate, load_detections, load_ground_truth
+    elif name == "pycocotools":
+        from pycocotools.coco import COCO
+        from pycocotools.cocoeval import COCOeval as Evaluator
+    else:
+        from faster_coco_eval import COCO
+        from faster_coco_eval import COCOeval_faster as Evaluator
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    with contextlib.redirect_stdout(io.StringIO()):
+        if name == "ours":
+            truth = load_ground_truth(gt_path)
+            dets = load_detections(res_path, truth)
+            loaded = time.perf_counter()
+            report = evaluate(truth, dets)
+            stats = list(report.stats)
+            precision = report.precision
+        else:
+            coco_gt = COCO(str(gt_path))
+            coco_dt = coco_gt.loadRes(str(res_path))
+            loaded = time.perf_counter()
+            e = Evaluator(coco_gt, coco_dt, "bbox")
+            e.evaluate()
+            e.accumulate()
+            e.summarize()
+            stats = [float(v) for v in e.stats]
+            precision = np.asarray(e.eval["precision"])
+    wall1, cpu1 = time.perf_counter(), time.process_time()
+    s = precision[:, :, :, 0, -1]  # per-class AP as pycocotools users compute it
+    per_class = [float(np.mean(s[:, :, k][s[:, :, k] > -1])) if (s[:, :, k] > -1).any() else -1.0
+                 for k in range(s.shape[2])]
+    print(json.dumps({"wall_s": wall1 - wall0, "cpu_s": cpu1 - cpu0, "eval_s": wall1 - loaded,
+                      "load_s": loaded - wall0, "stats": stats, "per_class_ap": per_class}))
+    return 0
+
+
+def _agreement(runs: dict[str, list[dict]]) -> dict:
+    out = {}
+    if "ours" not in runs:
+        return out
+    ours = runs["ours"][0]
+    for peer in ("pycocotools", "faster-coco-eval"):
+        if peer in runs:
+            theirs = runs[peer][0]
+            out[peer] = {
+                "max_abs_diff_stats": max(abs(a - b) for a, b in zip(ours["stats"], theirs["stats"])),
+                "max_abs_diff_per_class_ap": max(abs(a - b) for a, b in zip(ours["per_class_ap"], theirs["per_class_ap"])),
+            }
+    return out
+
+
+def _median(runs: list[dict], key: str) -> float:
+    return statistics.median(r[key] for r in runs)
+
+
+def _print_table(rows: list[dict], args: argparse.Namespace) -> None:
+    print(f"\nmedian of {args.repeats} runs, each in a fresh process; machine: {_machine()}\n")
+    print("| images | GT boxes | detections | evaluator | wall s (median) | CPU s | after load s | peak RSS MB "
+          "| speed-up of ours |")
+    print("|---:|---:|---:|---|---:|---:|---:|---:|---:|")
+    for row in rows:
+        ours = _median(row["runs"]["ours"], "wall_s") if "ours" in row["runs"] else None
+        for name, runs in row["runs"].items():
+            wall = _median(runs, "wall_s")
+            ratio = "" if name == "ours" or ours is None else f"{wall / ours:.1f}x"
+            print(f"| {row['images']:,} | {row['ground_truth']:,} | {row['detections']:,} | {name} | {wall:.2f} "
+                  f"| {_median(runs, 'cpu_s'):.2f} | {_median(runs, 'eval_s'):.2f} "
+                  f"| {max(r['peak_rss_mb'] for r in runs):.0f} | {ratio} |")
+    print("\nagreement with ours (max |difference| over the 12 statistics; over per-class AP):")
+    for row in rows:
+        for peer, diff in row["agreement"].items():
+            print(f"  {row['images']:,} images, {peer}: stats {diff['max_abs_diff_stats']:.3g}, "
+                  f"per-class AP {diff['max_abs_diff_per_class_ap']:.3g}")
+
+
+def _machine() -> str:
+    import platform
+
+    import numpy as np
+
+    return f"{os.cpu_count()} CPUs, {platform.processor() or platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
