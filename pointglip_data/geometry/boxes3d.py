@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pointglip_data.geometry.transforms import quaternion_to_matrix
+from pointglip_data.geometry.transforms import apply_matrix, quaternion_to_matrix
 
 # Corner order of the nuScenes devkit's Box.corners(): the first four face forward (+x), the last four backward.
 CORNER_SIGNS = np.array(
@@ -55,6 +55,6 @@ def points_in_boxes(
         if hi[b] <= lo[b]:
             continue
         idx = order[lo[b] : hi[b]]
-        proj = (points[idx] - p1[b]) @ axes[b].T  # (k, 3)
+        proj = apply_matrix(axes[b], points[idx] - p1[b])  # (k, 3) edge projections
         out[b, idx] = np.all((proj >= 0) & (proj <= sq[b]), axis=1)
     return out

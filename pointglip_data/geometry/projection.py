@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pointglip_data.geometry.transforms import apply_matrix
+
 
 def project_points(points_cam: np.ndarray, intrinsic: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Project points (N, 3), camera frame (x right, y down, z forward), metres, with a 3x3 intrinsic.
@@ -16,6 +18,6 @@ def project_points(points_cam: np.ndarray, intrinsic: np.ndarray) -> tuple[np.nd
     K = np.asarray(intrinsic, dtype=np.float64)
     depth = points_cam[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        proj = points_cam @ K.T
+        proj = apply_matrix(K, points_cam)
         uv = proj[:, :2] / proj[:, 2:3]
     return uv, depth

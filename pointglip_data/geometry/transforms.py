@@ -103,7 +103,17 @@ def invert_transform(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def apply_matrix(M: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """`points @ M.T` for points (N, 3) and a 3x3 `M`, without BLAS.
+
+    (N, 3) x (3, 3) products are where multi-threaded BLAS is at its worst (tens of times slower than plain
+    element-wise arithmetic when cores are busy, as in parallel conversion), so they are spelled out.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    M = np.asarray(M, dtype=np.float64)
+    return p[:, 0:1] * M[:, 0] + p[:, 1:2] * M[:, 1] + p[:, 2:3] * M[:, 2]
+
+
 def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Map points (N, 3) by the 4x4 transform `T`; returns (N, 3) float64."""
-    points = np.asarray(points, dtype=np.float64)
-    return points @ T[:3, :3].T + T[:3, 3]
+    return apply_matrix(T[:3, :3], points) + T[:3, 3]

@@ -41,6 +41,7 @@ class Sweeps:
     points: np.ndarray  # (N, 5) float32: x, y, z (keyframe lidar frame, metres), intensity, ring
     time_lag: np.ndarray  # (N,) float32, seconds from each point's sweep to the keyframe (>= 0)
     num_sweeps: int
+    sweep_index: np.ndarray  # (N,) int64, 0 for the keyframe's own sweep, 1 for the one before, ...
 
 
 def open_dataset(
@@ -77,6 +78,22 @@ def open_dataset(
         for p in problems:
             warnings.warn(p.message, PointglipWarning, stacklevel=2)
     return NuScenesReader(root, version, tables, problems)
+
+
+def aggregate_sweeps(dataroot: Path, chain: list[SensorData], *, min_distance: float = 1.0) -> Sweeps:
+    """Load the sweeps of `chain` (reference first) and move them into the reference sweep's lidar frame."""
+    ref = chain[0]
+    clouds, lags, index = [], [], []
+    for i, data in enumerate(chain):
+        pts = load_pcd_bin(dataroot / data.filename, context=f"sample {ref.sample_token}")
+        keep = ~((np.abs(pts[:, 0]) < min_distance) & (np.abs(pts[:, 1]) < min_distance))
+        pts = pts[keep]
+        out = pts.copy()
+        out[:, :3] = apply_transform(transform_sensor_to_sensor(data, ref), pts[:, :3]).astype(np.float32)
+        clouds.append(out)
+        lags.append(np.full(len(out), 1e-6 * (ref.timestamp - data.timestamp), dtype=np.float32))
+        index.append(np.full(len(out), i, dtype=np.int64))
+    return Sweeps(np.concatenate(clouds), np.concatenate(lags), len(clouds), np.concatenate(index))
 
 
 class NuScenesReader:
@@ -251,31 +268,22 @@ class NuScenesReader:
         """The sweep of a LIDAR sample_data as (N, 5) float32 in its own lidar frame."""
         return load_pcd_bin(self.dataroot / data.filename, context=f"sample {data.sample_token}")
 
+    def sweep_chain(self, keyframe: Keyframe, num_sweeps: int) -> list[SensorData]:
+        """The keyframe's lidar sample_data and up to num_sweeps - 1 predecessors, newest first."""
+        if num_sweeps < 1:
+            raise ValueError("num_sweeps must be >= 1")
+        chain = [keyframe.lidar]
+        while len(chain) < num_sweeps and chain[-1].prev:
+            chain.append(self.sensor_data(chain[-1].prev))
+        return chain
+
     def load_sweeps(self, keyframe: Keyframe, num_sweeps: int, *, min_distance: float = 1.0) -> Sweeps:
         """Up to `num_sweeps` sweeps (the keyframe and its predecessors) in the keyframe's lidar frame.
 
         Matches nuscenes-devkit `LidarPointCloud.from_file_multisweep`: each sweep drops points within
         `min_distance` of its sensor in x and y, then moves through its own ego pose to the keyframe's.
         """
-        if num_sweeps < 1:
-            raise ValueError("num_sweeps must be >= 1")
-        ref = keyframe.lidar
-        ref_time = ref.timestamp
-        current = ref
-        clouds, lags = [], []
-        for _ in range(num_sweeps):
-            pts = self.load_lidar(current)
-            keep = ~((np.abs(pts[:, 0]) < min_distance) & (np.abs(pts[:, 1]) < min_distance))
-            pts = pts[keep]
-            T = transform_sensor_to_sensor(current, ref)
-            out = pts.copy()
-            out[:, :3] = apply_transform(T, pts[:, :3].astype(np.float64)).astype(np.float32)
-            clouds.append(out)
-            lags.append(np.full(len(out), 1e-6 * (ref_time - current.timestamp), dtype=np.float32))
-            if not current.prev:
-                break
-            current = self.sensor_data(current.prev)
-        return Sweeps(np.concatenate(clouds), np.concatenate(lags), len(clouds))
+        return aggregate_sweeps(self.dataroot, self.sweep_chain(keyframe, num_sweeps), min_distance=min_distance)
 
     # ------------------------------------------------------------------ summary
     def summary(self) -> dict:

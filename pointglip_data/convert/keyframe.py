@@ -1,0 +1,276 @@
+"""One keyframe, in memory: six camera-view depth maps and the 2D boxes they show (no file I/O here).
+
+`process_keyframe(keyframe, points, config, classes)` is the whole computation: points -> densified points ->
+per camera: projection, splat, 2D boxes, occlusion culling -> a `KeyframeResult`. The pipeline module writes it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pointglip_data.convert.classes import ClassMap
+from pointglip_data.convert.config import ConvertConfig
+from pointglip_data.convert.densify import (
+    cap_points,
+    densify_rings,
+    drop_invalid,
+    ring_column_usable,
+    rings_from_elevation,
+)
+from pointglip_data.convert.splat import splat_depth
+from pointglip_data.errors import DatasetFormatError
+from pointglip_data.geometry.boxes2d import convex_bounds_in_image, project_box_outline
+from pointglip_data.geometry.boxes3d import box_corners, points_in_boxes
+from pointglip_data.geometry.transforms import (
+    apply_matrix,
+    apply_transform,
+    invert_transform,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+)
+from pointglip_data.nuscenes.records import CAMERAS, Keyframe, SensorData, transform_sensor_to_sensor
+
+UV_STEP = 1.0 / 32.0  # projected points are kept on a 1/32 px grid and depths on 1/256 m, so the sparse format
+DEPTH_STEP = 1.0 / 256.0  # (uint16) is lossless and renders exactly the maps the PNG path writes
+CULL_REASONS = ("behind_camera", "outside_image", "occluded", "too_few_points")
+
+
+@dataclass(frozen=True, eq=False)
+class CameraView:
+    """One camera of a keyframe at the output resolution."""
+
+    camera: str
+    data: SensorData
+    width: int
+    height: int
+    intrinsic: np.ndarray  # (3, 3) float64, scaled to the output resolution
+    uv: np.ndarray  # (n, 2) float64 pixels of the densified points in view (on the 1/32 px grid)
+    depth: np.ndarray  # (n,) float64 metres (on the 1/256 m grid)
+    depth_map: np.ndarray  # (height, width) float32 metres, 0 = no return
+
+
+@dataclass(frozen=True, eq=False)
+class Box2D:
+    """A kept 2D box of one annotation in one camera, with what culling measured."""
+
+    camera: str
+    annotation: int  # row in the keyframe's Annotations
+    class_index: int  # 0-based
+    xyxy: np.ndarray  # (4,) float64 pixels at the output resolution
+    visible_fraction: float
+    num_points: int
+    depth: float  # box centre depth in the camera, metres
+    center_2d: np.ndarray  # (2,) projected box centre, pixels
+    box3d_cam: np.ndarray  # (10,) centre x y z, size w l h, rotation w x y z, camera frame
+
+
+@dataclass(frozen=True, eq=False)
+class KeyframeResult:
+    keyframe: Keyframe
+    views: list[CameraView]
+    boxes2d: list[Box2D]
+    boxes3d: np.ndarray  # (M, 11) lidar frame: centre xyz, size wlh, quaternion wxyz, class id (1-based)
+    annotation_rows: np.ndarray  # (M,) annotation row of each 3D box
+    culled: dict[str, int]
+    # per (camera, annotation) in view: (camera, annotation row, kept, estimated fraction) for culling scores
+    decisions: list[tuple[str, int, bool, float]] = field(default_factory=list)
+
+
+def prepare_points(raw: np.ndarray, config: ConvertConfig, key: str) -> np.ndarray:
+    """Sweep points (N, C>=5) -> cleaned, capped, with a ring column; float64 (N', C)."""
+    pts = drop_invalid(np.asarray(raw, dtype=np.float64))
+    pts = cap_points(pts, config.max_points, config.seed, key)
+    use_column = config.rings == "column" or (config.rings == "auto" and ring_column_usable(pts))
+    if config.rings == "column" and not ring_column_usable(pts):
+        raise DatasetFormatError(f"sample {key}: --rings column, but the lidar data has no usable ring column")
+    if not use_column:
+        pts = pts.copy()
+        pts[:, 4] = rings_from_elevation(pts[:, :3], config.num_rings)
+    return pts
+
+
+def densify(points: np.ndarray, config: ConvertConfig) -> np.ndarray:
+    """Densified points (original rows first): interpolation within each ring of each sweep (column 5, if any)."""
+    groups = points[:, 4].astype(np.int64)
+    if points.shape[1] > 5:
+        groups = groups + 1024 * points[:, 5].astype(np.int64)
+    return densify_rings(points, groups, config.interp_points, config.max_gap)
+
+
+def output_camera(data: SensorData, scale: float) -> tuple[int, int, np.ndarray]:
+    """Output width, height and intrinsic (3, 3) of a camera at resolution `scale`."""
+    width = max(1, int(round(data.width * scale)))
+    height = max(1, int(round(data.height * scale)))
+    K = data.intrinsic.copy()
+    K[0] *= width / data.width
+    K[1] *= height / data.height
+    return width, height, K
+
+
+def project_to_camera(
+    points_lidar: np.ndarray,
+    T_cam_from_lidar: np.ndarray,
+    intrinsic: np.ndarray,
+    min_depth: float,
+    candidates: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points (N, 3), lidar frame -> pixel uv (n, 2), depth (n,) and row index (n,) of points with depth >= min_depth.
+
+    Same arithmetic as the devkit's map_pointcloud_to_image (rotate, translate through the chain, divide by z).
+    `candidates` (row indices) restricts the work to points that can be in view (see `view_candidates`).
+    """
+    rows = np.arange(len(points_lidar)) if candidates is None else candidates
+    sub = points_lidar[rows]
+    R, t = T_cam_from_lidar[:3, :3], T_cam_from_lidar[:3, 3]
+    zc = R[2, 0] * sub[:, 0] + R[2, 1] * sub[:, 1] + R[2, 2] * sub[:, 2] + t[2]
+    keep = np.flatnonzero(zc >= min_depth)
+    front = rows[keep]
+    pc = apply_transform(T_cam_from_lidar, sub[keep])
+    proj = apply_matrix(intrinsic, pc)
+    uv = proj[:, :2] / proj[:, 2:3]
+    return uv, pc[:, 2], front
+
+
+class AzimuthIndex:
+    """Lidar-frame azimuths and horizontal ranges of points, to find a camera's candidate points cheaply."""
+
+    def __init__(self, points_lidar: np.ndarray) -> None:
+        self.azimuth = np.arctan2(points_lidar[:, 1], points_lidar[:, 0])
+        self.range_xy = np.hypot(points_lidar[:, 0], points_lidar[:, 1])
+
+    def candidates(self, T_cam_from_lidar: np.ndarray, intrinsic: np.ndarray, width: int) -> np.ndarray:
+        """Rows whose azimuth, seen from the lidar, can fall in the camera's horizontal field of view.
+
+        The camera sits up to ~1 m from the lidar, so a point at horizontal range r may appear up to
+        asin(offset / r) further to the side than its lidar azimuth says; that parallax is added per point.
+        """
+        T_lidar_from_cam = invert_transform(T_cam_from_lidar)
+        centre = T_lidar_from_cam[:3, 3]
+        axis = T_lidar_from_cam[:3, 2]  # the optical axis in the lidar frame
+        fx, cx = intrinsic[0, 0], intrinsic[0, 2]
+        half_fov = np.arctan(max(cx, width - cx) / fx)
+        look = np.arctan2(axis[1], axis[0])
+        offset = float(np.hypot(centre[0], centre[1])) + 0.05
+        with np.errstate(divide="ignore", invalid="ignore"):
+            parallax = np.arcsin(np.minimum(1.0, offset / np.maximum(self.range_xy, 1e-9)))
+        delta = np.abs((self.azimuth - look + np.pi) % (2 * np.pi) - np.pi)
+        return np.flatnonzero(delta <= half_fov + parallax + 0.02)
+
+
+def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConfig, classes: ClassMap) -> KeyframeResult:
+    """The whole per-keyframe computation.
+
+    points: (N, 5) x, y, z, intensity, ring in the keyframe's lidar frame, or (N, 6) with a sweep index column
+    when several sweeps are aggregated.
+    """
+    pts = prepare_points(points, config, keyframe.token)
+    if len(pts) == 0:
+        raise DatasetFormatError(f"{keyframe.path(keyframe.lidar)}: empty lidar sweep (sample {keyframe.token})")
+    n_orig = len(pts)
+    dense = densify(pts, config)
+    xyz = dense[:, :3]
+    ann = keyframe.annotations
+    cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
+    converted = np.flatnonzero(cls >= 0)
+    # 3D boxes in the lidar frame of the keyframe (the 11-parameter form)
+    T_lidar_from_global = keyframe.lidar.T_sensor_from_global
+    centers_l = apply_transform(T_lidar_from_global, ann.translation[converted]) if len(converted) else np.zeros((0, 3))
+    rot_l = (
+        matrix_to_quaternion(T_lidar_from_global[:3, :3][None] @ quaternion_to_matrix(ann.rotation[converted]))
+        if len(converted)
+        else np.zeros((0, 4))
+    )
+    sizes = ann.size[converted]
+    boxes3d = np.concatenate([centers_l, sizes, rot_l, (cls[converted] + 1)[:, None].astype(np.float64)], axis=1)
+    in_box = points_in_boxes(xyz[:n_orig], centers_l, sizes, rot_l)  # (M, n_orig) original points only
+    azimuths = AzimuthIndex(xyz)
+    views: list[CameraView] = []
+    boxes2d: list[Box2D] = []
+    culled = dict.fromkeys(CULL_REASONS, 0)
+    decisions: list[tuple[str, int, bool, float]] = []
+    for cam in CAMERAS:
+        data = keyframe.cameras[cam]
+        width, height, K = output_camera(data, config.scale)
+        T = transform_sensor_to_sensor(keyframe.lidar, data)
+        uv, depth, index = project_to_camera(xyz, T, K, config.min_depth, azimuths.candidates(T, K, width))
+        margin_x, margin_y = config.size_x / 2 + 1, config.size_y / 2 + 1
+        keep = (
+            (uv[:, 0] >= -margin_x) & (uv[:, 0] < width + margin_x) & (uv[:, 1] >= -margin_y) & (uv[:, 1] < height + margin_y)
+            & (depth < 255.99)
+        )  # fmt: skip
+        uv = np.round(uv[keep] / UV_STEP) * UV_STEP
+        depth = np.round(depth[keep] / DEPTH_STEP) * DEPTH_STEP
+        index = index[keep]
+        depth_map = splat_depth(uv, depth, width, height, config.size_x, config.size_y, config.splat)
+        views.append(CameraView(cam, data, width, height, K, uv, depth, depth_map))
+        if len(converted) == 0:
+            continue
+        # boxes: global -> this camera, through the camera's own ego pose (the devkit / mmdetection3d recipe)
+        T_cam_from_global = data.T_sensor_from_global
+        centers_c = apply_transform(T_cam_from_global, ann.translation[converted])
+        rot_c = matrix_to_quaternion(T_cam_from_global[:3, :3][None] @ quaternion_to_matrix(ann.rotation[converted]))
+        corners = box_corners(centers_c, sizes, rot_c)
+        outline, valid, outline_z = project_box_outline(corners, K, config.box_mode)
+        xyxy, ok = convex_bounds_in_image(outline, valid, width, height)
+        area_ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
+        near_z = np.where(valid, outline_z, np.inf).min(axis=1)
+        in_view_orig = index[index < n_orig]
+        counts = in_box[:, in_view_orig].sum(axis=1) if len(in_view_orig) else np.zeros(len(converted), np.int64)
+        fractions = _visible_fractions(uv, depth, xyxy, near_z, config.occlusion_margin, area_ok)
+        proj_c = centers_c @ K.T
+        for j, row in enumerate(converted):
+            if not valid[j].any():
+                culled["behind_camera"] += 1
+                continue
+            if not area_ok[j]:
+                culled["outside_image"] += 1
+                continue
+            kept = fractions[j] >= config.min_visibility and counts[j] >= config.min_points
+            decisions.append((cam, int(row), bool(kept), float(fractions[j])))
+            if fractions[j] < config.min_visibility:
+                culled["occluded"] += 1
+                continue
+            if counts[j] < config.min_points:
+                culled["too_few_points"] += 1
+                continue
+            center_2d = proj_c[j, :2] / proj_c[j, 2] if proj_c[j, 2] > 0 else np.array([np.nan, np.nan])
+            boxes2d.append(
+                Box2D(
+                    camera=cam,
+                    annotation=int(row),
+                    class_index=int(cls[row]),
+                    xyxy=xyxy[j].copy(),
+                    visible_fraction=float(fractions[j]),
+                    num_points=int(counts[j]),
+                    depth=float(centers_c[j, 2]),
+                    center_2d=center_2d,
+                    box3d_cam=np.concatenate([centers_c[j], sizes[j], rot_c[j]]),
+                )
+            )
+    return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
+
+
+def _visible_fractions(
+    uv: np.ndarray, depth: np.ndarray, xyxy: np.ndarray, near_z: np.ndarray, margin: float, ok: np.ndarray
+) -> np.ndarray:
+    """Per box: the share of depth-map points inside its 2D box that are not in front of it by more than `margin`.
+
+    A point nearer than the box's nearest outline point minus the margin is an occluder; a box with no points in
+    its rectangle gets 0 (the depth map shows nothing of it).
+    """
+    out = np.zeros(len(xyxy))
+    if len(uv) == 0:
+        return out
+    order = np.argsort(uv[:, 0], kind="stable")
+    us = uv[order, 0]
+    lo = np.searchsorted(us, xyxy[:, 0], side="left")
+    hi = np.searchsorted(us, xyxy[:, 2], side="right")
+    for j in np.flatnonzero(ok):
+        idx = order[lo[j] : hi[j]]
+        v = uv[idx, 1]
+        sel = idx[(v >= xyxy[j, 1]) & (v <= xyxy[j, 3])]
+        if sel.size:
+            out[j] = float(np.mean(depth[sel] >= near_z[j] - margin))
+    return out
