@@ -254,6 +254,19 @@ def test_pycocotools_behaviour_on_bad_results_is_as_documented(case: str) -> Non
     assert _pycocotools_outcome(GT, results) == PYCOCOTOOLS_BEHAVIOUR[case]
 
 
+def test_pycocotools_rejects_missing_iscrowd_and_object_results(tmp_path) -> None:
+    no_crowd = _gt(annotations=[{k: v for k, v in a.items() if k != "iscrowd"} for a in GT["annotations"]])
+    assert _pycocotools_outcome(no_crowd, GOOD) == "KeyError"
+    assert evaluate(no_crowd, GOOD).stats == evaluate(GT, GOOD).stats  # ours: a missing iscrowd is 0
+    from pycocotools.coco import COCO
+
+    coco = COCO()
+    coco.dataset = copy.deepcopy(GT)
+    coco.createIndex()
+    with pytest.raises(AssertionError, match="results in not an array of objects"):
+        coco.loadRes(_write(tmp_path, "obj.json", {"annotations": GOOD}))
+
+
 def test_pycocotools_nan_box_counts_as_a_match() -> None:
     ref = pycocotools_eval(GT, _results(1, bbox=[math.nan, 30, 20, 20]))
     assert ref.stats[1] == pytest.approx(1.0)  # AP50 perfect although the box is NaN
@@ -262,7 +275,9 @@ def test_pycocotools_nan_box_counts_as_a_match() -> None:
 @pytest.mark.parametrize(
     ("case", "outcome"),
     [("annotation without area", "KeyError"), ("annotation on an unknown image", "accepted"),
-     ("duplicate annotation id", "accepted"), ("missing categories", "KeyError"), ("missing images", "KeyError")],
+     ("annotation of an unknown category", "accepted"), ("duplicate annotation id", "accepted"),
+     ("duplicate image id", "accepted"), ("negative box size", "accepted"), ("NaN area", "accepted"),
+     ("iscrowd 2", "accepted"), ("missing categories", "KeyError"), ("missing images", "KeyError")],
 )
 def test_pycocotools_behaviour_on_bad_ground_truth_is_as_documented(case: str, outcome: str) -> None:
     gt, _ = GT_CASES[case]
