@@ -17,7 +17,7 @@ import numpy as np
 
 from pointglip_data import __version__
 from pointglip_data.errors import PointglipWarning, UsageError
-from pointglip_data.fewshot.coco import CocoSource, box_counts, group_images, load_coco
+from pointglip_data.fewshot.coco import CocoSource, box_counts, group_images, load_coco, paused_gc
 from pointglip_data.fewshot.config import SAMPLER_VERSION, FewshotConfig, format_percent
 from pointglip_data.fewshot.holdout import Holdout, make_holdout, overlap
 from pointglip_data.fewshot.protocols import (
@@ -106,6 +106,11 @@ def make_splits(coco: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, c
     Short classes are warned about (PointglipWarning) or, with `config.strict`, raise UsageError.
     """
     src = load_coco(coco)
+    with paused_gc():
+        return _make_splits(src, config)
+
+
+def _make_splits(src: CocoSource, config: FewshotConfig) -> SplitsResult:
     if src.num_classes == 0:
         raise UsageError(f"{src.where}: the file has no categories, nothing to sample")
     unit_of_image, unit_keys = group_images(src, config.group_by)
@@ -135,7 +140,7 @@ def make_splits(coco: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, c
             raise UsageError(f"{msg}; drop --strict to accept this")
         notes.append(msg)
     for note in notes:
-        warnings.warn(note, PointglipWarning, stacklevel=2)
+        warnings.warn(note, PointglipWarning, stacklevel=3)
     validation = _validation_coco(ctx) if record.get("mode") == "sampled" else None
     return SplitsResult(
         config=config,

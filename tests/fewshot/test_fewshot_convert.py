@@ -160,8 +160,8 @@ def test_python_api_for_the_demo(convert_coco):
     assert Counter(a["category_id"] for a in split.coco["annotations"] if not a["iscrowd"]) == {c["id"]: 10 for c in source["categories"]}
 
 
-def _run_convert(tmp_path, cli):
-    """Synthetic dataset -> convert output folder, the way a user runs them; returns the convert folder."""
+def _run_convert(tmp_path):
+    """Synthetic dataset -> convert output folder (library calls, a small fast setting); returns the folder."""
     convert = pytest.importorskip("pointglip_data.convert", reason="the convert stage is not in this tree yet")
     if not hasattr(convert, "convert_dataset"):
         pytest.skip("pointglip_data.convert has no convert_dataset yet (convert stage in progress)")
@@ -169,25 +169,38 @@ def _run_convert(tmp_path, cli):
 
     data = tmp_path / "data"
     generate(SynthConfig(scenes=3, samples_per_scene=4, sweeps=False, camera_images=False, objects_per_scene=40), data)
-    r = cli("convert", data, "--version", DEFAULT_VERSION, "--out", tmp_path / "conv", "--quiet")
-    assert r.code == 0, r.err
+    config = convert.ConvertConfig(format="sparse", scale=0.25, interp_points=0, classes="detection")
+    convert.convert_dataset(data, DEFAULT_VERSION, tmp_path / "conv", config)
     return tmp_path / "conv"
 
 
 @pytest.mark.slow
 def test_on_real_convert_output(tmp_path, cli, recount):
-    conv = _run_convert(tmp_path, cli)
+    conv = _run_convert(tmp_path)
     source = load(conv / "coco_train.json")
+    val = load(conv / "coco_val.json")
     for mode in ("union", "target-only"):
         out = tmp_path / f"splits-{mode}"
         r = cli("fewshot", conv / "coco_train.json", "--shots", "1,3", "--seeds", "0-1", "--multi-class", mode,
-                "--group-by", "sample_token", "--val-split", conv / "coco_val.json", "--skip-empty-classes",
-                "--out", out, "--json")
+                "--val-split", conv / "coco_val.json", "--val-key", "sample_data_token", "--val-group-by", "sample_token",
+                "--skip-empty-classes", "--out", out, "--json")
         assert r.code == 0, r.err
         manifest = orjson.loads(r.out)
         validate(manifest, "splits_manifest")
+        assert manifest["validation"]["matched_images"] == 0  # convert's val split holds other scenes
+        val_tokens = {im["sample_data_token"] for im in val["images"]}
         for entry in manifest["splits"]:
-            check_split_against_source(source, load(out / entry["file"]), entry, recount)
-    r = cli("fewshot", conv / "coco_train.json", "--percent", "5,50", "--stratify", "--skip-empty-classes",
-            "--out", tmp_path / "pct", "--quiet")
+            split = load(out / entry["file"])
+            check_split_against_source(source, split, entry, recount)
+            assert not {im["sample_data_token"] for im in split["images"]} & val_tokens
+    # A hold-out of whole scenes from the training file itself, and stratified percentage splits.
+    r = cli("fewshot", conv / "coco_train.json", "--percent", "10,50", "--stratify", "--skip-empty-classes",
+            "--val-images", "6", "--val-group-by", "scene_name", "--out", tmp_path / "pct", "--json")
     assert r.code == 0, r.err
+    manifest = orjson.loads(r.out)
+    held_scenes = {im["scene_name"] for im in load(tmp_path / "pct" / "val.json")["images"]}
+    assert len(held_scenes) == 1
+    for entry in manifest["splits"]:
+        split = load(tmp_path / "pct" / entry["file"])
+        assert not {im["scene_name"] for im in split["images"]} & held_scenes
+        check_split_against_source(source, split, entry, recount)
