@@ -90,18 +90,15 @@ def evaluate_arrays(
     cat_slot[truth.category_index(cat_ids)] = np.arange(cat_ids.size)
     num_images = truth.num_images
 
+    # Ground truth by (category, image) group, file order inside each group (pycocotools' tie-breaks use it).
     gt_cat = cat_slot[truth.ann_category_index]
     gt_sel = np.flatnonzero(gt_cat >= 0)
     gt_group_unsorted = gt_cat[gt_sel] * num_images + truth.ann_image_index[gt_sel]
-    gt_order = gt_sel[np.argsort(gt_group_unsorted, kind="stable")]  # file order inside each group
-    gt_group = cat_slot[truth.ann_category_index[gt_order]] * num_images + truth.ann_image_index[gt_order]
-    gt_area = truth.areas[gt_order]
+    by_group = np.argsort(gt_group_unsorted, kind="stable")
+    gt_order, gt_group = gt_sel[by_group], gt_group_unsorted[by_group]
     gt_crowd = truth.iscrowd[gt_order]
-    area_lo = np.array([lo for _, lo, _ in settings.area_ranges])
-    area_hi = np.array([hi for _, _, hi in settings.area_ranges])
-    gt_regular = ~gt_crowd[None, :] & ~((gt_area[None, :] < area_lo[:, None]) | (gt_area[None, :] > area_hi[:, None]))
-    gt_cat_sorted = gt_group // max(num_images, 1)
-    num_regular = np.stack([np.bincount(gt_cat_sorted[r], minlength=cat_ids.size) for r in gt_regular], axis=1)
+    gt_regular = ~gt_crowd[None, :] & ~_outside(truth.areas[gt_order], settings)  # (A, G): counted ground truth
+    num_regular = np.stack([np.bincount(gt_cat[gt_order][r], minlength=cat_ids.size) for r in gt_regular], axis=1)
 
     det_cat_all = cat_slot[dets.category_index]
     det_sel = np.flatnonzero(det_cat_all >= 0)
@@ -109,8 +106,7 @@ def evaluate_arrays(
                                settings.max_dets[-1])
     det_idx = det_sel[grouped.det]
     boxes = dets.boxes_xywh[det_idx]
-    det_area = boxes[:, 2] * boxes[:, 3]  # pycocotools' loadRes: area = w * h of the result box
-    det_outside = (det_area[None, :] < area_lo[:, None]) | (det_area[None, :] > area_hi[:, None])
+    det_outside = _outside(boxes[:, 2] * boxes[:, 3], settings)  # pycocotools' loadRes: a result's area is w * h
 
     iou_thresholds = np.asarray(settings.iou_thresholds, np.float64)
     count_t = np.flatnonzero(iou_thresholds == settings.count_iou)
@@ -164,3 +160,10 @@ def evaluate_arrays(
         skipped_examples=dets.skipped_reasons,
         seconds=time.perf_counter() - started,
     )
+
+
+def _outside(area: np.ndarray, settings: EvalSettings) -> np.ndarray:
+    """(A, N) bool: area (N,) outside each area range [min_area, max_area] (bounds inclusive, as pycocotools)."""
+    lo = np.array([r[1] for r in settings.area_ranges])[:, None]
+    hi = np.array([r[2] for r in settings.area_ranges])[:, None]
+    return (area[None, :] < lo) | (area[None, :] > hi)
