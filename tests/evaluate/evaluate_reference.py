@@ -35,6 +35,7 @@ def pycocotools_eval(
     max_dets: list[int] | None = None,
     categories: list[int] | None = None,
     area_ranges: list[tuple[str, float, float]] | None = None,
+    recall_thresholds: list[float] | None = None,
 ) -> Reference:
     """Run COCOeval (iouType bbox) on deep copies (pycocotools mutates its inputs), printing nothing."""
     with contextlib.redirect_stdout(io.StringIO()):
@@ -49,6 +50,8 @@ def pycocotools_eval(
             e.params.maxDets = list(max_dets)
         if categories is not None:
             e.params.catIds = list(categories)
+        if recall_thresholds is not None:
+            e.params.recThrs = np.array(recall_thresholds, dtype=np.float64)
         if area_ranges is not None:
             e.params.areaRng = [[lo, hi] for _, lo, hi in area_ranges]
             e.params.areaRngLbl = [label for label, _, _ in area_ranges]
@@ -153,6 +156,6 @@ def check_against_pycocotools(gt: dict[str, Any], results: list[dict[str, Any]],
     report = evaluate(gt, results, allow_empty=True, **kwargs)
     ref = pycocotools_eval(gt, results, iou_thresholds=kwargs.get("iou_thresholds"),
                            max_dets=kwargs.get("max_dets"), categories=kwargs.get("categories"),
-                           area_ranges=kwargs.get("area_ranges"))
+                           area_ranges=kwargs.get("area_ranges"), recall_thresholds=kwargs.get("recall_thresholds"))
     assert_identical(report, ref)
     return report

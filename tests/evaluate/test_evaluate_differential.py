@@ -35,11 +35,12 @@ def test_evaluate_random_cases_match_pycocotools(batch: int) -> None:
 
 def test_evaluate_counts_match_pycocotools_eval_imgs() -> None:
     rng = np.random.default_rng(7)
+    thresholds = [*np.linspace(0.5, 0.95, 10), 0.6]  # 0.6 is not a COCO threshold: counted on its own
     for _ in range(40):
         gt, results, _ = random_case(rng)
-        for iou, thr in ((0.5, 0.5), (0.75, 0.0), (0.5, 0.9)):
+        ref = pycocotools_eval(gt, results, iou_thresholds=thresholds)
+        for iou, thr in ((0.5, 0.5), (0.75, 0.0), (0.5, 0.9), (0.6, 0.3)):
             report = evaluate(gt, results, allow_empty=True, count_iou=iou, score_threshold=thr)
-            ref = pycocotools_eval(gt, results)
             tp, fp, fn = reference_counts(ref, iou, thr)
             assert [c.counts.tp for c in report.categories] == tp.tolist()
             assert [c.counts.fp for c in report.categories] == fp.tolist()
@@ -165,6 +166,14 @@ def test_evaluate_non_default_iou_thresholds_and_max_dets() -> None:
     report = check_against_pycocotools(gt, results, max_dets=[10, 50, 200])
     assert report.stats[0] == -1.0  # pycocotools looks up maxDets=100 by value for the first statistic
     check_against_pycocotools(gt, results, max_dets=[1, 10, 100, 1000])
+
+
+def test_evaluate_custom_recall_thresholds() -> None:
+    rng = np.random.default_rng(17)
+    for _ in range(5):
+        gt, results, _ = random_case(rng)
+        check_against_pycocotools(gt, results, recall_thresholds=np.linspace(0, 1, 11).tolist())
+        check_against_pycocotools(gt, results, recall_thresholds=[0.25, 0.5, 0.9])
 
 
 def test_evaluate_area_ranges_use_the_area_field() -> None:
