@@ -430,8 +430,10 @@ def _short_message(split: Split) -> str | None:
     if split.protocol == "percent":
         if stats["units"] <= stats["requested_units"]:
             return None
+        group_by = split.coco["info"]["group_by"]
+        unit = f"'{group_by}' groups" if group_by else "images"
         return (
-            f"{split.name}: keeping one unit of every class takes {stats['units']} units, "
+            f"{split.name}: keeping one image of every class takes {stats['units']} {unit}, "
             f"more than the {stats['requested_units']} that make {format_percent(split.value)}%"
         )
     short = [c for c in stats["classes"] if c["short"]]
