@@ -69,7 +69,7 @@ def match_detections(
     records a match by annotation id and reads id 0 as no match). det_outside_area: (A, D) bool, the detection's own
     box area outside range a (an unmatched one is then ignored). iou_thresholds: (T,) float64.
     """
-    num_areas, num_dets = det_outside_area.shape
+    num_areas = det_outside_area.shape[0]
     thresholds = np.minimum(iou_thresholds, 1 - 1e-10)  # as pycocotools: a perfect match still needs IoU >= 1-1e-10
     unmatched = np.where(det_outside_area, IGNORED, FALSE_POSITIVE)
     state = np.repeat(unmatched[:, None, :], len(thresholds), axis=1)
@@ -81,17 +81,17 @@ def match_detections(
     # valid pair is pycocotools' pick (the best IoU, the later of equal ones).
     order = np.lexsort((pair_gt, pair_iou, pair_det, dets.rank[pair_det]))
     pair_det, pair_gt, pair_iou = pair_det[order], pair_gt[order], pair_iou[order]
-    run_start = np.flatnonzero(np.r_[True, pair_det[1:] != pair_det[:-1]])
-    run_of_pair = np.repeat(np.arange(run_start.size), np.diff(np.r_[run_start, pair_det.size]))
-    priority = np.arange(pair_det.size, dtype=np.int64) - run_start[run_of_pair] + 1
+    run_start = np.flatnonzero(np.r_[True, pair_det[1:] != pair_det[:-1]])  # one run of pairs per detection
+    run_bounds = np.r_[run_start, pair_det.size]
+    priority = np.arange(pair_det.size, dtype=np.int64) - np.repeat(run_start, np.diff(run_bounds)) + 1
     rank_bounds = np.searchsorted(dets.rank[pair_det[run_start]], np.arange(dets.rank.max() + 2))
 
     taken = np.zeros((num_areas, len(thresholds), gt_group.size), dtype=bool)
-    for r in range(rank_bounds.size - 1):
-        runs = run_start[rank_bounds[r]:rank_bounds[r + 1]]
-        if runs.size == 0:
+    for first_run, end_run in zip(rank_bounds[:-1], rank_bounds[1:]):
+        if first_run == end_run:
             continue
-        lo, hi = runs[0], (run_start[rank_bounds[r + 1]] if rank_bounds[r + 1] < run_start.size else pair_det.size)
+        runs = run_start[first_run:end_run]
+        lo, hi = run_bounds[first_run], run_bounds[end_run]
         g = pair_gt[lo:hi]
         free = ~taken[:, :, g] | gt_iscrowd[g]  # (A, T, P): crowd regions absorb any number of detections
         valid = free & (pair_iou[lo:hi] >= thresholds[:, None])
