@@ -294,40 +294,8 @@ def _assemble(
     else:
         unlabeled_weight = (~src.ann_crowd & ann_in & ~ann_labeled).astype(np.int64)
 
-    C = src.num_classes
-    boxes_per_class = np.bincount(src.ann_cat[boxes], minlength=C)
-    crowd_per_class = np.bincount(src.ann_cat[crowd], minlength=C)
-    unlabeled_per_class = np.bincount(src.ann_cat, weights=unlabeled_weight, minlength=C).astype(np.int64)
-    has_box = np.zeros((src.num_images, C), dtype=bool)
-    has_box[src.ann_image[boxes], src.ann_cat[boxes]] = True
-    images_per_class = has_box.sum(axis=0)
-    units_per_class = (ctx.counts[unit_taken] > 0).sum(axis=0)
-
-    is_target = np.zeros(C, dtype=bool)
-    is_target[ctx.targets] = True
-    classes, short_names = [], []
-    for c in range(C):
-        entry: dict[str, Any] = {
-            "id": int(src.cat_ids[c]),
-            "name": src.cat_names[c],
-            "sampled": bool(is_target[c]),
-            "target": int(value) if (is_target[c] and protocol != "percent") else None,
-            "boxes": int(boxes_per_class[c]),
-            "images": int(images_per_class[c]),
-            "units": int(units_per_class[c]),
-            "crowd": int(crowd_per_class[c]),
-            "unlabeled": int(unlabeled_per_class[c]),
-            "short": None,
-            "overshoot": None,
-        }
-        if is_target[c] and protocol != "percent":
-            reached = entry["boxes"] if protocol == "instances" else entry["units"]
-            entry["short"] = max(0, int(value) - reached)
-            if entry["short"]:
-                short_names.append(src.cat_names[c])
-            if protocol == "images":
-                entry["overshoot"] = max(0, reached - int(value))
-        classes.append(entry)
+    classes = _class_entries(ctx, protocol, value, unit_taken, boxes, crowd, unlabeled_weight)
+    short_names = [c["name"] for c in classes if c["short"]]
 
     num_entries = int(labels_of_image.sum()) if target_only else int(image_taken.sum())
     stats = {
@@ -344,7 +312,7 @@ def _assemble(
         "boxes": int(boxes.sum()),
         "crowd": int(crowd.sum()),
         "classes_short": short_names,
-        "unlabeled_objects": int(unlabeled_per_class.sum()),
+        "unlabeled_objects": int(sum(c["unlabeled"] for c in classes)),
         "overshoot": int(sum(e["overshoot"] or 0 for e in classes)) if protocol == "images" else None,
         "requested_units": None,
         "validation_overlap": overlap(src, ctx.holdout, image_taken),
@@ -357,6 +325,56 @@ def _assemble(
         images = [src.image_records[i] for i in np.flatnonzero(image_taken)]
         annotations = [src.ann_records[j] for j in np.flatnonzero(boxes | crowd)]
     return Split(name, protocol, value, seed, _coco_dict(src, info, images, annotations), stats)
+
+
+def _class_entries(
+    ctx: _Context,
+    protocol: str,
+    value: int | float,
+    unit_taken: np.ndarray,
+    boxes: np.ndarray,
+    crowd: np.ndarray,
+    unlabeled_weight: np.ndarray,
+) -> list[dict[str, Any]]:
+    """Per category: kept boxes, images holding them, taken units holding the class, crowd boxes, unlabeled objects,
+    and for sampled classes the shortfall against K (and the overshoot of the images protocol).
+
+    boxes, crowd: (M,) bool annotations kept; unlabeled_weight: (M,) int64 entries that leave each annotation out."""
+    src = ctx.src
+    C = src.num_classes
+    boxes_per_class = np.bincount(src.ann_cat[boxes], minlength=C)
+    crowd_per_class = np.bincount(src.ann_cat[crowd], minlength=C)
+    unlabeled_per_class = np.bincount(src.ann_cat, weights=unlabeled_weight, minlength=C).astype(np.int64)
+    has_box = np.zeros((src.num_images, C), dtype=bool)
+    has_box[src.ann_image[boxes], src.ann_cat[boxes]] = True
+    images_per_class = has_box.sum(axis=0)
+    units_per_class = (ctx.counts[unit_taken] > 0).sum(axis=0)
+    is_target = np.zeros(C, dtype=bool)
+    is_target[ctx.targets] = True
+    has_k = protocol != "percent"
+    entries = []
+    for c in range(C):
+        entry: dict[str, Any] = {
+            "id": int(src.cat_ids[c]),
+            "name": src.cat_names[c],
+            "sampled": bool(is_target[c]),
+            "target": int(value) if (is_target[c] and has_k) else None,
+            "boxes": int(boxes_per_class[c]),
+            "images": int(images_per_class[c]),
+            "units": int(units_per_class[c]),
+            "crowd": int(crowd_per_class[c]),
+            "unlabeled": int(unlabeled_per_class[c]),
+            "short": None,
+            "overshoot": None,
+        }
+        if is_target[c] and has_k:
+            # K counts boxes (instances) or the taken units that hold the class (images, as GLIP counts).
+            reached = entry["boxes"] if protocol == "instances" else entry["units"]
+            entry["short"] = max(0, int(value) - reached)
+            if protocol == "images":
+                entry["overshoot"] = max(0, reached - int(value))
+        entries.append(entry)
+    return entries
 
 
 def _target_only_records(
