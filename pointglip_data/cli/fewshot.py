@@ -42,10 +42,11 @@ def fewshot(
     ),
     shots: str = typer.Option("1,3,5,10", "--shots", help="K values, comma list (e.g. 1,3,5,10)."),
     seeds: str = typer.Option("0", "--seeds", help="Seeds: list and/or ranges, e.g. 0-9 or 3,30,300."),
-    multi_class: str = typer.Option(
-        "union", "--multi-class",
-        help="instances only: 'union' (DeFRCN: an image taken for several classes carries all their taken boxes) "
-        "or 'target-only' (TFA: one image entry per (image, class), other classes left out).",
+    multi_class: Optional[str] = typer.Option(
+        None, "--multi-class",
+        help="instances only: 'union' (DeFRCN, default: an image taken for several classes carries all their taken "
+        "boxes) or 'target-only' (TFA: one image entry per (image, class), other classes left out).",
+        show_default=False,
     ),
     nested: bool = typer.Option(True, "--nested/--no-nested", help="For one seed, smaller splits lie inside larger ones (TFA)."),
     stratify: bool = typer.Option(False, "--stratify", help="percent only: every sampled class keeps at least one image."),
@@ -90,13 +91,17 @@ def fewshot(
     if count is not None and count not in ("instances", "images"):
         raise UsageError(f"--count must be 'instances' or 'images', got '{count}'")
     protocol = "percent" if percent is not None else (count or "instances")
+    if multi_class is not None and protocol != "instances":
+        raise UsageError("--multi-class applies to --count instances only")
+    if stratify and protocol != "percent":
+        raise UsageError("--stratify applies to --percent splits only")
     config = FewshotConfig(
         protocol=protocol,
         shots=parse_int_list(shots, "--shots") if protocol != "percent" else (),
         percents=parse_percent_list(percent) if percent is not None else (),
         seeds=parse_int_list(seeds, "--seeds"),
         nested=nested,
-        multi_class=multi_class,
+        multi_class=multi_class or "union",
         classes=tuple(c for c in classes.split(",")) if classes is not None else None,
         stratify=stratify,
         strict=strict,
@@ -108,8 +113,6 @@ def fewshot(
         val_group_by=val_group_by,
         skip_empty_classes=skip_empty_classes,
     )
-    if stratify and protocol != "percent":
-        raise UsageError("--stratify applies to --percent splits only")
     show_progress = not (quiet or json_out) and sys.stderr.isatty()
     if show_progress:
         with stderr().status(f"sampling {protocol} splits from {coco.name}"):

@@ -72,6 +72,7 @@ BAD_ARGS = [
     (["--val-images", "2", "--val-split", "x.json"], 2, "--val-images and --val-split exclude each other"),
     (["--multi-class", "both"], 2, "unknown --multi-class 'both'"),
     (["--stratify"], 2, "--stratify applies to --percent splits only"),
+    (["--count", "images", "--multi-class", "target-only"], 2, "--multi-class applies to --count instances only"),
     (["--shots", "5", "--strict"], 2, "instances_5shot_seed0: 1 class(es) short of K=5 instances: traffic cone 4/5; drop --strict"),
     (["--group-by", "sample_token"], 4, "coco.json: image id 1 has no field 'sample_token'"),  # names the path
 ]
