@@ -25,9 +25,10 @@ class TemplateSettings:
 class SegmentSettings:
     """Segmentation of the object inside a 2D box.
 
-    voxel_size and feature_radius should match the template's. The dominant plane is removed only when it reaches
-    the box's border (`plane_border_fraction` of the border points are plane inliers), so an object face filling
-    the box is kept. cluster: "iou" (the cluster whose pixel extent covers most of the box), "centre" (most points
+    voxel_size and feature_radius should match the template's. The support plane is fitted (RANSAC) to a ring of
+    pixels around the box, which sees the table whatever the box holds, and its inliers inside the box are removed
+    when it holds `plane_support_fraction` of the ring's points; an object face filling the box is therefore never
+    taken for it. cluster: "iou" (the cluster whose pixel extent covers most of the box), "centre" (most points
     in the box's central half) or "largest".
     """
 
@@ -38,7 +39,7 @@ class SegmentSettings:
     remove_plane: bool = True
     plane_threshold_m: float = 0.006
     plane_iterations: int = 64
-    plane_border_fraction: float = 0.3
+    plane_support_fraction: float = 0.3
     dbscan_eps_m: float = 0.012
     dbscan_min_points: int = 6
     cluster: str = "iou"
@@ -51,7 +52,8 @@ class LikelihoodSettings:
 
     Each criterion can be switched off for the ablation; with distance off, only the `max_distance_m` gate
     remains. hsv weights follow PCL's HSVColorCoherence (hue is circular); value gets a low weight because the
-    template's albedo is unshaded. The template field is a voxel grid of `field_resolution_m`; template features
+    template's albedo is unshaded. Curvature is compared above `curvature_floor` only: depth noise makes a plane
+    measure about 0.035, while the template's planes are exactly 0. The template field is a voxel grid of `field_resolution_m`; template features
     are quantised to at most `feature_codes` codes for the lookup-table scoring.
     """
 
@@ -60,7 +62,8 @@ class LikelihoodSettings:
     use_hsv: bool = True
     distance_sigma_m: float = 0.003
     max_distance_m: float = 0.01
-    curvature_sigma: float = 0.03
+    curvature_sigma: float = 0.05
+    curvature_floor: float = 0.03
     hsv_sigma: float = 0.15
     hue_weight: float = 1.0
     saturation_weight: float = 0.5

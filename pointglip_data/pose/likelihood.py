@@ -157,7 +157,9 @@ def feature_coherence(obs_features: np.ndarray, tpl_features: np.ndarray, settin
     """Curvature x HSV coherence (broadcast shape) of observed and template features (..., 4) (h, s, v, c)."""
     out = np.ones(np.broadcast_shapes(obs_features.shape, tpl_features.shape)[:-1], dtype=np.float32)
     if settings.use_curvature:
-        dc = obs_features[..., 3] - tpl_features[..., 3]
+        # Below the floor, curvature is sensor noise (a noisy plane measures about 0.035): compare only above it.
+        floor = np.float32(settings.curvature_floor)
+        dc = np.maximum(obs_features[..., 3], floor) - np.maximum(tpl_features[..., 3], floor)
         out /= 1.0 + dc * dc / np.float32(settings.curvature_sigma**2)
     if settings.use_hsv:
         dh = np.abs(obs_features[..., 0] - tpl_features[..., 0])

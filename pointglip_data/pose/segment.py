@@ -1,5 +1,6 @@
 """Segmentation of the object in an RGB-D frame: back-project the pixels inside a 2D box, voxel filter, remove the
-supporting plane (RANSAC), keep one Euclidean cluster (DBSCAN), and compute normals and curvature.
+supporting plane (RANSAC on a ring of pixels around the box), keep one Euclidean cluster (DBSCAN), and compute
+normals and curvature.
 
 Box convention: [x1, y1, x2, y2] in pixels; pixel column u is inside when floor(x1) <= u < ceil(x2) (rows alike),
 the COCO convention where pixel u covers [u, u + 1).
@@ -42,19 +43,24 @@ def box_to_pixels(box_xyxy: np.ndarray, width: int, height: int, where: str = "b
 
 
 def backproject_box(
-    frame: RGBDFrame, pixels: tuple[int, int, int, int], min_depth_m: float = 0.0, max_depth_m: float = np.inf
+    frame: RGBDFrame,
+    pixels: tuple[int, int, int, int],
+    min_depth_m: float = 0.0,
+    max_depth_m: float = np.inf,
+    step: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Lift the valid depth pixels inside `pixels` (u0, v0, u1, v1) to the camera frame.
+    """Lift the valid depth pixels inside `pixels` (u0, v0, u1, v1), every `step`-th row and column, to the
+    camera frame.
 
     Returns points_cam (N, 3) float64 metres, colors (N, 3) float64 RGB in [0, 1] and uv (N, 2) int64 pixels.
     """
     u0, v0, u1, v1 = pixels
-    z = frame.depth_m[v0:v1, u0:u1].astype(np.float64)
+    z = frame.depth_m[v0:v1:step, u0:u1:step].astype(np.float64)
     ok = np.isfinite(z) & (z > min_depth_m) & (z < max_depth_m)
     vs, us = np.nonzero(ok)
     z = z[vs, us]
-    us = us + u0
-    vs = vs + v0
+    us = us * step + u0
+    vs = vs * step + v0
     K = frame.intrinsic
     # Invert K exactly for a pinhole with skew: y from the second row, then x from the first.
     y = (vs - K[1, 2]) / K[1, 1]
@@ -93,6 +99,17 @@ def fit_plane_ransac(
     if np.dot(normal, -centre) < 0:  # face the camera
         normal = -normal
     return normal, -float(np.dot(normal, centre)), np.abs(points @ normal - np.dot(normal, centre)) < threshold_m
+
+
+def surrounding_points(frame: RGBDFrame, pixels: tuple[int, int, int, int], settings: SegmentSettings) -> np.ndarray:
+    """Camera-frame points (M, 3) of a ring around the box (15 % of its size, at least 8 px; every other pixel):
+    mostly the surface the object stands on, whatever the box holds."""
+    u0, v0, u1, v1 = pixels
+    margin = max(8, int(0.15 * max(u1 - u0, v1 - v0)))
+    outer = (max(u0 - margin, 0), max(v0 - margin, 0), min(u1 + margin, frame.width), min(v1 + margin, frame.height))
+    points, _, uv = backproject_box(frame, outer, settings.min_depth_m, settings.max_depth_m, step=2)
+    inside = (uv[:, 0] >= u0) & (uv[:, 0] < u1) & (uv[:, 1] >= v0) & (uv[:, 1] < v1)
+    return points[~inside]
 
 
 def dbscan_labels(points: np.ndarray, eps_m: float, min_points: int) -> np.ndarray:
@@ -156,18 +173,20 @@ def segment_object(
     stats["voxels"] = int(len(points))
     keep = np.ones(len(points), dtype=bool)
     if settings.remove_plane and len(points) >= 3 * settings.min_points:
-        # The support plane is what surrounds the object in the box: fit it to the points near the box's border
-        # (RANSAC), and remove it only when it holds enough of them, so an object face is never taken for it.
-        u0, v0, u1, v1 = pixels
-        ring = max(3.0, 0.08 * min(u1 - u0, v1 - v0))
-        border = (
-            (uv_mean[:, 0] < u0 + ring) | (uv_mean[:, 0] >= u1 - ring) | (uv_mean[:, 1] < v0 + ring) | (uv_mean[:, 1] >= v1 - ring)
-        )
+        support_points = surrounding_points(frame, pixels, settings)
+        if len(support_points) < 3 * settings.min_points:
+            # The box covers (nearly) the whole image: what surrounds the object is its own border ring.
+            u0, v0, u1, v1 = pixels
+            ring = max(3.0, 0.08 * min(u1 - u0, v1 - v0))
+            border = (uv_mean[:, 0] < u0 + ring) | (uv_mean[:, 0] >= u1 - ring) | (uv_mean[:, 1] < v0 + ring) | (
+                uv_mean[:, 1] >= v1 - ring
+            )
+            support_points = points[border]
         support = False
-        if border.sum() >= 3:
-            normal, d, border_inliers = fit_plane_ransac(points[border], settings.plane_threshold_m, settings.plane_iterations, rng)
+        if len(support_points) >= 3:
+            normal, d, ring_inliers = fit_plane_ransac(support_points, settings.plane_threshold_m, settings.plane_iterations, rng)
             inliers = np.abs(points @ normal + d) < settings.plane_threshold_m
-            support = border_inliers.mean() >= settings.plane_border_fraction and (~inliers).sum() >= settings.min_points
+            support = ring_inliers.mean() >= settings.plane_support_fraction and (~inliers).sum() >= settings.min_points
             if support:
                 keep &= ~inliers
         stats["plane_removed"] = bool(support)
