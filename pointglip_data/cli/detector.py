@@ -51,6 +51,15 @@ def register(app: typer.Typer) -> None:
     app.command("demo", help=DEMO_HELP)(demo)
 
 
+def set_threads(threads: int) -> None:
+    """Torch's intra-op threads for this process (0: all cores)."""
+    import os
+
+    from pointglip_data.errors import require
+
+    require("torch", "detector").set_num_threads(threads or os.cpu_count() or 1)
+
+
 def _show_progress(quiet: bool, json_out: bool) -> bool:
     return not (quiet or json_out) and sys.stderr.isatty()
 
@@ -82,6 +91,8 @@ def train(
     val_max_images: int = typer.Option(150, "--val-max-images", help="Score this many (seeded) val images per "
                                        "epoch; 0 = all."),
     min_epochs: int = typer.Option(0, "--min-epochs", help="Never stop early before this epoch."),
+    threads: int = typer.Option(0, "--threads", help="Torch threads; 0 = all cores (1 is faster when other "
+                                "processes share the cores)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from last.pt."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a run already in --out."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
@@ -95,7 +106,7 @@ def train(
         model=ModelConfig(image_max_side=image_size, text_encoder=text_encoder, prompt_separator=separator,
                           fusion_layers=fusion_layers, backbone=backbone),
         epochs=epochs, patience=patience, batch_size=batch, lr=lr, seed=seed, image_field=image_field,
-        val_max_images=val_max_images, min_epochs=min_epochs,
+        val_max_images=val_max_images, min_epochs=min_epochs, threads=threads,
     ).validate()
     result = run_training(cfg, train_json, val_json, images if images is not None else train_json.parent, out,
                           backbone_weights=str(backbone_weights) if backbone_weights else None, resume=resume,
@@ -155,6 +166,7 @@ def detect(
     batch: int = typer.Option(4, "--batch", help="Images per forward pass."),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: cuda when present).",
                                          show_default=False),
+    threads: int = typer.Option(0, "--threads", help="Torch threads on CPU; 0 = all cores."),
     seed: int = typer.Option(0, "--seed", help="random-boxes: seed of the boxes."),
     size_prior: Optional[Path] = typer.Option(None, "--size-prior", help="random-boxes: a COCO training file whose "
                                               "box sizes the random boxes follow.", show_default=False),
@@ -171,6 +183,8 @@ def detect(
     from pointglip_data.io.schema import validate
 
     settings = DetectSettings(score_thr=score_thr, nms_iou=nms_iou, max_dets=max_dets, batch_size=batch).validate()
+    if threads < 0:
+        raise UsageError(f"--threads must be 0 (all cores) or more, got {threads}")
     if out.exists() and not overwrite:
         raise OutputError(f"{out}: exists (pass --overwrite to replace it)")
     names = parse_prompt(prompt) if prompt is not None else None
@@ -184,6 +198,7 @@ def detect(
     category_ids = resolve_categories(names, coco.categories)
     absent = any(cid not in coco.categories for cid in category_ids)
     t0 = time.perf_counter()
+    set_threads(threads)
     with progress_bar(_show_progress(quiet, json_out)) as progress:
         task = progress.add_task(f"detect ({backend})", total=len(coco.images))
         results = run_detect(model, coco.images, names, category_ids, settings,

@@ -102,8 +102,8 @@ def load_backbone_weights(backbone: Backbone, path: str) -> int:
     """
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, ValueError, EOFError) as exc:
-        raise ModelError(f"{path}: cannot read backbone weights ({exc})") from None
+    except Exception as exc:  # torch raises several types (pickle, zip, runtime) for foreign files
+        raise ModelError(f"{path}: cannot read backbone weights ({type(exc).__name__})") from None
     if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
         state = state["state_dict"]
     if not isinstance(state, dict):

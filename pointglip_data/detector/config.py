@@ -82,6 +82,8 @@ class TrainConfig:
         for name in ("epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
+        if self.threads < 0:
+            raise UsageError(f"--threads must be 0 (all cores) or more, got {self.threads}")
         if self.patience < 1:
             raise UsageError(f"--patience must be at least 1, got {self.patience}")
         if not self.lr > 0:

@@ -137,6 +137,18 @@ def train(
 ) -> TrainResult:
     """Train the built-in detector on a COCO split with early stopping on validation AP50; see the module doc."""
     torch = require("torch", "detector")
+    threads = torch.get_num_threads()
+    try:
+        return _train(cfg, train_json, val_json, images_root, out_dir, val_images_root=val_images_root,
+                      backbone_weights=backbone_weights, resume=resume, overwrite=overwrite, on_step=on_step,
+                      on_epoch=on_epoch)
+    finally:
+        torch.set_num_threads(threads)  # the thread count is process-wide; leave it as found
+
+
+def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, backbone_weights, resume, overwrite,
+           on_step, on_epoch) -> TrainResult:  # noqa: ANN001
+    torch = require("torch", "detector")
     from pointglip_data.detector.backbone import load_backbone_weights
     from pointglip_data.detector.losses import Targets, detection_loss
     from pointglip_data.detector.model import GroundingDetector

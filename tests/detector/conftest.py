@@ -1,0 +1,47 @@
+"""Fixtures of the detector tests: small depth-rendering datasets and a briefly trained checkpoint (session-wide)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from detector_scenes import make_depth_dataset
+
+pytest.importorskip("torch")
+
+
+@dataclass(frozen=True)
+class ToyData:
+    root: Path
+    train: Path
+    val: Path
+
+
+@pytest.fixture(scope="session")
+def toy_data(tmp_path_factory) -> ToyData:
+    root = tmp_path_factory.mktemp("toy")
+    train, val = make_depth_dataset(root, n_train=12, n_val=6, width=256, height=144, seed=3)
+    return ToyData(root, train, val)
+
+
+def tiny_config(**overrides):
+    """Settings that train in about a second per epoch on 12 small images (one thread: tiny tensors gain nothing from
+    two, and a second thread stalls badly when other processes share the cores)."""
+    from pointglip_data.detector.config import ModelConfig, TrainConfig
+
+    model = overrides.pop("model", ModelConfig(image_max_side=128))
+    base = dict(model=model, epochs=2, batch_size=4, warmup_iters=2, val_max_images=0, threads=1)
+    base.update(overrides)
+    return TrainConfig(**base)
+
+
+@pytest.fixture(scope="session")
+def toy_run(toy_data, tmp_path_factory) -> Path:
+    """A run folder trained for two epochs on the toy data (best.pt, last.pt, metrics.json)."""
+    from pointglip_data.detector.train import train
+
+    out = tmp_path_factory.mktemp("run")
+    train(tiny_config(), toy_data.train, toy_data.val, toy_data.root, out)
+    return out

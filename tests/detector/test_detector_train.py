@@ -1,0 +1,114 @@
+"""The training loop: run folder contents, exact resume, determinism, early stopping, guards on the run folder."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from conftest import tiny_config  # noqa: E402
+
+from pointglip_data.detector import train as train_module  # noqa: E402
+from pointglip_data.detector.checkpoint import load_checkpoint  # noqa: E402
+from pointglip_data.detector.config import ModelConfig, TrainConfig  # noqa: E402
+from pointglip_data.detector.scoring import Scores  # noqa: E402
+from pointglip_data.detector.train import lr_at, read_metrics, train  # noqa: E402
+from pointglip_data.errors import OutputError, UsageError  # noqa: E402
+from pointglip_data.io.schema import validate  # noqa: E402
+
+
+def weights(path):
+    return load_checkpoint(path)["model_state"]
+
+
+def assert_same_weights(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_run_folder_has_checkpoints_config_and_metrics(toy_run, toy_data):
+    metrics = read_metrics(toy_run)
+    validate(metrics, "train_metrics")
+    assert [r["epoch"] for r in metrics["epochs"]] == [1, 2]
+    assert metrics["classes"] == ["car", "truck", "pedestrian", "traffic cone", "barrier"]
+    assert metrics["stopped"] == "max-epochs"
+    best = load_checkpoint(toy_run / "best.pt")
+    assert best["epoch"] + 1 == metrics["best_epoch"]
+    assert list(best["config"]["model"]["class_names"]) == metrics["classes"]
+    assert not any(k.startswith("text_encoder.") for k in best["model_state"])  # frozen MiniLM is not copied
+    assert (toy_run / "config.json").is_file()
+
+
+def test_resume_repeats_an_uninterrupted_run_exactly(toy_data, tmp_path, toy_run):
+    cfg = tiny_config()
+
+    def stop_after_first(record):
+        if record["epoch"] == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, toy_data.train, toy_data.val, toy_data.root, tmp_path / "b", on_epoch=stop_after_first)
+    assert read_metrics(tmp_path / "b")["stopped"] == "running"
+    result = train(cfg, toy_data.train, toy_data.val, toy_data.root, tmp_path / "b", resume=True)
+    assert result.epochs_run == 2
+    # toy_run is the same settings run without interruption.
+    assert_same_weights(weights(tmp_path / "b" / "last.pt"), weights(toy_run / "last.pt"))
+    assert read_metrics(tmp_path / "b")["epochs"][1]["val_ap50"] == read_metrics(toy_run)["epochs"][1]["val_ap50"]
+
+
+def test_another_seed_gives_other_weights(toy_data, tmp_path, toy_run):
+    train(tiny_config(epochs=1, seed=1), toy_data.train, toy_data.val, toy_data.root, tmp_path / "s1")
+    a, b = weights(tmp_path / "s1" / "last.pt"), weights(toy_run / "best.pt")
+    assert any(not torch.equal(a[k], b[k]) for k in a if a[k].is_floating_point())
+
+
+def test_early_stopping_after_patience_epochs(toy_data, tmp_path, monkeypatch):
+    values = iter([0.3, 0.5, 0.4, 0.45, 0.2, 0.9, 0.9])
+    monkeypatch.setattr(train_module, "score_detections",
+                        lambda gt, res: (lambda v: Scores(v / 2, v, v / 3))(next(values)))
+    result = train(tiny_config(epochs=7, patience=3), toy_data.train, toy_data.val, toy_data.root, tmp_path / "p")
+    assert result.stopped == "patience" and result.epochs_run == 5
+    assert result.best_epoch == 2 and result.best_ap50 == 0.5
+    assert load_checkpoint(tmp_path / "p" / "best.pt")["epoch"] == 1
+    # A finished run resumes to nothing.
+    again = train(tiny_config(epochs=7, patience=3), toy_data.train, toy_data.val, toy_data.root, tmp_path / "p",
+                  resume=True)
+    assert again.epochs_run == 5 and again.stopped == "patience"
+
+
+def test_min_epochs_delays_early_stopping(toy_data, tmp_path, monkeypatch):
+    monkeypatch.setattr(train_module, "score_detections", lambda gt, res: Scores(0.1, 0.2, 0.05))
+    result = train(tiny_config(epochs=4, patience=1, min_epochs=3), toy_data.train, toy_data.val, toy_data.root,
+                   tmp_path / "m")
+    assert result.epochs_run == 3 and result.stopped == "patience"
+
+
+def test_run_folder_guards(toy_data, toy_run, tmp_path):
+    with pytest.raises(OutputError, match="pass --resume or --overwrite"):
+        train(tiny_config(), toy_data.train, toy_data.val, toy_data.root, toy_run)
+    with pytest.raises(OutputError, match="lr="):
+        train(tiny_config(lr=1e-3), toy_data.train, toy_data.val, toy_data.root, toy_run, resume=True)
+    with pytest.raises(OutputError, match="nothing to resume"):
+        train(tiny_config(), toy_data.train, toy_data.val, toy_data.root, tmp_path / "empty", resume=True)
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("epochs", 0, "--epochs"), ("patience", 0, "--patience"), ("lr", -1.0, "--lr"),
+    ("image_field", "rgb", "--image-field"),
+])
+def test_bad_settings(field, value, match):
+    with pytest.raises(UsageError, match=match):
+        replace(TrainConfig(), **{field: value}).validate()
+    with pytest.raises(UsageError, match="multiple of 32"):
+        TrainConfig(model=ModelConfig(image_max_side=100)).validate()
+
+
+def test_learning_rate_schedule_warms_up_then_decays():
+    cfg = TrainConfig(lr=1.0, warmup_iters=10)
+    lrs = [lr_at(s, 100, cfg) for s in range(101)]
+    assert lrs[0] == pytest.approx(0.1) and lrs[10] == pytest.approx(1.0)
+    assert all(a <= b for a, b in zip(lrs[:10], lrs[1:11])) and all(a >= b for a, b in zip(lrs[10:], lrs[11:]))
+    assert lrs[100] == pytest.approx(0.05)
