@@ -39,6 +39,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--skip-ablation", action="store_true", help="skip the criteria ablation")
     p.add_argument("--skip-baselines", action="store_true", help="skip the Open3D baselines")
     p.add_argument("--skip-backends", action="store_true", help="skip the scoring-backend comparison")
+    p.add_argument("--backend-counts", default="1000,3000,10000", help="particle counts of the backend comparison")
     p.add_argument("--quick", action="store_true", help="6 frames, counts 500 and 3000, no Table 2 beyond 3000")
     p.add_argument("--core", type=int, default=0, help="CPU core to pin to (-1: do not pin; default 0)")
     p.add_argument("--json", dest="json_path", default=None, help="also write all rows and per-frame results as JSON")
@@ -125,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
 
     backend_rows = []
     if not args.skip_backends:
-        backend_rows = _backend_rows(bank, frames[0], config, torch is not None)
+        backend_counts = [int(c) for c in args.backend_counts.split(",") if c]
+        backend_rows = _backend_rows(bank, frames[0], config, torch is not None, backend_counts)
         bcols = ["scorer", "particles", "points", "median ms", "vs numpy codes"]
         console.print(make_table("Scoring one iteration (one core)", bcols, backend_rows))
         tables_md.append(_markdown("Scoring one iteration (one core)", bcols, backend_rows))
@@ -173,7 +175,7 @@ def _result_dict(r) -> dict:
     }
 
 
-def _backend_rows(bank, bf, config, with_torch: bool) -> list[list]:
+def _backend_rows(bank, bf, config, with_torch: bool, counts: list[int]) -> list[list]:
     """One scoring iteration by each scorer on the same particles: the voxel field with feature codes (numpy,
     torch), the field with exact features, and a KD-tree on the template (scipy cKDTree query per point)."""
     import time
@@ -208,7 +210,7 @@ def _backend_rows(bank, bf, config, with_torch: bool) -> list[list]:
         return float(np.median(times))
 
     rows = []
-    for n in (1000, 3000, 10000):
+    for n in counts:
         rng = np.random.default_rng(n)
         rot = random_rotations(n, rng)
         t = segment.centroid + rng.normal(0, 0.01, (n, 3))

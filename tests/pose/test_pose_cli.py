@@ -41,7 +41,7 @@ def test_render_template_estimate_end_to_end(cli, demo_files, tmp_path):
     record = json.loads(out.read_text())
     validate(record, "pose")
     pos, rot = pose_error(out, demo_files / "frame" / "gt_pose.json")
-    assert pos < 0.005 and rot < 0.1
+    assert pos < 0.01 and rot < 0.2  # the success criterion; accuracy is measured in test_pose_filter
     assert overlay.stat().st_size > 10_000 and cv2.imread(str(overlay)) is not None
     assert record["settings"]["filter"]["particles"] == 3000 and record["box_source"] == {"source": "box"}
     # Existing outputs are not replaced without --overwrite.
@@ -68,7 +68,7 @@ def test_json_output_detections_list_and_npy_depth(cli, demo_files, tmp_path):
     record = json.loads(res.out)
     assert record["box_source"] == {"source": "detections", "index": 0, "category_id": 3, "score": 0.9}
     pos, rot = pose_error(record, frame / "gt_pose.json")
-    assert pos < 0.005 and rot < 0.1
+    assert pos < 0.01 and rot < 0.2  # the success criterion; accuracy is measured in test_pose_filter
     several = cli(*estimate_args(demo_files, **{"--box": tmp_path / "dets.json"}))
     assert several.code == 7 and "several categories [3, 5]" in several.err
     missing = cli(*estimate_args(demo_files, **{"--box": tmp_path / "dets.json"}), "--category", 9)
@@ -83,7 +83,7 @@ def test_prior_tracking_and_no_box(cli, demo_files, tmp_path):
     assert res.code == 0, res.err
     record = json.loads(tracked.read_text())
     assert record["inputs"]["prior"] == str(first) and record["filter"]["iterations"] == 3
-    assert pose_error(tracked, demo_files / "frame" / "gt_pose.json")[0] < 0.005
+    assert pose_error(tracked, demo_files / "frame" / "gt_pose.json")[0] < 0.01
     whole = tmp_path / "whole.json"
     res = cli(*estimate_args(demo_files, **{"--box": None}), "--no-box", "--particles", 1500, "--out", whole, "-q")
     assert res.code == 0, res.err

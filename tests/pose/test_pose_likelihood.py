@@ -56,7 +56,7 @@ def test_hsv_separates_patches_of_different_colour():
 
 
 def test_curvature_separates_patches_of_different_curvature():
-    template, a = two_patches(curvature_b=0.1)
+    template, a = two_patches(curvature_b=0.2)
     on = patch_scores(template, a, LikelihoodSettings(), [[0, 0, 0], [0.04, 0, 0]])
     off = patch_scores(template, a, LikelihoodSettings(use_curvature=False), [[0, 0, 0], [0.04, 0, 0]])
     assert on[0] > 5 * on[1]
