@@ -30,11 +30,16 @@ class Owlv2Backend:
 
     def predict(self, images: list[CocoImage], names: list[str]) -> list[Detections]:
         torch = require("torch", "detector")
+        # Queries are padded to the text model's fixed length (OWL-ViT's 16 tokens), as the model was trained.
+        max_len = self.model.config.text_config.max_position_embeddings
+        text = self.processor.tokenizer(list(names), padding="max_length", truncation=True, max_length=max_len,
+                                        return_tensors="pt")
         dets = []
         for image in images:
             rgb = read_image_rgb(image.path)
             side = float(max(rgb.shape[:2]))
-            inputs = self.processor(text=[list(names)], images=rgb, return_tensors="pt").to(self.device)
+            pixels = self.processor.image_processor(images=rgb, return_tensors="pt")
+            inputs = {k: v.to(self.device) for k, v in {**text, **pixels}.items()}
             with torch.no_grad():
                 out = self.model(**inputs)
             scores = out.logits[0].float().sigmoid()  # (Q, C)
