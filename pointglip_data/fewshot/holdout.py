@@ -31,6 +31,8 @@ class Holdout:
     group_field: str | None
     val_groups: frozenset[Any] | None
     record: dict[str, Any]
+    source_keys: list[Any] | None = None  # `key` of every source image (id order); None when the key is the id
+    source_groups: list[Any] | None = None  # `group_field` of every source image
 
     def pool(self, unit_of_image: np.ndarray, num_units: int) -> np.ndarray:
         """(U,) bool sampling units that hold no held-out image: the only units training may use."""
@@ -62,6 +64,7 @@ def _sampled_holdout(src: CocoSource, config: FewshotConfig, field: str | None) 
         raise UsageError(f"--val-images {n}: holding out whole '{field}' groups leaves no training images")
     held_images = held_units[unit_of_image]
     groups = frozenset(unit_keys[u] for u in np.flatnonzero(held_units)) if field else None
+    source_groups = src.image_field(field) if field else None
     record = {
         "mode": "sampled",
         "file": "val.json",
@@ -73,7 +76,7 @@ def _sampled_holdout(src: CocoSource, config: FewshotConfig, field: str | None) 
         "key": "id",
     }
     ids = frozenset(int(i) for i in src.image_ids[held_images])
-    return Holdout(held_images, "id", ids, field, groups, record)
+    return Holdout(held_images, "id", ids, field, groups, record, None, source_groups)
 
 
 def _file_holdout(src: CocoSource, config: FewshotConfig, field: str | None) -> Holdout:
@@ -83,11 +86,12 @@ def _file_holdout(src: CocoSource, config: FewshotConfig, field: str | None) -> 
     src_keys = src.image_field(key)
     matched = np.fromiter((k in val_keys for k in src_keys), dtype=bool, count=src.num_images)
     held = matched.copy()
-    val_groups = None
+    val_groups = source_groups = None
     if field:
         # A validation keyframe keeps all of its images out, also those the validation file does not list.
         val_groups = frozenset(val.image_field(field))
-        held |= np.fromiter((g in val_groups for g in src.image_field(field)), dtype=bool, count=src.num_images)
+        source_groups = src.image_field(field)
+        held |= np.fromiter((g in val_groups for g in source_groups), dtype=bool, count=src.num_images)
     if held.all():
         raise UsageError(f"--val-split {config.val_split}: every image of {src.where} is in the validation set")
     record = {
@@ -99,23 +103,22 @@ def _file_holdout(src: CocoSource, config: FewshotConfig, field: str | None) -> 
         "key": key,
         "matched_images": int(matched.sum()),
     }
-    return Holdout(held, key, val_keys, field, val_groups, record)
+    return Holdout(held, key, val_keys, field, val_groups, record, src_keys, source_groups)
 
 
 def overlap(src: CocoSource, holdout: Holdout, split_images: np.ndarray) -> dict[str, int | None]:
-    """Count the split's images ((N,) bool) that are in the hold-out, by key and by group; raises if any is."""
+    """Count the split's images ((n,) int64 source image indices) that are in the hold-out, by key and by group;
+    raises if any is."""
     if not holdout.record:
         return {"images": None, "groups": None}
-    if holdout.key == "id":
+    if holdout.source_keys is None:
         keys = src.image_ids[split_images].tolist()
     else:
-        field = src.image_field(holdout.key)
-        keys = [field[i] for i in np.flatnonzero(split_images)]
+        keys = [holdout.source_keys[i] for i in split_images.tolist()]
     images = sum(1 for k in keys if k in holdout.val_keys)
     groups = None
     if holdout.val_groups is not None:
-        values = src.image_field(holdout.group_field)
-        groups = len({values[i] for i in np.flatnonzero(split_images)} & holdout.val_groups)
+        groups = len({holdout.source_groups[i] for i in split_images.tolist()} & holdout.val_groups)
     if images or groups:
         raise PointglipError(
             f"internal error: a training split shares {images} images and {groups or 0} groups with the validation set"

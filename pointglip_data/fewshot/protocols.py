@@ -49,36 +49,41 @@ def take_instances(
     sizes_in_order = counts_per_unit[order]
     fits = ~taken[order] & (sizes_in_order >= 1) & (sizes_in_order <= need)
     units = order[fits]
-    sizes = sizes_in_order[fits].tolist()
-    reach = _suffix_subset_sums(sizes, need)
+    sizes = sizes_in_order[fits]
+    reach = _SuffixSubsetSums(sizes, need)
     target = need if (reach[0] >> need) & 1 else reach[0].bit_length() - 1
     remaining = target
-    for i, size in enumerate(sizes):
-        if remaining == 0:
-            break
+    i = 0
+    while remaining and i < len(sizes):
+        size = int(sizes[i])
         if size <= remaining and (reach[i + 1] >> (remaining - size)) & 1:
             taken[units[i]] = True
             remaining -= size
+        i += 1
     return taken, have + target
 
 
-def _suffix_subset_sums(sizes: list[int], limit: int) -> list[int]:
+class _SuffixSubsetSums:
     """reach[i]: bitset (a Python int) of the totals <= limit that some subset of sizes[i:] makes; reach[n] = {0}.
 
-    Built from the end; once every total 0..limit is reachable, all earlier suffixes are too, so it stops there.
-    """
-    n = len(sizes)
-    full = (1 << (limit + 1)) - 1
-    reach = [0] * (n + 1)
-    bits = 1
-    reach[n] = bits
-    for i in range(n - 1, -1, -1):
-        bits = (bits | (bits << sizes[i])) & full
-        reach[i] = bits
-        if bits == full:
-            reach[:i] = [full] * i
-            break
-    return reach
+    Built from the end; once every total 0..limit is reachable, all earlier suffixes are too, so it stops there and
+    stores only the suffixes after that point (the walk rarely needs more than the first few entries)."""
+
+    def __init__(self, sizes: np.ndarray, limit: int) -> None:
+        n = len(sizes)
+        self.full = (1 << (limit + 1)) - 1
+        tail = [1]  # reach[n], then reach[n - 1], ... built backwards
+        bits = 1
+        i = n
+        while i > 0 and bits != self.full:
+            i -= 1
+            bits = (bits | (bits << int(sizes[i]))) & self.full
+            tail.append(bits)
+        self.tail = tail[::-1]  # reach[first .. n]
+        self.first = n + 1 - len(self.tail)
+
+    def __getitem__(self, i: int) -> int:
+        return self.full if i < self.first else self.tail[i - self.first]
 
 
 def first_k_per_class(presence_in_order: np.ndarray, k: int) -> np.ndarray:

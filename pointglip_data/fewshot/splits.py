@@ -120,7 +120,7 @@ def _make_splits(src: CocoSource, config: FewshotConfig) -> SplitsResult:
     record = {**holdout.record, "excluded_images": int((~pool[unit_of_image]).sum())} if holdout.record else {}
     notes: list[str] = []
     targets = _target_classes(src, config, counts[pool], bool(record), notes)
-    ctx = _Context(src, config, unit_of_image, unit_keys, counts, targets, holdout, pool, record)
+    ctx = _Context(src, config, unit_of_image, unit_keys, counts, targets, holdout, pool, record, *_annotation_index(src))
 
     splits: list[Split] = []
     for seed in config.seeds:
@@ -165,10 +165,25 @@ class _Context:
     holdout: Holdout
     pool: np.ndarray  # (U,) bool units training may use
     validation_record: dict[str, Any]  # the hold-out as the manifest and info blocks record it ({} without one)
+    anns_by_image: np.ndarray  # (M,) int64 annotation indices grouped by image (stable: ascending within an image)
+    image_ann_start: np.ndarray  # (N + 1,) int64: image i's annotations are anns_by_image[start[i]:start[i + 1]]
 
     @property
     def num_units(self) -> int:
         return len(self.unit_keys)
+
+    def annotations_of(self, images: np.ndarray) -> np.ndarray:
+        """Indices (ascending, i.e. annotation id order) of every annotation of `images` ((n,) int64 indices)."""
+        starts = self.image_ann_start[images]
+        lengths = self.image_ann_start[images + 1] - starts
+        run_start = np.repeat(starts - np.cumsum(lengths) + lengths, lengths)
+        return np.sort(self.anns_by_image[run_start + np.arange(int(lengths.sum()))])
+
+
+def _annotation_index(src: CocoSource) -> tuple[np.ndarray, np.ndarray]:
+    order = np.argsort(src.ann_image, kind="stable")
+    starts = np.searchsorted(src.ann_image[order], np.arange(src.num_images + 1))
+    return order.astype(np.int64), starts.astype(np.int64)
 
 
 def _target_classes(src: CocoSource, config: FewshotConfig, pool_counts: np.ndarray, held: bool, notes: list[str]) -> np.ndarray:
@@ -210,18 +225,18 @@ def _instances_splits(ctx: _Context, seed: int) -> list[Split]:
     taken_by_class: dict[int, np.ndarray] = {}
     orders: dict[int, np.ndarray] = {}
     out = []
+    candidates = {c: np.flatnonzero(ctx.pool & (ctx.counts[:, c] > 0)) for c in ctx.targets.tolist()}
     for k in cfg.shots:
         labels = np.zeros((ctx.num_units, ctx.src.num_classes), dtype=bool)
         for c in ctx.targets.tolist():
             cat_id = int(ctx.src.cat_ids[c])
-            candidates = np.flatnonzero(ctx.pool & (ctx.counts[:, c] > 0))
             if cfg.nested:
                 if c not in orders:
-                    orders[c] = unit_order(seed, (STREAM_INSTANCES, cat_id), candidates)
+                    orders[c] = unit_order(seed, (STREAM_INSTANCES, cat_id), candidates[c])
                 taken, _ = take_instances(ctx.counts[:, c], orders[c], k, taken_by_class.get(c))
                 taken_by_class[c] = taken
             else:
-                order = unit_order(seed, (STREAM_INSTANCES, cat_id, k), candidates)
+                order = unit_order(seed, (STREAM_INSTANCES, cat_id, k), candidates[c])
                 taken, _ = take_instances(ctx.counts[:, c], order, k)
             labels[:, c] = taken
         out.append(_assemble(ctx, "instances", k, seed, labels.any(axis=1), labels))
@@ -282,22 +297,26 @@ def _assemble(
     name = split_name(protocol, value, seed)
 
     image_taken = unit_taken[ctx.unit_of_image]  # (N,)
-    labels_of_image = labels[ctx.unit_of_image] & image_taken[:, None]  # (N, C)
-    ann_in = image_taken[src.ann_image]  # (M,)
-    ann_labeled = labels_of_image[src.ann_image, src.ann_cat]  # (M,)
-    boxes = ~src.ann_crowd & ann_labeled
-    crowd = src.ann_crowd & (ann_labeled if target_only else ann_in)
+    images = np.flatnonzero(image_taken)  # (n,) the split's source images
+    anns = ctx.annotations_of(images)  # (m,) their annotations, in id order
+    ann_image, ann_cat, ann_crowd = src.ann_image[anns], src.ann_cat[anns], src.ann_crowd[anns]
+    labels_of_image = labels[ctx.unit_of_image[images]]  # (n, C): the classes each split image carries
+    ann_labeled = labels[ctx.unit_of_image[ann_image], ann_cat]  # (m,)
+    boxes = ~ann_crowd & ann_labeled
+    crowd = ann_crowd & ann_labeled if target_only else ann_crowd
     if target_only:
         # Each (image, class) entry leaves out the image's boxes of every other class, labeled elsewhere or not.
-        entries_of_image = labels_of_image.sum(axis=1)
-        unlabeled_weight = np.where(~src.ann_crowd & ann_in, entries_of_image[src.ann_image] - ann_labeled, 0)
+        entries_of_image = np.zeros(src.num_images, dtype=np.int64)
+        entries_of_image[images] = labels_of_image.sum(axis=1)
+        unlabeled_weight = np.where(ann_crowd, 0, entries_of_image[ann_image] - ann_labeled)
     else:
-        unlabeled_weight = (~src.ann_crowd & ann_in & ~ann_labeled).astype(np.int64)
+        unlabeled_weight = (~ann_crowd & ~ann_labeled).astype(np.int64)
 
-    classes = _class_entries(ctx, protocol, value, unit_taken, boxes, crowd, unlabeled_weight)
+    classes = _class_entries(ctx, protocol, value, unit_taken, ann_image[boxes], ann_cat[boxes], ann_cat[crowd],
+                             ann_cat, unlabeled_weight)
     short_names = [c["name"] for c in classes if c["short"]]
 
-    num_entries = int(labels_of_image.sum()) if target_only else int(image_taken.sum())
+    num_entries = int(labels_of_image.sum()) if target_only else len(images)
     stats = {
         "name": name,
         "protocol": protocol,
@@ -305,7 +324,7 @@ def _assemble(
         "k": int(value) if protocol != "percent" else None,
         "percent": value if protocol == "percent" else None,
         "seed": seed,
-        "images": int(image_taken.sum()),
+        "images": len(images),
         "entries": num_entries,
         "units": int(unit_taken.sum()),
         "annotations": int(boxes.sum() + crowd.sum()),
@@ -315,16 +334,17 @@ def _assemble(
         "unlabeled_objects": int(sum(c["unlabeled"] for c in classes)),
         "overshoot": int(sum(e["overshoot"] or 0 for e in classes)) if protocol == "images" else None,
         "requested_units": None,
-        "validation_overlap": overlap(src, ctx.holdout, image_taken),
+        "validation_overlap": overlap(src, ctx.holdout, images),
         "classes": classes,
     }
     info = _info_block(ctx, name, protocol, value, seed)
+    kept = anns[boxes | crowd]
     if target_only:
-        images, annotations = _target_only_records(src, labels_of_image, boxes | crowd)
+        image_records, ann_records = _target_only_records(src, images, labels_of_image, kept)
     else:
-        images = [src.image_records[i] for i in np.flatnonzero(image_taken)]
-        annotations = [src.ann_records[j] for j in np.flatnonzero(boxes | crowd)]
-    return Split(name, protocol, value, seed, _coco_dict(src, info, images, annotations), stats)
+        image_records = [src.image_records[i] for i in images.tolist()]
+        ann_records = [src.ann_records[j] for j in kept.tolist()]
+    return Split(name, protocol, value, seed, _coco_dict(src, info, image_records, ann_records), stats)
 
 
 def _class_entries(
@@ -332,22 +352,24 @@ def _class_entries(
     protocol: str,
     value: int | float,
     unit_taken: np.ndarray,
-    boxes: np.ndarray,
-    crowd: np.ndarray,
+    box_image: np.ndarray,
+    box_cat: np.ndarray,
+    crowd_cat: np.ndarray,
+    ann_cat: np.ndarray,
     unlabeled_weight: np.ndarray,
 ) -> list[dict[str, Any]]:
     """Per category: kept boxes, images holding them, taken units holding the class, crowd boxes, unlabeled objects,
     and for sampled classes the shortfall against K (and the overshoot of the images protocol).
 
-    boxes, crowd: (M,) bool annotations kept; unlabeled_weight: (M,) int64 entries that leave each annotation out."""
+    box_image, box_cat: image and category index of each kept box; crowd_cat: of each kept crowd box; ann_cat,
+    unlabeled_weight: category of each annotation of the split's images and how many entries leave it out."""
     src = ctx.src
     C = src.num_classes
-    boxes_per_class = np.bincount(src.ann_cat[boxes], minlength=C)
-    crowd_per_class = np.bincount(src.ann_cat[crowd], minlength=C)
-    unlabeled_per_class = np.bincount(src.ann_cat, weights=unlabeled_weight, minlength=C).astype(np.int64)
-    has_box = np.zeros((src.num_images, C), dtype=bool)
-    has_box[src.ann_image[boxes], src.ann_cat[boxes]] = True
-    images_per_class = has_box.sum(axis=0)
+    boxes_per_class = np.bincount(box_cat, minlength=C)
+    crowd_per_class = np.bincount(crowd_cat, minlength=C)
+    unlabeled_per_class = np.bincount(ann_cat, weights=unlabeled_weight, minlength=C).astype(np.int64)
+    image_class_pairs = np.unique(box_image * C + box_cat)
+    images_per_class = np.bincount(image_class_pairs % C, minlength=C)
     units_per_class = (ctx.counts[unit_taken] > 0).sum(axis=0)
     is_target = np.zeros(C, dtype=bool)
     is_target[ctx.targets] = True
@@ -378,21 +400,24 @@ def _class_entries(
 
 
 def _target_only_records(
-    src: CocoSource, labels_of_image: np.ndarray, keep: np.ndarray
+    src: CocoSource, images: np.ndarray, labels_of_image: np.ndarray, kept: np.ndarray
 ) -> tuple[list[dict], list[dict]]:
     """TFA's layout in one file: one image entry per (image, class), ids renumbered 1..E in (image id, category)
-    order, each carrying `source_image_id` and `target_category_id`; annotations keep their ids."""
-    img_idx, cat_idx = np.nonzero(labels_of_image)
+    order, each carrying `source_image_id` and `target_category_id`; annotations keep their ids.
+
+    images: (n,) source image indices; labels_of_image: (n, C) bool; kept: annotation indices to write."""
+    row, cat_idx = np.nonzero(labels_of_image)
     entry_id = np.zeros(labels_of_image.shape, dtype=np.int64)
-    entry_id[img_idx, cat_idx] = np.arange(1, len(img_idx) + 1)
-    images = []
-    for new_id, i, c in zip(range(1, len(img_idx) + 1), img_idx.tolist(), cat_idx.tolist()):
+    entry_id[row, cat_idx] = np.arange(1, len(row) + 1)
+    image_records = []
+    for new_id, i, c in zip(range(1, len(row) + 1), images[row].tolist(), cat_idx.tolist()):
         rec = src.image_records[i]
-        images.append({**rec, "id": new_id, "source_image_id": rec["id"], "target_category_id": int(src.cat_ids[c])})
-    kept = np.flatnonzero(keep)
-    new_image_ids = entry_id[src.ann_image[kept], src.ann_cat[kept]].tolist()
-    annotations = [{**src.ann_records[j], "image_id": e} for j, e in zip(kept.tolist(), new_image_ids)]
-    return images, annotations
+        image_records.append({**rec, "id": new_id, "source_image_id": rec["id"], "target_category_id": int(src.cat_ids[c])})
+    row_of_image = np.zeros(src.num_images, dtype=np.int64)
+    row_of_image[images] = np.arange(len(images))
+    new_image_ids = entry_id[row_of_image[src.ann_image[kept]], src.ann_cat[kept]].tolist()
+    ann_records = [{**src.ann_records[j], "image_id": e} for j, e in zip(kept.tolist(), new_image_ids)]
+    return image_records, ann_records
 
 
 def _info_block(ctx: _Context, name: str, protocol: str, value: int | float, seed: int) -> dict[str, Any]:
