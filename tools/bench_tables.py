@@ -149,7 +149,8 @@ import resource, sys, time, json
 t = time.perf_counter()
 {body}
 dt = time.perf_counter() - t
-print(json.dumps({{"seconds": dt, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "check": check}}))
+ru = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({{"seconds": dt, "cpu_seconds": ru.ru_utime + ru.ru_stime, "peak_rss_mb": ru.ru_maxrss / 1024, "check": check}}))
 """
 
 DEVKIT = MEASURE.format(
@@ -184,10 +185,12 @@ def main() -> None:
         for _ in range(args.repeat):
             res = run(python, code, args.root)
             rows.append((name, res))
-            print(f"{name:16s} {res['seconds']:7.1f} s  peak RSS {res['peak_rss_mb']:8.0f} MB  rows {res['check']}", flush=True)
+            print(f"{name:16s} wall {res['seconds']:7.1f} s  cpu {res['cpu_seconds']:7.1f} s  peak RSS {res['peak_rss_mb']:8.0f} MB  rows {res['check']}", flush=True)
     best = {n: min(r["seconds"] for m, r in rows if m == n) for n in ("nuscenes-devkit", "pointglip-data")}
+    cpu = {n: min(r["cpu_seconds"] for m, r in rows if m == n) for n in ("nuscenes-devkit", "pointglip-data")}
     mem = {n: min(r["peak_rss_mb"] for m, r in rows if m == n) for n in ("nuscenes-devkit", "pointglip-data")}
-    print(f"tables: {size_mb:.0f} MB of JSON; time ratio devkit/ours = {best['nuscenes-devkit'] / best['pointglip-data']:.2f}x, "
+    print(f"tables: {size_mb:.0f} MB of JSON; wall-time ratio devkit/ours = {best['nuscenes-devkit'] / best['pointglip-data']:.2f}x, "
+          f"cpu-time ratio = {cpu['nuscenes-devkit'] / cpu['pointglip-data']:.2f}x, "
           f"memory ratio devkit/ours = {mem['nuscenes-devkit'] / mem['pointglip-data']:.2f}x")
 
 

@@ -29,7 +29,7 @@ class ConvertConfig:
     size_x: int = 4  # splat window, pixels (the paper: 1, then 4)
     size_y: int = 4
     image_mode: str = "inverse"  # 8-bit rendering: inverse depth grey (the paper's normalised map), linear, turbo, jet
-    render_min_depth: float = 1.0  # metres mapped to white (inverse) by the 8-bit rendering
+    render_min_depth: float = 2.0  # metres mapped to white by the 8-bit rendering (nearer is clipped)
     render_max_depth: float = 80.0  # metres mapped to the darkest grey
     scale: float = 1.0  # output resolution relative to the camera's (intrinsics scaled to match)
     format: str = "png"  # png (16-bit depth + 8-bit rendering), sparse (points per camera), both

@@ -269,9 +269,7 @@ def _percent_splits(ctx: _Context, seed: int) -> list[Split]:
         chosen = take_percent(order, requested, presence)
         unit_taken = np.zeros(ctx.num_units, dtype=bool)
         unit_taken[order[chosen]] = True
-        split = _assemble(ctx, "percent", p, seed, unit_taken, _all_targets(ctx, unit_taken))
-        split.stats["requested_units"] = requested
-        out.append(split)
+        out.append(_assemble(ctx, "percent", p, seed, unit_taken, _all_targets(ctx, unit_taken), requested))
     return out
 
 
@@ -289,9 +287,15 @@ def split_name(protocol: str, value: int | float, seed: int) -> str:
 
 
 def _assemble(
-    ctx: _Context, protocol: str, value: int | float, seed: int, unit_taken: np.ndarray, labels: np.ndarray
+    ctx: _Context,
+    protocol: str,
+    value: int | float,
+    seed: int,
+    unit_taken: np.ndarray,
+    labels: np.ndarray,
+    requested_units: int | None = None,
 ) -> Split:
-    """Turn (unit_taken, labels) into the split's COCO dict and manifest entry."""
+    """Turn (unit_taken (U,) bool, labels (U, C) bool) into the split's COCO dict and manifest entry."""
     src, cfg = ctx.src, ctx.config
     target_only = protocol == "instances" and cfg.multi_class == "target-only"
     name = split_name(protocol, value, seed)
@@ -333,7 +337,7 @@ def _assemble(
         "classes_short": short_names,
         "unlabeled_objects": int(sum(c["unlabeled"] for c in classes)),
         "overshoot": int(sum(e["overshoot"] or 0 for e in classes)) if protocol == "images" else None,
-        "requested_units": None,
+        "requested_units": requested_units,
         "validation_overlap": overlap(src, ctx.holdout, images),
         "classes": classes,
     }

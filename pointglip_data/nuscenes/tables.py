@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import json
+from operator import itemgetter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,26 +162,46 @@ class Table:
         return field in self.columns
 
     @functools.cached_property
-    def _index(self) -> tuple[np.ndarray, np.ndarray]:
+    def _index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(order, sorted tokens, sorted uint64 keys or None): the token column sorted for binary search."""
         tokens = self.columns["token"]
-        order = np.argsort(tokens, kind="stable")
+        keys = token_keys(tokens)
+        if keys is not None:
+            order = np.argsort(keys, kind="stable")
+            sorted_keys = keys[order]
+        else:
+            order = np.argsort(tokens, kind="stable")
+            sorted_keys = None
         sorted_tokens = tokens[order]
         if len(sorted_tokens) > 1:
-            dup = np.flatnonzero(sorted_tokens[1:] == sorted_tokens[:-1])
+            same = (sorted_keys[1:] == sorted_keys[:-1]) if sorted_keys is not None else (sorted_tokens[1:] == sorted_tokens[:-1])
+            dup = np.flatnonzero(same)
             if len(dup):
-                token = sorted_tokens[dup[0]].decode()
-                raise DatasetFormatError(f"{self.path}: table {self.name} has token {token} more than once")
-        return order, sorted_tokens
+                if sorted_keys is not None and not (sorted_tokens[dup] == sorted_tokens[dup + 1]).all():
+                    # two tokens share their first 64 bits: search the bytes instead
+                    order = np.argsort(tokens, kind="stable")
+                    sorted_tokens, sorted_keys = tokens[order], None
+                    dup = np.flatnonzero(sorted_tokens[1:] == sorted_tokens[:-1])
+                if len(dup):
+                    token = sorted_tokens[dup[0]].decode()
+                    raise DatasetFormatError(f"{self.path}: table {self.name} has token {token} more than once")
+        return order, sorted_tokens, sorted_keys
 
     def rows(self, tokens: np.ndarray) -> np.ndarray:
         """Row numbers (int64) of `tokens` (bytes array); -1 where a token is not in the table."""
         tokens = np.asarray(tokens)
         if tokens.dtype.kind == "U":
             tokens = np.char.encode(tokens, "ascii")
-        order, sorted_tokens = self._index
+        order, sorted_tokens, sorted_keys = self._index
         if len(sorted_tokens) == 0:
             return np.full(tokens.shape, -1, dtype=np.int64)
-        pos = np.searchsorted(sorted_tokens, tokens)
+        if sorted_keys is not None and tokens.dtype != sorted_tokens.dtype:
+            tokens = tokens.astype(sorted_tokens.dtype)  # b"" and short tokens: same width, so keys line up
+        q = token_keys(tokens) if sorted_keys is not None else None
+        if q is not None:
+            pos = np.searchsorted(sorted_keys, q)
+        else:
+            pos = np.searchsorted(sorted_tokens, tokens)
         pos_c = np.minimum(pos, len(sorted_tokens) - 1)
         found = sorted_tokens[pos_c] == tokens
         return np.where(found, order[pos_c], -1).astype(np.int64)
@@ -196,6 +217,25 @@ class Table:
         """Field `field` of row `row` as str (bytes columns are decoded)."""
         v = self.columns[field][row]
         return v.decode("utf-8") if isinstance(v, bytes) else str(v)
+
+
+_NIBBLE = (np.arange(256) & 0x0F).astype(np.uint8)  # '0'-'9' -> 0-9; other bytes: some value, deterministically
+_NIBBLE[np.frombuffer(b"abcdefABCDEF", np.uint8)] = np.tile(np.arange(10, 16, dtype=np.uint8), 2)
+
+
+def token_keys(tokens: np.ndarray) -> np.ndarray | None:
+    """uint64 sort keys of tokens: the first 16 characters read as hex digits (64 bits of a nuScenes token).
+
+    Sorting 64-bit integers is far faster than sorting 32-byte strings. Distinct tokens may share a key (tokens
+    that are not hex, or a 1-in-2^64 coincidence), so callers confirm every match on the full token and fall back
+    to byte-string search when a table has two tokens with one key. None for tokens under 16 bytes wide.
+    """
+    if tokens.dtype.kind != "S" or tokens.dtype.itemsize < 16:
+        return None
+    b = np.ascontiguousarray(tokens).view(np.uint8).reshape(-1, tokens.dtype.itemsize)[:, :16]
+    n = _NIBBLE[b]
+    packed = np.ascontiguousarray((n[:, 0::2] << 4) | n[:, 1::2])
+    return packed.view(">u8").reshape(tokens.shape).astype(np.uint64)
 
 
 def load_table(table_root: Path, name: str) -> Table:
@@ -244,7 +284,7 @@ def _concat(f: Field, chunks: list[Any]) -> Any:
 def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) -> Any:
     """Turn one field of a chunk of records into a column; None when an optional field is absent."""
     try:
-        values = [r[f.name] for r in records]
+        values = list(map(itemgetter(f.name), records))
     except KeyError:
         if f.optional:
             return None
@@ -275,7 +315,7 @@ def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) 
     if kind == "int":
         if set(map(type, values)) - {int}:
             bad((int,), "an integer")
-        return np.array(values, dtype=np.int64)
+        return np.fromiter(values, dtype=np.int64, count=len(values))
     if kind == "float":
         if set(map(type, values)) - {int, float}:
             bad((int, float), "a number")
@@ -286,15 +326,9 @@ def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) 
         return np.array(values, dtype=bool)
     if kind in ("vec3", "vec4"):
         width = 3 if kind == "vec3" else 4
-        try:
-            arr = np.array(values, dtype=np.float64)
-        except (ValueError, TypeError):
-            arr = None
-        if arr is None or arr.shape != (len(values), width):
-            i = next(
-                (i for i, v in enumerate(values) if not _is_numbers(v, width)),
-                0,
-            )
+        arr = _fixed_vectors(values, width)
+        if arr is None:
+            i = next((i for i, v in enumerate(values) if not _is_numbers(v, width)), 0)
             raise DatasetFormatError(
                 f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be {width} numbers, got {values[i]!r}"
             )
@@ -326,6 +360,27 @@ def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) 
     raise AssertionError(kind)
 
 
+def _fixed_vectors(values: list, width: int) -> np.ndarray | None:
+    """(N, width) float64 from a list of number lists, or None if any item is not `width` numbers.
+
+    pyarrow converts nested Python lists about three times faster than numpy does.
+    """
+    import pyarrow as pa
+
+    if not values:
+        return np.zeros((0, width))
+    try:
+        arr = pa.array(values, type=pa.list_(pa.float64(), width))
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError, OverflowError):
+        return None
+    if arr.null_count:
+        return None
+    flat = arr.flatten()
+    if flat.null_count:
+        return None
+    return flat.to_numpy(zero_copy_only=False).reshape(len(values), width).copy()  # writable: repairs happen in place
+
+
 def _is_numbers(v: Any, width: int) -> bool:
     return type(v) is list and len(v) == width and all(type(x) in (int, float) for x in v)
 
@@ -338,8 +393,9 @@ def _where(table: str, records: list[dict], i: int, offset: int) -> str:
 def iter_record_chunks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[list[dict]]:
     """Yield the records of a JSON array file in chunks, never holding more than about one block of text.
 
-    Record boundaries are found with numpy over the raw bytes: braces outside strings (quotes toggle the string
-    state, backslash-escaped quotes excepted) give the depth; a top-level record ends where depth returns to 0.
+    Each block is cut after its last `}` that is followed by `,` (or by the closing `]`) and parsed with orjson.
+    A cut inside a string leaves that string open, so the parse fails; then the block's record boundaries are
+    found exactly (`_record_bounds`). Brackets are written into the buffer in place to avoid copying blocks.
     """
     with open(path, "rb") as fh:
         head = fh.read(block_bytes)
@@ -348,42 +404,94 @@ def iter_record_chunks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[l
             raise DatasetFormatError(f"{path}: empty file (expected a JSON array of records)")
         if stripped[:1] != b"[":
             raise DatasetFormatError(f"{path}: not a JSON array of records (starts with {stripped[:20]!r})")
-        consumed = len(head) - len(stripped) + 1  # file offset of buf[0]
-        buf = stripped[1:]
+        consumed = len(head) - len(stripped)  # file offset of buf[0]; buf keeps the '[' so a record never starts at 0
+        buf = bytearray(stripped)
         eof = len(head) < block_bytes
+        first = True
         while True:
-            starts, ends = _record_bounds(buf)
-            if len(ends):
-                lo, hi = int(starts[0]), int(ends[-1]) + 1
-                between = buf[:lo].strip(_WHITESPACE)
+            lo = buf.find(b"{")
+            if lo > 0:
+                between = bytes(buf[1 if first else 0 : lo]).strip(_WHITESPACE)
                 if between not in (b"", b","):
-                    raise DatasetFormatError(f"{path}: malformed JSON at byte {consumed} (unexpected {between[:20]!r})")
-                chunk = buf[lo:hi]
-                try:
-                    records = orjson.loads(b"[" + chunk + b"]")
-                except orjson.JSONDecodeError as exc:
-                    # Python's json (which the devkit uses) also accepts NaN, Infinity and 1e999; parse those so
-                    # the geometry checks can name the non-finite field instead of reporting "malformed JSON".
-                    try:
-                        records = json.loads(b"[" + chunk + b"]")
-                    except ValueError:
-                        at = consumed + lo + max(exc.pos - 1, 0)
-                        raise DatasetFormatError(f"{path}: malformed JSON at line {_line_of(path, at)} ({exc.msg})") from None
-                yield records
-                consumed += hi
-                buf = buf[hi:]
+                    raise DatasetFormatError(f"{path}: malformed JSON at line {_line_of(path, consumed)} (unexpected {between[:20]!r})")
+                cut = _fast_cut(buf, lo, eof)
+                records = _parse_chunk(buf, lo, cut) if cut > lo else None
+                if records is None:
+                    starts, ends = _record_bounds(bytes(buf))
+                    cut = int(ends[-1]) + 1 if len(ends) else -1
+                    if cut > lo:
+                        records = _parse_chunk(buf, lo, cut, path=path, offset=consumed)
+                if records is not None:
+                    yield records
+                    first = False
+                    consumed += cut
+                    del buf[:cut]
+                    continue
             if eof:
                 break
             more = fh.read(block_bytes)
             eof = len(more) < block_bytes
-            buf = buf + more
-        tail = buf.strip(_WHITESPACE)
-        if tail.startswith(b","):
+            buf += more
+        tail = bytes(buf).strip(_WHITESPACE)
+        if first and tail.startswith(b"["):
+            tail = tail[1:].lstrip(_WHITESPACE)
+        elif tail.startswith(b","):
             tail = tail[1:].lstrip(_WHITESPACE)
         if tail != b"]":
             raise DatasetFormatError(
                 f"{path}: malformed or truncated JSON at line {_line_of(path, consumed)} (expected ']' to close the array)"
             )
+
+
+def _fast_cut(buf: bytearray, lo: int, eof: bool, tries: int = 64) -> int:
+    """Offset just past the last `}` followed by optional whitespace and `,` (or `]` at the end of the file)."""
+    i = len(buf)
+    for _ in range(tries):
+        i = buf.rfind(b"}", lo, i)
+        if i < 0:
+            return -1
+        j = i + 1
+        while j < len(buf) and buf[j] in _WHITESPACE:
+            j += 1
+        if j < len(buf) and (buf[j] == 44 or (eof and buf[j] == 93)):  # ',' or ']'
+            return i + 1
+    return -1
+
+
+def _parse_chunk(buf: bytearray, lo: int, cut: int, path: Path | None = None, offset: int = 0) -> list | None:
+    """Parse buf[lo:cut] (whole records with their commas) as a JSON array, bracketing it in place.
+
+    Returns None on a parse error when `path` is None (the caller retries with exact bounds); with `path`, a parse
+    error is a DatasetFormatError naming the line.
+    """
+    saved = buf[lo - 1], buf[cut] if cut < len(buf) else None
+    buf[lo - 1] = 91  # '['
+    if cut < len(buf):
+        buf[cut] = 93  # ']'
+    else:
+        buf.append(93)
+    try:
+        view = memoryview(buf)[lo - 1 : cut + 1]
+        try:
+            return orjson.loads(view)
+        except orjson.JSONDecodeError as exc:
+            # Python's json (the devkit's parser) also accepts NaN, Infinity and 1e999: parse those, so the
+            # geometry checks can name the non-finite field instead of reporting "malformed JSON".
+            try:
+                return json.loads(bytes(view))
+            except ValueError:
+                if path is None:
+                    return None
+                at = offset + lo + max(exc.pos - 1, 0)
+                raise DatasetFormatError(f"{path}: malformed JSON at line {_line_of(path, at)} ({exc.msg})") from None
+        finally:
+            view.release()
+    finally:
+        buf[lo - 1] = saved[0]
+        if saved[1] is None:
+            del buf[cut]
+        else:
+            buf[cut] = saved[1]
 
 
 def _record_bounds(buf: bytes) -> tuple[np.ndarray, np.ndarray]:

@@ -49,10 +49,11 @@ CAMERA_SPECS: tuple[SensorSpec, ...] = (
     SensorSpec("CAM_BACK_RIGHT", "camera", (1.0148780988, -0.480568219723, 1.56239545128), (0.12280980120078765, -0.132400842670559, -0.7004305821388234, 0.690496031265798), ((1259.5137405846733, 0.0, 807.2529053838625), (0.0, 1259.5137405846733, 501.19579884916527), (0.0, 0.0, 1.0)), -20058),
 )  # fmt: skip
 
-# The ego car's body in the ego frame (a Renault Zoe: about 4.1 x 1.8 x 1.6 m plus the roof rack that holds the
-# lidar); the lowest lidar rings hit its roof, as in real nuScenes sweeps.
-EGO_BODY_CENTER = (1.3, 0.0, 0.8)
-EGO_BODY_SIZE_LWH = (4.3, 1.8, 1.6)
+# The ego car's roof under the lidar, ego frame: the lowest five or six rings hit it at under 1 m, as in real
+# nuScenes sweeps (ring 3's median range is 0.9 m there, ring 6's already the ground at 4.5 m). Only the roof is
+# modelled, so that no camera looks at the car's own body.
+EGO_BODY_CENTER = (0.95, 0.0, 0.8)
+EGO_BODY_SIZE_LWH = (1.0, 1.2, 1.6)
 
 # HDL-32E: 32 lasers from +10.67 to -30.67 degrees, 1,084 firings per revolution at 20 Hz.
 LIDAR_RINGS = 32

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 from collections import Counter
 from pathlib import Path
 
@@ -19,23 +18,6 @@ CLASSES = (
     ("traffic cone", "movable_object.trafficcone", 2.0),
     ("bicycle", "vehicle.bicycle", 0.6),
 )
-
-
-@pytest.fixture
-def cli(cli, monkeypatch):
-    """The project's `cli` fixture, built only from the command modules that import: other stages' modules may not
-    exist yet in a tree that is being built in parallel (a no-op once they do)."""
-    import pointglip_data.cli.main as cli_main
-
-    present = []
-    for name in cli_main.COMMAND_MODULES:
-        try:
-            importlib.import_module(name)
-        except ModuleNotFoundError:
-            continue
-        present.append(name)
-    monkeypatch.setattr(cli_main, "COMMAND_MODULES", tuple(present))
-    return cli
 
 
 def convert_like_coco(num_keyframes: int = 24, seed: int = 0, crowd_rate: float = 0.0, boxes_per_image: float = 2.5) -> dict:
