@@ -80,8 +80,10 @@ def _bench_size(num_images: int, evaluators: list[str], args: argparse.Namespace
             continue
         runs = []
         for i in range(args.repeats):
-            print(f"[{num_images} images] {name} run {i + 1}/{args.repeats} ...", file=sys.stderr, flush=True)
-            runs.append(_run_worker(name, gt_path, res_path))
+            run = _run_worker(name, gt_path, res_path)
+            runs.append(run)
+            print(f"[{num_images} images] {name} run {i + 1}/{args.repeats}: wall {run['wall_s']:.2f} s, "
+                  f"CPU {run['cpu_s']:.2f} s, peak RSS {run['peak_rss_mb']:.0f} MB", file=sys.stderr, flush=True)
         row["runs"][name] = runs
     row["agreement"] = _agreement(row["runs"])
     return row
