@@ -39,12 +39,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="Seed of the synthetic sets.")
     parser.add_argument("--work", type=Path, default=None, help="Folder for the generated files (default: a temp dir).")
     parser.add_argument("--json-out", type=Path, default=None, help="Also write every measurement as JSON here.")
+    parser.add_argument("--table-from", type=Path, default=None,
+                        help="Print the table of a previous --json-out file instead of measuring.")
     parser.add_argument("--worker", choices=EVALUATORS, help=argparse.SUPPRESS)
     parser.add_argument("--gt", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--results", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
         return _worker(args.worker, args.gt, args.results)
+
+    if args.table_from:
+        saved = json.loads(args.table_from.read_text())
+        _print_table(saved["sizes"], saved["repeats"], saved["machine"])
+        print(f"\ncommand: {saved['command']}")
+        return 0
 
     sizes = [int(s) for s in args.sizes.split(",")]
     evaluators = [e.strip() for e in args.evaluators.split(",")]
@@ -54,10 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_eval_") as tmp:
         work = args.work or Path(tmp)
         rows = [_bench_size(n, evaluators, args, work) for n in sizes]
-    _print_table(rows, args)
+    _print_table(rows, args.repeats, _machine())
     if args.json_out:
-        args.json_out.write_text(json.dumps({"command": " ".join(sys.argv), "machine": _machine(), "sizes": rows},
-                                            indent=2))
+        args.json_out.write_text(json.dumps({"command": " ".join(sys.argv), "machine": _machine(),
+                                             "repeats": args.repeats, "sizes": rows}, indent=2))
     return 0
 
 
@@ -166,19 +174,20 @@ def _median(runs: list[dict], key: str) -> float:
     return statistics.median(r[key] for r in runs)
 
 
-def _print_table(rows: list[dict], args: argparse.Namespace) -> None:
-    print(f"\nmedian of {args.repeats} runs, each in a fresh process; machine: {_machine()}\n")
-    print("| images | GT boxes | detections | evaluator | wall s (median) | CPU s | after load s | peak RSS MB "
-          "| speed-up of ours |")
-    print("|---:|---:|---:|---|---:|---:|---:|---:|---:|")
+def _print_table(rows: list[dict], repeats: int, machine: str) -> None:
+    print(f"\nmedian of {repeats} runs, each in a fresh process; machine: {machine}\n")
+    print("| images | GT boxes | detections | evaluator | wall s | CPU s | after load s | peak RSS MB "
+          "| ours faster by (wall) | (CPU) |")
+    print("|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|")
     for row in rows:
-        ours = _median(row["runs"]["ours"], "wall_s") if "ours" in row["runs"] else None
+        ours = row["runs"].get("ours")
         for name, runs in row["runs"].items():
-            wall = _median(runs, "wall_s")
-            ratio = "" if name == "ours" or ours is None else f"{wall / ours:.1f}x"
+            wall, cpu = _median(runs, "wall_s"), _median(runs, "cpu_s")
+            ratios = ("", "") if name == "ours" or not ours else (
+                f"{wall / _median(ours, 'wall_s'):.1f}x", f"{cpu / _median(ours, 'cpu_s'):.1f}x")
             print(f"| {row['images']:,} | {row['ground_truth']:,} | {row['detections']:,} | {name} | {wall:.2f} "
-                  f"| {_median(runs, 'cpu_s'):.2f} | {_median(runs, 'eval_s'):.2f} "
-                  f"| {max(r['peak_rss_mb'] for r in runs):.0f} | {ratio} |")
+                  f"| {cpu:.2f} | {_median(runs, 'eval_s'):.2f} | {max(r['peak_rss_mb'] for r in runs):.0f} "
+                  f"| {ratios[0]} | {ratios[1]} |")
     print("\nagreement with ours (max |difference| over the 12 statistics; over per-class AP):")
     for row in rows:
         for peer, diff in row["agreement"].items():
