@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.table_from:
         saved = json.loads(args.table_from.read_text())
-        _print_table(saved["sizes"], saved["repeats"], saved["machine"])
+        _print_table(saved["sizes"], saved.get("repeats", 3), saved["machine"])
         print(f"\ncommand: {saved['command']}")
         return 0
 
