@@ -92,9 +92,16 @@ def glip_reference(data: dict, seeds: range, shots=(1, 3, 10)) -> dict:
 
 
 def timed(fn, *args, **kw):
-    start = time.perf_counter()
+    """(value, CPU seconds of this process). Both sides are single-threaded Python/numpy; CPU time is what they
+    cost, and unlike wall time it does not grow when other jobs share the machine. Wall time is printed too."""
+    start_wall, start_cpu = time.perf_counter(), time.process_time()
     value = fn(*args, **kw)
-    return value, time.perf_counter() - start
+    cpu, wall = time.process_time() - start_cpu, time.perf_counter() - start_wall
+    WALL.append(wall)
+    return value, cpu
+
+
+WALL: list[float] = []
 
 
 def main() -> None:
@@ -111,7 +118,7 @@ def main() -> None:
     path = args.work / "coco_train.json"
     write_json(path, data, indent=False)
     del data
-    print(f"{path}: {path.stat().st_size / 1e6:.0f} MB (generated in {t_gen:.1f} s)")
+    print(f"{path}: {path.stat().st_size / 1e6:.0f} MB (generated in {t_gen:.1f} s CPU); times below are CPU seconds")
     seeds = range(args.seeds)
 
     data, t_json = timed(lambda: json.loads(path.read_bytes()))  # TFA reads its file with json.load
@@ -141,6 +148,8 @@ def main() -> None:
     print(f"  pointglip make_splits     sample {t_ours_img:7.2f} s   end to end {t_index + t_ours_img:7.2f} s")
     print(f"  ratio reference / ours    sample {t_glip / t_ours_img:6.1f}x   end to end "
           f"{(t_json + t_glip) / (t_index + t_ours_img):6.1f}x")
+    names = ["generate", "json.load", "load_coco", "TFA loop", "make_splits instances", "GLIP walk", "make_splits images"]
+    print("  wall seconds: " + ", ".join(f"{n} {w:.2f}" for n, w in zip(names, WALL)))
     sizes_ref = sorted(glip.values())
     sizes_ours = sorted(s.stats["units"] for s in ours_img.splits)
     print(f"  images per split: reference {sizes_ref[0]}-{sizes_ref[-1]}, ours {sizes_ours[0]}-{sizes_ours[-1]} "
