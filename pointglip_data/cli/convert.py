@@ -1,9 +1,118 @@
-"""CLI commands for this stage (filled in by the stage's issue)."""
+"""`pointglip convert` and `pointglip preview`."""
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+
 import typer
+
+from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
+from pointglip_data.convert.config import ConvertConfig
+from pointglip_data.convert.pipeline import convert_dataset
+from pointglip_data.convert.preview import make_preview
+from pointglip_data.nuscenes.reader import DEFAULT_VERSION
 
 
 def register(app: typer.Typer) -> None:
-    """Add this stage's commands to `app`."""
+    app.command("convert")(convert)
+    app.command("preview")(preview)
+
+
+def convert(
+    dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot (real, or made by `pointglip synth`)."),
+    version: str = typer.Option(DEFAULT_VERSION, "--version", "-v", help="Table folder, e.g. v1.0-mini, v1.0-trainval, v1.0-synth."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (depth maps, COCO files, box tensors, manifest)."),
+    split: str = typer.Option(None, "--split", help="Comma-separated splits: train, val, test, mini_train, mini_val, all (default: the dataset's own)."),
+    min_depth: float = typer.Option(1.0, "--min-depth", help="Drop points nearer than this to a camera, metres."),
+    max_points: int = typer.Option(50_000, "--max-points", help="Cap on lidar points per keyframe (deterministic subsample)."),
+    sweeps: int = typer.Option(1, "--sweeps", help="Aggregate this many sweeps per keyframe (motion-compensated)."),
+    interp_points: int = typer.Option(5, "--interp-points", help="Points inserted between neighbouring returns of a ring (cubic)."),
+    max_gap: float = typer.Option(1.0, "--max-gap", help="No interpolation across a range jump larger than this, metres."),
+    rings: str = typer.Option("auto", "--rings", help="Ring index: auto, column (5th column), elevation (from angles)."),
+    splat: str = typer.Option("weighted", "--splat", help="weighted (mean over the window) or zbuffer (nearest wins)."),
+    size_x: int = typer.Option(4, "--size-x", help="Splat window width, pixels."),
+    size_y: int = typer.Option(4, "--size-y", help="Splat window height, pixels."),
+    image_mode: str = typer.Option("inverse", "--image-mode", help="8-bit rendering: inverse, linear, turbo, jet."),
+    scale: float = typer.Option(1.0, "--scale", help="Output resolution relative to the camera's (0.25 gives 400x225)."),
+    format: str = typer.Option("png", "--format", help="png (16-bit depth + 8-bit rendering), sparse (points), both."),
+    box_mode: str = typer.Option("clip", "--box-mode", help="clip (near-plane clipped, tight) or devkit (nuScenes/mmdet3d recipe)."),
+    min_visibility: float = typer.Option(0.2, "--min-visibility", help="Cull 2D boxes less visible than this in the depth map."),
+    min_points: int = typer.Option(1, "--min-points", help="Cull 2D boxes with fewer lidar points in that camera."),
+    classes: str = typer.Option("raw", "--classes", help="raw (23 categories), detection (10 classes) or a JSON mapping file."),
+    max_boxes: int = typer.Option(0, "--max-boxes", help="Rows of the padded box tensors (0 = largest count in the data)."),
+    camera_images: bool = typer.Option(False, "--camera-images", help="Also write the camera images at the output resolution."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the --max-points subsampling."),
+    workers: int = typer.Option(1, "--workers", "-j", help="Keyframes converted in parallel processes."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Start over instead of resuming a previous run in OUT."),
+    keep_going: bool = typer.Option(False, "--keep-going", help="Record failing keyframes in the manifest and go on."),
+    as_json: bool = typer.Option(False, "--json", help="Print the manifest summary as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or tables."),
+) -> int:
+    """Turn every lidar keyframe into six camera-view depth maps and its 3D boxes into COCO 2D boxes.
+
+    A rerun resumes where an interrupted run stopped and gives the same bytes; --overwrite starts over.
+    """
+    config = ConvertConfig(
+        min_depth=min_depth, max_points=max_points, sweeps=sweeps, interp_points=interp_points, max_gap=max_gap,
+        rings=rings, splat=splat, size_x=size_x, size_y=size_y, image_mode=image_mode, scale=scale, format=format,
+        box_mode=box_mode, min_visibility=min_visibility, min_points=min_points, classes=classes, max_boxes=max_boxes,
+        camera_images=camera_images, seed=seed,
+    )  # fmt: skip
+    splits = [s.strip() for s in split.split(",") if s.strip()] if split else None
+    start = time.perf_counter()
+    with progress_bar(enabled=not (quiet or as_json)) as progress:
+        task = progress.add_task("converting keyframes", total=None)
+
+        def on_start(total: int, done: int) -> None:
+            progress.update(task, total=total, completed=done)
+
+        manifest = convert_dataset(
+            dataroot, version, out, config, splits=splits, workers=workers, overwrite=overwrite, keep_going=keep_going,
+            on_start=on_start, on_keyframe=lambda _t, _s: progress.advance(task),
+        )  # fmt: skip
+    seconds = time.perf_counter() - start
+    failed = [t for t, k in manifest["keyframes"].items() if k["status"] != "done"]
+    summary = {
+        "out": str(out),
+        "seconds": round(seconds, 2),
+        "counts": manifest["counts"],
+        "culling": manifest["culling"],
+        "box_tensors": manifest["box_tensors"],
+        "failed_keyframes": failed,
+    }
+    if as_json:
+        print_json(summary)
+    elif not quiet:
+        con = stdout()
+        rows = [(s, c["keyframes"], c["images"], c["annotations"]) for s, c in manifest["counts"].items()]
+        con.print(make_table(f"converted to {out} in {seconds:.1f} s", ["split", "keyframes", "images", "boxes"], rows))
+        cul = manifest["culling"]
+        crow = [("kept", cul["kept"])] + [(f"culled: {k.replace('_', ' ')}", v) for k, v in cul["culled"].items()]
+        if cul["score"]:
+            sc = cul["score"]
+            crow += [("culling precision (synthetic truth)", sc["precision"] or 0.0), ("culling recall", sc["recall"] or 0.0)]
+        con.print(make_table("2D boxes", ["", "count"], crow))
+        if failed:
+            con.print(f"[bold red]{len(failed)} keyframe(s) failed[/] (see manifest.json)")
+        con.print(f"next: pointglip preview {out} --sample {next(iter(manifest['keyframes']), 'TOKEN')} --out preview.png")
+    return 1 if failed else 0
+
+
+def preview(
+    out_dir: Path = typer.Argument(..., help="A folder written by `pointglip convert`."),
+    sample: str = typer.Option(None, "--sample", "-s", help="Sample token (default: the first converted keyframe)."),
+    out: Path = typer.Option(..., "--out", "-o", help="PNG file to write."),
+    image_mode: str = typer.Option(None, "--image-mode", help="Render depth anew: inverse, linear, turbo, jet."),
+    camera: bool = typer.Option(True, "--camera/--no-camera", help="Show the camera image beside each depth map."),
+) -> int:
+    """Draw one keyframe's six depth maps with their 2D boxes and labels, camera images beside them."""
+    from pointglip_data.errors import OutputError
+    from pointglip_data.io.jsonio import read_json
+
+    if sample is None:
+        manifest = read_json(out_dir / "manifest.json", error=OutputError, what="conversion manifest")
+        sample = next((t for t, k in manifest["keyframes"].items() if k["status"] == "done"), None)
+    path = make_preview(out_dir, sample, out, image_mode=image_mode, with_camera=camera)
+    stdout().print(f"wrote {path}")
+    return 0

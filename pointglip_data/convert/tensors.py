@@ -111,3 +111,18 @@ def load_box_tensors(path: str | os.PathLike[str]) -> BoxTensors:
         boxes2d=flat("boxes2d").reshape(K, 6, M, 5).astype(np.float64),
         num_boxes2d=flat("num_boxes2d").reshape(K, 6).astype(np.int32),
     )
+
+
+def describe_schema(path: str | os.PathLike[str]) -> dict:
+    """The Arrow schema of a box tensor file as JSON (field -> type string, metadata), for schemas/box_tensors."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    def name(t: pa.DataType) -> str:
+        if pa.types.is_fixed_size_list(t):
+            return f"fixed_size_list<{name(t.value_type)}>[{t.list_size}]"
+        return str(t)
+
+    schema = pq.read_schema(Path(path))
+    meta = {k.decode(): v.decode() for k, v in (schema.metadata or {}).items() if not k.startswith(b"ARROW")}
+    return {"fields": {f.name: name(f.type) for f in schema}, "metadata": meta}

@@ -247,7 +247,7 @@ def load_table(table_root: Path, name: str) -> Table:
     parts: dict[str, list[Any]] = {f.name: [] for f in fields}
     n = 0
     for records in iter_record_chunks(path):
-        if records and not all(type(r) is dict for r in records):
+        if records and set(map(type, records)) != {dict}:
             bad = next(i for i, r in enumerate(records) if type(r) is not dict)
             raise DatasetFormatError(f"{path}: record {n + bad} of table {name} is not a JSON object")
         for f in fields:

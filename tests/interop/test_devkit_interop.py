@@ -123,3 +123,28 @@ print(len(boxes))
     assert int(proc.stdout.strip()) > 0
     assert (tmp_path / "lidar.png").stat().st_size > 10_000
     assert (tmp_path / "cam.png").stat().st_size > 10_000
+
+
+@pytest.mark.interop
+def test_projection_matches_map_pointcloud_to_image(real_fixture, tmp_path):
+    from pointglip_data.convert.keyframe import project_to_camera
+
+    dump = run_dump(real_fixture, "v1.0-mini", tmp_path / "dump.npz")
+    reader = open_dataset(real_fixture, "v1.0-mini")
+    compared = 0
+    for token, entry in dump["meta"]["samples"].items():
+        kf = reader.keyframe(token)
+        points = reader.load_lidar(kf.lidar)[:, :3].astype(np.float64)
+        for cam in CAMERAS:
+            if cam in entry.get("no_image", []):
+                continue
+            data = kf.cameras[cam]
+            uv, depth, _ = project_to_camera(points, kf.T_cam_from_lidar(cam), data.intrinsic, 1.0)
+            # map_pointcloud_to_image keeps depth > min_dist and a 1-pixel margin inside the image
+            keep = (depth > 1.0) & (uv[:, 0] > 1) & (uv[:, 0] < data.width - 1) & (uv[:, 1] > 1) & (uv[:, 1] < data.height - 1)
+            theirs_uv, theirs_depth = dump[f"uv_{entry['index']}_{cam}"], dump[f"depth_{entry['index']}_{cam}"]
+            assert keep.sum() == len(theirs_depth)
+            np.testing.assert_allclose(uv[keep], theirs_uv, rtol=0, atol=0.05)
+            np.testing.assert_allclose(depth[keep], theirs_depth, rtol=0, atol=1e-4)
+            compared += len(theirs_depth)
+    assert compared > 10_000
