@@ -88,6 +88,8 @@ def template_command(
     radius: float = typer.Option(0.012, "--radius", help="Neighbourhood radius (m) for normals and curvature."),
     keypoints: int = typer.Option(256, "--keypoints", help="Keypoints picked by farthest point sampling."),
     symmetry: str = typer.Option("none", "--symmetry", help="Object symmetry for the metrics: none, axis_z, axis_z_flip."),
+    name: Optional[str] = typer.Option(None, "--name", help="Template name recorded in pose.json (default: the mesh "
+                                       "file's stem).", show_default=False),
     seed: int = typer.Option(0, "--seed", help="Seed of the sampling."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing template."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
@@ -109,7 +111,7 @@ def template_command(
     scans = [(*load_scan(p), np.eye(4)) for p in scan or []]
     template, fitness = template_from_mesh(
         colored.vertices, colored.triangles, colored.face_colors, settings, np.random.default_rng(seed),
-        scans=scans, symmetry=symmetry, name=colored.name, where=str(mesh),
+        scans=scans, symmetry=symmetry, name=name or colored.name, where=str(mesh),
     )
     meta = {"mesh": str(mesh), "scans": [str(p) for p in scan or []], "scan_icp_fitness": fitness,
             "settings": dataclasses.asdict(settings), "seed": seed}
@@ -210,7 +212,9 @@ def estimate_command(
     if overlay is not None:
         from pointglip_data.pose.overlay import save_overlay
 
-        save_overlay(overlay, frame, segment, tpl, estimate.T_cam_from_obj, title=f"{tpl.name}: estimate")
+        title = (f"{tpl.name}: {segment.stats['points']} segment points, {config.filter.particles} particles, "
+                 f"score {estimate.score:.3f}")
+        save_overlay(overlay, frame, segment, tpl, estimate.T_cam_from_obj, title=title)
     if json_out:
         print_json(record)
     elif not quiet:

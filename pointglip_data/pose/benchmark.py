@@ -35,6 +35,7 @@ ABLATIONS = {
     "without curvature": {"likelihood.use_curvature": False},
     "without hsv": {"likelihood.use_hsv": False},
     "distance only": {"likelihood.use_curvature": False, "likelihood.use_hsv": False},
+    "plus free space (extension)": {"likelihood.use_free_space": True},
 }
 
 

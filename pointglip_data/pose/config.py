@@ -55,11 +55,18 @@ class LikelihoodSettings:
     template's albedo is unshaded. Curvature is compared above `curvature_floor` only: depth noise makes a plane
     measure about 0.035, while the template's planes are exactly 0. The template field is a voxel grid of `field_resolution_m`; template features
     are quantised to at most `feature_codes` codes for the lookup-table scoring.
+
+    use_free_space (an extension, off by default: not one of the published criteria): multiply a particle's score
+    by (1 - f)^free_space_weight, f the share of its first `free_space_keypoints` template keypoints facing the
+    camera that project outside the box or more than `free_space_margin_m` in front of the observed depth (where
+    the camera sees through them). It is the negative evidence the point criteria lack: it stops the template from
+    sliding along a partly hidden face.
     """
 
     use_distance: bool = True
     use_curvature: bool = True
     use_hsv: bool = True
+    use_free_space: bool = False
     distance_sigma_m: float = 0.003
     max_distance_m: float = 0.01
     curvature_sigma: float = 0.05
@@ -71,6 +78,9 @@ class LikelihoodSettings:
     field_resolution_m: float = 0.002
     field_margin_m: float = 0.015
     feature_codes: int = 64
+    free_space_margin_m: float = 0.01
+    free_space_weight: float = 2.0
+    free_space_keypoints: int = 32
 
 
 @dataclass(frozen=True)

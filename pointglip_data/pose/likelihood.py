@@ -41,8 +41,9 @@ class TemplateField:
     (x-major flat index). Per voxel (G = prod(shape)): distance (G,) float32 to the nearest template point,
     distance_coherence (G,) float32 (the gated distance kernel, or the gate alone when distance is off),
     code (G,) int32 the nearest point's feature code, nearest (G,) int32 its index. codebook: (K, 4) float32
-    (h, s, v, curvature) code centres; features: (N_template, 4) the exact values. Points outside the grid clamp to
-    its border, whose distance already exceeds the gate (margin > max_distance + 2 resolution).
+    (h, s, v, curvature) code centres; features: (N_template, 4) the exact values; visibility_points and
+    visibility_normals: (K, 3) the first keypoints (farthest point order) for the free-space test. Points outside
+    the grid clamp to its border, whose distance already exceeds the gate (margin > max_distance + 2 resolution).
     """
 
     origin: np.ndarray
@@ -54,6 +55,8 @@ class TemplateField:
     nearest: np.ndarray
     codebook: np.ndarray
     features: np.ndarray
+    visibility_points: np.ndarray
+    visibility_normals: np.ndarray
 
     @property
     def strides(self) -> tuple[int, int]:
@@ -119,17 +122,40 @@ def build_field(template: Template, settings: LikelihoodSettings) -> TemplateFie
     return TemplateField(
         lo.astype(np.float32), float(res), shape, dist.astype(np.float32), (gate * kernel).astype(np.float32),
         codes[idx], idx.astype(np.int32), codebook, features,
+        template.keypoints_obj[: settings.free_space_keypoints], template.normals_obj[template.keypoints[: settings.free_space_keypoints]],
     )
+
+
+def nearest_depth(depth_m: np.ndarray, size: int = 5) -> np.ndarray:
+    """The nearest valid depth (float32, 0 = none) within a size x size window of each pixel: a surface counts as
+    seen through only where the whole window lies behind it, so silhouettes and lateral jitter do not."""
+    import cv2
+
+    far = np.where(depth_m > 0, depth_m, np.inf).astype(np.float32)
+    near = cv2.erode(far, np.ones((size, size), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    return np.where(np.isfinite(near), near, 0.0).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class DepthView:
+    """The observed depth where the object may be, for the free-space test: depth_m (h, w) float32 (0 = no
+    reading) covering pixels u0 <= u < u0 + w, v0 <= v < v0 + h of a camera with intrinsic (3, 3)."""
+
+    depth_m: np.ndarray
+    u0: int
+    v0: int
+    intrinsic: np.ndarray
 
 
 @dataclass(frozen=True)
 class Observation:
     """The observed points the filter scores, camera frame: points (N, 3) float32 metres, curvature (N,),
-    hsv (N, 3) in [0, 1]."""
+    hsv (N, 3) in [0, 1]; view: the depth around them (None: no free-space test)."""
 
     points_cam: np.ndarray
     curvature: np.ndarray
     hsv: np.ndarray
+    view: DepthView | None = None
 
     @classmethod
     def from_segment(cls, segment: Segment, max_points: int, rng: np.random.Generator) -> Observation:
@@ -137,15 +163,20 @@ class Observation:
         spreads them)."""
         n = len(segment.points_cam)
         take = rng.choice(n, size=min(max_points, n), replace=False)
+        view = None
+        if segment.depth_crop_m is not None and segment.intrinsic is not None:
+            view = DepthView(nearest_depth(segment.depth_crop_m), int(segment.box_xyxy[0]), int(segment.box_xyxy[1]),
+                             segment.intrinsic)
         return cls(
             segment.points_cam[take].astype(np.float32),
             segment.curvature[take].astype(np.float32),
             rgb_to_hsv(segment.colors[take]),
+            view,
         )
 
     def head(self, n: int) -> Observation:
         """The first `n` points (a random subset too: the points are in random order)."""
-        return Observation(self.points_cam[:n], self.curvature[:n], self.hsv[:n])
+        return Observation(self.points_cam[:n], self.curvature[:n], self.hsv[:n], self.view)
 
     @property
     def features(self) -> np.ndarray:
@@ -211,7 +242,16 @@ def score_particles(
     lut = feature_coherence(obs.features[:, None, :], field.codebook[None, :, :], settings).reshape(-1)
     lut_offsets = (np.arange(len(obs.points_cam)) * len(field.codebook)).astype(np.int32)
     if backend == "torch":
-        return _score_torch(rows, pts_h, field, lut if use_features else None, lut_offsets)
+        scores = _score_torch(rows, pts_h, field, lut if use_features else None, lut_offsets)
+    else:
+        scores = _score_numpy(rows, pts_h, field, lut if use_features else None, lut_offsets)
+    if settings.use_free_space and obs.view is not None:
+        violated = free_space_violation(rot_cam_from_obj, t_cam_from_obj, field, obs.view, settings.free_space_margin_m)
+        scores = scores * (1.0 - violated) ** settings.free_space_weight
+    return scores
+
+
+def _score_numpy(rows, pts_h, field, lut, lut_offsets) -> np.ndarray:
     n_particles = len(rows) // 3
     out = np.empty(n_particles)
     for start in range(0, n_particles, _CHUNK):
@@ -219,7 +259,7 @@ def score_particles(
         q = (rows[3 * start : 3 * stop] @ pts_h).reshape(stop - start, 3, -1)
         flat = _flat_index(q, field)
         coh = field.distance_coherence[flat]
-        if use_features:
+        if lut is not None:
             li = field.code[flat]
             li += lut_offsets
             coh *= lut[li]
@@ -267,6 +307,34 @@ def _torch_arrays(field: TemplateField):
     return cached[1], cached[2]
 
 
+def free_space_violation(
+    rot_cam_from_obj: np.ndarray, t_cam_from_obj: np.ndarray, field: TemplateField, view: DepthView, margin_m: float
+) -> np.ndarray:
+    """Share (P,) of each particle's visibility keypoints facing the camera that the observation contradicts: more
+    than `margin_m` in front of the observed depth where they project (the camera sees something behind them).
+    Keypoints behind an observed surface (occluded), on a pixel without depth or outside the view (a box may cut
+    the object) count as consistent."""
+    rot = np.asarray(rot_cam_from_obj, dtype=np.float64)
+    n_particles = len(rot)
+    kp, kn = field.visibility_points, field.visibility_normals
+    # (P, 3, K) keypoints and normals in the camera frame, as one matrix product each.
+    p = (rot.reshape(-1, 3) @ kp.T).reshape(n_particles, 3, -1) + np.asarray(t_cam_from_obj)[:, :, None]
+    n = (rot.reshape(-1, 3) @ kn.T).reshape(n_particles, 3, -1)
+    facing = np.einsum("pdk,pdk->pk", n, p) < 0
+    z = p[:, 2]
+    K = view.intrinsic
+    with np.errstate(divide="ignore", invalid="ignore"):
+        y = p[:, 1] / z
+        u = np.rint(K[0, 0] * p[:, 0] / z + K[0, 1] * y + K[0, 2]) - view.u0
+        v = np.rint(K[1, 1] * y + K[1, 2]) - view.v0
+    h, w = view.depth_m.shape
+    inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    observed = view.depth_m[np.clip(v, 0, h - 1).astype(np.intp), np.clip(u, 0, w - 1).astype(np.intp)]
+    seen_through = inside & (observed > 0) & (observed > z + margin_m)
+    violated = facing & seen_through
+    return violated.sum(axis=1) / np.maximum(facing.sum(axis=1), 1)
+
+
 def score_particles_exact(
     rot_cam_from_obj: np.ndarray,
     t_cam_from_obj: np.ndarray,
@@ -281,7 +349,11 @@ def score_particles_exact(
     flat = _flat_index(q, field)
     coh = field.distance_coherence[flat]
     coh = coh * feature_coherence(obs.features[None, :, :], field.features[field.nearest[flat]], settings)
-    return coh.mean(axis=1, dtype=np.float64)
+    scores = coh.mean(axis=1, dtype=np.float64)
+    if settings.use_free_space and obs.view is not None:
+        violated = free_space_violation(rot_cam_from_obj, t_cam_from_obj, field, obs.view, settings.free_space_margin_m)
+        scores = scores * (1.0 - violated) ** settings.free_space_weight
+    return scores
 
 
 def annealed_weights(scores: np.ndarray, ess_fraction: float) -> tuple[np.ndarray, float]:

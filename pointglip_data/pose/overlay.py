@@ -86,5 +86,5 @@ def save_overlay(
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+        fig.savefig(tmp, format="png", pil_kwargs={"optimize": True})
     plt.close(fig)

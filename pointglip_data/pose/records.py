@@ -106,7 +106,9 @@ class Segment:
     """The object's observed points after cropping, plane removal and clustering, camera frame.
 
     points_cam: (N, 3) float64 metres (voxel filtered); colors: (N, 3) RGB in [0, 1]; normals_cam: (N, 3) facing
-    the camera; curvature: (N,); box_xyxy: the crop box (or the whole image); stats: counts at each step.
+    the camera; curvature: (N,); box_xyxy: the crop's pixel bounds (u0, v0, u1, v1) (or the whole image);
+    stats: counts at each step; depth_crop_m: (v1 - v0, u1 - u0) float32 the frame's depth inside the crop (for
+    the free-space test) and intrinsic: (3, 3), or None.
     """
 
     points_cam: np.ndarray
@@ -115,6 +117,8 @@ class Segment:
     curvature: np.ndarray
     box_xyxy: np.ndarray
     stats: dict
+    depth_crop_m: np.ndarray | None = None
+    intrinsic: np.ndarray | None = None
 
     @property
     def centroid(self) -> np.ndarray:

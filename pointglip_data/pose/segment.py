@@ -208,4 +208,8 @@ def segment_object(
         )
     normals, curvature = normals_and_curvature(pts, settings.feature_radius, viewpoint=np.zeros(3))
     stats["time_ms"] = 1000 * (time.perf_counter() - t0)
-    return Segment(pts, cols, normals, curvature, np.asarray(pixels, dtype=np.float64), stats)
+    u0, v0, u1, v1 = pixels
+    return Segment(
+        pts, cols, normals, curvature, np.asarray(pixels, dtype=np.float64), stats,
+        frame.depth_m[v0:v1, u0:u1], frame.intrinsic,
+    )

@@ -129,3 +129,25 @@ def test_kld_sample_size_follows_the_spread():
     spread = kld_sample_size(random_rotations(3000, rng), rng.normal(0, 0.05, (3000, 3)), settings)
     assert same == settings.min_particles
     assert spread == 3000
+
+
+def test_free_space_flags_a_template_the_camera_sees_through():
+    """A flat template facing the camera 0.5 m away, over a wall observed at 0.6 m: the camera sees through it
+    (violation 1); pushed behind the wall it is occluded (0); off the view it is not judged (0)."""
+    from pointglip_data.pose.likelihood import DepthView, free_space_violation, nearest_depth
+
+    template, _ = two_patches()
+    template = Template(template.points_obj, template.colors, -template.normals_obj, template.curvature,
+                        np.arange(len(template.points_obj)), 0.002, 0.012)  # normals face the camera (-z)
+    field = build_field(template, LikelihoodSettings(free_space_keypoints=64))
+    K = np.array([[500.0, 0, 50], [0, 500.0, 50], [0, 0, 1]])
+    view = DepthView(nearest_depth(np.full((100, 100), 0.6, np.float32)), 0, 0, K)
+    rot = np.repeat(np.eye(3)[None], 3, 0)
+    t = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.7], [5.0, 0.0, 0.5]])
+    np.testing.assert_allclose(free_space_violation(rot, t, field, view, 0.01), [1.0, 0.0, 0.0])
+    # The nearest-depth window keeps a hole or a silhouette from counting as free space.
+    holes = np.full((20, 20), 0.6, np.float32)
+    holes[10, 10] = 0.0
+    holes[:, :3] = 2.0
+    near = nearest_depth(holes)
+    assert near[10, 10] == pytest.approx(0.6, rel=1e-6) and near[5, 2] == pytest.approx(0.6, rel=1e-6)
