@@ -64,53 +64,34 @@ def densify_rings(points: np.ndarray, groups: np.ndarray, k: int, max_gap: float
     points: (N, C) float, columns x, y, z, intensity, ...; groups: (N,) int, one value per ring (and sweep).
     A pair is bridged only if its ranges differ by at most `max_gap` metres and its azimuth gap is at most 2.5
     times the ring's typical step (no bridging across missing returns); a neighbour across a range jump is
-    replaced by the pair's own end point, so an object's curve never bends towards the background.
-    Inserted rows interpolate intensity linearly and copy the other columns from the pair's first point.
-    Returns the original rows followed by the new ones.
+    replaced by the pair's own end point, so an object's curve never bends towards the background. Each ring is
+    closed across +-pi. Inserted rows interpolate intensity linearly and copy the other columns from the pair's
+    first point. Returns the original rows followed by the new ones.
     """
+    from pointglip_data.convert.kernels import catmull_rom_pairs
+
     n = len(points)
     if k == 0 or n < 2:
         return points
-    xyz = points[:, :3].astype(np.float64)
+    xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
     az = np.arctan2(xyz[:, 1], xyz[:, 0])
-    rng_ = np.linalg.norm(xyz, axis=1)
+    rng_ = np.sqrt(xyz[:, 0] ** 2 + xyz[:, 1] ** 2 + xyz[:, 2] ** 2)
     order = np.lexsort((az, groups))
-    g, a, r, P = groups[order], az[order], rng_[order], xyz[order]
+    g, a = groups[order].astype(np.int64), az[order]
     same = g[1:] == g[:-1]
     d_az = np.diff(a)
-    # the ring's typical angular step, robust to gaps: median of same-ring steps
     steps = d_az[same & (d_az > 0)]
     if steps.size == 0:
         return points
-    nominal = float(np.median(steps))
-    # pairs (i, i+1) in sorted order, plus each ring's wrap-around pair (last, first) across +-pi
-    first = np.flatnonzero(np.concatenate([[True], ~same]))
-    last = np.concatenate([first[1:] - 1, [n - 1]])
-    i1 = np.concatenate([np.flatnonzero(same), last])
-    i2 = np.concatenate([np.flatnonzero(same) + 1, first])
-    gap = np.concatenate([d_az[same], a[first] + 2 * np.pi - a[last]])
-    ok = (i1 != i2) & (gap <= 2.5 * nominal) & (gap > 0) & (np.abs(r[i1] - r[i2]) <= max_gap)
-    i1, i2 = i1[ok], i2[ok]
-    if i1.size == 0:
+    nominal = float(np.median(steps))  # the rings' typical angular step, robust to gaps
+    new_xyz, s1, s2, t = catmull_rom_pairs(
+        np.ascontiguousarray(xyz[order]), np.ascontiguousarray(rng_[order]), np.ascontiguousarray(a), g,
+        nominal, float(max_gap), int(k), catmull_rom_weights(k),
+    )  # fmt: skip
+    if len(new_xyz) == 0:
         return points
-    # neighbours: previous of i1 and next of i2 within the ring (cyclic), unless across a range jump
-    ring_first = np.repeat(first, last - first + 1)
-    ring_last = np.repeat(last, last - first + 1)
-    prev = np.where(np.arange(n) == ring_first, ring_last, np.arange(n) - 1)
-    nxt = np.where(np.arange(n) == ring_last, ring_first, np.arange(n) + 1)
-    i0, i3 = prev[i1], nxt[i2]
-    i0 = np.where(np.abs(r[i0] - r[i1]) <= max_gap, i0, i1)
-    i3 = np.where(np.abs(r[i3] - r[i2]) <= max_gap, i3, i2)
-    w = catmull_rom_weights(k)  # (k, 4)
-    new_xyz = (
-        w[None, :, 0, None] * P[i0][:, None]
-        + w[None, :, 1, None] * P[i1][:, None]
-        + w[None, :, 2, None] * P[i2][:, None]
-        + w[None, :, 3, None] * P[i3][:, None]
-    ).reshape(-1, 3)
     src = points[order]
-    t = (np.arange(1, k + 1) / (k + 1))[None, :]
-    new = np.repeat(src[i1], k, axis=0).astype(points.dtype)
+    new = src[s1].astype(points.dtype)
     new[:, :3] = new_xyz
-    new[:, 3] = ((1 - t) * src[i1, 3][:, None] + t * src[i2, 3][:, None]).reshape(-1)
+    new[:, 3] = (1 - t) * src[s1, 3] + t * src[s2, 3]
     return np.concatenate([points, new])

@@ -19,10 +19,11 @@ from pointglip_data.convert.densify import (
     ring_column_usable,
     rings_from_elevation,
 )
-from pointglip_data.convert.splat import splat_depth
+from pointglip_data.convert.kernels import count_points_in_boxes, project_and_splat, visible_fractions
+from pointglip_data.convert.splat import MODES
 from pointglip_data.errors import DatasetFormatError
 from pointglip_data.geometry.boxes2d import convex_bounds_in_image, project_box_outline
-from pointglip_data.geometry.boxes3d import box_corners, points_in_boxes
+from pointglip_data.geometry.boxes3d import box_corners
 from pointglip_data.geometry.transforms import (
     apply_matrix,
     apply_transform,
@@ -34,6 +35,7 @@ from pointglip_data.nuscenes.records import CAMERAS, Keyframe, SensorData, trans
 
 UV_STEP = 1.0 / 32.0  # projected points are kept on a 1/32 px grid and depths on 1/256 m, so the sparse format
 DEPTH_STEP = 1.0 / 256.0  # (uint16) is lossless and renders exactly the maps the PNG path writes
+MAX_DEPTH = 255.99  # the 16-bit PNG's range at 1/256 m
 CULL_REASONS = ("behind_camera", "outside_image", "occluded", "too_few_points")
 
 
@@ -133,32 +135,6 @@ def project_to_camera(
     return uv, pc[:, 2], front
 
 
-class AzimuthIndex:
-    """Lidar-frame azimuths and horizontal ranges of points, to find a camera's candidate points cheaply."""
-
-    def __init__(self, points_lidar: np.ndarray) -> None:
-        self.azimuth = np.arctan2(points_lidar[:, 1], points_lidar[:, 0])
-        self.range_xy = np.hypot(points_lidar[:, 0], points_lidar[:, 1])
-
-    def candidates(self, T_cam_from_lidar: np.ndarray, intrinsic: np.ndarray, width: int) -> np.ndarray:
-        """Rows whose azimuth, seen from the lidar, can fall in the camera's horizontal field of view.
-
-        The camera sits up to ~1 m from the lidar, so a point at horizontal range r may appear up to
-        asin(offset / r) further to the side than its lidar azimuth says; that parallax is added per point.
-        """
-        T_lidar_from_cam = invert_transform(T_cam_from_lidar)
-        centre = T_lidar_from_cam[:3, 3]
-        axis = T_lidar_from_cam[:3, 2]  # the optical axis in the lidar frame
-        fx, cx = intrinsic[0, 0], intrinsic[0, 2]
-        half_fov = np.arctan(max(cx, width - cx) / fx)
-        look = np.arctan2(axis[1], axis[0])
-        offset = float(np.hypot(centre[0], centre[1])) + 0.05
-        with np.errstate(divide="ignore", invalid="ignore"):
-            parallax = np.arcsin(np.minimum(1.0, offset / np.maximum(self.range_xy, 1e-9)))
-        delta = np.abs((self.azimuth - look + np.pi) % (2 * np.pi) - np.pi)
-        return np.flatnonzero(delta <= half_fov + parallax + 0.02)
-
-
 def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConfig, classes: ClassMap) -> KeyframeResult:
     """The whole per-keyframe computation.
 
@@ -184,8 +160,9 @@ def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConf
     )
     sizes = ann.size[converted]
     boxes3d = np.concatenate([centers_l, sizes, rot_l, (cls[converted] + 1)[:, None].astype(np.float64)], axis=1)
-    in_box = points_in_boxes(xyz[:n_orig], centers_l, sizes, rot_l)  # (M, n_orig) original points only
-    azimuths = AzimuthIndex(xyz)
+    box_test = _box_test(centers_l, sizes, rot_l)
+    xyz_c = np.ascontiguousarray(xyz)
+    mode = MODES[config.splat]
     views: list[CameraView] = []
     boxes2d: list[Box2D] = []
     culled = dict.fromkeys(CULL_REASONS, 0)
@@ -194,16 +171,11 @@ def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConf
         data = keyframe.cameras[cam]
         width, height, K = output_camera(data, config.scale)
         T = transform_sensor_to_sensor(keyframe.lidar, data)
-        uv, depth, index = project_to_camera(xyz, T, K, config.min_depth, azimuths.candidates(T, K, width))
-        margin_x, margin_y = config.size_x / 2 + 1, config.size_y / 2 + 1
-        keep = (
-            (uv[:, 0] >= -margin_x) & (uv[:, 0] < width + margin_x) & (uv[:, 1] >= -margin_y) & (uv[:, 1] < height + margin_y)
-            & (depth < 255.99)
+        depth_map, uv, depth, index = project_and_splat(
+            xyz_c, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
+            config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, mode,
+            1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH,
         )  # fmt: skip
-        uv = np.round(uv[keep] / UV_STEP) * UV_STEP
-        depth = np.round(depth[keep] / DEPTH_STEP) * DEPTH_STEP
-        index = index[keep]
-        depth_map = splat_depth(uv, depth, width, height, config.size_x, config.size_y, config.splat)
         views.append(CameraView(cam, data, width, height, K, uv, depth, depth_map))
         if len(converted) == 0:
             continue
@@ -217,9 +189,11 @@ def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConf
         area_ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
         near_z = np.where(valid, outline_z, np.inf).min(axis=1)
         in_view_orig = index[index < n_orig]
-        counts = in_box[:, in_view_orig].sum(axis=1) if len(in_view_orig) else np.zeros(len(converted), np.int64)
-        fractions = _visible_fractions(uv, depth, xyxy, near_z, config.occlusion_margin, area_ok)
-        proj_c = centers_c @ K.T
+        counts = count_points_in_boxes(xyz_c, *box_test, in_view_orig)
+        fractions = visible_fractions(
+            np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1]), depth, xyxy, near_z, config.occlusion_margin, area_ok
+        )
+        proj_c = apply_matrix(K, centers_c)
         for j, row in enumerate(converted):
             if not valid[j].any():
                 culled["behind_camera"] += 1
@@ -252,25 +226,11 @@ def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConf
     return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
 
 
-def _visible_fractions(
-    uv: np.ndarray, depth: np.ndarray, xyxy: np.ndarray, near_z: np.ndarray, margin: float, ok: np.ndarray
-) -> np.ndarray:
-    """Per box: the share of depth-map points inside its 2D box that are not in front of it by more than `margin`.
-
-    A point nearer than the box's nearest outline point minus the margin is an occluder; a box with no points in
-    its rectangle gets 0 (the depth map shows nothing of it).
-    """
-    out = np.zeros(len(xyxy))
-    if len(uv) == 0:
-        return out
-    order = np.argsort(uv[:, 0], kind="stable")
-    us = uv[order, 0]
-    lo = np.searchsorted(us, xyxy[:, 0], side="left")
-    hi = np.searchsorted(us, xyxy[:, 2], side="right")
-    for j in np.flatnonzero(ok):
-        idx = order[lo[j] : hi[j]]
-        v = uv[idx, 1]
-        sel = idx[(v >= xyxy[j, 1]) & (v <= xyxy[j, 3])]
-        if sel.size:
-            out[j] = float(np.mean(depth[sel] >= near_z[j] - margin))
-    return out
+def _box_test(centers: np.ndarray, sizes: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The devkit's points-in-box test data for boxes (M, ...): corner 0, edge vectors, squared lengths, sphere."""
+    corners = box_corners(centers, sizes, rotations).reshape(-1, 8, 3)
+    p1 = corners[:, 0]
+    axes = np.stack([corners[:, 4] - p1, corners[:, 1] - p1, corners[:, 3] - p1], axis=1)
+    sq = np.einsum("mij,mij->mi", axes, axes)
+    radius = 0.5 * np.linalg.norm(sizes.reshape(-1, 3), axis=1) + 1e-6
+    return (np.ascontiguousarray(p1), np.ascontiguousarray(axes), np.ascontiguousarray(sq), np.ascontiguousarray(corners.mean(axis=1)), radius)

@@ -1,0 +1,202 @@
+"""Compiled kernels of the conversion hot path (numba, no Python per point).
+
+Measured in tools/bench_convert.py: the per-camera projection, splat and culling cost several times more as
+numpy passes over temporaries than as one compiled loop, because each point touches up to size_x * size_y
+pixels and the arrays are small (three columns) or scattered (pixel windows).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+WEIGHTED, ZBUFFER = 0, 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _splat_point(acc_w, acc_d, u, v, d, width, height, sx, sy, mode):  # noqa: ANN001, ANN202
+    x0 = int(np.floor(u - sx / 2.0 + 0.5))
+    y0 = int(np.floor(v - sy / 2.0 + 0.5))
+    rx = sx / 2.0 + 0.5
+    ry = sy / 2.0 + 0.5
+    df = np.float32(d)
+    for jy in range(sy):
+        y = y0 + jy
+        if y < 0 or y >= height:
+            continue
+        wy = 1.0 - abs(y + 0.5 - v) / ry
+        for jx in range(sx):
+            x = x0 + jx
+            if x < 0 or x >= width:
+                continue
+            k = y * width + x
+            if mode == WEIGHTED:
+                w = np.float32(wy * (1.0 - abs(x + 0.5 - u) / rx))
+                acc_w[k] += w
+                acc_d[k] += w * df
+            elif acc_w[k] == 0.0 or df < acc_d[k]:
+                acc_w[k] = 1.0
+                acc_d[k] = df
+
+
+@njit(cache=True, nogil=True)
+def _finish(acc_w, acc_d, width, height, mode):  # noqa: ANN001, ANN202
+    if mode == WEIGHTED:
+        for k in range(width * height):
+            if acc_w[k] > 0.0:
+                acc_d[k] = acc_d[k] / acc_w[k]
+    return acc_d.reshape(height, width)
+
+
+@njit(cache=True, nogil=True)
+def splat_points(u, v, depth, width, height, sx, sy, mode):  # noqa: ANN001, ANN201
+    """Dense (height, width) float32 map from points u, v (pixels) and depth (metres); 0 = empty."""
+    acc_w = np.zeros(width * height, dtype=np.float32)
+    acc_d = np.zeros(width * height, dtype=np.float32)
+    for i in range(u.shape[0]):
+        _splat_point(acc_w, acc_d, u[i], v[i], depth[i], width, height, sx, sy, mode)
+    return _finish(acc_w, acc_d, width, height, mode)
+
+
+@njit(cache=True, nogil=True)
+def project_and_splat(points, R, t, K, min_depth, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, max_depth):  # noqa: ANN001, ANN201, PLR0913
+    """One pass per camera: lidar-frame points (N, 3) -> camera (R, t) -> pixels (K) -> quantised -> splat.
+
+    Keeps points with camera depth >= min_depth whose pixel lies within the image plus the margins and whose
+    depth is below max_depth; uv are rounded to 1/uv_q px and depths to 1/depth_q m before splatting (0: exact).
+    Returns (depth map (H, W) float32, uv (n, 2), depth (n,), row index (n,)) of the kept points, in input order.
+    The projection is the devkit's arithmetic: K @ p, then divide by the third coordinate.
+    """
+    n = points.shape[0]
+    out_uv = np.empty((n, 2), dtype=np.float64)
+    out_d = np.empty(n, dtype=np.float64)
+    out_i = np.empty(n, dtype=np.int64)
+    acc_w = np.zeros(width * height, dtype=np.float32)
+    acc_d = np.zeros(width * height, dtype=np.float32)
+    m = 0
+    for i in range(n):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        zc = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+        if zc < min_depth or zc >= max_depth:
+            continue
+        xc = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+        yc = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+        w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
+        uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
+        # frustum test before dividing (w > 0 here): most points in front of a camera are outside its image
+        if uw < -margin_x * w or uw >= (width + margin_x) * w:
+            continue
+        vw = K[1, 0] * xc + K[1, 1] * yc + K[1, 2] * zc
+        if vw < -margin_y * w or vw >= (height + margin_y) * w:
+            continue
+        u = uw / w
+        v = vw / w
+        if u < -margin_x or u >= width + margin_x or v < -margin_y or v >= height + margin_y:
+            continue
+        d = zc
+        if uv_q > 0:
+            u = np.rint(u * uv_q) / uv_q
+            v = np.rint(v * uv_q) / uv_q
+        if depth_q > 0:
+            d = np.rint(zc * depth_q) / depth_q
+        out_uv[m, 0] = u
+        out_uv[m, 1] = v
+        out_d[m] = d
+        out_i[m] = i
+        m += 1
+        _splat_point(acc_w, acc_d, u, v, d, width, height, sx, sy, mode)
+    return _finish(acc_w, acc_d, width, height, mode), out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
+
+
+@njit(cache=True, nogil=True)
+def visible_fractions(u, v, depth, boxes, near_z, margin, ok):  # noqa: ANN001, ANN201
+    """Per box (M, 4 xyxy): the share of points inside it not nearer than near_z - margin; 0 with no points."""
+    m = boxes.shape[0]
+    inside = np.zeros(m, dtype=np.int64)
+    visible = np.zeros(m, dtype=np.int64)
+    for i in range(u.shape[0]):
+        for j in range(m):
+            if ok[j] and boxes[j, 0] <= u[i] <= boxes[j, 2] and boxes[j, 1] <= v[i] <= boxes[j, 3]:
+                inside[j] += 1
+                if depth[i] >= near_z[j] - margin:
+                    visible[j] += 1
+    out = np.zeros(m)
+    for j in range(m):
+        if inside[j] > 0:
+            out[j] = visible[j] / inside[j]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def catmull_rom_pairs(P, r, a, g, nominal, max_gap, k, W):  # noqa: ANN001, ANN201
+    """Points inserted along sorted rings: P (N, 3) sorted by (group g, azimuth a), ranges r; weights W (k, 4).
+
+    Returns (new points (n_new, 3), source row of each new point's first end, second end, t in (0, 1)).
+    """
+    n = P.shape[0]
+    # first / last row of each group
+    starts = np.empty(n, dtype=np.int64)
+    ends = np.empty(n, dtype=np.int64)
+    s = 0
+    for i in range(n):
+        if i == n - 1 or g[i + 1] != g[i]:
+            for j in range(s, i + 1):
+                starts[j] = s
+                ends[j] = i
+            s = i + 1
+    cap = (n + 1) * k
+    out = np.empty((cap, 3), dtype=np.float64)
+    src1 = np.empty(cap, dtype=np.int64)
+    src2 = np.empty(cap, dtype=np.int64)
+    ts = np.empty(cap, dtype=np.float64)
+    m = 0
+    for i1 in range(n):
+        last = i1 == ends[i1]
+        i2 = starts[i1] if last else i1 + 1
+        if i2 == i1:
+            continue
+        gap = a[i2] + 2.0 * np.pi - a[i1] if last else a[i2] - a[i1]
+        if gap <= 0.0 or gap > 2.5 * nominal or abs(r[i1] - r[i2]) > max_gap:
+            continue
+        i0 = ends[i1] if i1 == starts[i1] else i1 - 1
+        i3 = starts[i2] if i2 == ends[i2] else i2 + 1
+        if abs(r[i0] - r[i1]) > max_gap:
+            i0 = i1
+        if abs(r[i3] - r[i2]) > max_gap:
+            i3 = i2
+        for j in range(k):
+            for c in range(3):
+                out[m, c] = W[j, 0] * P[i0, c] + W[j, 1] * P[i1, c] + W[j, 2] * P[i2, c] + W[j, 3] * P[i3, c]
+            src1[m] = i1
+            src2[m] = i2
+            ts[m] = (j + 1.0) / (k + 1.0)
+            m += 1
+    return out[:m].copy(), src1[:m].copy(), src2[:m].copy(), ts[:m].copy()
+
+
+@njit(cache=True, nogil=True)
+def count_points_in_boxes(points, p1, axes, sq, centre, radius, rows):  # noqa: ANN001, ANN201
+    """Per box: how many of points[rows] pass the devkit's corner-vector test (see geometry.points_in_boxes)."""
+    m = p1.shape[0]
+    counts = np.zeros(m, dtype=np.int64)
+    for b in range(m):
+        r2 = radius[b] * radius[b]
+        for ii in range(rows.shape[0]):
+            i = rows[ii]
+            dx = points[i, 0] - centre[b, 0]
+            dy = points[i, 1] - centre[b, 1]
+            dz = points[i, 2] - centre[b, 2]
+            if dx * dx + dy * dy + dz * dz > r2:
+                continue
+            vx = points[i, 0] - p1[b, 0]
+            vy = points[i, 1] - p1[b, 1]
+            vz = points[i, 2] - p1[b, 2]
+            inside = True
+            for e in range(3):
+                proj = axes[b, e, 0] * vx + axes[b, e, 1] * vy + axes[b, e, 2] * vz
+                if proj < 0.0 or proj > sq[b, e]:
+                    inside = False
+                    break
+            if inside:
+                counts[b] += 1
+    return counts
