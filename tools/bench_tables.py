@@ -126,9 +126,9 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
     instances = []
     n_ann = 0
     for s in range(n_scenes):
-        # ~76 instances per scene, each seen in ~15 consecutive keyframes: ~34 boxes per sample (1.16M in all)
+        # 92 instances per scene, each seen in 15 consecutive keyframes: ~34.5 boxes per sample (1.17M in all)
         chunk = []
-        for i in range(76):
+        for i in range(92):
             first = int(rng.integers(0, per_scene - 15))
             atoks = [tok("ann", s, i, k) for k in range(15)]
             itok = tok("inst", s, i)

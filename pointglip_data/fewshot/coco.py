@@ -6,12 +6,10 @@ Array order: images ascending by id, annotations ascending by id, categories as 
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import hashlib
 import math
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +18,7 @@ import numpy as np
 import orjson
 
 from pointglip_data.errors import CocoFormatError
+from pointglip_data.io.gc import gc_paused
 from pointglip_data.io.jsonio import dumps_json
 
 
@@ -77,21 +76,8 @@ def load_coco(source: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, *
     """
     if isinstance(source, CocoSource):
         return source
-    with paused_gc():
+    with gc_paused():
         return _load(source, name)
-
-
-@contextlib.contextmanager
-def paused_gc() -> Iterator[None]:
-    """Pause the cyclic garbage collector while millions of records are built: none of them form cycles, and a
-    collector pass per few hundred thousand new dicts makes parsing a nuScenes-sized file several times slower."""
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
 
 
 def _load(source: str | os.PathLike[str] | Mapping[str, Any], name: str | None) -> CocoSource:

@@ -17,7 +17,8 @@ import numpy as np
 
 from pointglip_data import __version__
 from pointglip_data.errors import PointglipWarning, UsageError
-from pointglip_data.fewshot.coco import CocoSource, box_counts, group_images, load_coco, paused_gc
+from pointglip_data.fewshot.coco import CocoSource, box_counts, group_images, load_coco
+from pointglip_data.io.gc import gc_paused
 from pointglip_data.fewshot.config import SAMPLER_VERSION, FewshotConfig, format_percent
 from pointglip_data.fewshot.holdout import Holdout, make_holdout, overlap
 from pointglip_data.fewshot.protocols import (
@@ -106,7 +107,7 @@ def make_splits(coco: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, c
     Short classes are warned about (PointglipWarning) or, with `config.strict`, raise UsageError.
     """
     src = load_coco(coco)
-    with paused_gc():
+    with gc_paused():
         return _make_splits(src, config)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from pointglip_data.errors import DatasetFormatError, PointglipWarning
 from pointglip_data.geometry.transforms import apply_transform
+from pointglip_data.io.gc import gc_paused
 from pointglip_data.nuscenes.pcd import load_pcd_bin
 from pointglip_data.nuscenes.records import (
     CAMERAS,
@@ -60,7 +61,8 @@ def open_dataset(
         found = sorted(p.name for p in root.iterdir() if p.is_dir() and p.name.startswith("v"))
         hint = f"; versions here: {', '.join(found)}" if found else ""
         raise DatasetFormatError(f"{table_root}: version folder '{version}' not found{hint}")
-    tables = {name: load_table(table_root, name) for name in TABLE_NAMES}
+    with gc_paused():
+        tables = {name: load_table(table_root, name) for name in TABLE_NAMES}
     problems: list[Problem] = []
     for t in tables.values():
         try:
