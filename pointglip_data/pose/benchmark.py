@@ -153,12 +153,16 @@ def run_method(
     rng = np.random.default_rng((seed, bf.index, 1))
     template = bank.template(bf.object_name)
     use_box = config.use_box or method != "pf"
+    # Every method gets the segment the filter would: the cluster choice weighs the template's colours (unless the
+    # configuration switches the HSV criterion off).
+    pose_filter = bank.pose_filter(bf.object_name, config)
     try:
         with _Clock() as pre:
-            segment = segment_object(bf.frame, bf.box_xyxy if use_box else None, config.segment, rng, f"frame {bf.index}")
+            segment = segment_object(
+                bf.frame, bf.box_xyxy if use_box else None, config.segment, rng, f"frame {bf.index}", pose_filter.color_match
+            )
     except PoseInputError as exc:
         return FrameResult(method, bf.index, bf.object_name, None, pre.cpu, 0.0, pre.cpu, pre.wall, str(exc))
-    pose_filter = bank.pose_filter(bf.object_name, config) if method == "pf" else None
     fpfh = bank.fpfh_template(bf.object_name) if method.startswith("ransac") else None
     guess = initial_guess(template, bf, segment) if method == "icp" else None
     with _Clock() as run:

@@ -104,3 +104,21 @@ def rgb_to_hsv(colors: np.ndarray) -> np.ndarray:
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV).reshape(-1, 3)  # float input: H in degrees [0, 360)
     hsv[:, 0] /= 360.0
     return hsv
+
+
+def hsv_coherence(
+    hsv_a: np.ndarray,
+    hsv_b: np.ndarray,
+    sigma: float,
+    hue_weight: float = 1.0,
+    saturation_weight: float = 0.5,
+    value_weight: float = 0.1,
+) -> np.ndarray:
+    """PCL HSVColorCoherence-style 1 / (1 + (w_h dh^2 + w_s ds^2 + w_v dv^2) / sigma^2) of HSV colours (..., 3)
+    (broadcast), hue difference on the circle; float32."""
+    dh = np.abs(hsv_a[..., 0] - hsv_b[..., 0])
+    dh = np.minimum(dh, 1.0 - dh)
+    ds = hsv_a[..., 1] - hsv_b[..., 1]
+    dv = hsv_a[..., 2] - hsv_b[..., 2]
+    diff2 = hue_weight * dh * dh + saturation_weight * ds * ds + value_weight * dv * dv
+    return (1.0 / (1.0 + diff2 / np.float32(sigma**2))).astype(np.float32)

@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from pointglip_data.errors import require
 from pointglip_data.pose.config import LikelihoodSettings
-from pointglip_data.pose.features import rgb_to_hsv
+from pointglip_data.pose.features import hsv_coherence, rgb_to_hsv
 from pointglip_data.pose.records import Segment, Template
 
 _CHUNK = 512  # particles per block: keeps the (block, N) temporaries in cache
@@ -193,12 +193,10 @@ def feature_coherence(obs_features: np.ndarray, tpl_features: np.ndarray, settin
         dc = np.maximum(obs_features[..., 3], floor) - np.maximum(tpl_features[..., 3], floor)
         out /= 1.0 + dc * dc / np.float32(settings.curvature_sigma**2)
     if settings.use_hsv:
-        dh = np.abs(obs_features[..., 0] - tpl_features[..., 0])
-        dh = np.minimum(dh, 1.0 - dh)
-        ds = obs_features[..., 1] - tpl_features[..., 1]
-        dv = obs_features[..., 2] - tpl_features[..., 2]
-        inv = 1.0 / settings.hsv_sigma**2
-        out /= 1.0 + inv * (settings.hue_weight * dh * dh + settings.saturation_weight * ds * ds + settings.value_weight * dv * dv)
+        out *= hsv_coherence(
+            obs_features[..., :3], tpl_features[..., :3], settings.hsv_sigma, settings.hue_weight,
+            settings.saturation_weight, settings.value_weight,
+        )
     return out
 
 
@@ -209,6 +207,18 @@ def _voxel_transforms(rot_cam_from_obj: np.ndarray, t_cam_from_obj: np.ndarray, 
     rt = np.swapaxes(np.asarray(rot_cam_from_obj, dtype=np.float64), 1, 2) * inv_res  # (P, 3, 3)
     offset = np.einsum("pij,pj->pi", rt, np.asarray(t_cam_from_obj, dtype=np.float64)) + field.origin * inv_res
     return np.concatenate([rt, -offset[:, :, None]], axis=2).astype(np.float32).reshape(-1, 4)
+
+
+def _homogeneous_columns(points: np.ndarray) -> np.ndarray:
+    """(4, N) float32 homogeneous coordinates of points (N, 3), contiguous for the matrix product."""
+    return np.ascontiguousarray(np.column_stack([points, np.ones(len(points), np.float32)]).T)
+
+
+def _with_free_space(scores, rot_cam_from_obj, t_cam_from_obj, obs, field, settings) -> np.ndarray:
+    if not (settings.use_free_space and obs.view is not None):
+        return scores
+    violated = free_space_violation(rot_cam_from_obj, t_cam_from_obj, field, obs.view, settings.free_space_margin_m)
+    return scores * (1.0 - violated) ** settings.free_space_weight
 
 
 def _flat_index(q: np.ndarray, field: TemplateField) -> np.ndarray:
@@ -237,7 +247,7 @@ def score_particles(
     backend "numpy" or "torch" (CPU, float32): the same computation, for the speed comparison.
     """
     rows = _voxel_transforms(rot_cam_from_obj, t_cam_from_obj, field)
-    pts_h = np.ascontiguousarray(np.column_stack([obs.points_cam, np.ones(len(obs.points_cam), np.float32)]).T)
+    pts_h = _homogeneous_columns(obs.points_cam)
     use_features = settings.use_curvature or settings.use_hsv
     lut = feature_coherence(obs.features[:, None, :], field.codebook[None, :, :], settings).reshape(-1)
     lut_offsets = (np.arange(len(obs.points_cam)) * len(field.codebook)).astype(np.int32)
@@ -245,10 +255,7 @@ def score_particles(
         scores = _score_torch(rows, pts_h, field, lut if use_features else None, lut_offsets)
     else:
         scores = _score_numpy(rows, pts_h, field, lut if use_features else None, lut_offsets)
-    if settings.use_free_space and obs.view is not None:
-        violated = free_space_violation(rot_cam_from_obj, t_cam_from_obj, field, obs.view, settings.free_space_margin_m)
-        scores = scores * (1.0 - violated) ** settings.free_space_weight
-    return scores
+    return _with_free_space(scores, rot_cam_from_obj, t_cam_from_obj, obs, field, settings)
 
 
 def _score_numpy(rows, pts_h, field, lut, lut_offsets) -> np.ndarray:
@@ -344,16 +351,13 @@ def score_particles_exact(
 ) -> np.ndarray:
     """The same scores with the nearest template point's exact features instead of its code (reference, slower)."""
     rows = _voxel_transforms(rot_cam_from_obj, t_cam_from_obj, field)
-    pts_h = np.ascontiguousarray(np.column_stack([obs.points_cam, np.ones(len(obs.points_cam), np.float32)]).T)
+    pts_h = _homogeneous_columns(obs.points_cam)
     q = (rows @ pts_h).reshape(len(rows) // 3, 3, -1)
     flat = _flat_index(q, field)
     coh = field.distance_coherence[flat]
     coh = coh * feature_coherence(obs.features[None, :, :], field.features[field.nearest[flat]], settings)
     scores = coh.mean(axis=1, dtype=np.float64)
-    if settings.use_free_space and obs.view is not None:
-        violated = free_space_violation(rot_cam_from_obj, t_cam_from_obj, field, obs.view, settings.free_space_margin_m)
-        scores = scores * (1.0 - violated) ** settings.free_space_weight
-    return scores
+    return _with_free_space(scores, rot_cam_from_obj, t_cam_from_obj, obs, field, settings)
 
 
 def annealed_weights(scores: np.ndarray, ess_fraction: float) -> tuple[np.ndarray, float]:

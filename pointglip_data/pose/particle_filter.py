@@ -18,6 +18,7 @@ import numpy as np
 from pointglip_data.errors import require
 from pointglip_data.geometry.transforms import invert_transform, make_transform
 from pointglip_data.pose.config import FilterSettings, LikelihoodSettings, PoseConfig
+from pointglip_data.pose.features import hsv_coherence, rgb_to_hsv
 from pointglip_data.pose.likelihood import (
     Observation,
     TemplateField,
@@ -169,6 +170,16 @@ class PoseFilter:
     @property
     def likelihood(self) -> LikelihoodSettings:
         return self.config.likelihood
+
+    def color_match(self, colors: np.ndarray) -> np.ndarray | None:
+        """How well RGB colours (N, 3) in [0, 1] fit the template's (N,) in [0, 1]: the HSV criterion against the
+        closest template colour code. None when the HSV criterion is off (the ablation must not see colour)."""
+        lik = self.likelihood
+        if not lik.use_hsv:
+            return None
+        coh = hsv_coherence(rgb_to_hsv(colors)[:, None, :], self.field.codebook[None, :, :3], lik.hsv_sigma,
+                            lik.hue_weight, lik.saturation_weight, lik.value_weight)
+        return coh.max(axis=1)
 
     def observation(self, segment: Segment, rng: np.random.Generator, scene: bool = False) -> Observation:
         return Observation.from_segment(segment, self.settings.scene_points if scene else self.settings.points, rng)

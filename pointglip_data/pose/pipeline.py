@@ -29,7 +29,7 @@ def estimate_pose(
     config: PoseConfig = pose_filter.config
     use_box = config.use_box and box_xyxy is not None
     t0 = time.perf_counter()
-    segment = segment_object(frame, box_xyxy if use_box else None, config.segment, rng, where)
+    segment = segment_object(frame, box_xyxy if use_box else None, config.segment, rng, where, pose_filter.color_match)
     t1 = time.perf_counter()
     estimate = pose_filter.estimate(segment, rng, prior=prior, scene=not use_box)
     t2 = time.perf_counter()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 
@@ -119,22 +120,30 @@ def dbscan_labels(points: np.ndarray, eps_m: float, min_points: int) -> np.ndarr
     return np.asarray(cloud.cluster_dbscan(eps=eps_m, min_points=min_points, print_progress=False), dtype=np.int64)
 
 
-def choose_cluster(labels: np.ndarray, uv: np.ndarray, pixels: tuple[int, int, int, int], mode: str) -> int:
+def choose_cluster(
+    labels: np.ndarray,
+    uv: np.ndarray,
+    pixels: tuple[int, int, int, int],
+    mode: str,
+    color_match: np.ndarray | None = None,
+) -> int:
     """The label of the object's cluster, -1 when there is none.
 
     "iou": the cluster whose pixel extent best overlaps the box (an occluder or a neighbour is cut by the box, the
-    object fills it); "largest": the most points; "centre": most points in the central half of the box. Ties go
-    to the larger cluster.
+    object fills it); "largest": the most points; "centre": most points in the central half of the box. With
+    `color_match` (N,) in [0, 1] (how well each point's colour fits the object's), each cluster's key is weighted
+    by its mean match, so a grey occluder filling the box loses to the coloured object. Ties go to the larger
+    cluster.
     """
     valid = labels >= 0
     if not valid.any():
         return -1
     n_labels = int(labels.max()) + 1
     sizes = np.bincount(labels[valid], minlength=n_labels)
-    if mode == "largest":
-        return int(np.argmax(sizes))
     u0, v0, u1, v1 = pixels
-    if mode == "centre":
+    if mode == "largest":
+        key = sizes.astype(np.float64)
+    elif mode == "centre":
         cu, cv = (u0 + u1) / 2, (v0 + v1) / 2
         central = valid & (np.abs(uv[:, 0] - cu) <= (u1 - u0) / 4) & (np.abs(uv[:, 1] - cv) <= (v1 - v0) / 4)
         key = np.bincount(labels[central], minlength=n_labels).astype(np.float64)
@@ -146,6 +155,9 @@ def choose_cluster(labels: np.ndarray, uv: np.ndarray, pixels: tuple[int, int, i
         np.maximum.at(hi, lab, uv[valid])
         inter = np.prod(np.clip(hi - lo, 0, None), axis=1)  # the cluster's extent lies inside the box
         key = inter / float((u1 - u0) * (v1 - v0))
+    if color_match is not None:
+        match = np.bincount(labels[valid], weights=color_match[valid], minlength=n_labels) / np.maximum(sizes, 1)
+        key = key * match
     return int(np.lexsort((sizes, key))[-1])
 
 
@@ -155,8 +167,12 @@ def segment_object(
     settings: SegmentSettings,
     rng: np.random.Generator,
     where: str = "box",
+    color_match: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Segment:
     """The object's points inside `box_xyxy` (None: the whole image, no cluster choice: every cluster is kept).
+
+    color_match: maps RGB colours (N, 3) in [0, 1] to how well they fit the object (N,) in [0, 1]
+    (`PoseFilter.color_match`); it weights the cluster choice.
 
     Raises PoseInputError naming `where` when the box has no valid depth or nothing is left after filtering.
     """
@@ -197,7 +213,8 @@ def segment_object(
     if box_xyxy is None:
         chosen = labels >= 0
     else:
-        label = choose_cluster(labels, uv_kept, pixels, settings.cluster)
+        match = color_match(cols) if color_match is not None else None
+        label = choose_cluster(labels, uv_kept, pixels, settings.cluster, match)
         chosen = labels == label
     pts, cols = pts[chosen], cols[chosen]
     stats["points"] = int(len(pts))

@@ -80,6 +80,11 @@ def test_cluster_choice_modes():
     assert choose_cluster(labels, uv, box, "iou") == 1
     assert choose_cluster(labels, uv, box, "centre") == 1
     assert choose_cluster(np.full(4, -1), uv[:4], box, "iou") == -1
+    # Colour: a cluster whose colours match nothing of the object's loses, whatever its extent.
+    uv_wide = uv.copy()
+    uv_wide[:300, 0] = np.linspace(0, 60, 300)  # cluster 0 now spans 60 % of the box's width
+    assert choose_cluster(labels, uv_wide, box, "iou") == 1
+    assert choose_cluster(labels, uv_wide, box, "iou", np.where(labels == 1, 0.05, 1.0)) == 0
 
 
 def test_box_checks():
