@@ -37,15 +37,16 @@ ESTIMATE_HELP = """Estimate the pose of a template in an RGB-D frame and write p
 \b
   --color       colour image, PNG or JPG
   --depth       depth: 16-bit PNG in millimetres (--depth-scale units per metre, 0 = no reading) or .npy in metres
-  --intrinsics  JSON 3x3 matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (or {"camera_intrinsic": ...})
-  --box         JSON [x1, y1, x2, y2] pixels, or a COCO results list [{bbox: [x, y, w, h], category_id, score}]
-                (the best-scoring detection of --category is used)
+  --intrinsics  JSON 3x3 matrix \\[\\[fx, 0, cx], \\[0, fy, cy], \\[0, 0, 1]] (or {"camera_intrinsic": ...})
+  --box         JSON \\[x1, y1, x2, y2] in pixels, or a COCO results list \\[{"bbox": \\[x, y, w, h], "category_id",
+                "score"}] (the best-scoring detection of --category is used)
   --template    a template .npz from `pointglip pose template`
 
-Steps: back-project the box's pixels, voxel filter, remove the supporting plane (RANSAC on the box border),
-keep one DBSCAN cluster, then run the particle filter (uniform random orientations around the segment,
-resampling with shrinking Gaussian noise, KLD-adaptive particle count) and optionally refine by ICP.
---no-box runs on the whole frame (no 2D preprocessing). --prior tracks from a previous pose.json.
+Steps: back-project the box's pixels, voxel filter, remove the table (RANSAC on a ring of pixels around the box),
+keep one DBSCAN cluster (the one filling the box, weighted by the template's colours), then run the particle
+filter (uniform random orientations around the segment, annealed weights, resampling with shrinking Gaussian
+noise, KLD-adaptive particle count) and optionally refine by ICP. --no-box runs on the whole frame (no 2D
+preprocessing). --prior tracks from a previous pose.json. Bad input: one line naming the file, exit code 7.
 """
 
 RENDER_HELP = """Render a synthetic RGB-D frame of a benchmark object (l_block, box, cylinder) on a table with
@@ -135,7 +136,7 @@ def estimate_command(
     intrinsics: Path = typer.Option(..., "--intrinsics", help="Intrinsics JSON (3x3 list).", show_default=False),
     template: Path = typer.Option(..., "--template", help="Template .npz from `pointglip pose template`.",
                                   show_default=False),
-    box: Optional[Path] = typer.Option(None, "--box", help="Box JSON [x1, y1, x2, y2] or a COCO results list.",
+    box: Optional[Path] = typer.Option(None, "--box", help="Box JSON \\[x1, y1, x2, y2] or a COCO results list.",
                                        show_default=False),
     out: Optional[Path] = typer.Option(None, "--out", help="pose.json to write (nothing is written without it).",
                                        show_default=False),
