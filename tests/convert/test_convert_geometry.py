@@ -112,3 +112,23 @@ def test_occlusion_culling_against_synthetic_truth(tmp_path):
     score = manifest["culling"]["score"]
     assert score["boxes_in_view"] > 80
     assert score["precision"] >= 0.9 and score["recall"] >= 0.85, score
+
+
+def test_multisweep_and_elevation_rings_add_points(tmp_path):
+    from pointglip_data.synth import SynthConfig, generate
+
+    root = tmp_path / "d"
+    generate(SynthConfig(scenes=1, samples_per_scene=2, sweeps=True, camera_images=False, objects_per_scene=20), root)
+    reader = open_dataset(root, "v1.0-synth")
+    kf = reader.keyframe(reader.sample_tokens[-1])
+    classes = class_map("raw", reader.category_names)
+    one = process_keyframe(kf, reader.load_lidar(kf.lidar), ConvertConfig(scale=0.25), classes)
+    sweeps = reader.load_sweeps(kf, 3, min_distance=0.0)
+    pts = np.concatenate([sweeps.points, sweeps.sweep_index[:, None]], axis=1)
+    three = process_keyframe(kf, pts, ConvertConfig(scale=0.25, sweeps=3, max_points=200_000), classes)
+    assert sum(len(v.uv) for v in three.views) > 2 * sum(len(v.uv) for v in one.views)
+    capped = process_keyframe(kf, pts, ConvertConfig(scale=0.25, sweeps=3, interp_points=0), classes)
+    assert sum(len(v.uv) for v in capped.views) <= 50_000  # --max-points caps the aggregated sweeps
+    elev = process_keyframe(kf, reader.load_lidar(kf.lidar), ConvertConfig(scale=0.25, rings="elevation"), classes)
+    n_one, n_elev = sum(len(v.uv) for v in one.views), sum(len(v.uv) for v in elev.views)
+    assert abs(n_elev - n_one) < 0.05 * n_one  # rings recovered from angles densify about as the ring column does
