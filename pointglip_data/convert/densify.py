@@ -58,6 +58,28 @@ def catmull_rom_weights(k: int) -> np.ndarray:
     return 0.5 * np.stack([-t3 + 2 * t2 - t, 3 * t3 - 5 * t2 + 2, -3 * t3 + 4 * t2 + t, t3 - t2], axis=1)
 
 
+def ring_pair_indices(points: np.ndarray, groups: np.ndarray, max_gap: float) -> tuple[np.ndarray, ...]:
+    """Rows (i0, i1, i2, i3) of `points` controlling each Catmull-Rom segment that `densify_rings` would fill."""
+    from pointglip_data.convert.kernels import ring_pairs
+
+    empty = tuple(np.zeros(0, dtype=np.int64) for _ in range(4))
+    if len(points) < 2:
+        return empty
+    xyz = np.asarray(points[:, :3], dtype=np.float64)
+    az = np.arctan2(xyz[:, 1], xyz[:, 0])
+    rng_ = np.sqrt(xyz[:, 0] ** 2 + xyz[:, 1] ** 2 + xyz[:, 2] ** 2)
+    order = np.lexsort((az, groups))
+    g, a = groups[order].astype(np.int64), az[order]
+    same = g[1:] == g[:-1]
+    d_az = np.diff(a)
+    steps = d_az[same & (d_az > 0)]
+    if steps.size == 0:
+        return empty
+    nominal = float(np.median(steps))  # the rings' typical angular step, robust to gaps
+    pairs = ring_pairs(np.ascontiguousarray(rng_[order]), np.ascontiguousarray(a), g, nominal, float(max_gap))
+    return tuple(order[p] for p in pairs)
+
+
 def densify_rings(points: np.ndarray, groups: np.ndarray, k: int, max_gap: float) -> np.ndarray:
     """Insert `k` points between azimuth-consecutive returns of each ring, on a Catmull-Rom curve.
 
@@ -68,30 +90,20 @@ def densify_rings(points: np.ndarray, groups: np.ndarray, k: int, max_gap: float
     closed across +-pi. Inserted rows interpolate intensity linearly and copy the other columns from the pair's
     first point. Returns the original rows followed by the new ones.
     """
-    from pointglip_data.convert.kernels import catmull_rom_pairs
-
-    n = len(points)
-    if k == 0 or n < 2:
+    if k == 0 or len(points) < 2:
         return points
-    xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
-    az = np.arctan2(xyz[:, 1], xyz[:, 0])
-    rng_ = np.sqrt(xyz[:, 0] ** 2 + xyz[:, 1] ** 2 + xyz[:, 2] ** 2)
-    order = np.lexsort((az, groups))
-    g, a = groups[order].astype(np.int64), az[order]
-    same = g[1:] == g[:-1]
-    d_az = np.diff(a)
-    steps = d_az[same & (d_az > 0)]
-    if steps.size == 0:
+    i0, i1, i2, i3 = ring_pair_indices(points, groups, max_gap)
+    if len(i1) == 0:
         return points
-    nominal = float(np.median(steps))  # the rings' typical angular step, robust to gaps
-    new_xyz, s1, s2, t = catmull_rom_pairs(
-        np.ascontiguousarray(xyz[order]), np.ascontiguousarray(rng_[order]), np.ascontiguousarray(a), g,
-        nominal, float(max_gap), int(k), catmull_rom_weights(k),
-    )  # fmt: skip
-    if len(new_xyz) == 0:
-        return points
-    src = points[order]
-    new = src[s1].astype(points.dtype)
+    w = catmull_rom_weights(k)  # (k, 4)
+    P = np.asarray(points[:, :3], dtype=np.float64)
+    new_xyz = (
+        w[None, :, 0, None] * P[i0][:, None] + w[None, :, 1, None] * P[i1][:, None]
+        + w[None, :, 2, None] * P[i2][:, None] + w[None, :, 3, None] * P[i3][:, None]
+    ).reshape(-1, 3)  # fmt: skip
+    t = np.tile(np.arange(1, k + 1) / (k + 1), len(i1))
+    s1, s2 = np.repeat(i1, k), np.repeat(i2, k)
+    new = points[s1].astype(points.dtype)
     new[:, :3] = new_xyz
-    new[:, 3] = (1 - t) * src[s1, 3] + t * src[s2, 3]
+    new[:, 3] = (1 - t) * points[s1, 3] + t * points[s2, 3]
     return np.concatenate([points, new])

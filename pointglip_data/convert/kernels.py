@@ -108,6 +108,83 @@ def project_and_splat(points, R, t, K, min_depth, width, height, margin_x, margi
     return _finish(acc_w, acc_d, width, height, mode), out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _emit(xc, yc, zc, q, K, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, acc_w, acc_d, out_uv, out_d, out_i, m):  # noqa: ANN001, ANN202, PLR0913
+    """Project one camera-frame point; if it is in view, quantise, record and splat it. Returns the new count."""
+    w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
+    uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
+    # frustum test before dividing (w > 0 here): most points in front of a camera are outside its image
+    if uw < -margin_x * w or uw >= (width + margin_x) * w:
+        return m
+    vw = K[1, 0] * xc + K[1, 1] * yc + K[1, 2] * zc
+    if vw < -margin_y * w or vw >= (height + margin_y) * w:
+        return m
+    u = uw / w
+    v = vw / w
+    if u < -margin_x or u >= width + margin_x or v < -margin_y or v >= height + margin_y:
+        return m
+    d = zc
+    if uv_q > 0:
+        u = np.rint(u * uv_q) / uv_q
+        v = np.rint(v * uv_q) / uv_q
+    if depth_q > 0:
+        d = np.rint(zc * depth_q) / depth_q
+    out_uv[m, 0] = u
+    out_uv[m, 1] = v
+    out_d[m] = d
+    out_i[m] = q
+    _splat_point(acc_w, acc_d, u, v, d, width, height, sx, sy, mode)
+    return m + 1
+
+
+@njit(cache=True, nogil=True)
+def project_densify_splat(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, max_depth):  # noqa: ANN001, ANN201, PLR0913
+    """`project_and_splat` of the points *and* of the Catmull-Rom points between ring pairs (i0..i3, weights W).
+
+    Catmull-Rom points are affine combinations of their control points, so they are made in the camera frame from
+    the transformed control points: each camera transforms the N original points once instead of all N + k * pairs
+    densified ones. Output order: kept original points (row order), then kept new points (pair order, k per pair);
+    new points get row index N + pair * k + j.
+    """
+    n = points.shape[0]
+    pc = np.empty((n, 3), dtype=np.float64)
+    for i in range(n):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        pc[i, 0] = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+        pc[i, 1] = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+        pc[i, 2] = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+    k = W.shape[0]
+    cap = n + k * i1.shape[0]
+    out_uv = np.empty((cap, 2), dtype=np.float64)
+    out_d = np.empty(cap, dtype=np.float64)
+    out_i = np.empty(cap, dtype=np.int64)
+    acc_w = np.zeros(width * height, dtype=np.float32)
+    acc_d = np.zeros(width * height, dtype=np.float32)
+    m = 0
+    for q in range(n):
+        zc = pc[q, 2]
+        if min_depth <= zc < max_depth:
+            m = _emit(pc[q, 0], pc[q, 1], zc, q, K, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, acc_w, acc_d, out_uv, out_d, out_i, m)
+    for p in range(i1.shape[0]):
+        a0, a1, a2, a3 = i0[p], i1[p], i2[p], i3[p]
+        z0, z1, z2, z3 = pc[a0, 2], pc[a1, 2], pc[a2, 2], pc[a3, 2]
+        # uniform Catmull-Rom weights sum to 1 and their negative part to at most 1/8 (t (1 - t) / 2), so a new
+        # point lies within the control points' range widened by 1/8 of it: skip pairs wholly out of depth range
+        z_hi = max(max(z0, z1), max(z2, z3))
+        z_lo = min(min(z0, z1), min(z2, z3))
+        spread = 0.125 * (z_hi - z_lo)
+        if z_hi + spread < min_depth or z_lo - spread >= max_depth:
+            continue
+        for j in range(k):
+            zc = W[j, 0] * z0 + W[j, 1] * z1 + W[j, 2] * z2 + W[j, 3] * z3
+            if zc < min_depth or zc >= max_depth:
+                continue
+            xc = W[j, 0] * pc[a0, 0] + W[j, 1] * pc[a1, 0] + W[j, 2] * pc[a2, 0] + W[j, 3] * pc[a3, 0]
+            yc = W[j, 0] * pc[a0, 1] + W[j, 1] * pc[a1, 1] + W[j, 2] * pc[a2, 1] + W[j, 3] * pc[a3, 1]
+            m = _emit(xc, yc, zc, n + p * k + j, K, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, acc_w, acc_d, out_uv, out_d, out_i, m)
+    return _finish(acc_w, acc_d, width, height, mode), out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
+
+
 @njit(cache=True, nogil=True)
 def visible_fractions(u, v, depth, boxes, near_z, margin, ok):  # noqa: ANN001, ANN201
     """Per box (M, 4 xyxy): the share of points inside it not nearer than near_z - margin; 0 with no points."""
@@ -128,13 +205,14 @@ def visible_fractions(u, v, depth, boxes, near_z, margin, ok):  # noqa: ANN001, 
 
 
 @njit(cache=True, nogil=True)
-def catmull_rom_pairs(P, r, a, g, nominal, max_gap, k, W):  # noqa: ANN001, ANN201
-    """Points inserted along sorted rings: P (N, 3) sorted by (group g, azimuth a), ranges r; weights W (k, 4).
+def ring_pairs(r, a, g, nominal, max_gap):  # noqa: ANN001, ANN201
+    """Control points of every bridged pair along rings sorted by (group g, azimuth a), ranges r.
 
-    Returns (new points (n_new, 3), source row of each new point's first end, second end, t in (0, 1)).
+    Returns (i0, i1, i2, i3) int64 arrays of sorted-order rows: the pair (i1, i2) and its neighbours; a pair is
+    bridged if its azimuth gap is in (0, 2.5 * nominal] and its ranges differ by at most max_gap; each ring closes
+    across +-pi; a neighbour across a range jump is replaced by the pair's own end.
     """
-    n = P.shape[0]
-    # first / last row of each group
+    n = r.shape[0]
     starts = np.empty(n, dtype=np.int64)
     ends = np.empty(n, dtype=np.int64)
     s = 0
@@ -144,11 +222,7 @@ def catmull_rom_pairs(P, r, a, g, nominal, max_gap, k, W):  # noqa: ANN001, ANN2
                 starts[j] = s
                 ends[j] = i
             s = i + 1
-    cap = (n + 1) * k
-    out = np.empty((cap, 3), dtype=np.float64)
-    src1 = np.empty(cap, dtype=np.int64)
-    src2 = np.empty(cap, dtype=np.int64)
-    ts = np.empty(cap, dtype=np.float64)
+    out = np.empty((4, n), dtype=np.int64)
     m = 0
     for i1 in range(n):
         last = i1 == ends[i1]
@@ -164,14 +238,12 @@ def catmull_rom_pairs(P, r, a, g, nominal, max_gap, k, W):  # noqa: ANN001, ANN2
             i0 = i1
         if abs(r[i3] - r[i2]) > max_gap:
             i3 = i2
-        for j in range(k):
-            for c in range(3):
-                out[m, c] = W[j, 0] * P[i0, c] + W[j, 1] * P[i1, c] + W[j, 2] * P[i2, c] + W[j, 3] * P[i3, c]
-            src1[m] = i1
-            src2[m] = i2
-            ts[m] = (j + 1.0) / (k + 1.0)
-            m += 1
-    return out[:m].copy(), src1[:m].copy(), src2[:m].copy(), ts[:m].copy()
+        out[0, m] = i0
+        out[1, m] = i1
+        out[2, m] = i2
+        out[3, m] = i3
+        m += 1
+    return out[0, :m].copy(), out[1, :m].copy(), out[2, :m].copy(), out[3, :m].copy()
 
 
 @njit(cache=True, nogil=True)

@@ -14,12 +14,14 @@ from pointglip_data.convert.classes import ClassMap
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.densify import (
     cap_points,
+    catmull_rom_weights,
     densify_rings,
+    ring_pair_indices,
     drop_invalid,
     ring_column_usable,
     rings_from_elevation,
 )
-from pointglip_data.convert.kernels import count_points_in_boxes, project_and_splat, visible_fractions
+from pointglip_data.convert.kernels import count_points_in_boxes, project_densify_splat, visible_fractions
 from pointglip_data.convert.splat import MODES
 from pointglip_data.errors import DatasetFormatError
 from pointglip_data.geometry.boxes2d import convex_bounds_in_image, project_box_outline
@@ -93,12 +95,17 @@ def prepare_points(raw: np.ndarray, config: ConvertConfig, key: str) -> np.ndarr
     return pts
 
 
-def densify(points: np.ndarray, config: ConvertConfig) -> np.ndarray:
-    """Densified points (original rows first): interpolation within each ring of each sweep (column 5, if any)."""
+def ring_groups(points: np.ndarray) -> np.ndarray:
+    """One integer per ring of each sweep: the ring column, plus 1024 x the sweep index (column 5) if present."""
     groups = points[:, 4].astype(np.int64)
     if points.shape[1] > 5:
         groups = groups + 1024 * points[:, 5].astype(np.int64)
-    return densify_rings(points, groups, config.interp_points, config.max_gap)
+    return groups
+
+
+def densify(points: np.ndarray, config: ConvertConfig) -> np.ndarray:
+    """Densified points (original rows first): interpolation within each ring of each sweep (column 5, if any)."""
+    return densify_rings(points, ring_groups(points), config.interp_points, config.max_gap)
 
 
 def output_camera(data: SensorData, scale: float) -> tuple[int, int, np.ndarray]:
@@ -145,8 +152,10 @@ def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConf
     if len(pts) == 0:
         raise DatasetFormatError(f"{keyframe.path(keyframe.lidar)}: empty lidar sweep (sample {keyframe.token})")
     n_orig = len(pts)
-    dense = densify(pts, config)
-    xyz = dense[:, :3]
+    xyz = np.ascontiguousarray(pts[:, :3])
+    k = config.interp_points
+    pairs = ring_pair_indices(pts, ring_groups(pts), config.max_gap) if k > 0 else tuple(np.zeros(0, np.int64) for _ in range(4))
+    weights = catmull_rom_weights(k) if k > 0 else np.zeros((0, 4))
     ann = keyframe.annotations
     cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
     converted = np.flatnonzero(cls >= 0)
@@ -161,7 +170,6 @@ def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConf
     sizes = ann.size[converted]
     boxes3d = np.concatenate([centers_l, sizes, rot_l, (cls[converted] + 1)[:, None].astype(np.float64)], axis=1)
     box_test = _box_test(centers_l, sizes, rot_l)
-    xyz_c = np.ascontiguousarray(xyz)
     mode = MODES[config.splat]
     views: list[CameraView] = []
     boxes2d: list[Box2D] = []
@@ -171,8 +179,8 @@ def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConf
         data = keyframe.cameras[cam]
         width, height, K = output_camera(data, config.scale)
         T = transform_sensor_to_sensor(keyframe.lidar, data)
-        depth_map, uv, depth, index = project_and_splat(
-            xyz_c, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
+        depth_map, uv, depth, index = project_densify_splat(
+            xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
             config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, mode,
             1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH,
         )  # fmt: skip
@@ -189,7 +197,7 @@ def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConf
         area_ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
         near_z = np.where(valid, outline_z, np.inf).min(axis=1)
         in_view_orig = index[index < n_orig]
-        counts = count_points_in_boxes(xyz_c, *box_test, in_view_orig)
+        counts = count_points_in_boxes(xyz, *box_test, in_view_orig)
         fractions = visible_fractions(
             np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1]), depth, xyxy, near_z, config.occlusion_margin, area_ok
         )
