@@ -54,21 +54,20 @@ def accumulate(
     order = np.lexsort((det_rank, det_image, -det_score, det_category))
     state = state[:, :, order]
     rank = det_rank[order]
-    ranked = _RankedDetections(
-        category=det_category[order],
-        score=det_score[order],
-        counts=np.bincount(det_category, minlength=num_cats),
-    )
-    for a in range(num_areas):
-        tp_all, fp_all = state[a] == TRUE_POSITIVE, state[a] == FALSE_POSITIVE
-        npig = num_regular_gt[:, a]
-        has_gt = npig > 0
-        for m, max_det in enumerate(max_dets):
-            # A detection past max_det in its image counts as neither TP nor FP: for precision at recall points that
-            # is the same as leaving it out (pycocotools does), since only true positives move the envelope.
-            kept = rank < max_det
-            tp, fp = (tp_all, fp_all) if kept.all() else (tp_all & kept, fp_all & kept)
-            q, ss, rc = _precision_at_recall_points(tp, fp, ranked, npig, recall_thresholds)
+    for m, max_det in enumerate(max_dets):
+        # Only each image's top max_det detections (per category) take part, in the same relative order.
+        kept = rank < max_det
+        sel = None if kept.all() else np.flatnonzero(kept)
+        ranked = _RankedDetections(
+            category=det_category[order] if sel is None else det_category[order[sel]],
+            score=det_score[order] if sel is None else det_score[order[sel]],
+        )
+        for a in range(num_areas):
+            st = state[a] if sel is None else state[a][:, sel]
+            npig = num_regular_gt[:, a]
+            has_gt = npig > 0
+            q, ss, rc = _precision_at_recall_points(st == TRUE_POSITIVE, st == FALSE_POSITIVE, ranked, npig,
+                                                    recall_thresholds, num_cats)
             precision[:, :, has_gt, a, m] = q[:, :, has_gt]
             scores[:, :, has_gt, a, m] = ss[:, :, has_gt]
             recall[:, has_gt, a, m] = rc[:, has_gt]
@@ -77,15 +76,19 @@ def accumulate(
 
 @dataclass(frozen=True, eq=False)
 class _RankedDetections:
-    """Detections sorted by (category, -score, image, rank): category (N,), score (N,), counts (K,) per category."""
+    """Detections sorted by (category, -score, image, rank): category (N,) and score (N,)."""
 
     category: np.ndarray
     score: np.ndarray
-    counts: np.ndarray
 
 
 def _precision_at_recall_points(
-    tp: np.ndarray, fp: np.ndarray, dets: _RankedDetections, npig: np.ndarray, recall_thresholds: np.ndarray
+    tp: np.ndarray,
+    fp: np.ndarray,
+    dets: _RankedDetections,
+    npig: np.ndarray,
+    recall_thresholds: np.ndarray,
+    num_cats: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Precision and score at each recall point, and the final recall, per IoU threshold and category.
 
@@ -97,8 +100,9 @@ def _precision_at_recall_points(
     reached at a true positive: the work is over true positives (at most one per ground truth), not detections.
     """
     num_iou, _ = tp.shape
-    num_cats, num_rec = dets.counts.size, recall_thresholds.size
-    seg_start = np.cumsum(dets.counts) - dets.counts
+    num_rec = recall_thresholds.size
+    counts = np.bincount(dets.category, minlength=num_cats)  # detections per category: contiguous runs
+    seg_start = np.cumsum(counts) - counts
     fp_before_pos = np.zeros((num_iou, tp.shape[1] + 1), dtype=np.int32)  # false positives before each position
     np.cumsum(fp, axis=1, dtype=np.int32, out=fp_before_pos[:, 1:])
     ev_t, ev_pos = np.divmod(np.flatnonzero(tp), tp.shape[1])  # every true positive, by (t, position)
@@ -138,7 +142,7 @@ def _precision_at_recall_points(
         q.transpose(0, 2, 1)[live] = np.where(live_in_range, envelope, 0.0)
         ss.transpose(0, 2, 1)[live] = np.where(live_in_range, ev_score[bounds[:, :num_rec]], 0.0)
     # Recall point 0 (need 0) sits at the category's first detection, true positive or not.
-    at_first = (need == 0) & (dets.counts > 0)[None, None, :]
+    at_first = (need == 0) & (counts > 0)[None, None, :]
     first_score = dets.score[np.minimum(seg_start, max(dets.score.size - 1, 0))] if dets.score.size else seg_start * 0.0
     ss = np.where(at_first, first_score[None, None, :], ss)
     return q, ss, rc
