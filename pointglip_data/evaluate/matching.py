@@ -19,7 +19,7 @@ from pointglip_data.evaluate.iou import paired_iou_xywh
 IGNORED, TRUE_POSITIVE, FALSE_POSITIVE = np.int8(0), np.int8(1), np.int8(2)
 
 _PAIR_CHUNK = 1 << 22  # candidate (detection, ground truth) pairs whose IoU is computed at once
-_PRIORITY_BASE = np.int64(1) << 32  # > any group's number of ground truths
+_PRIORITY_BASE = np.int32(1) << 30  # > any group's number of ground truths
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,7 +83,8 @@ def match_detections(
     pair_det, pair_gt, pair_iou = pair_det[order], pair_gt[order], pair_iou[order]
     run_start = np.flatnonzero(np.r_[True, pair_det[1:] != pair_det[:-1]])  # one run of pairs per detection
     run_bounds = np.r_[run_start, pair_det.size]
-    priority = np.arange(pair_det.size, dtype=np.int64) - np.repeat(run_start, np.diff(run_bounds)) + 1
+    priority = (np.arange(pair_det.size) - np.repeat(run_start, np.diff(run_bounds)) + 1).astype(np.int32)
+    regular_key = gt_regular.astype(np.int32) * _PRIORITY_BASE  # (A, G): counted ground truth outranks ignored
     rank_bounds = np.searchsorted(dets.rank[pair_det[run_start]], np.arange(dets.rank.max() + 2))
 
     taken = np.zeros((num_areas, len(thresholds), gt_group.size), dtype=bool)
@@ -93,16 +94,16 @@ def match_detections(
         runs = run_start[first_run:end_run]
         lo, hi = run_bounds[first_run], run_bounds[end_run]
         g = pair_gt[lo:hi]
-        free = ~taken[:, :, g] | gt_iscrowd[g]  # (A, T, P): crowd regions absorb any number of detections
-        valid = free & (pair_iou[lo:hi] >= thresholds[:, None])
-        key = np.where(valid, priority[lo:hi] + gt_regular[:, g][:, None, :] * _PRIORITY_BASE, 0)
+        valid = ~taken[:, :, g] & (pair_iou[lo:hi] >= thresholds[:, None])  # (A, T, P)
+        key = np.where(valid, (priority[lo:hi] + regular_key[:, g])[:, None, :], np.int32(0))
         best = np.maximum.reduceat(key, runs - lo, axis=2)  # (A, T, runs)
         a_i, t_i, run_i = np.nonzero(best)
         chosen = best[a_i, t_i, run_i]
         pair = runs[run_i] + (chosen % _PRIORITY_BASE) - 1
         gt_chosen = pair_gt[pair]
         det_i = pair_det[pair]
-        taken[a_i, t_i, gt_chosen] = True
+        single = ~gt_iscrowd[gt_chosen]  # a crowd region absorbs any number of detections: never taken
+        taken[a_i[single], t_i[single], gt_chosen[single]] = True
         regular = chosen >= _PRIORITY_BASE
         state[a_i, t_i, det_i] = np.where(
             regular, np.where(gt_matchable_id[gt_chosen], TRUE_POSITIVE, unmatched[a_i, det_i]), IGNORED
