@@ -8,7 +8,8 @@ baselines on the same frames, segments and initial guesses, the criteria ablatio
 
 The process pins itself to one CPU core and one thread per library (OMP, MKL, OpenBLAS, torch) before numpy and
 Open3D load, so the CPU-time figures are one-core figures even while other work shares the machine. Times are CPU
-time of this process per detection (the wall clock is reported beside it).
+time of this process per detection: "pre" the segmentation (the 2D preprocessing), "filter" the registration,
+"total" both (median unless marked mean; p95 the 95th percentile); "wall" is the median wall clock beside it.
 """
 
 from __future__ import annotations
@@ -103,9 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         results = bench.run_rows(unique_specs, frames, bank, args.seed, progress=lambda: progress.advance(task))
 
     columns = ["method", "frames", "pos mean mm", "pos median mm", "rot mean rad", "rot median rad", "success",
-               "ADD-S<0.1d", "pre ms", "filter ms", "total ms", "total p95 ms", "wall ms"]
+               "ADD-S<0.1d", "pre ms", "filter ms", "total mean ms", "total ms", "total p95 ms", "wall ms"]
     keys = ["frames", "pos_mean_mm", "pos_median_mm", "rot_mean_rad", "rot_median_rad", "success", "add_s_recall",
-            "pre_median_ms", "filter_median_ms", "total_median_ms", "total_p95_ms", "wall_median_ms"]
+            "pre_median_ms", "filter_median_ms", "total_mean_ms", "total_median_ms", "total_p95_ms", "wall_median_ms"]
     summaries = {label: bench.summarise(rs) for label, rs in results.items()}
     tables_md = []
     for title, group in groups:
@@ -132,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         console.print(make_table("Scoring one iteration (one core)", bcols, backend_rows))
         tables_md.append(_markdown("Scoring one iteration (one core)", bcols, backend_rows))
 
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}, numpy {np.__version__}"
+    machine = f"{_cpu_model()}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}, numpy {np.__version__}"
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     footer = (f"{len(frames)} frames, seed {args.seed}, pinned to core {args.core}, one thread; machine: {machine}; "
               f"load average at the end {load:.2f}; run took {time.perf_counter() - started:.0f} s")
@@ -146,6 +147,19 @@ def main(argv: list[str] | None = None) -> int:
             "results": {label: [_result_dict(r) for r in rs] for label, rs in results.items()},
         })
     return 0
+
+
+def _cpu_model() -> str:
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _markdown(title: str, columns: list[str], rows: list[list]) -> str:

@@ -220,6 +220,7 @@ def summarise(results: list[FrameResult]) -> dict[str, float]:
         "add_s_recall": sum(r.errors.add_s_ok for r in ok) / n if n else float("nan"),
         "pre_median_ms": pct(pre, 50),
         "filter_median_ms": pct(flt, 50),
+        "total_mean_ms": float(np.mean(tot)) if tot else float("nan"),
         "total_median_ms": pct(tot, 50),
         "total_p95_ms": pct(tot, 95),
         "wall_median_ms": pct(wall, 50),

@@ -57,16 +57,14 @@ def normals_and_curvature(
         return np.zeros((0, 3)), np.zeros(0)
     k = min(max_neighbors, n)
     dist, idx = cKDTree(points).query(points, k=k, distance_upper_bound=radius)
-    dist = dist.reshape(n, k)
-    idx = idx.reshape(n, k)
-    valid = np.isfinite(dist)
-    idx = np.where(valid, idx, 0)
+    valid = np.isfinite(dist.reshape(n, k))
     w = valid.astype(np.float64)
     count = w.sum(axis=1)
-    nbrs = points[idx]  # (N, k, 3)
-    mean = np.einsum("nk,nkd->nd", w, nbrs) / np.maximum(count, 1)[:, None]
-    centred = (nbrs - mean[:, None, :]) * w[..., None]
-    cov = np.einsum("nki,nkj->nij", centred, centred) / np.maximum(count, 1)[:, None, None]
+    # Offsets from the query point (which is its own first neighbour): the covariance is E[dd^T] - E[d]E[d]^T.
+    d = (points[np.where(valid, idx.reshape(n, k), 0)] - points[:, None, :]) * w[..., None]  # (N, k, 3)
+    inv = 1.0 / np.maximum(count, 1)
+    first = d.sum(axis=1) * inv[:, None]
+    cov = np.matmul(d.transpose(0, 2, 1), d) * inv[:, None, None] - first[:, :, None] * first[:, None, :]
     evals, evecs = np.linalg.eigh(cov)  # ascending eigenvalues
     evals = np.maximum(evals, 0.0)
     total = evals.sum(axis=1)
