@@ -170,6 +170,7 @@ def test_evaluate_help(cli) -> None:
     assert r.code == 0
     for option in ("--gt", "--results", "--out", "--categories", "--skip-invalid", "--overwrite", "--json", "--quiet"):
         assert option in r.out
+    assert "bbox: [x, y, w, h]" in r.out  # not eaten as rich markup
 
 
 def test_write_report_from_python(tmp_path) -> None:
