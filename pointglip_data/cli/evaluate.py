@@ -18,7 +18,7 @@ HELP = """Score COCO detections against COCO ground truth: the 12 COCO numbers, 
 
 \b
   --gt        a COCO ground-truth file (e.g. convert's coco_val.json, or any COCO file)
-  --results   a COCO results list: [{image_id, category_id, bbox: \\[x, y, w, h], score}, ...]
+  --results   a list of {image_id, category_id, bbox: \\[x, y, w, h], score}
   --out       a report folder: report.json (schemas/report.schema.json), report.md,
               plots/pr_curves.png and plots/ap_per_class.png
 
