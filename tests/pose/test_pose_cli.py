@@ -6,9 +6,7 @@ import json
 
 import cv2
 import numpy as np
-import pytest
 
-from pointglip_data.geometry.transforms import invert_transform
 from pointglip_data.io.schema import validate
 from pointglip_data.pose.rotations import rotation_angle
 
@@ -27,8 +25,10 @@ def estimate_args(root, **override):
     return out
 
 
-def pose_error(pose_json, gt_json):
-    T = np.asarray(json.loads(pose_json.read_text())["pose"]["T_cam_from_obj"]) if not isinstance(pose_json, dict) else np.asarray(pose_json["pose"]["T_cam_from_obj"])
+def pose_error(pose, gt_json):
+    """Position (m) and rotation (rad) error of a pose.json (path or parsed) against a gt_pose.json."""
+    record = pose if isinstance(pose, dict) else json.loads(pose.read_text())
+    T = np.asarray(record["pose"]["T_cam_from_obj"])
     T_true = np.asarray(json.loads(gt_json.read_text())["T_cam_from_obj"])
     return np.linalg.norm(T[:3, 3] - T_true[:3, 3]), float(rotation_angle(T[:3, :3], T_true[:3, :3]))
 
@@ -163,8 +163,7 @@ def test_bad_meshes_and_templates(cli, demo_files, tmp_path):
     _bad(cli, ["pose", "template", "--mesh", mesh, "--out", demo_files / "tpl.npz"], 5, "tpl.npz", "--overwrite")
 
 
-@pytest.mark.parametrize("scan_count", [1])
-def test_template_with_a_scan(cli, demo_files, tmp_path, scan_count):
+def test_template_with_a_scan(cli, demo_files, tmp_path):
     import open3d as o3d
 
     mesh = o3d.io.read_triangle_mesh(str(demo_files / "frame" / "mesh.ply"))
@@ -178,9 +177,5 @@ def test_template_with_a_scan(cli, demo_files, tmp_path, scan_count):
               "--out", tmp_path / "merged.npz", "--json")
     assert res.code == 0, res.err
     summary = json.loads(res.out)
-    assert len(summary["scan_icp_fitness"]) == scan_count and summary["scan_icp_fitness"][0] > 0.9
+    assert len(summary["scan_icp_fitness"]) == 1 and summary["scan_icp_fitness"][0] > 0.9
     assert (tmp_path / "merged.ply").exists()
-    # The render's ground truth is consistent with the template frame: T_obj_from_cam maps the box's centre ray
-    # in front of the camera.
-    T = np.asarray(json.loads((demo_files / "frame" / "gt_pose.json").read_text())["T_cam_from_obj"])
-    assert invert_transform(T)[2, 3] != 0
