@@ -141,6 +141,34 @@ def pycocotools_on_files(gt_path: Path, res_path: Path):  # noqa: ANN201 - COCOe
     return e
 
 
+def test_evaluate_cli_on_the_coco_file_convert_writes(cli, tiny_synth, tmp_path) -> None:
+    """The real thing: `convert` on the synthetic dataset, detections jittered from its boxes, then the command."""
+    from pointglip_data.convert import ConvertConfig, convert_dataset
+
+    convert_dataset(tiny_synth, "v1.0-synth", tmp_path / "out", ConvertConfig(scale=0.25, format="sparse"),
+                    splits=["all"])
+    gt_path = tmp_path / "out" / "coco_all.json"
+    gt = json.loads(gt_path.read_text())
+    assert gt["annotations"] and "box3d" in gt["annotations"][0] and "sample_token" in gt["images"][0]
+    rng = np.random.default_rng(0)
+    results = []
+    for ann in gt["annotations"]:
+        x, y, w, h = ann["bbox"]
+        for _ in range(3):
+            j = rng.normal(0, 0.1, 4) * [w, h, w, h]
+            cat = ann["category_id"] if rng.random() < 0.8 else int(rng.choice([c["id"] for c in gt["categories"]]))
+            results.append({"image_id": ann["image_id"], "category_id": cat, "score": round(float(rng.random()), 2),
+                            "bbox": [x + j[0], y + j[1], max(w + j[2], 0.0), max(h + j[3], 0.0)]})
+    res_path = _write(tmp_path / "dets.json", results)
+    r = cli("evaluate", "--gt", gt_path, "--results", res_path, "--out", tmp_path / "report")
+    assert r.code == 0, r.err
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    validate(report, "report")
+    e = pycocotools_on_files(gt_path, res_path)
+    np.testing.assert_allclose(list(report["summary"].values()), e.stats, rtol=0, atol=1e-12)
+    assert report["inputs"]["num_ground_truth"] == len(gt["annotations"])
+
+
 def test_evaluate_cli_on_a_plain_coco_file(cli, tmp_path) -> None:
     gt, results = plain_coco_file()
     gt_path, res_path = _write(tmp_path / "instances_val.json", gt), _write(tmp_path / "results.json", results)
