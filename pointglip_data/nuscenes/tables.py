@@ -188,23 +188,32 @@ class Table:
         return order, sorted_tokens, sorted_keys
 
     def rows(self, tokens: np.ndarray) -> np.ndarray:
-        """Row numbers (int64) of `tokens` (bytes array); -1 where a token is not in the table."""
+        """Row numbers (int64) of `tokens` (bytes array); -1 where a token is not in the table.
+
+        Queries are sorted first (a radix sort of their 64-bit keys): binary searches for ascending keys walk the
+        table in order, where random ones miss the cache at every step (several times faster at trainval scale).
+        """
         tokens = np.asarray(tokens)
         if tokens.dtype.kind == "U":
             tokens = np.char.encode(tokens, "ascii")
         order, sorted_tokens, sorted_keys = self._index
-        if len(sorted_tokens) == 0:
+        if len(sorted_tokens) == 0 or tokens.size == 0:
             return np.full(tokens.shape, -1, dtype=np.int64)
         if sorted_keys is not None and tokens.dtype != sorted_tokens.dtype:
             tokens = tokens.astype(sorted_tokens.dtype)  # b"" and short tokens: same width, so keys line up
         q = token_keys(tokens) if sorted_keys is not None else None
+        flat = tokens.reshape(-1)
         if q is not None:
-            pos = np.searchsorted(sorted_keys, q)
+            q_order = np.argsort(q.reshape(-1), kind="stable")
+            pos = np.searchsorted(sorted_keys, q.reshape(-1)[q_order])
         else:
-            pos = np.searchsorted(sorted_tokens, tokens)
+            q_order = np.argsort(flat, kind="stable")
+            pos = np.searchsorted(sorted_tokens, flat[q_order])
         pos_c = np.minimum(pos, len(sorted_tokens) - 1)
-        found = sorted_tokens[pos_c] == tokens
-        return np.where(found, order[pos_c], -1).astype(np.int64)
+        found = sorted_tokens[pos_c] == flat[q_order]
+        out = np.empty(flat.shape, dtype=np.int64)
+        out[q_order] = np.where(found, order[pos_c], -1)
+        return out.reshape(tokens.shape)
 
     def row(self, token: str) -> int:
         """Row number of one token; DatasetFormatError naming the table if absent."""
@@ -302,7 +311,11 @@ def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) 
         if set(map(type, values)) - {str}:
             bad((str,), "a string")
         try:
-            return np.array(values, dtype="S") if values else np.zeros(0, "S1")
+            # a fixed width per column (32 for tokens; else the chunk's longest, rounded up to 16) makes the
+            # chunks' arrays the same dtype, so joining them is a copy, not a conversion
+            longest = max(map(len, values), default=1)
+            width = 32 if kind != "str" and longest <= 32 else -(-max(longest, 1) // 16) * 16
+            return np.array(values, dtype=f"S{width}") if values else np.zeros(0, "S32")
         except UnicodeEncodeError:
             if kind == "str":
                 return np.array(values, dtype=object)
