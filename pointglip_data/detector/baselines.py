@@ -2,9 +2,8 @@
 
 - `random-boxes`: boxes placed at random, sized like the training boxes when a training COCO file is given
   (`--size-prior`), with random scores; its AP is the floor any detector must clear.
-- `depth-blob`: a non-learned detector of objects in the depth map. Returns rise against the ground plane (whose
-  inverse depth grows steadily down the image) as vertical surfaces (inverse depth nearly constant down a column);
-  connected vertical-surface pixels that share a depth form a blob, boxed and scored by how solid it is. It knows
+- `depth-blob`: a non-learned detector of objects in the depth map: pixels lifted (with the camera intrinsic) to a
+  height above the road, connected where their depths agree, boxed and scored by how solid each blob is. It knows
   no classes, so every blob is reported once for each prompted class: it measures how far geometry alone goes.
 """
 
@@ -57,12 +56,10 @@ class RandomBoxesBaseline:
 
 
 class DepthBlobBaseline:
-    """Blobs of vertical surface in the depth map (see the module docstring); no learning, no classes."""
+    """Blobs of above-ground surface in the depth map (see the module docstring); no learning, no classes."""
 
     name = "depth-blob"
     class_names = None
-    min_pixels = 12
-    depth_step = 0.08  # relative inverse-depth change that separates two surfaces
 
     def known_names(self, names: list[str]) -> list[str]:
         return list(names)
@@ -70,55 +67,91 @@ class DepthBlobBaseline:
     def predict(self, images: list[CocoImage], names: list[str]) -> list[Detections]:
         out = []
         for image in images:
-            inv = inverse_depth(image)
-            boxes, scores = depth_blobs(inv, self.min_pixels, self.depth_step)
+            depth, metric = image_depth(image)
+            k = np.asarray(image.intrinsic) if image.intrinsic is not None else None
+            boxes, scores = depth_blobs(depth, k)
             c = len(names)
             out.append(Detections(np.repeat(boxes, c, axis=0), np.repeat(scores, c),
                                   np.tile(np.arange(c), len(scores))))
         return out
 
 
-def inverse_depth(image: CocoImage) -> np.ndarray:
-    """(H, W) float64 inverse depth (any scale; 0 = no return) at the image's size, from its 16-bit depth file
-    when the COCO image has one (`depth_file`, metres x 256), else from the 8-bit rendering's grey level."""
+def image_depth(image: CocoImage) -> tuple[np.ndarray, bool]:
+    """(H, W) float64 depth at the image's size (0 = no return) and whether it is metric: metres from the 16-bit
+    depth file where the COCO image names one (`depth_file`, metres x 256), else the reciprocal of the 8-bit
+    inverse-depth rendering's grey level (depth up to an unknown scale, which the method below does not need)."""
     if image.depth_path is not None and image.depth_path.is_file():
         raw = cv2.imread(str(image.depth_path), cv2.IMREAD_UNCHANGED)
         if raw is not None and raw.ndim == 2:
             depth = raw.astype(np.float64) / 256.0
             if depth.shape != (image.height, image.width):
                 depth = cv2.resize(depth, (image.width, image.height), interpolation=cv2.INTER_NEAREST)
-            return np.where(depth > 0, 1.0 / np.maximum(depth, 1e-3), 0.0)
+            return depth, True
     grey = read_image_rgb(image.path).astype(np.float64).mean(axis=2)
-    return grey / 255.0
+    return np.where(grey > 0, 255.0 / np.maximum(grey, 1.0), 0.0), False
 
 
-def depth_blobs(inv: np.ndarray, min_pixels: int = 12, depth_step: float = 0.08) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W) inverse depth -> blob boxes (N, 4) xyxy pixels and scores (N,) in (0, 1]."""
-    h, w = inv.shape
-    # Lidar rows leave gaps: close them with the nearest surface (max of inverse depth) over a few rows.
-    filled = cv2.dilate(inv.astype(np.float32), np.ones((5, 1), np.uint8))
-    valid = filled > 0
-    dv = np.zeros_like(filled)
-    dv[1:-1] = (filled[2:] - filled[:-2]) / 2.0
-    both = valid & np.roll(valid, 1, 0) & np.roll(valid, -1, 0)
-    # The ground's inverse-depth slope down the image, measured on the lower third where the ground dominates.
-    lower = both[2 * h // 3 :] & (dv[2 * h // 3 :] > 0)
-    ground_slope = float(np.median(dv[2 * h // 3 :][lower])) if lower.any() else 0.0
-    if ground_slope <= 0:
+def fill_row_gaps(depth: np.ndarray, max_gap: int, max_step: float = 0.15) -> np.ndarray:
+    """Close the empty rows between lidar rings, per column: a run of at most `max_gap` empty pixels whose two ends
+    lie within `max_step` (relative) of each other in depth is filled by linear interpolation; others stay empty."""
+    h, w = depth.shape
+    rows = np.arange(h)[:, None].repeat(w, axis=1)
+    valid = depth > 0
+    prev_row = np.maximum.accumulate(np.where(valid, rows, -1), axis=0)
+    next_row = np.flip(np.minimum.accumulate(np.flip(np.where(valid, rows, h), axis=0), axis=0), axis=0)
+    inside = ~valid & (prev_row >= 0) & (next_row < h) & (next_row - prev_row - 1 <= max_gap)
+    cols = np.arange(w)[None, :].repeat(h, axis=0)
+    z0 = depth[prev_row.clip(0, h - 1), cols]
+    z1 = depth[next_row.clip(0, h - 1), cols]
+    close = np.abs(z1 - z0) <= max_step * np.minimum(z0, z1)
+    t = (rows - prev_row) / np.maximum(next_row - prev_row, 1)
+    out = depth.copy()
+    fill = inside & close
+    out[fill] = (z0 + t * (z1 - z0))[fill]
+    return out
+
+
+def depth_blobs(depth: np.ndarray, intrinsic: np.ndarray | None = None, *, depth_step: float = 0.08
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) depth (0 = none; any scale) and optional 3x3 intrinsic -> blob boxes (N, 4) xyxy, scores (N,).
+
+    Each pixel is lifted to its height above the ground: y_cam = (v - cy) z / fy, with the camera height taken as
+    the median y_cam of the lowest fifth of the image (the road). Pixels between 0.15 and 3 camera heights above
+    it, cut wherever depth jumps by more than `depth_step` (relative) between neighbours, form blobs; blobs of
+    implausible size (taller than 3 camera heights, wider than 12) are dropped, and each box is extended down to
+    the road at the blob's depth. Score: how solid the blob is.
+    """
+    h, w = depth.shape
+    fy, cy = (intrinsic[1, 1], intrinsic[1, 2]) if intrinsic is not None else (float(w), h / 2.0)
+    z = fill_row_gaps(depth, max_gap=max(2, round(0.03 * h)))
+    valid = z > 0
+    y_cam = (np.arange(h)[:, None] - cy) / fy * z
+    road = valid[4 * h // 5 :] & (y_cam[4 * h // 5 :] > 0)
+    if road.sum() < 20:
         return np.zeros((0, 4)), np.zeros(0)
-    vertical = both & (np.abs(dv) < 0.35 * ground_slope)
-    # Cut between surfaces at different depths (relative jump of inverse depth, left-right or up-down).
-    jump = np.zeros_like(vertical)
-    rel_x = np.abs(np.diff(filled, axis=1)) / np.maximum(filled[:, 1:], 1e-6)
-    rel_y = np.abs(np.diff(filled, axis=0)) / np.maximum(filled[1:], 1e-6)
-    jump[:, 1:] |= rel_x > depth_step
-    jump[1:] |= rel_y > depth_step
-    mask = (vertical & ~jump).astype(np.uint8)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=4)
+    cam_height = float(np.median(y_cam[4 * h // 5 :][road]))
+    above = cam_height - y_cam
+    mask = valid & (above > 0.15 * cam_height) & (above < 3.0 * cam_height)
+    jump = np.zeros_like(mask)
+    zc = np.maximum(z, 1e-6)
+    jump[:, 1:] |= np.abs(np.diff(z, axis=1)) > depth_step * zc[:, 1:]
+    jump[1:] |= np.abs(np.diff(z, axis=0)) > depth_step * zc[1:]
+    mask = (mask & ~jump).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=4)
+    if n <= 1:
+        return np.zeros((0, 4)), np.zeros(0)
     x, y, bw, bh, area = (stats[1:, i].astype(np.float64) for i in range(5))
-    keep = (area >= min_pixels) & (bh >= 4) & (bw >= 2) & (bw < 0.6 * w) & (bh < 0.8 * h)
-    boxes = np.stack((x, y, x + bw, y + bh), axis=1)[keep]
-    solidity = (area / np.maximum(bw * bh, 1.0))[keep]
+    # Mean depth per blob (labels 1..n-1) in one pass, to size blobs in camera heights.
+    z_sum = np.bincount(labels.ravel(), weights=(z * (labels > 0)).ravel(), minlength=n)[1:]
+    z_mean = z_sum / np.maximum(area, 1)
+    size_h = bh * z_mean / fy / cam_height
+    size_w = bw * z_mean / fy / cam_height
+    min_pixels = max(6.0, 1e-4 * h * w)
+    keep = (area >= min_pixels) & (bh >= 3) & (size_h < 3.0) & (size_w < 12.0) & (bw < 0.6 * w)
+    # Blobs start 0.15 camera heights above the road; objects stand on it: extend each down to where the road
+    # meets it at its depth (v = cy + fy * camera height / z).
+    foot = np.minimum(cy + fy * cam_height / np.maximum(z_mean, 1e-6), h)
+    bottom = np.maximum(y + bh, foot)
+    boxes = np.stack((x, y, x + bw, bottom), axis=1)[keep]
+    solidity = (area / np.maximum(bw * (bottom - y), 1.0))[keep]
     return boxes, solidity.clip(1e-3, 1.0)
-

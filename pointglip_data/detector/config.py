@@ -42,8 +42,8 @@ class ModelConfig:
     def validate(self) -> "ModelConfig":
         if self.text_encoder not in TEXT_ENCODERS:
             raise UsageError(f"text encoder {self.text_encoder!r} is not one of {list(TEXT_ENCODERS)}")
-        if self.image_max_side < 64 or self.image_max_side % 32:
-            raise UsageError(f"image size {self.image_max_side} must be a multiple of 32, at least 64")
+        if self.image_max_side < 64:
+            raise UsageError(f"--image-size {self.image_max_side} is too small (at least 64)")
         if self.backbone not in ("small", "resnet18"):
             raise UsageError(f"backbone {self.backbone!r} is not one of ['small', 'resnet18']")
         if len(self.backbone_widths) != 5:
@@ -64,6 +64,7 @@ class TrainConfig:
     patience: int = 8  # the PointGLIP paper's early stopping on validation AP50
     min_epochs: int = 0  # never stop before this many epochs
     batch_size: int = 8
+    min_steps_per_epoch: int = 25  # small splits are repeated within an epoch up to this many steps
     lr: float = 2e-3
     weight_decay: float = 1e-4
     warmup_iters: int = 50

@@ -24,14 +24,15 @@ MIN_KEPT_FRACTION = 0.3  # a box cut by a crop is kept while at least this share
 
 @dataclass(frozen=True)
 class CocoImage:
-    """One image of a COCO file: its id, path on disk (resolved), size in pixels, and its 16-bit depth map
-    (convert's `depth_file`) where the record names one."""
+    """One image of a COCO file: its id, path on disk (resolved), size in pixels, and where the record has them
+    (convert writes both) its 16-bit depth map (`depth_file`) and camera intrinsic (`cam_intrinsic`, 3x3)."""
 
     id: int
     path: Path
     width: int
     height: int
     depth_path: Path | None = None
+    intrinsic: tuple[tuple[float, ...], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -94,7 +95,7 @@ def load_coco(path: str | Path, images_root: str | Path | None = None, *, image_
         depth = img.get("depth_file")
         images.append(CocoImage(_field(img, "id", int, where, path), root / name,
                                 _field(img, "width", int, where, path), _field(img, "height", int, where, path),
-                                root / depth if isinstance(depth, str) else None))
+                                root / depth if isinstance(depth, str) else None, _intrinsic(img.get("cam_intrinsic"))))
     image_ids = {im.id for im in images}
     per_image: dict[int, list] = {im.id: [] for im in images}
     for i, ann in enumerate(data.get("annotations", [])):
@@ -125,6 +126,16 @@ def load_coco(path: str | Path, images_root: str | Path | None = None, *, image_
                 f"at {missing[0].path} (check --images, the folder '{image_field}' is relative to)"
             )
     return CocoSet(path, tuple(images), categories, boxes, data)
+
+
+def _intrinsic(value) -> tuple[tuple[float, ...], ...] | None:  # noqa: ANN001
+    try:
+        k = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if k.shape != (3, 3) or not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
+        return None
+    return tuple(tuple(row) for row in k.tolist())
 
 
 def canvas_size(width: int, height: int, max_side: int) -> tuple[float, int, int]:

@@ -186,7 +186,9 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     val_cache = ImageCache(cfg.model.image_max_side)
     canvas = tuple(max(c) for c in zip(*[canvas_size(im.width, im.height, cfg.model.image_max_side)[1:]
                                           for im in train_images]))
-    iters = math.ceil(len(train_images) / cfg.batch_size)
+    # A few-shot split is a handful of batches; it is repeated (fresh order and augmentation each pass) so an epoch
+    # has at least `min_steps_per_epoch` steps and validation does not dominate the run.
+    iters = max(math.ceil(len(train_images) / cfg.batch_size), cfg.min_steps_per_epoch)
     total_steps = cfg.epochs * iters
     names = list(data.class_names)
     t_run = time.perf_counter()
@@ -196,7 +198,8 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     for epoch in range(start_epoch, cfg.epochs):
         rng = np.random.default_rng([cfg.seed, epoch])
         torch.manual_seed(cfg.seed * 100_003 + epoch)
-        order = rng.permutation(len(train_images))
+        passes = math.ceil(iters * cfg.batch_size / len(train_images))
+        order = np.concatenate([rng.permutation(len(train_images)) for _ in range(passes)])
         model.train()
         t0 = time.perf_counter()
         sums = {"total": 0.0, "cls": 0.0, "box": 0.0, "ctr": 0.0}

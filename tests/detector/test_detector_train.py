@@ -102,8 +102,8 @@ def test_run_folder_guards(toy_data, toy_run, tmp_path):
 def test_bad_settings(field, value, match):
     with pytest.raises(UsageError, match=match):
         replace(TrainConfig(), **{field: value}).validate()
-    with pytest.raises(UsageError, match="multiple of 32"):
-        TrainConfig(model=ModelConfig(image_max_side=100)).validate()
+    with pytest.raises(UsageError, match="too small"):
+        TrainConfig(model=ModelConfig(image_max_side=32)).validate()
 
 
 def test_learning_rate_schedule_warms_up_then_decays():

@@ -1,0 +1,34 @@
+"""`pointglip demo --tiny`: synth -> convert -> fewshot -> train -> detect -> evaluate -> report, as CI runs it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("torch")
+
+from pointglip_data.io.schema import validate  # noqa: E402
+
+
+def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path):
+    out = tmp_path / "demo"
+    res = cli("demo", "--tiny", "--out", out)
+    assert res.code == 0, res.err
+    for stage in ("synth", "convert", "fewshot", "train", "detect", "evaluate"):
+        assert f"demo: {stage}" in res.err
+    for model in ("detector", "depth-blob", "random-boxes"):
+        assert model in res.out
+    assert "detector per class" in res.out and "report:" in res.out
+    summary = json.loads((out / "demo.json").read_text())
+    assert set(summary["scores"]) == {"detector", "depth-blob", "random-boxes"}
+    assert summary["epochs_run"] == 2 and (out / "run" / "best.pt").is_file()
+    validate(json.loads((out / "dets.json").read_text()), "detections")
+    report = json.loads((out / "report" / "report.json").read_text())
+    assert report["stats"] if "stats" in report else report
+    assert (out / "report" / "report.md").is_file()
+    # Splits came from fewshot, boxes from convert, images on disk from convert too.
+    assert (out / "splits" / "instances_10shot_seed0.json").is_file()
+    assert (out / "converted" / "coco_val.json").is_file()
+    again = cli("demo", "--tiny", "--out", out)
+    assert again.code == 5 and "pass --overwrite" in again.err
