@@ -58,56 +58,6 @@ def splat_points(u, v, depth, width, height, sx, sy, mode):  # noqa: ANN001, ANN
     return _finish(acc_w, acc_d, width, height, mode)
 
 
-@njit(cache=True, nogil=True)
-def project_and_splat(points, R, t, K, min_depth, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, max_depth):  # noqa: ANN001, ANN201, PLR0913
-    """One pass per camera: lidar-frame points (N, 3) -> camera (R, t) -> pixels (K) -> quantised -> splat.
-
-    Keeps points with camera depth >= min_depth whose pixel lies within the image plus the margins and whose
-    depth is below max_depth; uv are rounded to 1/uv_q px and depths to 1/depth_q m before splatting (0: exact).
-    Returns (depth map (H, W) float32, uv (n, 2), depth (n,), row index (n,)) of the kept points, in input order.
-    The projection is the devkit's arithmetic: K @ p, then divide by the third coordinate.
-    """
-    n = points.shape[0]
-    out_uv = np.empty((n, 2), dtype=np.float64)
-    out_d = np.empty(n, dtype=np.float64)
-    out_i = np.empty(n, dtype=np.int64)
-    acc_w = np.zeros(width * height, dtype=np.float32)
-    acc_d = np.zeros(width * height, dtype=np.float32)
-    m = 0
-    for i in range(n):
-        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        zc = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
-        if zc < min_depth or zc >= max_depth:
-            continue
-        xc = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
-        yc = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
-        w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
-        uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
-        # frustum test before dividing (w > 0 here): most points in front of a camera are outside its image
-        if uw < -margin_x * w or uw >= (width + margin_x) * w:
-            continue
-        vw = K[1, 0] * xc + K[1, 1] * yc + K[1, 2] * zc
-        if vw < -margin_y * w or vw >= (height + margin_y) * w:
-            continue
-        u = uw / w
-        v = vw / w
-        if u < -margin_x or u >= width + margin_x or v < -margin_y or v >= height + margin_y:
-            continue
-        d = zc
-        if uv_q > 0:
-            u = np.rint(u * uv_q) / uv_q
-            v = np.rint(v * uv_q) / uv_q
-        if depth_q > 0:
-            d = np.rint(zc * depth_q) / depth_q
-        out_uv[m, 0] = u
-        out_uv[m, 1] = v
-        out_d[m] = d
-        out_i[m] = i
-        m += 1
-        _splat_point(acc_w, acc_d, u, v, d, width, height, sx, sy, mode)
-    return _finish(acc_w, acc_d, width, height, mode), out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
-
-
 @njit(cache=True, nogil=True, inline="always")
 def _emit(xc, yc, zc, q, K, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, acc_w, acc_d, out_uv, out_d, out_i, m):  # noqa: ANN001, ANN202, PLR0913
     """Project one camera-frame point; if it is in view, quantise, record and splat it. Returns the new count."""
@@ -139,7 +89,13 @@ def _emit(xc, yc, zc, q, K, width, height, margin_x, margin_y, sx, sy, mode, uv_
 
 @njit(cache=True, nogil=True)
 def project_densify_splat(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, max_depth):  # noqa: ANN001, ANN201, PLR0913
-    """`project_and_splat` of the points *and* of the Catmull-Rom points between ring pairs (i0..i3, weights W).
+    """One pass per camera: lidar-frame points (N, 3) and the Catmull-Rom points between ring pairs (i0..i3,
+    weights W (k, 4)) -> camera (R, t) -> pixels (K) -> quantised -> splatted.
+
+    Keeps points with camera depth in [min_depth, max_depth) whose pixel lies within the image plus the margins;
+    uv are rounded to 1/uv_q px and depths to 1/depth_q m before splatting (0: exact). The projection is the
+    devkit's arithmetic: K @ p, then divide by the third coordinate. Returns (depth map (H, W) float32, uv (n, 2),
+    depth (n,), row index (n,)) of the kept points.
 
     Catmull-Rom points are affine combinations of their control points, so they are made in the camera frame from
     the transformed control points: each camera transforms the N original points once instead of all N + k * pairs

@@ -127,6 +127,7 @@ print(len(boxes))
 
 @pytest.mark.interop
 def test_projection_matches_map_pointcloud_to_image(real_fixture, tmp_path):
+    from pointglip_data.convert.kernels import project_densify_splat
     from pointglip_data.convert.keyframe import project_to_camera
 
     dump = run_dump(real_fixture, "v1.0-mini", tmp_path / "dump.npz")
@@ -139,12 +140,20 @@ def test_projection_matches_map_pointcloud_to_image(real_fixture, tmp_path):
             if cam in entry.get("no_image", []):
                 continue
             data = kf.cameras[cam]
-            uv, depth, _ = project_to_camera(points, kf.T_cam_from_lidar(cam), data.intrinsic, 1.0)
-            # map_pointcloud_to_image keeps depth > min_dist and a 1-pixel margin inside the image
-            keep = (depth > 1.0) & (uv[:, 0] > 1) & (uv[:, 0] < data.width - 1) & (uv[:, 1] > 1) & (uv[:, 1] < data.height - 1)
+            T = kf.T_cam_from_lidar(cam)
             theirs_uv, theirs_depth = dump[f"uv_{entry['index']}_{cam}"], dump[f"depth_{entry['index']}_{cam}"]
-            assert keep.sum() == len(theirs_depth)
-            np.testing.assert_allclose(uv[keep], theirs_uv, rtol=0, atol=0.05)
-            np.testing.assert_allclose(depth[keep], theirs_depth, rtol=0, atol=1e-4)
+            # the numpy projection, and the compiled kernel the converter runs (unquantised, no densification)
+            uv_np, depth_np, _ = project_to_camera(points, T, data.intrinsic, 1.0)
+            none = np.zeros(0, dtype=np.int64)
+            _, uv_k, depth_k, _ = project_densify_splat(
+                points, none, none, none, none, np.zeros((0, 4)), np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]),
+                data.intrinsic, 1.0, data.width, data.height, 0.0, 0.0, 1, 1, 0, 0.0, 0.0, 1e9,
+            )  # fmt: skip
+            for uv, depth in ((uv_np, depth_np), (uv_k, depth_k)):
+                # map_pointcloud_to_image keeps depth > min_dist and a 1-pixel margin inside the image
+                keep = (depth > 1.0) & (uv[:, 0] > 1) & (uv[:, 0] < data.width - 1) & (uv[:, 1] > 1) & (uv[:, 1] < data.height - 1)
+                assert keep.sum() == len(theirs_depth)
+                np.testing.assert_allclose(uv[keep], theirs_uv, rtol=0, atol=0.05)
+                np.testing.assert_allclose(depth[keep], theirs_depth, rtol=0, atol=1e-4)
             compared += len(theirs_depth)
     assert compared > 10_000
