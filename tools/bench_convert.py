@@ -240,8 +240,10 @@ def main() -> None:
         c2 = compute_rate_workers(root, version, full, 2, args.repeat)
         e1 = end_to_end_rate(root, version, full, 1, args.repeat)
         e2 = end_to_end_rate(root, version, full, 2, args.repeat)
+        es = end_to_end_rate(root, version, ConvertConfig(format="sparse"), 1, args.repeat)
+        eh = end_to_end_rate(root, version, ConvertConfig(scale=0.5), 1, args.repeat)
         dk = devkit_rate(root, version, args.devkit_python, args.repeat)
-        results[name] = {"compute_1": c1, "compute_k0": c0, "compute_2": c2, "e2e_1": e1, "e2e_2": e2, "devkit": dk}
+        results[name] = {"compute_1": c1, "compute_k0": c0, "compute_2": c2, "e2e_1": e1, "e2e_2": e2, "e2e_sparse": es, "e2e_half": eh, "devkit": dk}
 
         def rate(r: dict, key: str = "wall_per_kf") -> str:
             return f"{1 / r[key]:.1f} kf/s" if r else "n/a"
@@ -253,8 +255,10 @@ def main() -> None:
         if dk:
             print(f"| {name} | compute, K=5 vs the devkit way (K=0) | {rate(c1)} wall | {rate(dk)} wall | {dk['wall_per_kf'] / c1['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c1['cpu_per_kf']:.1f}x cpu |")
         print(f"| {name} | compute, 2 workers, K=5 | {rate(c2)} wall | | |")
-        print(f"| {name} | end to end, 1 process | {rate(e1)} wall | | |")
-        print(f"| {name} | end to end, 2 workers | {rate(e2)} wall | | |")
+        print(f"| {name} | end to end, PNG 1600x900, 1 process | {rate(e1)} wall, {rate(e1, 'cpu_per_kf_main_process')} cpu | | |")
+        print(f"| {name} | end to end, PNG 1600x900, 2 workers | {rate(e2)} wall | | |")
+        print(f"| {name} | end to end, PNG 800x450 (--scale 0.5), 1 process | {rate(eh)} wall, {rate(eh, 'cpu_per_kf_main_process')} cpu | | |")
+        print(f"| {name} | end to end, --format sparse, 1 process | {rate(es)} wall, {rate(es, 'cpu_per_kf_main_process')} cpu | | |")
     print("\nwhere the time goes (synthetic, compute, ms per keyframe, cProfile):\n")
     print("| stage | ms |\n|---|---|")
     for stage, ms in stage_profile(args.synthetic, "v1.0-synth", full):
