@@ -14,33 +14,25 @@ from pointglip_data.errors import OutputError, UsageError
 
 TRAIN_HELP = """Train the built-in grounding detector on a COCO split (e.g. a fewshot split of convert's output).
 
-GLIP's design at CPU scale: a small CNN + FPN over the depth rendering, the prompt encoded by the pretrained
-all-MiniLM-L6-v2 (frozen), bidirectional image-text fusion, and region-word alignment scores trained with a
-token-level focal loss, GIoU and centerness. Early stopping on validation AP50 (--patience, the paper's 8).
+GLIP's design at CPU scale: a small CNN + FPN over the depth rendering, the prompt encoded by the pretrained all-MiniLM-L6-v2 (frozen), bidirectional image-text fusion, and region-word alignment scores trained with a token-level focal loss, GIoU and centerness. Early stopping on validation AP50 after --patience epochs without improvement (the paper's 8).
 
-\b
-Writes into --out: best.pt, last.pt (checkpoints with their config), metrics.json (one record per epoch),
-config.json. --resume continues an interrupted run exactly; the same --seed gives the same weights.
+Writes into --out: best.pt and last.pt (checkpoints with their config), metrics.json (one record per epoch), config.json. --resume continues an interrupted run exactly; the same --seed and --threads give the same weights.
+
 Example: pointglip train --train splits/instances_10shot_seed0.json --val out/coco_val.json --images out --out run
 """
 
-DETECT_HELP = """Detect the classes named in a prompt on the images of a COCO file; write standard COCO results.
+DETECT_HELP = """Detect the classes a prompt names on the images of a COCO file; write standard COCO results.
 
-\b
---prompt "car. truck. traffic cone" (GLIP's '. ') or "car, truck" (the paper's ', '); default: the checkpoint's
-classes (builtin) or the COCO file's categories. A name absent from the COCO file gets a new category id.
-\b
-Backends: builtin (--checkpoint from `pointglip train`), hf-grounding-dino and hf-owlv2 (--weights DIR: a
-Hugging Face model folder on disk, loaded offline; GPU when present), and two baselines: random-boxes and
-depth-blob (a non-learned detector of depth-discontinuity blobs).
+--prompt "car. truck. traffic cone" (GLIP's '. ') or "car, truck" (the paper's ', '); default: the checkpoint's classes (builtin) or the COCO file's categories. A name absent from the COCO file gets a new category id (and category_name in its results).
+
+Backends: builtin (--checkpoint from `pointglip train`); hf-grounding-dino and hf-owlv2 (--weights DIR: a Hugging Face model folder on disk, loaded offline; GPU when present); baselines random-boxes and depth-blob (a non-learned detector of above-ground blobs in the depth map).
+
 Example: pointglip detect --checkpoint run/best.pt --images out/coco_val.json --out dets.json
 """
 
 DEMO_HELP = """Run the whole pipeline on a fresh synthetic dataset and print the evaluation table.
 
-synth -> convert (--scale 0.25) -> fewshot (10-shot, instances) -> train -> detect -> evaluate -> report, in a
-few minutes on CPU. Everything stays in --out (data/, converted/, splits/, run/, dets.json, report/).
---tiny runs a minimal version (seconds to a minute) as CI does.
+synth -> convert (--scale 0.25) -> fewshot (10-shot, instances) -> train -> detect (and both baselines) -> evaluate -> report, in a few minutes on CPU. Everything stays in --out: data/, converted/, splits/, run/, dets.json, baselines/, report/, demo.json. --tiny runs a minimal version (about a minute), as CI does.
 """
 
 
@@ -77,10 +69,13 @@ def train(
     batch: int = typer.Option(8, "--batch", help="Images per step."),
     lr: float = typer.Option(2e-3, "--lr", help="AdamW learning rate (warmup, then cosine decay)."),
     seed: int = typer.Option(0, "--seed", help="Seed of weights, data order and augmentation."),
-    image_size: int = typer.Option(320, "--image-size", help="Long side of the network input in pixels (x32)."),
+    image_size: int = typer.Option(320, "--image-size", help="Long side of the network input in pixels."),
     image_field: str = typer.Option("file_name", "--image-field",
                                     help="Image field to train on: file_name (depth) or camera_file_name (camera "
                                     "images; validation stays on depth: the paper's transfer setting)."),
+    input_encoding: str = typer.Option("rendering", "--input", help="rendering (the 8-bit depth image, as the "
+                                       "paper) or hha (rendering, height above the road, gap-closed inverse depth; "
+                                       "needs convert's depth_file and cam_intrinsic)."),
     text_encoder: str = typer.Option("minilm", "--text-encoder",
                                      help="minilm (pretrained, open vocabulary) or class-embedding (closed set)."),
     separator: str = typer.Option(". ", "--separator", help="Prompt separator: '. ' (GLIP) or ', ' (the paper)."),
@@ -103,7 +98,8 @@ def train(
     if resume and overwrite:
         raise UsageError("--resume and --overwrite exclude each other")
     cfg = TrainConfig(
-        model=ModelConfig(image_max_side=image_size, text_encoder=text_encoder, prompt_separator=separator,
+        model=ModelConfig(image_max_side=image_size, input_encoding=input_encoding, text_encoder=text_encoder,
+                          prompt_separator=separator,
                           fusion_layers=fusion_layers, backbone=backbone),
         epochs=epochs, patience=patience, batch_size=batch, lr=lr, seed=seed, image_field=image_field,
         val_max_images=val_max_images, min_epochs=min_epochs, threads=threads,

@@ -12,7 +12,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from pointglip_data.detector.data import CocoImage, read_image_rgb
+from pointglip_data.detector.data import CocoImage
+from pointglip_data.detector.depthgeom import lift, read_depth
 from pointglip_data.detector.infer import Detections
 
 RANDOM_BOXES_PER_CLASS = 20
@@ -67,7 +68,7 @@ class DepthBlobBaseline:
     def predict(self, images: list[CocoImage], names: list[str]) -> list[Detections]:
         out = []
         for image in images:
-            depth, metric = image_depth(image)
+            depth, _metric = read_depth(image)
             k = np.asarray(image.intrinsic) if image.intrinsic is not None else None
             boxes, scores = depth_blobs(depth, k)
             c = len(names)
@@ -76,62 +77,21 @@ class DepthBlobBaseline:
         return out
 
 
-def image_depth(image: CocoImage) -> tuple[np.ndarray, bool]:
-    """(H, W) float64 depth at the image's size (0 = no return) and whether it is metric: metres from the 16-bit
-    depth file where the COCO image names one (`depth_file`, metres x 256), else the reciprocal of the 8-bit
-    inverse-depth rendering's grey level (depth up to an unknown scale, which the method below does not need)."""
-    if image.depth_path is not None and image.depth_path.is_file():
-        raw = cv2.imread(str(image.depth_path), cv2.IMREAD_UNCHANGED)
-        if raw is not None and raw.ndim == 2:
-            depth = raw.astype(np.float64) / 256.0
-            if depth.shape != (image.height, image.width):
-                depth = cv2.resize(depth, (image.width, image.height), interpolation=cv2.INTER_NEAREST)
-            return depth, True
-    grey = read_image_rgb(image.path).astype(np.float64).mean(axis=2)
-    return np.where(grey > 0, 255.0 / np.maximum(grey, 1.0), 0.0), False
-
-
-def fill_row_gaps(depth: np.ndarray, max_gap: int, max_step: float = 0.15) -> np.ndarray:
-    """Close the empty rows between lidar rings, per column: a run of at most `max_gap` empty pixels whose two ends
-    lie within `max_step` (relative) of each other in depth is filled by linear interpolation; others stay empty."""
-    h, w = depth.shape
-    rows = np.arange(h)[:, None].repeat(w, axis=1)
-    valid = depth > 0
-    prev_row = np.maximum.accumulate(np.where(valid, rows, -1), axis=0)
-    next_row = np.flip(np.minimum.accumulate(np.flip(np.where(valid, rows, h), axis=0), axis=0), axis=0)
-    inside = ~valid & (prev_row >= 0) & (next_row < h) & (next_row - prev_row - 1 <= max_gap)
-    cols = np.arange(w)[None, :].repeat(h, axis=0)
-    z0 = depth[prev_row.clip(0, h - 1), cols]
-    z1 = depth[next_row.clip(0, h - 1), cols]
-    close = np.abs(z1 - z0) <= max_step * np.minimum(z0, z1)
-    t = (rows - prev_row) / np.maximum(next_row - prev_row, 1)
-    out = depth.copy()
-    fill = inside & close
-    out[fill] = (z0 + t * (z1 - z0))[fill]
-    return out
-
-
 def depth_blobs(depth: np.ndarray, intrinsic: np.ndarray | None = None, *, depth_step: float = 0.08
                 ) -> tuple[np.ndarray, np.ndarray]:
     """(H, W) depth (0 = none; any scale) and optional 3x3 intrinsic -> blob boxes (N, 4) xyxy, scores (N,).
 
-    Each pixel is lifted to its height above the ground: y_cam = (v - cy) z / fy, with the camera height taken as
-    the median y_cam of the lowest fifth of the image (the road). Pixels between 0.15 and 3 camera heights above
-    it, cut wherever depth jumps by more than `depth_step` (relative) between neighbours, form blobs; blobs of
-    implausible size (taller than 3 camera heights, wider than 12) are dropped, and each box is extended down to
-    the road at the blob's depth. Score: how solid the blob is.
+    Pixels between 0.15 and 3 camera heights above the road (`depthgeom.lift`), cut wherever depth jumps by more
+    than `depth_step` (relative) between neighbours, form blobs; blobs of implausible size (taller than 3 camera
+    heights, wider than 12) are dropped, and each box is extended down to the road at the blob's depth. Score: how
+    solid the blob is.
     """
     h, w = depth.shape
-    fy, cy = (intrinsic[1, 1], intrinsic[1, 2]) if intrinsic is not None else (float(w), h / 2.0)
-    z = fill_row_gaps(depth, max_gap=max(2, round(0.03 * h)))
-    valid = z > 0
-    y_cam = (np.arange(h)[:, None] - cy) / fy * z
-    road = valid[4 * h // 5 :] & (y_cam[4 * h // 5 :] > 0)
-    if road.sum() < 20:
+    lifted = lift(depth, intrinsic)
+    if lifted is None:
         return np.zeros((0, 4)), np.zeros(0)
-    cam_height = float(np.median(y_cam[4 * h // 5 :][road]))
-    above = cam_height - y_cam
-    mask = valid & (above > 0.15 * cam_height) & (above < 3.0 * cam_height)
+    z, cam_height, fy, cy = lifted.depth, lifted.cam_height, lifted.fy, lifted.cy
+    mask = (z > 0) & (lifted.above > 0.15 * cam_height) & (lifted.above < 3.0 * cam_height)
     jump = np.zeros_like(mask)
     zc = np.maximum(z, 1e-6)
     jump[:, 1:] |= np.abs(np.diff(z, axis=1)) > depth_step * zc[:, 1:]

@@ -16,6 +16,7 @@ CHECKPOINT_VERSION = 1
 BUILTIN_BACKEND = "builtin"
 TEXT_ENCODERS = ("minilm", "class-embedding")
 IMAGE_FIELDS = ("file_name", "camera_file_name")
+INPUT_ENCODINGS = ("rendering", "hha")
 
 
 @dataclass(frozen=True)
@@ -23,6 +24,7 @@ class ModelConfig:
     """The network: input size, widths, fusion depth, head and text side (GLIP's design at CPU scale)."""
 
     image_max_side: int = 320  # images are resized so their long side is this many pixels (aspect kept)
+    input_encoding: str = "rendering"  # the 8-bit depth rendering as written (the paper), or "hha" (depthgeom)
     backbone: str = "small"  # or "resnet18" (torchvision layout; can start from a torchvision checkpoint)
     backbone_widths: tuple[int, ...] = (16, 32, 48, 96, 128)  # stem (stride 2, 4), then stages at strides 8, 16, 32
     blocks_per_stage: int = 1
@@ -44,6 +46,8 @@ class ModelConfig:
             raise UsageError(f"text encoder {self.text_encoder!r} is not one of {list(TEXT_ENCODERS)}")
         if self.image_max_side < 64:
             raise UsageError(f"--image-size {self.image_max_side} is too small (at least 64)")
+        if self.input_encoding not in INPUT_ENCODINGS:
+            raise UsageError(f"input encoding {self.input_encoding!r} is not one of {list(INPUT_ENCODINGS)}")
         if self.backbone not in ("small", "resnet18"):
             raise UsageError(f"backbone {self.backbone!r} is not one of ['small', 'resnet18']")
         if len(self.backbone_widths) != 5:
@@ -91,6 +95,8 @@ class TrainConfig:
             raise UsageError(f"--lr must be positive, got {self.lr}")
         if self.image_field not in IMAGE_FIELDS:
             raise UsageError(f"--image-field {self.image_field!r} is not one of {list(IMAGE_FIELDS)}")
+        if self.image_field == "camera_file_name" and self.model.input_encoding == "hha":
+            raise UsageError("--input hha is computed from depth maps; it cannot train on camera images")
         lo, hi = self.scale_jitter
         if not 0 < lo <= hi:
             raise UsageError(f"scale jitter {self.scale_jitter} needs 0 < low <= high")

@@ -158,17 +158,24 @@ def read_image_rgb(path: Path) -> np.ndarray:
 
 class ImageCache:
     """Decoded images resized to the model's scale: `get(image) -> ((h, w, 3) uint8, scale)`; kept in memory unless
-    `keep` is False (one pass over a large set)."""
+    `keep` is False (one pass over a large set). `encoding`: "rendering" (the 8-bit image file) or "hha" (see
+    `depthgeom.hha_image`)."""
 
-    def __init__(self, max_side: int, *, keep: bool = True) -> None:
+    def __init__(self, max_side: int, *, keep: bool = True, encoding: str = "rendering") -> None:
         self.max_side = max_side
         self.keep = keep
+        self.encoding = encoding
         self._store: dict[Path, tuple[np.ndarray, float]] = {}
 
     def get(self, image: CocoImage) -> tuple[np.ndarray, float]:
         hit = self._store.get(image.path)
         if hit is None:
-            rgb = read_image_rgb(image.path)
+            if self.encoding == "hha":
+                from pointglip_data.detector.depthgeom import hha_image
+
+                rgb = hha_image(image)
+            else:
+                rgb = read_image_rgb(image.path)
             h, w = rgb.shape[:2]
             scale = self.max_side / max(w, h)
             size = (max(1, round(w * scale)), max(1, round(h * scale)))

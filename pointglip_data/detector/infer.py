@@ -164,7 +164,7 @@ class BuiltinBackend:
         self.model = GroundingDetector(self.config)
         self.model.load_trainable_state(data["model_state"])
         self.model.to(self.device).eval()
-        self.cache = ImageCache(self.config.image_max_side, keep=False)
+        self.cache = ImageCache(self.config.image_max_side, keep=False, encoding=self.config.input_encoding)
         self.epoch = data.get("epoch")
 
     @classmethod
@@ -174,7 +174,7 @@ class BuiltinBackend:
         self.train_config, self.config, self.model = train_config, model.cfg, model
         self.class_names = list(model.cfg.class_names)
         self.device = next(model.parameters()).device
-        self.cache = cache or ImageCache(model.cfg.image_max_side)
+        self.cache = cache or ImageCache(model.cfg.image_max_side, encoding=model.cfg.input_encoding)
         self.epoch = None
         return self
 

@@ -182,8 +182,8 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     write_json(out / "config.json", {"config": to_dict(cfg), "data": data_record, "toolkit_version": __version__})
 
     train_images = sorted(data.train.images, key=lambda im: im.id)
-    cache = ImageCache(cfg.model.image_max_side)
-    val_cache = ImageCache(cfg.model.image_max_side)
+    cache = ImageCache(cfg.model.image_max_side, encoding=cfg.model.input_encoding)
+    val_cache = ImageCache(cfg.model.image_max_side, encoding=cfg.model.input_encoding)
     canvas = tuple(max(c) for c in zip(*[canvas_size(im.width, im.height, cfg.model.image_max_side)[1:]
                                           for im in train_images]))
     # A few-shot split is a handful of batches; it is repeated (fresh order and augmentation each pass) so an epoch

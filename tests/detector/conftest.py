@@ -32,7 +32,7 @@ def tiny_config(**overrides):
     from pointglip_data.detector.config import ModelConfig, TrainConfig
 
     model = overrides.pop("model", ModelConfig(image_max_side=128))
-    base = dict(model=model, epochs=2, batch_size=4, warmup_iters=2, val_max_images=0, threads=1)
+    base = dict(model=model, epochs=2, batch_size=4, min_steps_per_epoch=1, warmup_iters=2, val_max_images=0, threads=1)
     base.update(overrides)
     return TrainConfig(**base)
 
