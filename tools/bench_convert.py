@@ -160,13 +160,11 @@ def stage_profile(root: Path, version: str, config: ConvertConfig) -> list[tuple
     wanted = {
         "load_pcd_bin": "read .pcd.bin",
         "prepare_points": "clean + cap points",
-        "densify_rings": "densify (Catmull-Rom)",
-        "candidates": "camera candidate points",
-        "project_to_camera": "project",
-        "splat_depth": "splat 4x4",
-        "points_in_boxes": "points in 3D boxes",
-        "convex_bounds_in_image": "2D boxes",
-        "_visible_fractions": "occlusion culling",
+        "ring_pair_indices": "ring neighbours for densification (sort + pairs)",
+        "project_densify_splat": "per camera: transform, densify (K=5), project, splat 4x4 (one compiled pass)",
+        "count_points_in_boxes": "points in 3D boxes per camera",
+        "convex_bounds_in_image": "2D boxes (hull x image)",
+        "visible_fractions": "occlusion culling",
     }
     total = sum(v[3] for k, v in stats.items() if k[2] == "process_keyframe")
     total += sum(v[3] for k, v in stats.items() if k[2] == "load_pcd_bin")

@@ -12,8 +12,9 @@ PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1]
 
 
 def quantise_depth(depth_m: np.ndarray) -> np.ndarray:
-    """(H, W) uint16 depth in 1/256 m from float metres; 0 stays 0 (no return); beyond 255.996 m saturates."""
-    return np.clip(np.round(np.asarray(depth_m, dtype=np.float64) * DEPTH_SCALE), 0, 65535).astype(np.uint16)
+    """(H, W) uint16 depth in 1/256 m from float metres (nearest, halves up); 0 stays 0; beyond 255.996 m saturates."""
+    d = np.asarray(depth_m, dtype=np.float32)
+    return (np.minimum(np.maximum(d, 0.0), 65535.0 / DEPTH_SCALE) * DEPTH_SCALE + 0.5).astype(np.uint16)
 
 
 def encode_depth_png(depth_m: np.ndarray) -> bytes:

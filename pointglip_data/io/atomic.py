@@ -18,6 +18,15 @@ from pointglip_data.errors import OutputError
 TMP_PREFIX = ".tmp-"
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str], *, fsync: bool = True) -> Iterator[Path]:
     """Yield a temporary path next to `path`; on normal exit rename it onto `path`, on error delete it."""
@@ -29,6 +38,7 @@ def atomic_path(path: str | os.PathLike[str], *, fsync: bool = True) -> Iterator
         raise OutputError(f"{target.parent}: cannot write output here ({exc.strerror or exc})") from exc
     os.close(fd)
     tmp = Path(tmp_name)
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; outputs get the usual umask-based mode
     try:
         yield tmp
         if fsync:

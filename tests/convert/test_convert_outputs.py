@@ -8,6 +8,7 @@ import numpy as np
 from pycocotools.coco import COCO
 
 from pointglip_data.convert import decode_depth_png, load_box_tensors, load_sparse
+from pointglip_data.convert.encode import quantise_depth
 from pointglip_data.convert.tensors import describe_schema
 from pointglip_data.io.schema import validate
 from pointglip_data.nuscenes import CAMERAS
@@ -45,7 +46,7 @@ def test_depth_png_is_kitti_encoded_and_sparse_renders_it_exactly(converted):
     views = load_sparse(out / "sparse" / f"{img['sample_token']}.npz")
     assert set(views) == set(CAMERAS)
     rendered = views[img["camera"]].render()
-    np.testing.assert_array_equal(np.round(rendered * 256).astype(np.uint16), np.round(depth * 256).astype(np.uint16))
+    np.testing.assert_array_equal(quantise_depth(rendered), quantise_depth(depth))
     render8 = (out / img["file_name"]).read_bytes()
     import cv2
 
