@@ -4,7 +4,8 @@
 For each size (default 500, 5,000 and 20,000 images; 10 classes, ~15 ground-truth boxes and ~100 detections per
 image, most detections jittered copies of ground truth) it writes gt.json and dets.json once, then runs each
 evaluator --repeats times, every run in a fresh subprocess: the run loads both files and computes the 12 statistics
-exactly as a user would (COCO(...) + loadRes + evaluate/accumulate/summarize for the peers). Reported per evaluator:
+exactly as a user would (COCO(...) + loadRes + evaluate/accumulate/summarize for the peers); the runs of the
+evaluators are interleaved, so that load from other jobs on a shared machine falls on all alike. Reported per evaluator:
 the median wall time (and its CPU time), the median time after loading, and the peak resident memory of the
 subprocess (ru_maxrss from wait4, so every evaluator is measured alone). Finally it checks that all three agree on
 the 12 statistics (max |difference|) and that our per-class AP equals pycocotools'.
@@ -83,16 +84,15 @@ def _bench_size(num_images: int, evaluators: list[str], args: argparse.Namespace
     res_path.write_bytes(orjson.dumps(results))
     row = {"images": num_images, "ground_truth": len(gt["annotations"]), "detections": len(results), "runs": {}}
     del gt, results
-    for name in evaluators:
-        if name != "ours" and args.peers_max_images is not None and num_images > args.peers_max_images:
-            continue
-        runs = []
-        for i in range(args.repeats):
+    names = [n for n in evaluators
+             if n == "ours" or args.peers_max_images is None or num_images <= args.peers_max_images]
+    # Interleaved (ours, peer, peer, ours, ...) so that a machine shared with other jobs loads every evaluator alike.
+    for i in range(args.repeats):
+        for name in names:
             run = _run_worker(name, gt_path, res_path)
-            runs.append(run)
+            row["runs"].setdefault(name, []).append(run)
             print(f"[{num_images} images] {name} run {i + 1}/{args.repeats}: wall {run['wall_s']:.2f} s, "
                   f"CPU {run['cpu_s']:.2f} s, peak RSS {run['peak_rss_mb']:.0f} MB", file=sys.stderr, flush=True)
-        row["runs"][name] = runs
     row["agreement"] = _agreement(row["runs"])
     return row
 
