@@ -22,6 +22,7 @@ import json
 import platform
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +46,10 @@ def parse_args(argv=None):
     p.add_argument("--heldout", default="bus,motorcycle,barrier", help="classes left out of the heldout run")
     p.add_argument("--epochs", type=int, default=30, help="maximum epochs per run (early stopping, patience 8)")
     p.add_argument("--image-size", type=int, default=ModelConfig().image_max_side)
+    p.add_argument("--input", default="rendering", help="input encoding: rendering (default) or hha")
+    p.add_argument("--data", type=Path, default=None, help="an existing convert output folder to use instead")
     p.add_argument("--threads", type=int, default=1, help="torch threads per run (1 on a shared machine)")
+    p.add_argument("--jobs", type=int, default=1, help="training runs in parallel (processes)")
     p.add_argument("--only", default="shots,percent,baselines,heldout,transfer",
                    help="comma list of experiments to run")
     return p.parse_args(argv)
@@ -60,6 +64,8 @@ def ensure_dataset(args) -> Path:
     from pointglip_data.convert import ConvertConfig, convert_dataset
     from pointglip_data.synth import SynthConfig, generate
 
+    if args.data is not None:
+        return args.data
     data, conv = args.work / "data", args.work / "converted"
     if not (conv / "coco_val.json").is_file():
         cfg = SynthConfig(scenes=args.scenes, samples_per_scene=args.samples_per_scene, seed=0, sweeps=False,
@@ -75,7 +81,7 @@ def make_split_files(conv: Path, protocol: str, values: list, seeds: list[int], 
     """Write the fewshot splits; returns {(value, seed): path}."""
     from pointglip_data.fewshot import FewshotConfig, make_splits, write_splits
 
-    folder = conv / "splits" / (protocol + ("-" + "-".join(classes) if classes else "")).replace(" ", "_")
+    folder = conv / "experiment_splits" / (protocol + ("-" + "-".join(classes) if classes else "")).replace(" ", "_")
     if protocol == "percent":
         cfg = FewshotConfig(protocol="percent", shots=(), percents=tuple(values), seeds=tuple(seeds), stratify=True)
     else:
@@ -86,19 +92,20 @@ def make_split_files(conv: Path, protocol: str, values: list, seeds: list[int], 
     return {(s.value, s.seed): folder / s.file_name for s in result.splits}
 
 
-def train_and_score(args, conv: Path, split: Path, run: Path, *, image_field: str = "file_name") -> dict:
+def train_and_score(args, conv: Path, split: Path, run: Path, image_field: str = "file_name") -> dict:
     from pointglip_data.detector.data import load_coco
     from pointglip_data.detector.infer import BuiltinBackend, DetectSettings, detect
     from pointglip_data.detector.train import train
     from pointglip_data.evaluate import evaluate
 
-    cfg = TrainConfig(model=ModelConfig(image_max_side=args.image_size), epochs=args.epochs, val_max_images=0,
-                      threads=args.threads, image_field=image_field)
+    encoding = args.input if image_field == "file_name" else "rendering"
+    cfg = TrainConfig(model=ModelConfig(image_max_side=args.image_size, input_encoding=encoding), epochs=args.epochs,
+                      val_max_images=0, threads=args.threads, image_field=image_field)
     t0 = time.perf_counter()
     result = train(cfg, split, conv / "coco_val.json", conv, run, overwrite=True)
     seconds = time.perf_counter() - t0
     val = load_coco(conv / "coco_val.json", conv)
-    model = BuiltinBackend(run / "best.pt")
+    model = BuiltinBackend.from_checkpoint(run / "best.pt")
     names = list(model.class_names)
     ids = [val.category_id_by_name()[n] for n in names]
     report = evaluate(conv / "coco_val.json", detect(model, val.images, names, ids, DetectSettings()),
@@ -137,7 +144,7 @@ def baselines(args, conv: Path, splits: dict) -> dict:
     return out
 
 
-def heldout_scores(args, conv: Path, results: dict, seed: int) -> dict:
+def heldout_scores(args, conv: Path, seed: int) -> dict:
     """Train a K-shot split (the largest K) without the held-out classes, then ask for every class by name; AP50 on
     held-out vs seen classes."""
     from pointglip_data.detector.data import load_coco
@@ -156,7 +163,7 @@ def heldout_scores(args, conv: Path, results: dict, seed: int) -> dict:
     split.write_text(json.dumps(coco))
     run = args.work / "runs" / f"heldout_seed{seed}"
     row = train_and_score(args, conv, split, run)
-    model = BuiltinBackend(run / "best.pt")
+    model = BuiltinBackend.from_checkpoint(run / "best.pt")
     names = list(val.categories.values())
     ids = list(val.categories)
     report = evaluate(conv / "coco_val.json", detect(model, val.images, names, ids, DetectSettings()),
@@ -219,36 +226,36 @@ def main(argv=None) -> int:
     results["machine"] = {"python": platform.python_version(), "processor": platform.processor(),
                           "cpus": __import__("os").cpu_count(), "threads": args.threads}
 
-    def record(key: str, fn):
-        if key in results:
-            return results[key]
-        print(f"running {key}", flush=True)
-        results[key] = fn()
-        write_json(results_path, results)
-        return results[key]
+    tasks: list[tuple[str, object, tuple]] = []  # (result key, function, arguments), run below
 
     shot_splits = make_split_files(conv, "instances", ints(args.shots), seeds)
     if "shots" in only:
         for (k, seed), split in sorted(shot_splits.items()):
-            record(f"shots/{k}-shot/seed{seed}",
-                   lambda split=split, k=k, seed=seed: train_and_score(args, conv, split,
-                                                                       args.work / "runs" / f"{k}shot_seed{seed}"))
+            tasks.append((f"shots/{k}-shot/seed{seed}", train_and_score,
+                          (args, conv, split, args.work / "runs" / f"{k}shot_seed{seed}")))
     if "percent" in only:
         pct = [float(p) for p in args.percent.split(",")]
         for (p, seed), split in sorted(make_split_files(conv, "percent", pct, seeds).items()):
-            record(f"percent/{p:g}%/seed{seed}",
-                   lambda split=split, p=p, seed=seed: train_and_score(args, conv, split,
-                                                                       args.work / "runs" / f"{p:g}pct_seed{seed}"))
-    if "baselines" in only:
-        record("baselines", lambda: baselines(args, conv, shot_splits))
+            tasks.append((f"percent/{p:g}%/seed{seed}", train_and_score,
+                          (args, conv, split, args.work / "runs" / f"{p:g}pct_seed{seed}")))
     if "heldout" in only:
-        record(f"heldout/seed{seeds[0]}", lambda: heldout_scores(args, conv, results, seeds[0]))
+        tasks.append((f"heldout/seed{seeds[0]}", heldout_scores, (args, conv, seeds[0])))
     if "transfer" in only:
         k = max(ints(args.shots))
-        split = shot_splits[(k, seeds[0])]
-        record(f"transfer/camera-to-depth/{k}-shot/seed{seeds[0]}",
-               lambda: train_and_score(args, conv, split, args.work / "runs" / "transfer_camera",
-                                       image_field="camera_file_name"))
+        tasks.append((f"transfer/camera-to-depth/{k}-shot/seed{seeds[0]}", train_and_score,
+                      (args, conv, shot_splits[(k, seeds[0])], args.work / "runs" / "transfer_camera",
+                       "camera_file_name")))
+    if "baselines" in only and "baselines" not in results:
+        results["baselines"] = baselines(args, conv, shot_splits)
+        write_json(results_path, results)
+    todo = [t for t in tasks if t[0] not in results]
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = {pool.submit(fn, *fargs): key for key, fn, fargs in todo}
+        for future in as_completed(futures):
+            key = futures[future]
+            results[key] = future.result()
+            write_json(results_path, results)
+            print(f"done {key}: AP50 {100 * results[key]['AP50']:.2f}", flush=True)
     summary = summarize(results)
     (args.work / "results.md").write_text(summary + "\n")
     print(summary)

@@ -212,7 +212,8 @@ def make_sample(
 ) -> Sample:
     """Place one image on a `canvas_wh` canvas; with `rng`, flip and jitter its scale (crop or random placement)."""
     base, scale = cache.get(image)
-    keep = np.array([c in label_of_category for c in boxes.category_ids], dtype=bool)
+    cats = np.fromiter(label_of_category, dtype=np.int64, count=len(label_of_category))
+    keep = np.isin(boxes.category_ids, cats)
     xyxy = boxes.boxes_xywh.copy()
     xyxy[:, 2:] += xyxy[:, :2]
     xyxy *= scale
@@ -249,7 +250,9 @@ def make_sample(
     visible = (sides.min(axis=1) >= MIN_BOX_SIDE) & (kept_area >= MIN_KEPT_FRACTION * np.maximum(area, 1e-9))
     crowd = boxes.crowd
     real = keep & ~crowd & visible
-    labels = np.array([label_of_category[c] for c in boxes.category_ids[real]], dtype=np.int64)
+    order = np.argsort(cats)
+    class_of = np.fromiter(label_of_category.values(), dtype=np.int64, count=len(cats))[order]
+    labels = class_of[np.searchsorted(cats[order], boxes.category_ids[real])]
     return Sample(
         canvas,
         clipped[real].astype(np.float32),

@@ -111,7 +111,7 @@ def run_demo(cfg: DemoConfig, out: str | Path, *, overwrite: bool = False,
     stage("detect")
     val = load_coco(coco_val, out / "converted")
     settings = DetectSettings(score_thr=cfg.score_thr)
-    model = BuiltinBackend(out / "run" / "best.pt")
+    model = BuiltinBackend.from_checkpoint(out / "run" / "best.pt")
     names = list(model.class_names)
     by_name = val.category_id_by_name()
     category_ids = [by_name[n] for n in names]

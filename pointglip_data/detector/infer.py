@@ -143,11 +143,22 @@ def checked_names(backend: Any, names: Sequence[str]) -> list[str]:
 
 
 class BuiltinBackend:
-    """The built-in grounding detector restored from a checkpoint."""
+    """The built-in grounding detector: a model (in eval mode) and the settings it was trained with."""
 
     name = "builtin"
 
-    def __init__(self, checkpoint: str | Path, device: str | None = None) -> None:
+    def __init__(self, model: Any, train_config: Any, *, cache: ImageCache | None = None,
+                 epoch: int | None = None) -> None:
+        self.model, self.train_config, self.config = model, train_config, model.cfg
+        self.class_names = list(model.cfg.class_names)
+        self.device = next(model.parameters()).device
+        self.cache = cache or ImageCache(model.cfg.image_max_side, keep=False, encoding=model.cfg.input_encoding)
+        self.epoch = epoch
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: str | Path, device: str | None = None) -> "BuiltinBackend":
+        """Restore the model of a checkpoint file (or of a run folder's best.pt) onto `device` (default: cuda if
+        present)."""
         torch = require("torch", "detector")
         from pointglip_data.detector.checkpoint import load_checkpoint
         from pointglip_data.detector.config import train_config_from_dict
@@ -155,28 +166,13 @@ class BuiltinBackend:
 
         data = load_checkpoint(checkpoint)
         try:
-            self.train_config = train_config_from_dict(data["config"])
+            train_config = train_config_from_dict(data["config"])
         except (KeyError, TypeError) as exc:
             raise ModelError(f"{checkpoint}: checkpoint config is unreadable ({exc})") from None
-        self.config = self.train_config.model
-        self.class_names = list(self.config.class_names)
-        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        self.model = GroundingDetector(self.config)
-        self.model.load_trainable_state(data["model_state"])
-        self.model.to(self.device).eval()
-        self.cache = ImageCache(self.config.image_max_side, keep=False, encoding=self.config.input_encoding)
-        self.epoch = data.get("epoch")
-
-    @classmethod
-    def from_model(cls, model: Any, train_config: Any, cache: ImageCache | None = None) -> "BuiltinBackend":
-        """Wrap a model in training (validation) without a checkpoint file."""
-        self = cls.__new__(cls)
-        self.train_config, self.config, self.model = train_config, model.cfg, model
-        self.class_names = list(model.cfg.class_names)
-        self.device = next(model.parameters()).device
-        self.cache = cache or ImageCache(model.cfg.image_max_side, encoding=model.cfg.input_encoding)
-        self.epoch = None
-        return self
+        model = GroundingDetector(train_config.model)
+        model.load_trainable_state(data["model_state"])
+        model.to(torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))).eval()
+        return cls(model, train_config, epoch=data.get("epoch"))
 
     def known_names(self, names: list[str]) -> list[str]:
         return self.model.text_encoder.known_names(names)
@@ -200,14 +196,11 @@ class BuiltinBackend:
             boxes = out.boxes_xyxy()
         dets = []
         for b, sample in enumerate(samples):
-            s = scores[b]
-            flat = s.flatten()
-            k = min(PRE_NMS_TOPK, flat.numel())
-            top_scores, top = flat.topk(k)
-            loc, label = top // s.shape[1], top % s.shape[1]
-            xyxy = boxes[b, loc].double().cpu().numpy()
+            flat = scores[b].flatten()
+            top_scores, top = flat.topk(min(PRE_NMS_TOPK, flat.numel()))
+            loc, label = top // scores.shape[2], top % scores.shape[2]
             ox, oy = sample.offset_xy
-            xyxy = (xyxy - np.array([ox, oy, ox, oy])) / sample.scale
+            xyxy = (boxes[b, loc].double().cpu().numpy() - np.array([ox, oy, ox, oy])) / sample.scale
             dets.append(Detections(xyxy, top_scores.double().cpu().numpy(), label.cpu().numpy().astype(np.int64)))
         return dets
 
@@ -220,7 +213,7 @@ def open_backend(name: str, *, checkpoint: str | None = None, weights: str | Non
             raise UsageError("--weights is for the hf-* backends; the builtin backend takes --checkpoint")
         if checkpoint is None:
             raise UsageError("the builtin backend needs --checkpoint (a best.pt / last.pt or a run folder)")
-        return BuiltinBackend(checkpoint, device)
+        return BuiltinBackend.from_checkpoint(checkpoint, device)
     if name in ("hf-grounding-dino", "hf-owlv2"):
         if checkpoint is not None:
             raise ModelError(f"--checkpoint {checkpoint} is a builtin checkpoint; backend {name} takes --weights DIR")

@@ -235,7 +235,7 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
         train_seconds = time.perf_counter() - t0
         t1 = time.perf_counter()
         model.eval()
-        backend = BuiltinBackend.from_model(model, cfg, val_cache)
+        backend = BuiltinBackend(model, cfg, cache=val_cache)
         results = detect(backend, data.val_images, names, data.val_category_ids,
                          DetectSettings(score_thr=cfg.val_score_thr, batch_size=cfg.batch_size))
         scores = score_detections(data.val_gt, results)
