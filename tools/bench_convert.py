@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from pointglip_data.convert import ConvertConfig, class_map, convert_dataset  # noqa: E402
 from pointglip_data.convert.encode import PNG_PARAMS, encode_depth_png, encode_png, quantise_depth, render_depth  # noqa: E402
-from pointglip_data.convert.keyframe import process_keyframe  # noqa: E402
+from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe  # noqa: E402
 from pointglip_data.convert.sparse import encode_sparse  # noqa: E402
 from pointglip_data.nuscenes import open_dataset  # noqa: E402
 
@@ -92,11 +92,12 @@ def _compute_job(args: tuple[str, str, str, dict]) -> int:
     reader = _reader(root, version)
     config = ConvertConfig(**cfg)
     kf = reader.keyframe(token)
-    process_keyframe(kf, reader.load_lidar(kf.lidar), config, class_map(config.classes, reader.category_names))
+    process_keyframe(kf, reader.load_lidar(kf.lidar), config, class_map(config.classes, reader.category_names), _BUFFERS)
     return 1
 
 
 _READERS: dict = {}
+_BUFFERS = DepthBuffers()
 
 
 def _reader(root: str, version: str):  # noqa: ANN202
@@ -110,12 +111,13 @@ def compute_rate(root: Path, version: str, config: ConvertConfig, repeat: int) -
     reader = _reader(str(root), version)
     classes = class_map(config.classes, reader.category_names)
     kfs = list(reader.keyframes())
-    process_keyframe(kfs[0], reader.load_lidar(kfs[0].lidar), config, classes)  # compile the numba kernels
+    buffers = DepthBuffers()
+    process_keyframe(kfs[0], reader.load_lidar(kfs[0].lidar), config, classes, buffers)  # compile the numba kernels
     walls, cpus = [], []
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
         for kf in kfs:
-            process_keyframe(kf, reader.load_lidar(kf.lidar), config, classes)
+            process_keyframe(kf, reader.load_lidar(kf.lidar), config, classes, buffers)
         walls.append((time.perf_counter() - t0) / len(kfs))
         cpus.append((time.process_time() - c0) / len(kfs))
     return {"keyframes": len(kfs), "wall_per_kf": statistics.median(walls), "cpu_per_kf": statistics.median(cpus)}
@@ -151,10 +153,11 @@ def stage_profile(root: Path, version: str, config: ConvertConfig) -> list[tuple
     reader = _reader(str(root), version)
     classes = class_map(config.classes, reader.category_names)
     kfs = list(reader.keyframes())
+    buffers = DepthBuffers()
     prof = cProfile.Profile()
     prof.enable()
     for kf in kfs:
-        process_keyframe(kf, reader.load_lidar(kf.lidar), config, classes)
+        process_keyframe(kf, reader.load_lidar(kf.lidar), config, classes, buffers)
     prof.disable()
     stats = pstats.Stats(prof).stats
     wanted = {

@@ -45,17 +45,16 @@ def _finish(acc_w, acc_d, width, height, mode):  # noqa: ANN001, ANN202
         for k in range(width * height):
             if acc_w[k] > 0.0:
                 acc_d[k] = acc_d[k] / acc_w[k]
-    return acc_d.reshape(height, width)
 
 
 @njit(cache=True, nogil=True)
-def splat_points(u, v, depth, width, height, sx, sy, mode):  # noqa: ANN001, ANN201
-    """Dense (height, width) float32 map from points u, v (pixels) and depth (metres); 0 = empty."""
-    acc_w = np.zeros(width * height, dtype=np.float32)
-    acc_d = np.zeros(width * height, dtype=np.float32)
+def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa: ANN001, ANN201
+    """Splat points u, v (pixels), depth (metres) into `out` (H * W float32, zeros: the map, 0 = empty), with
+    `acc_w` (H * W float32 zeros) as the weight accumulator. Buffers come from numpy, which maps large arrays on
+    huge pages: fresh per-call allocations in here cost ~1 ms of page faults per 1.44M-pixel map."""
     for i in range(u.shape[0]):
-        _splat_point(acc_w, acc_d, u[i], v[i], depth[i], width, height, sx, sy, mode)
-    return _finish(acc_w, acc_d, width, height, mode)
+        _splat_point(acc_w, out, u[i], v[i], depth[i], width, height, sx, sy, mode)
+    _finish(acc_w, out, width, height, mode)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -88,14 +87,15 @@ def _emit(xc, yc, zc, q, K, width, height, margin_x, margin_y, sx, sy, mode, uv_
 
 
 @njit(cache=True, nogil=True)
-def project_densify_splat(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, max_depth):  # noqa: ANN001, ANN201, PLR0913
+def project_densify_splat(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, max_depth, acc_w, out):  # noqa: ANN001, ANN201, PLR0913
     """One pass per camera: lidar-frame points (N, 3) and the Catmull-Rom points between ring pairs (i0..i3,
     weights W (k, 4)) -> camera (R, t) -> pixels (K) -> quantised -> splatted.
 
     Keeps points with camera depth in [min_depth, max_depth) whose pixel lies within the image plus the margins;
     uv are rounded to 1/uv_q px and depths to 1/depth_q m before splatting (0: exact). The projection is the
-    devkit's arithmetic: K @ p, then divide by the third coordinate. Returns (depth map (H, W) float32, uv (n, 2),
-    depth (n,), row index (n,)) of the kept points.
+    devkit's arithmetic: K @ p, then divide by the third coordinate. The map is splatted into `out` (H * W float32
+    zeros) with `acc_w` (H * W float32 zeros) for the weights, as in `splat_points`. Returns uv (n, 2), depth (n,)
+    and row index (n,) of the kept points.
 
     Catmull-Rom points are affine combinations of their control points, so they are made in the camera frame from
     the transformed control points: each camera transforms the N original points once instead of all N + k * pairs
@@ -114,23 +114,41 @@ def project_densify_splat(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, 
     out_uv = np.empty((cap, 2), dtype=np.float64)
     out_d = np.empty(cap, dtype=np.float64)
     out_i = np.empty(cap, dtype=np.int64)
-    acc_w = np.zeros(width * height, dtype=np.float32)
-    acc_d = np.zeros(width * height, dtype=np.float32)
+    acc_d = out
     m = 0
     for q in range(n):
         zc = pc[q, 2]
         if min_depth <= zc < max_depth:
             m = _emit(pc[q, 0], pc[q, 1], zc, q, K, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, acc_w, acc_d, out_uv, out_d, out_i, m)
+    # Per point, the five half-space margins of the view (depth >= min_depth, u >= -mx, u < W + mx, v >= -my,
+    # v < H + my), each linear in the point's camera coordinates. A Catmull-Rom point's margin is the same
+    # combination of its control points' margins; with weights summing to 1 and negative weights summing to at
+    # most 1/8 (t (1 - t) / 2), it is at most 1.125 max - 0.125 min of them. Pairs failing that bound for any
+    # half-space have no point in view and are skipped without interpolating.
+    lim = np.empty((n, 5), dtype=np.float64)
+    for i in range(n):
+        xc, yc, zc = pc[i, 0], pc[i, 1], pc[i, 2]
+        w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
+        uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
+        vw = K[1, 0] * xc + K[1, 1] * yc + K[1, 2] * zc
+        lim[i, 0] = zc - min_depth
+        lim[i, 1] = uw + margin_x * w
+        lim[i, 2] = (width + margin_x) * w - uw
+        lim[i, 3] = vw + margin_y * w
+        lim[i, 4] = (height + margin_y) * w - vw
     for p in range(i1.shape[0]):
         a0, a1, a2, a3 = i0[p], i1[p], i2[p], i3[p]
-        z0, z1, z2, z3 = pc[a0, 2], pc[a1, 2], pc[a2, 2], pc[a3, 2]
-        # uniform Catmull-Rom weights sum to 1 and their negative part to at most 1/8 (t (1 - t) / 2), so a new
-        # point lies within the control points' range widened by 1/8 of it: skip pairs wholly out of depth range
-        z_hi = max(max(z0, z1), max(z2, z3))
-        z_lo = min(min(z0, z1), min(z2, z3))
-        spread = 0.125 * (z_hi - z_lo)
-        if z_hi + spread < min_depth or z_lo - spread >= max_depth:
+        skip = False
+        for c in range(5):
+            l0, l1, l2, l3 = lim[a0, c], lim[a1, c], lim[a2, c], lim[a3, c]
+            hi = max(max(l0, l1), max(l2, l3))
+            lo = min(min(l0, l1), min(l2, l3))
+            if 1.125 * hi - 0.125 * lo < 0.0:
+                skip = True
+                break
+        if skip:
             continue
+        z0, z1, z2, z3 = pc[a0, 2], pc[a1, 2], pc[a2, 2], pc[a3, 2]
         for j in range(k):
             zc = W[j, 0] * z0 + W[j, 1] * z1 + W[j, 2] * z2 + W[j, 3] * z3
             if zc < min_depth or zc >= max_depth:
@@ -138,7 +156,8 @@ def project_densify_splat(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, 
             xc = W[j, 0] * pc[a0, 0] + W[j, 1] * pc[a1, 0] + W[j, 2] * pc[a2, 0] + W[j, 3] * pc[a3, 0]
             yc = W[j, 0] * pc[a0, 1] + W[j, 1] * pc[a1, 1] + W[j, 2] * pc[a2, 1] + W[j, 3] * pc[a3, 1]
             m = _emit(xc, yc, zc, n + p * k + j, K, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, acc_w, acc_d, out_uv, out_d, out_i, m)
-    return _finish(acc_w, acc_d, width, height, mode), out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
+    _finish(acc_w, acc_d, width, height, mode)
+    return out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
 
 
 @njit(cache=True, nogil=True)

@@ -142,12 +142,44 @@ def project_to_camera(
     return uv, pc[:, 2], front
 
 
-def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConfig, classes: ClassMap) -> KeyframeResult:
+class DepthBuffers:
+    """Reusable depth-map memory for a sequence of keyframes (one process converting many).
+
+    A fresh 1600x900 map costs about a millisecond of page faults when first written; reusing six maps and one
+    weight accumulator avoids that. The maps of a result made with buffers are only valid until the next call
+    that uses the same buffers.
+    """
+
+    def __init__(self) -> None:
+        self._maps: dict[str, np.ndarray] = {}
+        self._scratch: dict[int, np.ndarray] = {}
+
+    def depth_map(self, camera: str, height: int, width: int) -> np.ndarray:
+        m = self._maps.get(camera)
+        if m is None or m.shape != (height, width):
+            m = self._maps[camera] = np.zeros((height, width), dtype=np.float32)
+        else:
+            m.fill(0.0)
+        return m
+
+    def scratch(self, size: int) -> np.ndarray:
+        a = self._scratch.get(size)
+        if a is None:
+            a = self._scratch[size] = np.zeros(size, dtype=np.float32)
+        else:
+            a.fill(0.0)
+        return a
+
+
+def process_keyframe(
+    keyframe: Keyframe, points: np.ndarray, config: ConvertConfig, classes: ClassMap, buffers: DepthBuffers | None = None
+) -> KeyframeResult:
     """The whole per-keyframe computation.
 
     points: (N, 5) x, y, z, intensity, ring in the keyframe's lidar frame, or (N, 6) with a sweep index column
-    when several sweeps are aggregated.
+    when several sweeps are aggregated. `buffers` lets a loop reuse depth-map memory (see DepthBuffers).
     """
+    buffers = buffers or DepthBuffers()
     pts = prepare_points(points, config, keyframe.token)
     if len(pts) == 0:
         raise DatasetFormatError(f"{keyframe.path(keyframe.lidar)}: empty lidar sweep (sample {keyframe.token})")
@@ -179,10 +211,12 @@ def process_keyframe(keyframe: Keyframe, points: np.ndarray, config: ConvertConf
         data = keyframe.cameras[cam]
         width, height, K = output_camera(data, config.scale)
         T = transform_sensor_to_sensor(keyframe.lidar, data)
-        depth_map, uv, depth, index = project_densify_splat(
+        depth_map = buffers.depth_map(cam, height, width)
+        scratch = buffers.scratch(depth_map.size)
+        uv, depth, index = project_densify_splat(
             xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
             config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, mode,
-            1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH,
+            1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, scratch, depth_map.reshape(-1),
         )  # fmt: skip
         views.append(CameraView(cam, data, width, height, K, uv, depth, depth_map))
         if len(converted) == 0:

@@ -29,7 +29,7 @@ from pointglip_data import __version__
 from pointglip_data.convert.classes import ClassMap, class_map
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.encode import encode_depth_png, encode_png, render_depth
-from pointglip_data.convert.keyframe import CULL_REASONS, KeyframeResult, process_keyframe
+from pointglip_data.convert.keyframe import CULL_REASONS, DepthBuffers, KeyframeResult, process_keyframe
 from pointglip_data.convert.sparse import encode_sparse
 from pointglip_data.convert.tensors import BoxTensors, pad_boxes, write_box_tensors
 from pointglip_data.errors import DatasetFormatError, OutputError, PointglipError, UsageError
@@ -104,6 +104,9 @@ def keyframe_paths(token: str, camera: str) -> dict[str, str]:
     }
 
 
+_BUFFERS = DepthBuffers()  # per process: jobs run one at a time in each process
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """Convert one keyframe: load its sweeps, compute, write its files, then its record (returned too)."""
     kf, config = job.keyframe, job.config
@@ -111,7 +114,7 @@ def run_job(job: Job) -> dict[str, Any]:
     points = sweeps.points.astype(np.float64)
     if config.sweeps > 1:
         points = np.concatenate([points, sweeps.sweep_index[:, None].astype(np.float64)], axis=1)
-    result = process_keyframe(kf, points, config, job.classes)
+    result = process_keyframe(kf, points, config, job.classes, _BUFFERS)
     files = write_keyframe_files(result, job)
     record = make_record(result, job, files)
     atomic_write_bytes(record_path(job.out, kf.token), dumps_json(record), fsync=False)

@@ -25,4 +25,7 @@ def splat_depth(
     u = np.ascontiguousarray(uv[:, 0], dtype=np.float64)
     v = np.ascontiguousarray(uv[:, 1], dtype=np.float64)
     d = np.ascontiguousarray(depth, dtype=np.float64)
-    return splat_points(u, v, d, int(width), int(height), int(size_x), int(size_y), MODES[mode])
+    out = np.zeros((int(height), int(width)), dtype=np.float32)
+    acc_w = np.zeros((int(height), int(width)), dtype=np.float32)
+    splat_points(u, v, d, int(width), int(height), int(size_x), int(size_y), MODES[mode], acc_w.reshape(-1), out.reshape(-1))
+    return out

@@ -145,9 +145,10 @@ def test_projection_matches_map_pointcloud_to_image(real_fixture, tmp_path):
             # the numpy projection, and the compiled kernel the converter runs (unquantised, no densification)
             uv_np, depth_np, _ = project_to_camera(points, T, data.intrinsic, 1.0)
             none = np.zeros(0, dtype=np.int64)
-            _, uv_k, depth_k, _ = project_densify_splat(
+            scratch = np.zeros(data.width * data.height, dtype=np.float32)
+            uv_k, depth_k, _ = project_densify_splat(
                 points, none, none, none, none, np.zeros((0, 4)), np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]),
-                data.intrinsic, 1.0, data.width, data.height, 0.0, 0.0, 1, 1, 0, 0.0, 0.0, 1e9,
+                data.intrinsic, 1.0, data.width, data.height, 0.0, 0.0, 1, 1, 0, 0.0, 0.0, 1e9, scratch, np.zeros_like(scratch),
             )  # fmt: skip
             for uv, depth in ((uv_np, depth_np), (uv_k, depth_k)):
                 # map_pointcloud_to_image keeps depth > min_dist and a 1-pixel margin inside the image
