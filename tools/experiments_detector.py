@@ -46,7 +46,7 @@ def parse_args(argv=None):
     p.add_argument("--heldout", default="bus,motorcycle,barrier", help="classes left out of the heldout run")
     p.add_argument("--epochs", type=int, default=30, help="maximum epochs per run (early stopping, patience 8)")
     p.add_argument("--image-size", type=int, default=ModelConfig().image_max_side)
-    p.add_argument("--input", default="rendering", help="input encoding: rendering (default) or hha")
+    p.add_argument("--input", default="auto", help="input encoding: auto (default), rendering or hha")
     p.add_argument("--data", type=Path, default=None, help="an existing convert output folder to use instead")
     p.add_argument("--threads", type=int, default=1, help="torch threads per run (1 on a shared machine)")
     p.add_argument("--jobs", type=int, default=1, help="training runs in parallel (processes)")

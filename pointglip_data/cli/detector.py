@@ -73,9 +73,9 @@ def train(
     image_field: str = typer.Option("file_name", "--image-field",
                                     help="Image field to train on: file_name (depth) or camera_file_name (camera "
                                     "images; validation stays on depth: the paper's transfer setting)."),
-    input_encoding: str = typer.Option("rendering", "--input", help="rendering (the 8-bit depth image, as the "
-                                       "paper) or hha (rendering, height above the road, gap-closed inverse depth; "
-                                       "needs convert's depth_file and cam_intrinsic)."),
+    input_encoding: str = typer.Option("auto", "--input", help="rendering (the 8-bit depth image, as the paper), "
+                                       "hha (rendering, height above the road, gap-closed inverse depth; needs "
+                                       "convert's depth_file and cam_intrinsic), or auto (hha where possible)."),
     text_encoder: str = typer.Option("minilm", "--text-encoder",
                                      help="minilm (pretrained, open vocabulary) or class-embedding (closed set)."),
     separator: str = typer.Option(". ", "--separator", help="Prompt separator: '. ' (GLIP) or ', ' (the paper)."),

@@ -16,7 +16,7 @@ CHECKPOINT_VERSION = 1
 BUILTIN_BACKEND = "builtin"
 TEXT_ENCODERS = ("minilm", "class-embedding")
 IMAGE_FIELDS = ("file_name", "camera_file_name")
-INPUT_ENCODINGS = ("rendering", "hha")
+INPUT_ENCODINGS = ("auto", "rendering", "hha")
 
 
 @dataclass(frozen=True)
@@ -24,7 +24,9 @@ class ModelConfig:
     """The network: input size, widths, fusion depth, head and text side (GLIP's design at CPU scale)."""
 
     image_max_side: int = 320  # images are resized so their long side is this many pixels (aspect kept)
-    input_encoding: str = "rendering"  # the 8-bit depth rendering as written (the paper), or "hha" (depthgeom)
+    # "rendering": the 8-bit depth image as written (the paper); "hha": rendering, height above the road and
+    # gap-closed inverse depth (depthgeom); "auto": hha where every image has convert's depth_file and intrinsic.
+    input_encoding: str = "auto"
     backbone: str = "small"  # or "resnet18" (torchvision layout; can start from a torchvision checkpoint)
     backbone_widths: tuple[int, ...] = (16, 32, 48, 96, 128)  # stem (stride 2, 4), then stages at strides 8, 16, 32
     blocks_per_stage: int = 1

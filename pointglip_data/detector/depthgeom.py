@@ -94,6 +94,8 @@ def hha_image(image: CocoImage) -> np.ndarray:
     if image.depth_path is None or image.intrinsic is None:
         raise UsageError(f"image {image.id} ({image.path.name}): the hha input needs 'depth_file' and "
                          "'cam_intrinsic' in the COCO image record (convert writes both)")
+    if not image.depth_path.is_file():
+        raise UsageError(f"image {image.id}: depth file {image.depth_path} not found (the hha input reads it)")
     depth, _ = read_depth(image)
     grey = read_image_rgb(image.path)[:, :, 0]
     lifted = lift(depth, np.asarray(image.intrinsic))

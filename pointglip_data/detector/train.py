@@ -86,6 +86,20 @@ def prepare_data(cfg: TrainConfig, train_json: str | Path, val_json: str | Path,
     return TrainData(train, val, names, {cid: i for i, (cid, _) in enumerate(cats)}, val_ids, val_images, val_gt)
 
 
+def resolve_encoding(cfg: TrainConfig, data: TrainData) -> str:
+    """The input encoding a run uses: "auto" becomes "hha" when every training and validation image has a depth file
+    on disk and an intrinsic (convert's PNG output), else "rendering"; camera-image training always uses the
+    rendering path (there is no depth to encode)."""
+    enc = cfg.model.input_encoding
+    if cfg.image_field == "camera_file_name":
+        return "rendering"
+    if enc != "auto":
+        return enc
+    images = list(data.train.images) + list(data.val_images)
+    has_depth = all(im.intrinsic is not None and im.depth_path is not None and im.depth_path.is_file() for im in images)
+    return "hha" if has_depth else "rendering"
+
+
 def lr_at(step: int, total: int, cfg: TrainConfig) -> float:
     """Linear warmup from 10% to `lr`, then cosine decay to 5% of it at `total` steps."""
     if step < cfg.warmup_iters:
@@ -156,7 +170,8 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     cfg.validate()
     torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
     data = prepare_data(cfg, train_json, val_json, images_root, val_images_root)
-    cfg = replace(cfg, model=replace(cfg.model, class_names=data.class_names))
+    cfg = replace(cfg, model=replace(cfg.model, class_names=data.class_names,
+                                     input_encoding=resolve_encoding(cfg, data)))
     out = Path(out_dir)
     data_record = {"train": str(Path(train_json).resolve()), "val": str(Path(val_json).resolve()),
                    "images": str(Path(images_root).resolve()) if images_root else None}
