@@ -84,6 +84,15 @@ def lift(depth: np.ndarray, intrinsic: np.ndarray | None) -> Lifted | None:
     return Lifted(z, np.where(valid, cam_height - y_cam, 0.0), cam_height, fy, cy)
 
 
+def check_hha_inputs(image: CocoImage) -> None:
+    """Raise UsageError unless the image has what the hha encoding reads: a depth file on disk and an intrinsic."""
+    if image.depth_path is None or image.intrinsic is None:
+        raise UsageError(f"image {image.id} ({image.path.name}): the hha input needs 'depth_file' and "
+                         "'cam_intrinsic' in the COCO image record (convert writes both)")
+    if not image.depth_path.is_file():
+        raise UsageError(f"image {image.id}: depth file {image.depth_path} not found (the hha input reads it)")
+
+
 def hha_image(image: CocoImage) -> np.ndarray:
     """(H, W, 3) uint8: the 8-bit rendering as written, the height above the road (0 to 3 camera heights), and
     the gap-closed inverse depth (2 to 80 m, as convert's default rendering); black where there is no depth.
@@ -91,11 +100,7 @@ def hha_image(image: CocoImage) -> np.ndarray:
     A normal-angle channel (HHA's third) was tried and dropped: splatted lidar rings are a few pixels tall with
     constant depth, so local normals on the road read as vertical.
     """
-    if image.depth_path is None or image.intrinsic is None:
-        raise UsageError(f"image {image.id} ({image.path.name}): the hha input needs 'depth_file' and "
-                         "'cam_intrinsic' in the COCO image record (convert writes both)")
-    if not image.depth_path.is_file():
-        raise UsageError(f"image {image.id}: depth file {image.depth_path} not found (the hha input reads it)")
+    check_hha_inputs(image)
     depth, _ = read_depth(image)
     grey = read_image_rgb(image.path)[:, :, 0]
     lifted = lift(depth, np.asarray(image.intrinsic))

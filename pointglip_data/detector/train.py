@@ -91,13 +91,18 @@ def resolve_encoding(cfg: TrainConfig, data: TrainData) -> str:
     on disk and an intrinsic (convert's PNG output), else "rendering"; camera-image training always uses the
     rendering path (there is no depth to encode)."""
     enc = cfg.model.input_encoding
-    if cfg.image_field == "camera_file_name":
+    if cfg.image_field == "camera_file_name" or enc == "rendering":
         return "rendering"
-    if enc != "auto":
-        return enc
-    images = list(data.train.images) + list(data.val_images)
-    has_depth = all(im.intrinsic is not None and im.depth_path is not None and im.depth_path.is_file() for im in images)
-    return "hha" if has_depth else "rendering"
+    from pointglip_data.detector.depthgeom import check_hha_inputs
+
+    try:
+        for im in list(data.train.images) + list(data.val_images):
+            check_hha_inputs(im)  # an explicit hha fails here, before the run folder is touched
+    except UsageError:
+        if enc == "hha":
+            raise
+        return "rendering"
+    return "hha"
 
 
 def lr_at(step: int, total: int, cfg: TrainConfig) -> float:

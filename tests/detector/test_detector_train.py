@@ -112,3 +112,20 @@ def test_learning_rate_schedule_warms_up_then_decays():
     assert lrs[0] == pytest.approx(0.1) and lrs[10] == pytest.approx(1.0)
     assert all(a <= b for a, b in zip(lrs[:10], lrs[1:11])) and all(a >= b for a, b in zip(lrs[10:], lrs[11:]))
     assert lrs[100] == pytest.approx(0.05)
+
+
+def test_auto_input_encoding_follows_the_depth_files(toy_data, toy_run, tmp_path):
+    import json
+
+    assert load_checkpoint(toy_run / "best.pt")["config"]["model"]["input_encoding"] == "hha"
+    data = json.loads(toy_data.train.read_text())
+    for im in data["images"]:
+        del im["depth_file"]
+    bare = tmp_path / "no_depth.json"
+    bare.write_text(json.dumps(data))
+    train(tiny_config(epochs=1), bare, toy_data.val, toy_data.root, tmp_path / "r")
+    assert load_checkpoint(tmp_path / "r" / "last.pt")["config"]["model"]["input_encoding"] == "rendering"
+    with pytest.raises(UsageError, match="needs 'depth_file'"):
+        train(tiny_config(epochs=1, model=ModelConfig(image_max_side=128, input_encoding="hha")), bare,
+              toy_data.val, toy_data.root, tmp_path / "h")
+    assert not (tmp_path / "h").exists()
