@@ -27,6 +27,7 @@ from pointglip_data.evaluate.fields import (
     box_column,
     box_problem,
     first_problem_index,
+    kind,
     number_column,
     number_problem,
     pluck,
@@ -215,7 +216,7 @@ def _load_detections(source: Any, gt: CocoGroundTruth, *, skip_invalid: bool, al
         if not isinstance(source, list):
             hint = " (a COCO ground-truth file?)" if isinstance(source, dict) and "annotations" in source else ""
             raise CocoFormatError(f"{name}: expected a COCO results list of {{image_id, category_id, bbox, score}} "
-                                  f"objects, got a JSON {_json_kind(source)}{hint}")
+                                  f"objects, got {kind(source)}{hint}")
     if isinstance(source, np.ndarray):
         source = _columns_from_numpy(source, name)
     records: list[Any] | None = None
@@ -319,24 +320,24 @@ def _split_malformed(records: list[Any]) -> tuple[list[int], list[str]]:
     """Find entries with a missing or malformed field; returns (indices of good entries, "[i].field: problem" each)."""
     good, reasons = [], []
     for i, r in enumerate(records):
-        problem = _record_problem(r)
+        problem = _record_problem(i, r)
         if problem is None:
             good.append(i)
         else:
-            reasons.append(f"[{i}].{problem}")
+            reasons.append(str(problem))
     return good, reasons
 
 
-def _record_problem(record: Any) -> str | None:
+def _record_problem(index: int, record: Any) -> FieldProblem | None:
     if not isinstance(record, Mapping):
-        return f"image_id: entry is {type(record).__name__}, not an object"
+        return FieldProblem(index, None, f"the entry is {kind(record)}, not an object")
     for f in _RESULT_FIELDS:
         if f not in record:
-            return f"{f}: missing"
+            return FieldProblem(index, f, "missing")
         v = record[f]
         problem = box_problem(v) if f == "bbox" else number_problem(v, integer=f != "score")
         if problem is not None:
-            return f"{f}: {problem}"
+            return FieldProblem(index, f, problem)
     return None
 
 
@@ -364,11 +365,6 @@ def _gc_paused() -> Iterator[None]:
     finally:
         if was_enabled:
             gc.enable()
-
-
-def _json_kind(value: Any) -> str:
-    return {dict: "object", list: "list", str: "string", bool: "boolean", type(None): "null"}.get(
-        type(value), "number")
 
 
 def _columns_from_numpy(array: np.ndarray, name: str) -> dict[str, Any]:

@@ -19,10 +19,11 @@ _INT64_MIN = np.iinfo(np.int64).min
 
 
 class FieldProblem(Exception):
-    """A record whose field is missing or malformed: `index` (position in the list) and `field` name it."""
+    """A record whose field is missing or malformed: `index` (position in the list) and `field` name it
+    (`field` None: the record itself is wrong). str() reads "[index].field: problem"."""
 
-    def __init__(self, index: int, field: str, problem: str) -> None:
-        super().__init__(f"[{index}].{field}: {problem}")
+    def __init__(self, index: int, field: str | None, problem: str) -> None:
+        super().__init__(f"[{index}]{'' if field is None else '.' + field}: {problem}")
         self.index = index
         self.field = field
         self.problem = problem
@@ -35,7 +36,7 @@ def number_problem(value: Any, *, integer: bool) -> str | None:
     if isinstance(value, (bool, np.bool_)):
         return f"{value!r} is a boolean, not a number"
     if not isinstance(value, Real):
-        return f"{_short(value)} is {_kind(value)}, not a number"
+        return f"{_short(value)} is {kind(value)}, not a number"
     if isinstance(value, Integral):
         if integer and not (_INT64_MIN <= int(value) <= _INT64_MAX):
             return f"{value} does not fit in a 64-bit integer"
@@ -52,7 +53,7 @@ def number_problem(value: Any, *, integer: bool) -> str | None:
 def box_problem(value: Any) -> str | None:
     """Why `value` is not a box [x, y, w, h] of four finite numbers with w, h >= 0, or None if it is."""
     if not isinstance(value, (list, tuple, np.ndarray)):
-        return f"{_short(value)} is {_kind(value)}, not a list [x, y, w, h]" if value is not None else (
+        return f"{_short(value)} is {kind(value)}, not a list [x, y, w, h]" if value is not None else (
             "null is not a list [x, y, w, h]")
     if len(value) != 4:
         return f"{len(value)} values, expected 4 [x, y, w, h]"
@@ -75,7 +76,7 @@ def pluck(records: Sequence[Any], field: str, *, required: bool = True, default:
         pass
     for i, r in enumerate(records):
         if not isinstance(r, dict):
-            raise FieldProblem(i, field, f"entry is {_kind(r)}, not an object") from None
+            raise FieldProblem(i, None, f"the entry is {kind(r)}, not an object") from None
         if required and field not in r:
             raise FieldProblem(i, field, "missing") from None
     raise AssertionError("unreachable: pluck failed without a bad record")  # pragma: no cover
@@ -131,7 +132,8 @@ def _try_array(values: list[Any]) -> np.ndarray | None:
         return None
 
 
-def _kind(value: Any) -> str:
+def kind(value: Any) -> str:
+    """'a string', 'a list', 'an object', 'null', ...: what a JSON value is, for messages."""
     if value is None:
         return "null"
     if isinstance(value, str):

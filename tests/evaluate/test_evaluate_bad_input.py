@@ -68,10 +68,10 @@ RESULT_CASES = {
     "null score": (_results(2, score=None), "[2].score: null is not a number"),
     "bbox of 3 values": (_results(1, bbox=[31, 30, 20]), "[1].bbox: 3 values, expected 4 [x, y, w, h]"),
     "fractional image id": (_results(1, image_id=1.5), "[1].image_id: 1.5 is not an integer"),
-    "entry not an object": (GOOD[:1] + [[2, 2, [31, 30, 20, 20], 0.8]], "[1].image_id: entry is list, not an object"),
+    "entry not an object": (GOOD[:1] + [[2, 2, [31, 30, 20, 20], 0.8]], "[1]: the entry is a list, not an object"),
     "empty list": ([], ": the results are empty (no detections to evaluate)"),
     "an object, not a list": ({"annotations": GOOD}, ": expected a COCO results list of {image_id, category_id, bbox, "
-                                                     "score} objects, got a JSON object (a COCO ground-truth file?)"),
+                                                     "score} objects, got an object (a COCO ground-truth file?)"),
 }
 
 
