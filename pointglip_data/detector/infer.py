@@ -30,10 +30,6 @@ class Detections:
     scores: np.ndarray
     labels: np.ndarray
 
-    @staticmethod
-    def empty() -> "Detections":
-        return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=np.int64))
-
 
 @dataclass(frozen=True)
 class DetectSettings:

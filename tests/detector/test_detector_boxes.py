@@ -103,3 +103,18 @@ def test_batched_nms_never_suppresses_across_classes():
 def test_nms_empty():
     assert nms(torch.zeros((0, 4)), torch.zeros(0), 0.5).numel() == 0
     assert batched_nms(torch.zeros((0, 4)), torch.zeros(0), torch.zeros(0, dtype=torch.long), 0.5).numel() == 0
+
+
+def test_finalize_clips_thresholds_suppresses_per_class_and_caps():
+    from pointglip_data.detector.infer import DetectSettings, Detections, finalize
+
+    boxes = np.array([[-5.0, 10, 50, 60], [0, 10, 50, 60], [0, 10, 50, 60], [60, 60, 90, 95], [10, 10, 10, 20],
+                      [1, 1, 5, 5]])
+    scores = np.array([0.9, 0.8, 0.7, 0.6, 0.95, 0.01])
+    labels = np.array([0, 0, 1, 0, 0, 1])
+    out = finalize(Detections(boxes, scores, labels), 80, 90, DetectSettings(score_thr=0.05, nms_iou=0.5))
+    # The zero-width box and the 0.01 score go; box 1 is suppressed by box 0 (same class), box 2 is another class.
+    assert out.scores.tolist() == [0.9, 0.7, 0.6]
+    assert out.boxes_xyxy[0].tolist() == [0, 10, 50, 60] and out.boxes_xyxy[2].tolist() == [60, 60, 80, 90]
+    capped = finalize(Detections(boxes, scores, labels), 80, 90, DetectSettings(max_dets=2))
+    assert capped.scores.tolist() == [0.9, 0.7]
