@@ -9,12 +9,10 @@ and records how many were dropped. The array code downstream trusts these record
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import json
 import os
 import warnings
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -32,6 +30,7 @@ from pointglip_data.evaluate.fields import (
     number_problem,
     pluck,
 )
+from pointglip_data.io.gc import gc_paused
 from pointglip_data.io.jsonio import read_json
 
 _RESULT_FIELDS = ("image_id", "category_id", "bbox", "score")
@@ -103,7 +102,7 @@ def load_ground_truth(source: Any) -> CocoGroundTruth:
     """Read and validate COCO ground truth from a path, a COCO dict, a pycocotools COCO object or a CocoGroundTruth."""
     if isinstance(source, CocoGroundTruth):
         return source
-    with _gc_paused():
+    with gc_paused():
         return _load_ground_truth(source)
 
 
@@ -204,7 +203,7 @@ def load_detections(
     """
     if isinstance(source, CocoDetections):
         return source
-    with _gc_paused():
+    with gc_paused():
         return _load_detections(source, gt, skip_invalid=skip_invalid, allow_empty=allow_empty)
 
 
@@ -351,20 +350,6 @@ def _read_json(path: str | os.PathLike[str], what: str) -> Any:
             return json.loads(Path(path).read_bytes())
         except (OSError, ValueError):
             raise exc from None
-
-
-@contextlib.contextmanager
-def _gc_paused() -> Iterator[None]:
-    """Pause the cyclic garbage collector while JSON is parsed and turned into arrays: a results file makes ~10^6
-    containers (none in a cycle), and the collections their allocation triggers would take longer than the parse.
-    The parsed objects are freed (by reference counting) before collection resumes."""
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
 
 
 def _columns_from_numpy(array: np.ndarray, name: str) -> dict[str, Any]:
