@@ -112,7 +112,7 @@ def train(
     if json_out:
         print_json(summary)
     elif not quiet:
-        rows = [[k, v] for k, v in summary.items()]
+        rows = [[k, f"{v:.1f} s" if k == "seconds" else v] for k, v in summary.items()]
         stdout().print(make_table(f"train: {train_json.name} -> {out}", ["", "value"], rows))
 
 
