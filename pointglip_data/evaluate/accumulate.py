@@ -1,4 +1,4 @@
-"""COCOeval.accumulate and .summarize on arrays: precision/recall per (IoU, recall point, category, area, max_dets).
+"""COCOeval.accumulate on arrays: precision/recall per (IoU, recall point, category, area range, max_dets).
 
 Shapes and values follow pycocotools: precision (T, R, K, A, M) and scores (T, R, K, A, M), recall (T, K, A, M),
 -1 where a category has no counted ground truth. All categories, IoU thresholds and recall points are handled in one
@@ -58,15 +58,13 @@ def accumulate(
         # Only each image's top max_det detections (per category) take part, in the same relative order.
         kept = rank < max_det
         sel = None if kept.all() else np.flatnonzero(kept)
-        ranked = _RankedDetections(
-            category=det_category[order] if sel is None else det_category[order[sel]],
-            score=det_score[order] if sel is None else det_score[order[sel]],
-        )
+        dets = order if sel is None else order[sel]
+        category, score = det_category[dets], det_score[dets]
         for a in range(num_areas):
             st = state[a] if sel is None else state[a][:, sel]
             npig = num_regular_gt[:, a]
             has_gt = npig > 0
-            q, ss, rc = _precision_at_recall_points(st == TRUE_POSITIVE, st == FALSE_POSITIVE, ranked, npig,
+            q, ss, rc = _precision_at_recall_points(st == TRUE_POSITIVE, st == FALSE_POSITIVE, category, score, npig,
                                                     recall_thresholds, num_cats)
             precision[:, :, has_gt, a, m] = q[:, :, has_gt]
             scores[:, :, has_gt, a, m] = ss[:, :, has_gt]
@@ -74,25 +72,18 @@ def accumulate(
     return Accumulated(precision=precision, recall=recall, scores=scores)
 
 
-@dataclass(frozen=True, eq=False)
-class _RankedDetections:
-    """Detections sorted by (category, -score, image, rank): category (N,) and score (N,)."""
-
-    category: np.ndarray
-    score: np.ndarray
-
-
 def _precision_at_recall_points(
     tp: np.ndarray,
     fp: np.ndarray,
-    dets: _RankedDetections,
+    category: np.ndarray,
+    score: np.ndarray,
     npig: np.ndarray,
     recall_thresholds: np.ndarray,
     num_cats: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Precision and score at each recall point, and the final recall, per IoU threshold and category.
 
-    tp, fp: (T, N) bool over `dets` order. Returns q (T, R, K), ss (T, R, K), rc (T, K); entries of categories with
+    tp, fp: (T, N) bool; category, score: (N,); the N detections sorted by (category, -score, image, rank). Returns q (T, R, K), ss (T, R, K), rc (T, K); entries of categories with
     npig == 0 are meaningless (the caller leaves them -1).
 
     pycocotools takes, at recall point r, the running maximum from the right of tp / (tp + fp + eps) at the first
@@ -101,12 +92,12 @@ def _precision_at_recall_points(
     """
     num_iou, _ = tp.shape
     num_rec = recall_thresholds.size
-    counts = np.bincount(dets.category, minlength=num_cats)  # detections per category: contiguous runs
+    counts = np.bincount(category, minlength=num_cats)  # detections per category: contiguous runs
     seg_start = np.cumsum(counts) - counts
     fp_before_pos = np.zeros((num_iou, tp.shape[1] + 1), dtype=np.int32)  # false positives before each position
     np.cumsum(fp, axis=1, dtype=np.int32, out=fp_before_pos[:, 1:])
     ev_t, ev_pos = np.divmod(np.flatnonzero(tp), tp.shape[1])  # every true positive, by (t, position)
-    ev_cat = dets.category[ev_pos]
+    ev_cat = category[ev_pos]
     ev_run = ev_t * num_cats + ev_cat
     run_count = np.bincount(ev_run, minlength=num_iou * num_cats)
     run_start = np.cumsum(run_count) - run_count
@@ -138,12 +129,12 @@ def _precision_at_recall_points(
         live_in_range = in_range.transpose(0, 2, 1)[live]
         blocks = np.where(live_in_range, blocks, -np.inf)
         envelope = np.maximum.accumulate(blocks[:, ::-1], axis=1)[:, ::-1]
-        ev_score = np.concatenate([dets.score[ev_pos], [0.0]])
+        ev_score = np.concatenate([score[ev_pos], [0.0]])
         q.transpose(0, 2, 1)[live] = np.where(live_in_range, envelope, 0.0)
         ss.transpose(0, 2, 1)[live] = np.where(live_in_range, ev_score[bounds[:, :num_rec]], 0.0)
     # Recall point 0 (need 0) sits at the category's first detection, true positive or not.
     at_first = (need == 0) & (counts > 0)[None, None, :]
-    first_score = dets.score[np.minimum(seg_start, max(dets.score.size - 1, 0))] if dets.score.size else seg_start * 0.0
+    first_score = score[np.minimum(seg_start, max(score.size - 1, 0))] if score.size else seg_start * 0.0
     ss = np.where(at_first, first_score[None, None, :], ss)
     return q, ss, rc
 
