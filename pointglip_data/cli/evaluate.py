@@ -11,7 +11,7 @@ from typing import Optional
 import typer
 
 from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
-from pointglip_data.errors import OutputError, UsageError
+from pointglip_data.errors import UsageError
 
 HELP = """Score COCO detections against COCO ground truth: the 12 COCO numbers, identical to pycocotools' COCOeval
 (iouType bbox), per-class AP / AP50 / AP75 / AR100, and TP / FP / FN at one IoU and score threshold.
@@ -59,13 +59,13 @@ def evaluate_command(
     from pointglip_data.evaluate import EvalSettings, evaluate_arrays, load_detections, load_ground_truth
     from pointglip_data.evaluate.evaluator import resolve_categories
     from pointglip_data.evaluate.settings import COCO_IOU_THRESHOLDS
-    from pointglip_data.evaluate.writer import REPORT_JSON, write_report
+    from pointglip_data.evaluate.writer import check_report_folder, write_report
 
     ious = COCO_IOU_THRESHOLDS if iou_thresholds is None else _floats(iou_thresholds, "--iou-thresholds")
     settings = EvalSettings(iou_thresholds=ious, max_dets=_ints(max_dets, "--max-dets"),
                             score_threshold=score_threshold, count_iou=count_iou)
-    if out is not None and (out / REPORT_JSON).exists() and not overwrite:
-        raise OutputError(f"{out}: already holds a report ({REPORT_JSON}); pass --overwrite to replace it")
+    if out is not None:
+        check_report_folder(out, overwrite=overwrite)  # before the work, not after it
     show_progress = not (quiet or json_out) and sys.stderr.isatty()
     steps = 4 if out is not None else 3
     with progress_bar(show_progress) as progress:

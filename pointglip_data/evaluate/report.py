@@ -14,6 +14,7 @@ from pointglip_data.evaluate.summary import STAT_NAMES
 REPORT_FORMAT = "pointglip-eval-report"
 REPORT_VERSION = 1
 
+
 def stat_labels(settings: EvalSettings) -> tuple[str, ...]:
     """pycocotools' description of each of the 12 statistics under `settings` (as its summary printout reads)."""
     t = settings.iou_thresholds

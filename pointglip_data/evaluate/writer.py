@@ -36,10 +36,7 @@ def write_report(report: EvalReport, out_dir: str | Path, *, plots: bool = True,
     An `out_dir` that already holds a report.json raises OutputError unless `overwrite`.
     """
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: exists and is not a folder")
-    if (out / REPORT_JSON).exists() and not overwrite:
-        raise OutputError(f"{out}: already holds a report ({REPORT_JSON}); pass --overwrite to replace it")
+    check_report_folder(out, overwrite=overwrite)
     data = report.to_dict()
     validate(data, SCHEMA)  # a report that breaks its own schema is a bug: fail before writing anything
     plot_files: dict[str, str] = {}
@@ -51,3 +48,12 @@ def write_report(report: EvalReport, out_dir: str | Path, *, plots: bool = True,
     write_json(out / REPORT_JSON, data)
     return ReportFiles(json=out / REPORT_JSON, markdown=out / REPORT_MD,
                        plots=tuple(out / p for p in plot_files.values()))
+
+
+def check_report_folder(out_dir: str | Path, *, overwrite: bool) -> None:
+    """Raise OutputError if `out_dir` is a file, or already holds a report and `overwrite` is False."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: exists and is not a folder")
+    if (out / REPORT_JSON).exists() and not overwrite:
+        raise OutputError(f"{out}: already holds a report ({REPORT_JSON}); pass --overwrite to replace it")
