@@ -45,11 +45,10 @@ def register(app: typer.Typer) -> None:
 
 def set_threads(threads: int) -> None:
     """Torch's intra-op threads for this process (0: all cores)."""
-    import os
-
+    from pointglip_data.detector.config import machine_cores
     from pointglip_data.errors import require
 
-    require("torch", "detector").set_num_threads(threads or os.cpu_count() or 1)
+    require("torch", "detector").set_num_threads(threads or machine_cores())
 
 
 def _show_progress(quiet: bool, json_out: bool) -> bool:

@@ -105,6 +105,16 @@ class TrainConfig:
         return self
 
 
+def machine_cores() -> int:
+    """Cores this process may run on (its CPU affinity, which container limits narrow), at least 1."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - platforms without sched_getaffinity
+        return os.cpu_count() or 1
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
     """A config as plain JSON-ready values (tuples become lists)."""
     return dataclasses.asdict(cfg)

@@ -9,7 +9,6 @@ an uninterrupted one exactly.
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -20,7 +19,7 @@ import numpy as np
 
 from pointglip_data import __version__
 from pointglip_data.detector.checkpoint import load_checkpoint, save_checkpoint
-from pointglip_data.detector.config import TrainConfig, to_dict, train_config_from_dict
+from pointglip_data.detector.config import TrainConfig, machine_cores, to_dict, train_config_from_dict
 from pointglip_data.detector.data import CocoSet, ImageCache, canvas_size, load_coco, make_sample
 from pointglip_data.detector.infer import BuiltinBackend, DetectSettings, detect
 from pointglip_data.detector.prompt import build_caption, normalize_name
@@ -173,7 +172,7 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     from pointglip_data.detector.model import GroundingDetector
 
     cfg.validate()
-    torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
+    torch.set_num_threads(cfg.threads or machine_cores())
     data = prepare_data(cfg, train_json, val_json, images_root, val_images_root)
     cfg = replace(cfg, model=replace(cfg.model, class_names=data.class_names,
                                      input_encoding=resolve_encoding(cfg, data)))
