@@ -168,7 +168,7 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
            on_step, on_epoch) -> TrainResult:  # noqa: ANN001
     torch = require("torch", "detector")
     from pointglip_data.detector.backbone import load_backbone_weights
-    from pointglip_data.detector.losses import Targets, detection_loss
+    from pointglip_data.detector.losses import detection_loss
     from pointglip_data.detector.model import GroundingDetector
 
     cfg.validate()
@@ -179,12 +179,11 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     out = Path(out_dir)
     data_record = {"train": str(Path(train_json).resolve()), "val": str(Path(val_json).resolve()),
                    "images": str(Path(images_root).resolve()) if images_root else None}
-    ck = _check_run_folder(out, cfg, data_record, resume, overwrite)
-
     torch.manual_seed(cfg.seed)
     model = GroundingDetector(cfg.model)
-    if backbone_weights and ck is None:
+    if backbone_weights and not resume:  # a resumed run takes its weights from last.pt
         load_backbone_weights(model.backbone, backbone_weights)
+    ck = _check_run_folder(out, cfg, data_record, resume, overwrite)
     params = [p for p in model.parameters() if p.requires_grad]
     decay = [p for p in params if p.ndim > 1]
     no_decay = [p for p in params if p.ndim <= 1]
@@ -209,7 +208,6 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     # has at least `min_steps_per_epoch` steps and validation does not dominate the run.
     iters = max(math.ceil(len(train_images) / cfg.batch_size), cfg.min_steps_per_epoch)
     total_steps = cfg.epochs * iters
-    names = list(data.class_names)
     t_run = time.perf_counter()
     stopped = ck["stopped"] if ck is not None else "running"
     if stopped == "patience":
@@ -228,15 +226,8 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
             for group in opt.param_groups:
                 group["lr"] = lr
             idx = order[it * cfg.batch_size : (it + 1) * cfg.batch_size]
-            samples = [make_sample(train_images[i], cache, data.train.boxes[train_images[i].id], data.train_labels,
-                                   canvas, rng, hflip=cfg.hflip, scale_jitter=cfg.scale_jitter) for i in idx]
-            perm = rng.permutation(len(names)) if cfg.shuffle_prompt else np.arange(len(names))
-            rank = np.argsort(perm)  # class index -> its position in this batch's caption
-            caption = build_caption([names[i] for i in perm], cfg.model.prompt_separator)
-            encoded = model.text_encoder.encode(caption)
-            images = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2)
-            targets = [Targets(torch.from_numpy(s.boxes_xyxy), torch.from_numpy(rank[s.labels]),
-                               torch.from_numpy(s.crowd_xyxy)) for s in samples]
+            images, targets, encoded = _batch(cfg, data, [train_images[i] for i in idx], cache, canvas, rng,
+                                              model.text_encoder)
             outputs = model(images, encoded)
             losses = detection_loss(outputs, targets, encoded.positive_map, encoded.mask,
                                     anchor_scale=cfg.model.anchor_scale, topk=cfg.model.atss_topk)
@@ -253,11 +244,7 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
                 on_step({"epoch": epoch + 1, "step": it + 1, "steps": iters, "loss": float(losses["total"].detach())})
         train_seconds = time.perf_counter() - t0
         t1 = time.perf_counter()
-        model.eval()
-        backend = BuiltinBackend(model, cfg, cache=val_cache)
-        results = detect(backend, data.val_images, names, data.val_category_ids,
-                         DetectSettings(score_thr=cfg.val_score_thr, batch_size=cfg.batch_size))
-        scores = score_detections(data.val_gt, results)
+        scores, n_results = _validate(model, cfg, data, val_cache)
         val_seconds = time.perf_counter() - t1
         improved = scores.ap50 > best_ap50
         if improved:
@@ -267,7 +254,7 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
         record = {
             "epoch": epoch + 1, "lr": lr, "loss": sums["total"] / iters, "loss_cls": sums["cls"] / iters,
             "loss_box": sums["box"] / iters, "loss_ctr": sums["ctr"] / iters, "val_ap": scores.ap,
-            "val_ap50": scores.ap50, "val_ap75": scores.ap75, "val_detections": len(results),
+            "val_ap50": scores.ap50, "val_ap75": scores.ap75, "val_detections": n_results,
             "train_seconds": round(train_seconds, 3), "val_seconds": round(val_seconds, 3), "best": improved,
         }
         metrics.append(record)
@@ -288,6 +275,34 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
             break
     _write_metrics(out, cfg, data, data_record, metrics, best_epoch, best_ap50, stopped)
     return TrainResult(out, best_epoch, best_ap50, len(metrics), stopped, time.perf_counter() - t_run, metrics)
+
+
+def _batch(cfg: TrainConfig, data: TrainData, images: list, cache: ImageCache, canvas: tuple[int, int],
+           rng: np.random.Generator, text_encoder: Any):
+    """One training step's input: augmented images (B, 3, H, W) uint8, their targets, and the caption encoded with
+    the classes in a fresh order (each box's label is its class's position in that caption)."""
+    torch = require("torch", "detector")
+    from pointglip_data.detector.losses import Targets
+
+    samples = [make_sample(im, cache, data.train.boxes[im.id], data.train_labels, canvas, rng, hflip=cfg.hflip,
+                           scale_jitter=cfg.scale_jitter) for im in images]
+    names = data.class_names
+    perm = rng.permutation(len(names)) if cfg.shuffle_prompt else np.arange(len(names))
+    rank = np.argsort(perm)  # class index -> its position in this batch's caption
+    encoded = text_encoder.encode(build_caption([names[i] for i in perm], cfg.model.prompt_separator))
+    batch = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2)
+    targets = [Targets(torch.from_numpy(s.boxes_xyxy), torch.from_numpy(rank[s.labels]), torch.from_numpy(s.crowd_xyxy))
+               for s in samples]
+    return batch, targets, encoded
+
+
+def _validate(model: Any, cfg: TrainConfig, data: TrainData, cache: ImageCache):
+    """Detect on the validation subset and score it: (Scores, number of detections)."""
+    model.eval()
+    backend = BuiltinBackend(model, cfg, cache=cache)
+    results = detect(backend, data.val_images, list(data.class_names), data.val_category_ids,
+                     DetectSettings(score_thr=cfg.val_score_thr, batch_size=cfg.batch_size))
+    return score_detections(data.val_gt, results), len(results)
 
 
 def _write_metrics(out: Path, cfg: TrainConfig, data: TrainData, data_record: dict, metrics: list, best_epoch: int,
