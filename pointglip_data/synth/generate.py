@@ -82,6 +82,17 @@ class SynthConfig:
         return max(1, self.scenes // 5) if self.scenes >= 2 else 0
 
 
+def coverage_categories(config: SynthConfig, index: int) -> list:
+    """The classes scene `index` must show, so that every class is in the train *and* the val split.
+
+    With G = min(train scenes, val scenes) (at least 1), class j goes to the scenes i with i mod G == j mod G: every
+    residue appears among the first (train) and among the last (val) scenes.
+    """
+    n_val = config.num_val_scenes
+    groups = max(1, min(config.scenes - n_val, n_val))
+    return [c for j, c in enumerate(CATEGORIES) if j % groups == index % groups]
+
+
 def token(seed: int, *parts: object) -> str:
     """A deterministic 32-hex token, unique per (seed, parts)."""
     return hashlib.md5("|".join([str(seed), *map(str, parts)]).encode()).hexdigest()
@@ -220,7 +231,7 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
     n = config.samples_per_scene
     layout_rng = np.random.default_rng([seed, index, 0])
     jitter_rng = np.random.default_rng([seed, index, 3])
-    must = [c for j, c in enumerate(CATEGORIES) if j % config.scenes == index]
+    must = coverage_categories(config, index)
     duration = (n - 1) / rig.KEYFRAME_RATE_HZ
     layout = make_scene(layout_rng, index, duration, config.objects_per_scene, must)
     layout = clear_line_of_sight(layout, np.linspace(0.0, duration, min(n, 4)))

@@ -192,7 +192,9 @@ def make_scene(
         moving = bool(rng.random() < cat.moving)
         rider = bool(cat.shape == "rider" and (moving or rng.random() < 0.3))
         placed = None
-        for _attempt in range(30):
+        for attempt in range(200 if near else 30):
+            if near and attempt >= 100 and cat.zone in ("lane", "parking"):
+                moving = True  # a coverage vehicle that finds no parking space joins the traffic
             side = float(rng.choice([-1.0, 1.0]))
             if moving:
                 track = _track_for(cat)
@@ -217,7 +219,7 @@ def make_scene(
                     yaw_offset = float(rng.choice([0.0, np.pi])) + rng.normal(0, 0.03)
                 else:
                     yaw_offset = float(rng.uniform(-np.pi, np.pi))
-            s0 = float(rng.uniform(ego_s0 - 15.0, ego_s0 + travel + 25.0) if near else rng.uniform(s_lo, s_hi))
+            s0 = float(rng.uniform(ego_s0 - 30.0, ego_s0 + travel + 45.0) if near else rng.uniform(s_lo, s_hi))
             if key == ("lane", EGO_LANE):
                 # traffic in the ego lane keeps its distance: never within 12 m ahead or 8 m behind the ego
                 gap = s0 - ego_s0
@@ -234,7 +236,7 @@ def make_scene(
                 if near and key[0] != "lane" and key[0] != "parking":
                     # keep the parking strip on its side clear along the line of sight of the approaching ego,
                     # so class-coverage objects are actually seen
-                    occupied.setdefault(("parking", float(np.sign(d))), _Intervals()).take(s0 - 14.0, s0 + 2.0)
+                    occupied.setdefault(("parking", float(np.sign(d))), _Intervals()).take(s0 - 9.0, s0 + 1.0)
                 break
         if placed is None:
             continue

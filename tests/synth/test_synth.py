@@ -85,3 +85,15 @@ def test_cli_synth_and_errors(cli, tmp_path):
 def test_help(cli, cmd):
     r = cli(*cmd)
     assert r.code == 0 and "Usage" in r.out
+
+
+def test_every_class_is_in_train_and_val(tmp_path):
+    from pointglip_data.synth.generate import coverage_categories
+
+    for scenes in (2, 5, 10, 11):
+        cfg = SynthConfig(scenes=scenes)
+        names = [{c.name for c in coverage_categories(cfg, i)} for i in range(scenes)]
+        n_val = cfg.num_val_scenes
+        all_names = {c.name for c in CATEGORIES}
+        assert set().union(*names[: scenes - n_val]) == all_names
+        assert set().union(*names[scenes - n_val :]) == all_names
