@@ -129,3 +129,26 @@ def test_auto_input_encoding_follows_the_depth_files(toy_data, toy_run, tmp_path
         train(tiny_config(epochs=1, model=ModelConfig(image_max_side=128, input_encoding="hha")), bare,
               toy_data.val, toy_data.root, tmp_path / "h")
     assert not (tmp_path / "h").exists()
+
+
+def test_training_on_camera_images_validates_on_depth(toy_data, tmp_path):
+    """The paper's transfer setting: `camera_file_name` for training, depth renderings for validation."""
+    import json
+    import shutil
+
+    data = json.loads(toy_data.train.read_text())
+    for im in data["images"]:
+        camera = "camera/" + im["file_name"].split("/", 1)[1]
+        (toy_data.root / camera).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(toy_data.root / im["file_name"], toy_data.root / camera)  # stands in for the RGB image
+        im["camera_file_name"] = camera
+        im["file_name"] = "images/CAM_FRONT/not-used.png"  # training must not read the depth rendering
+    split = toy_data.root / "camera_split.json"
+    split.write_text(json.dumps(data))
+    result = train(tiny_config(epochs=1, image_field="camera_file_name"), split, toy_data.val, toy_data.root,
+                   tmp_path / "cam")
+    assert result.epochs_run == 1
+    cfg = load_checkpoint(tmp_path / "cam" / "last.pt")["config"]
+    assert cfg["image_field"] == "camera_file_name" and cfg["model"]["input_encoding"] == "rendering"
+    with pytest.raises(UsageError, match="cannot train on camera images"):
+        tiny_config(image_field="camera_file_name", model=ModelConfig(input_encoding="hha")).validate()
