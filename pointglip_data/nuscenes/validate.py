@@ -36,6 +36,16 @@ def _summarise(count: int) -> str:
     return f" (and {count - 1} more like it)" if count > 1 else ""
 
 
+def _first(level: str, table: Table, rows: np.ndarray, describe, count: int | None = None) -> list[Problem]:  # noqa: ANN001
+    """One problem for the first of `rows` (row indices of `table`), naming file, table and token; `describe(i)`
+    says what is wrong with row i. Empty when `rows` is."""
+    if rows.size == 0:
+        return []
+    i = int(rows[0])
+    n = rows.size if count is None else count
+    return [Problem(level, f"{table.path}: {table.name} {_token(table, i)} {describe(i)}{_summarise(n)}")]
+
+
 def check_references(tables: dict[str, Table]) -> list[Problem]:
     """Every token field must point to an existing row of its table ("" allowed where the format allows it)."""
     problems: list[Problem] = []
@@ -51,31 +61,20 @@ def check_references(tables: dict[str, Table]) -> list[Problem]:
                 bad = rows < 0
                 if f.allow_empty:
                     bad &= values != b""
-                idx = np.flatnonzero(bad)
-                if idx.size:
-                    i = int(idx[0])
-                    problems.append(
-                        Problem(
-                            "error",
-                            f"{table.path}: {name} {_token(table, i)} field '{f.name}' points to a {f.ref} "
-                            f"that does not exist ({values[i].decode()}){_summarise(idx.size)}",
-                        )
-                    )
+                problems += _first(
+                    "error", table, np.flatnonzero(bad),
+                    lambda i, f=f, values=values: f"field '{f.name}' points to a {f.ref} that does not exist ({values[i].decode()})",
+                )  # fmt: skip
             else:
                 lists = table[f.name]
                 if len(lists.values) == 0:
                     continue
-                rows = target.rows(lists.values)
-                idx = np.flatnonzero(rows < 0)
-                if idx.size:
-                    i = int(lists.owners[idx[0]])
-                    problems.append(
-                        Problem(
-                            "error",
-                            f"{table.path}: {name} {_token(table, i)} field '{f.name}' lists a {f.ref} that does "
-                            f"not exist ({lists.values[idx[0]].decode()}){_summarise(idx.size)}",
-                        )
-                    )
+                missing = np.flatnonzero(target.rows(lists.values) < 0)
+                problems += _first(
+                    "error", table, lists.owners[missing],
+                    lambda i, f=f, lists=lists, missing=missing: f"field '{f.name}' lists a {f.ref} that does not exist "
+                    f"({lists.values[missing[0]].decode()})",
+                )  # fmt: skip
     problems += _check_logs_have_maps(tables)
     return problems
 
@@ -108,93 +107,47 @@ def check_geometry(tables: dict[str, Table]) -> list[Problem]:
             finite = np.isfinite(values)
             if f.kind == "intrinsic":
                 finite |= np.isnan(values).all(axis=1, keepdims=True)  # [] (no intrinsic) is stored as NaN
-            idx = np.flatnonzero(~finite.all(axis=1))
-            if idx.size:
-                i = int(idx[0])
-                problems.append(
-                    Problem(
-                        "error",
-                        f"{table.path}: {name} {_token(table, i)} field '{f.name}' has a non-finite value "
-                        f"({col[i].tolist()}){_summarise(idx.size)}",
-                    )
-                )
+            bad = np.flatnonzero(~finite.all(axis=1))
+            if bad.size:
+                problems += _first("error", table, bad, lambda i, f=f, col=col: f"field '{f.name}' has a non-finite value ({col[i].tolist()})")
                 continue
             if f.name == "rotation":
                 problems += _check_quaternions(table, col)
             if name == "sample_annotation" and f.name == "size":
-                idx = np.flatnonzero((col <= 0).any(axis=1))
-                if idx.size:
-                    i = int(idx[0])
-                    problems.append(
-                        Problem(
-                            "error",
-                            f"{table.path}: sample_annotation {_token(table, i)} field 'size' must be positive "
-                            f"(width, length, height), got {col[i].tolist()}{_summarise(idx.size)}",
-                        )
-                    )
+                problems += _first(
+                    "error", table, np.flatnonzero((col <= 0).any(axis=1)),
+                    lambda i, col=col: f"field 'size' must be positive (width, length, height), got {col[i].tolist()}",
+                )  # fmt: skip
     problems += _check_camera_intrinsics(tables)
     return problems
 
 
 def _check_quaternions(table: Table, rot: np.ndarray) -> list[Problem]:
-    problems: list[Problem] = []
     norm = np.linalg.norm(rot, axis=1)
     off = np.abs(norm - 1.0)
     far = np.flatnonzero(off > QUAT_NORMALISE_TOL)
-    if far.size:
-        i = int(far[0])
-        problems.append(
-            Problem(
-                "error",
-                f"{table.path}: {table.name} {_token(table, i)} field 'rotation' is not a unit quaternion "
-                f"(norm {norm[i]:.6g}){_summarise(far.size)}",
-            )
-        )
     near = np.flatnonzero((off > QUAT_EXACT_TOL) & (off <= QUAT_NORMALISE_TOL))
-    if near.size:
-        i = int(near[0])
-        problems.append(
-            Problem(
-                "warning",
-                f"{table.path}: {table.name} {_token(table, i)} field 'rotation' has norm {norm[i]:.9g}; "
-                f"normalised{_summarise(near.size)}",
-            )
-        )
-        rot[near] /= norm[near, None]
+    problems = _first("error", table, far, lambda i: f"field 'rotation' is not a unit quaternion (norm {norm[i]:.6g})")
+    problems += _first("warning", table, near, lambda i: f"field 'rotation' has norm {norm[i]:.9g}; normalised")
+    rot[near] /= norm[near, None]
     return problems
 
 
 def _check_camera_intrinsics(tables: dict[str, Table]) -> list[Problem]:
     cs, sensor = tables["calibrated_sensor"], tables["sensor"]
     sensor_rows = sensor.rows(cs["sensor_token"])
-    valid = sensor_rows >= 0
-    modality = np.where(valid, sensor["modality"][np.maximum(sensor_rows, 0)], b"")
-    missing = np.isnan(cs["camera_intrinsic"]).all(axis=(1, 2))
-    idx = np.flatnonzero((modality == b"camera") & missing)
-    problems = []
-    if idx.size:
-        i = int(idx[0])
-        channel = sensor.text("channel", int(sensor_rows[i]))
-        problems.append(
-            Problem(
-                "error",
-                f"{cs.path}: calibrated_sensor {_token(cs, i)} ({channel}) is a camera with no camera_intrinsic"
-                f"{_summarise(idx.size)}",
-            )
-        )
+    camera = np.where(sensor_rows >= 0, sensor["modality"][np.maximum(sensor_rows, 0)], b"") == b"camera"
     K = cs["camera_intrinsic"]
-    bad = np.flatnonzero(
-        (modality == b"camera") & ~missing & ~((K[:, 0, 0] > 0) & (K[:, 1, 1] > 0) & (np.abs(K[:, 2, 2] - 1) < 1e-9))
-    )
-    if bad.size:
-        i = int(bad[0])
-        problems.append(
-            Problem(
-                "error",
-                f"{cs.path}: calibrated_sensor {_token(cs, i)} field 'camera_intrinsic' is not a pinhole matrix "
-                f"(fx, fy > 0, K[2][2] = 1): {K[i].tolist()}{_summarise(bad.size)}",
-            )
-        )
+    missing = np.isnan(K).all(axis=(1, 2))
+    pinhole = (K[:, 0, 0] > 0) & (K[:, 1, 1] > 0) & (np.abs(K[:, 2, 2] - 1) < 1e-9)
+    problems = _first(
+        "error", cs, np.flatnonzero(camera & missing),
+        lambda i: f"({sensor.text('channel', int(sensor_rows[i]))}) is a camera with no camera_intrinsic",
+    )  # fmt: skip
+    problems += _first(
+        "error", cs, np.flatnonzero(camera & ~missing & ~pinhole),
+        lambda i: f"field 'camera_intrinsic' is not a pinhole matrix (fx, fy > 0, K[2][2] = 1): {K[i].tolist()}",
+    )  # fmt: skip
     return problems
 
 
