@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from detector_scenes import make_depth_dataset
+from detector_scenes import make_depth_dataset, tiny_config  # noqa: F401  (tiny_config: used by the fixtures below)
 
 pytest.importorskip("torch")
 
@@ -24,17 +24,6 @@ def toy_data(tmp_path_factory) -> ToyData:
     root = tmp_path_factory.mktemp("toy")
     train, val = make_depth_dataset(root, n_train=12, n_val=6, width=256, height=144, seed=3)
     return ToyData(root, train, val)
-
-
-def tiny_config(**overrides):
-    """Settings that train in about a second per epoch on 12 small images (one thread: tiny tensors gain nothing from
-    two, and a second thread stalls badly when other processes share the cores)."""
-    from pointglip_data.detector.config import ModelConfig, TrainConfig
-
-    model = overrides.pop("model", ModelConfig(image_max_side=128))
-    base = dict(model=model, epochs=2, batch_size=4, min_steps_per_epoch=1, warmup_iters=2, val_max_images=0, threads=1)
-    base.update(overrides)
-    return TrainConfig(**base)
 
 
 @pytest.fixture(scope="session")

@@ -137,3 +137,14 @@ def make_depth_dataset(
         write_json(path, {"images": images, "annotations": annotations, "categories": categories})
         paths.append(path)
     return paths[0], paths[1]
+
+
+def tiny_config(**overrides):
+    """Settings that train in about a second per epoch on 12 small images (one thread: tiny tensors gain nothing from
+    two, and a second thread stalls badly when other processes share the cores)."""
+    from pointglip_data.detector.config import ModelConfig, TrainConfig
+
+    model = overrides.pop("model", ModelConfig(image_max_side=128))
+    base = dict(model=model, epochs=2, batch_size=4, min_steps_per_epoch=1, warmup_iters=2, val_max_images=0, threads=1)
+    base.update(overrides)
+    return TrainConfig(**base)

@@ -8,6 +8,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from detector_scenes import tiny_config  # noqa: E402
+
 from pointglip_data.errors import ModelError, OutputError, UsageError  # noqa: E402
 from pointglip_data.io.schema import validate  # noqa: E402
 
@@ -75,8 +77,6 @@ def test_empty_prompt(cli, toy_data, toy_run, tmp_path, prompt):
 
 @pytest.fixture(scope="module")
 def closed_set_run(toy_data, tmp_path_factory):
-    from conftest import tiny_config
-
     from pointglip_data.detector.config import ModelConfig
     from pointglip_data.detector.train import train
 

@@ -8,7 +8,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from conftest import tiny_config  # noqa: E402
+from detector_scenes import tiny_config  # noqa: E402
 
 from pointglip_data.detector import train as train_module  # noqa: E402
 from pointglip_data.detector.checkpoint import load_checkpoint  # noqa: E402
