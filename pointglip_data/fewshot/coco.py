@@ -15,11 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import orjson
 
 from pointglip_data.errors import CocoFormatError
 from pointglip_data.io.gc import gc_paused
-from pointglip_data.io.jsonio import dumps_json
+from pointglip_data.io.jsonio import dumps_json, parse_json, read_bytes
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,18 +85,8 @@ def _load(source: str | os.PathLike[str] | Mapping[str, Any], name: str | None) 
         digest = hashlib.sha256(dumps_json(dict(source), indent=False)).hexdigest()
         return _index(source, label, label, digest)
     path = Path(source)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise CocoFormatError(f"{path}: COCO file not found") from None
-    except IsADirectoryError:
-        raise CocoFormatError(f"{path}: expected a COCO JSON file, found a folder") from None
-    except OSError as exc:
-        raise CocoFormatError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    try:
-        data = orjson.loads(raw)
-    except orjson.JSONDecodeError as exc:
-        raise CocoFormatError(f"{path}: not JSON ({exc})") from None
+    raw = read_bytes(path, error=CocoFormatError, what="COCO file")
+    data = parse_json(raw, path, error=CocoFormatError)
     return _index(data, str(path), name or path.name, hashlib.sha256(raw).hexdigest())
 
 

@@ -36,18 +36,27 @@ def write_json(path: str | os.PathLike[str], obj: Any, *, indent: bool = True) -
     atomic_write_bytes(path, dumps_json(obj, indent=indent))
 
 
-def read_json(path: str | os.PathLike[str], *, error: type[PointglipError] = PointglipError, what: str = "JSON file") -> Any:
-    """Read a JSON file; a missing or malformed file raises `error` with a one-line message naming the file."""
+def read_bytes(path: str | os.PathLike[str], *, error: type[PointglipError] = PointglipError, what: str = "file") -> bytes:
+    """Read a whole file; a missing, folder or unreadable path raises `error` with a one-line message naming it."""
     p = Path(path)
     try:
-        data = p.read_bytes()
+        return p.read_bytes()
     except FileNotFoundError:
         raise error(f"{p}: {what} not found") from None
     except IsADirectoryError:
         raise error(f"{p}: expected a {what}, found a folder") from None
     except OSError as exc:
         raise error(f"{p}: cannot read {what} ({exc.strerror or exc})") from None
+
+
+def parse_json(raw: bytes, where: str | os.PathLike[str], *, error: type[PointglipError] = PointglipError) -> Any:
+    """Parse JSON bytes read from `where`; malformed JSON raises `error` naming it."""
     try:
-        return orjson.loads(data)
+        return orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
-        raise error(f"{p}: malformed JSON ({exc})") from None
+        raise error(f"{where}: malformed JSON ({exc})") from None
+
+
+def read_json(path: str | os.PathLike[str], *, error: type[PointglipError] = PointglipError, what: str = "JSON file") -> Any:
+    """Read a JSON file; a missing or malformed file raises `error` with a one-line message naming the file."""
+    return parse_json(read_bytes(path, error=error, what=what), Path(path), error=error)

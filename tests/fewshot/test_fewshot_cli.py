@@ -29,7 +29,7 @@ def mutate(fn):
 
 
 BAD_FILES = [
-    ("not-json", b"{images: [", 4, "not JSON"),
+    ("not-json", b"{images: [", 4, "malformed JSON"),
     ("list", b"[1, 2]", 4, "not a COCO file (top level is list"),
     ("no-annotations", mutate(lambda d: d.pop("annotations")), 4, "no 'annotations' list"),
     ("bbox-short", mutate(lambda d: d["annotations"][2].update(bbox=[1, 2, 3])), 4, "annotations[2].bbox: expected [x, y, w, h]"),
