@@ -32,6 +32,26 @@ def cli(capsys):
     return run
 
 
+REPORTS = pytest.StashKey[list]()
+
+
+def pytest_configure(config):
+    config.stash[REPORTS] = []
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    """Print what tests handed to `ci_report` (the tiny demo's evaluation table), so CI's log shows it."""
+    for title, text in config.stash.get(REPORTS, []):
+        terminalreporter.write_sep("=", title)
+        terminalreporter.write_line(text.rstrip())
+
+
+@pytest.fixture
+def ci_report(request):
+    """`ci_report(title, text)` prints `text` in pytest's terminal summary at the end of the run."""
+    return lambda title, text: request.config.stash[REPORTS].append((title, text))
+
+
 @pytest.fixture(scope="session")
 def real_fixture() -> Path:
     if not (REAL_FIXTURE / "v1.0-mini").is_dir():

@@ -11,10 +11,11 @@ pytest.importorskip("torch")
 from pointglip_data.io.schema import validate  # noqa: E402
 
 
-def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path):
+def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path, ci_report):
     out = tmp_path / "demo"
     res = cli("demo", "--tiny", "--out", out)
     assert res.code == 0, res.err
+    ci_report("pointglip demo --tiny: evaluation (the report files stay in the output folder)", res.out)
     for stage in ("synth", "convert", "fewshot", "train", "detect", "evaluate"):
         assert f"demo: {stage}" in res.err
     for model in ("detector", "depth-blob", "random-boxes"):
