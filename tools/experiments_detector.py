@@ -10,6 +10,8 @@ Runs, each on the same synthetic dataset (synth -> convert at --scale, the devki
 - heldout:  a 10-shot split without --heldout classes; AP on those classes given only their names, next to seen ones;
 - transfer: the 10-shot split trained on camera images and evaluated on depth maps (the paper's image-to-depth
             setting), next to the same split trained on depth;
+- synonyms: the 10-shot seed-0 checkpoint prompted with one class at a time, by its own name and by a synonym
+            never trained ("lorry" for truck): how far the pretrained text side carries a renamed class;
 - time:     seconds per training epoch and per validation pass (from every run's metrics).
 Every run's result is stored in WORK/results.json as it finishes, so a rerun skips finished runs. The summary
 (markdown tables) is printed at the end and written to WORK/results.md.
@@ -50,7 +52,7 @@ def parse_args(argv=None):
     p.add_argument("--data", type=Path, default=None, help="an existing convert output folder to use instead")
     p.add_argument("--threads", type=int, default=1, help="torch threads per run (1 on a shared machine)")
     p.add_argument("--jobs", type=int, default=1, help="training runs in parallel (processes)")
-    p.add_argument("--only", default="shots,percent,baselines,heldout,transfer",
+    p.add_argument("--only", default="shots,percent,baselines,heldout,transfer,synonyms",
                    help="comma list of experiments to run")
     return p.parse_args(argv)
 
@@ -176,6 +178,30 @@ def heldout_scores(args, conv: Path, seed: int) -> dict:
     return row
 
 
+SYNONYMS = {"truck": "lorry", "car": "automobile", "pedestrian": "person", "traffic cone": "pylon",
+            "bicycle": "bike", "barrier": "road barricade"}
+
+
+def synonym_scores(conv: Path, checkpoint: Path) -> dict:
+    """AP50 of each class prompted alone, by its trained name and by an untrained synonym."""
+    from pointglip_data.detector.data import load_coco
+    from pointglip_data.detector.infer import BuiltinBackend, DetectSettings, detect
+    from pointglip_data.evaluate import evaluate
+
+    val = load_coco(conv / "coco_val.json", conv)
+    model = BuiltinBackend.from_checkpoint(checkpoint)
+    ids = {n: i for i, n in val.categories.items()}
+    rows = {}
+    for name, synonym in SYNONYMS.items():
+        row = {}
+        for prompt in (name, synonym):
+            dets = detect(model, val.images, [prompt], [ids[name]], DetectSettings())
+            report = evaluate(conv / "coco_val.json", dets, allow_empty=True)
+            row[prompt] = next(c.ap50 for c in report.categories if c.name == name)
+        rows[name] = {"synonym": synonym, "name_AP50": row[name], "synonym_AP50": row[synonym]}
+    return {"checkpoint": str(checkpoint), "classes": rows}
+
+
 def summarize(results: dict) -> str:
     lines = []
 
@@ -209,6 +235,11 @@ def summarize(results: dict) -> str:
             lines += ["", f"held-out classes ({k}): mean AP50 held-out {100 * r['heldout_mean_AP50']:.2f}, "
                       f"seen {100 * r['seen_mean_AP50']:.2f}; per held-out class "
                       + ", ".join(f"{n} {100 * v:.2f}" for n, v in r["heldout"].items())]
+    if "synonyms" in results:
+        lines += ["", "| class (prompted alone) | AP50 by its name | synonym | AP50 by the synonym |",
+                  "| --- | --- | --- | --- |"]
+        for name, r in results["synonyms"]["classes"].items():
+            lines.append(f"| {name} | {100 * r['name_AP50']:.2f} | {r['synonym']} | {100 * r['synonym_AP50']:.2f} |")
     for k, r in results.items():
         if k.startswith("transfer/"):
             lines += ["", f"{k}: AP {100 * r['AP']:.2f}, AP50 {100 * r['AP50']:.2f}, AP75 {100 * r['AP75']:.2f}"]
@@ -256,6 +287,11 @@ def main(argv=None) -> int:
             results[key] = future.result()
             write_json(results_path, results)
             print(f"done {key}: AP50 {100 * results[key]['AP50']:.2f}", flush=True)
+    k = max(ints(args.shots))
+    checkpoint = args.work / "runs" / f"{k}shot_seed{seeds[0]}" / "best.pt"
+    if "synonyms" in only and "synonyms" not in results and checkpoint.is_file():
+        results["synonyms"] = synonym_scores(conv, checkpoint)
+        write_json(results_path, results)
     summary = summarize(results)
     (args.work / "results.md").write_text(summary + "\n")
     print(summary)
