@@ -79,11 +79,12 @@ def ensure_dataset(args) -> Path:
     return conv
 
 
-def make_split_files(conv: Path, protocol: str, values: list, seeds: list[int], classes=None) -> dict:
-    """Write the fewshot splits; returns {(value, seed): path}."""
+def make_split_files(conv: Path, work: Path, protocol: str, values: list, seeds: list[int], classes=None) -> dict:
+    """Write the fewshot splits of conv's training file under work (never into a --data folder); returns
+    {(value, seed): path}. K-shot splits of one seed are nested, so the same K drawn beside other Ks is the same."""
     from pointglip_data.fewshot import FewshotConfig, make_splits, write_splits
 
-    folder = conv / "experiment_splits" / (protocol + ("-" + "-".join(classes) if classes else "")).replace(" ", "_")
+    folder = work / "splits" / (protocol + ("-" + "-".join(classes) if classes else "")).replace(" ", "_")
     if protocol == "percent":
         cfg = FewshotConfig(protocol="percent", shots=(), percents=tuple(values), seeds=tuple(seeds), stratify=True)
     else:
@@ -157,7 +158,7 @@ def heldout_scores(args, conv: Path, seed: int) -> dict:
     val = load_coco(conv / "coco_val.json", conv)
     seen = [n for n in val.categories.values() if n not in held]
     k = max(ints(args.shots))
-    split = make_split_files(conv, "instances", [k], [seed], classes=seen)[(k, seed)]
+    split = make_split_files(conv, args.work, "instances", [k], [seed], classes=seen)[(k, seed)]
     # The split must not carry the held-out classes' boxes at all (fewshot keeps only sampled classes' boxes).
     coco = json.loads(split.read_text())
     held_ids = {cid for cid, n in val.categories.items() if n in held}
@@ -259,14 +260,14 @@ def main(argv=None) -> int:
 
     tasks: list[tuple[str, object, tuple]] = []  # (result key, function, arguments), run below
 
-    shot_splits = make_split_files(conv, "instances", ints(args.shots), seeds)
+    shot_splits = make_split_files(conv, args.work, "instances", ints(args.shots), seeds)
     if "shots" in only:
         for (k, seed), split in sorted(shot_splits.items()):
             tasks.append((f"shots/{k}-shot/seed{seed}", train_and_score,
                           (args, conv, split, args.work / "runs" / f"{k}shot_seed{seed}")))
     if "percent" in only:
         pct = [float(p) for p in args.percent.split(",")]
-        for (p, seed), split in sorted(make_split_files(conv, "percent", pct, seeds).items()):
+        for (p, seed), split in sorted(make_split_files(conv, args.work, "percent", pct, seeds).items()):
             tasks.append((f"percent/{p:g}%/seed{seed}", train_and_score,
                           (args, conv, split, args.work / "runs" / f"{p:g}pct_seed{seed}")))
     if "heldout" in only:
