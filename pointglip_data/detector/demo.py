@@ -26,6 +26,9 @@ STAGE_FOLDERS = ("data", "converted", "splits", "run", "baselines", "report")
 STAGE_FILES = ("dets.json", "demo.json")
 
 
+SHORT_RUN_EPOCHS = 5  # below this the table gets a note that the scores say nothing about the detector
+
+
 @dataclass(frozen=True)
 class DemoConfig:
     """Sizes of every stage; the default finishes in a few minutes on two cores, `tiny()` in about a minute."""
@@ -176,4 +179,8 @@ def evaluation_table(summary: dict[str, Any]):
     per_class = make_table("detector per class (val)", ["class", "gt", "AP", "AP50", "AP75"],
                            [[c["name"], c["gt"], metric(c["AP"]), metric(c["AP50"]), metric(c["AP75"])]
                             for c in summary["per_class"]])
-    return Group(head, per_class, f"report: {summary['report']}")
+    lines = [head, per_class, f"report: {summary['report']}"]
+    if s["train"]["epochs"] < SHORT_RUN_EPOCHS:
+        lines.append(f"note: {s['train']['epochs']} epochs check the chain, they do not train a useful detector "
+                     "(the full demo and docs/benchmarks.md do)")
+    return Group(*lines)

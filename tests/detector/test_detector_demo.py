@@ -21,6 +21,7 @@ def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path, ci_repor
     for model in ("detector", "depth-blob", "random-boxes"):
         assert model in res.out
     assert "detector per class" in res.out and "report:" in res.out
+    assert "2 epochs check the chain" in res.out
     summary = json.loads((out / "demo.json").read_text())
     assert set(summary["scores"]) == {"detector", "depth-blob", "random-boxes"}
     assert summary["epochs_run"] == 2 and (out / "run" / "best.pt").is_file()
