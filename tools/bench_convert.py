@@ -29,7 +29,6 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -92,7 +91,9 @@ def _compute_job(args: tuple[str, str, str, dict]) -> int:
     reader = _reader(root, version)
     config = ConvertConfig(**cfg)
     kf = reader.keyframe(token)
-    process_keyframe(kf, reader.load_lidar(kf.lidar), config, class_map(config.classes, reader.category_names), _BUFFERS)
+    process_keyframe(
+        kf, reader.load_lidar(kf.lidar), config, class_map(config.classes, reader.category_names), _BUFFERS
+    )
     return 1
 
 
@@ -195,21 +196,34 @@ def encoders(root: Path, version: str) -> list[tuple[str, float, float]]:
         rows.append((name, 1000 * (time.perf_counter() - t0) / 10, len(out) / 1024))
 
     for level in (0, 1, 3, 6, 9):
-        bench(f"16-bit PNG, zlib level {level}", lambda lv=level: cv2.imencode(".png", q, [cv2.IMWRITE_PNG_COMPRESSION, lv])[1])
-    bench("16-bit PNG, level 1, RLE strategy", lambda: cv2.imencode(".png", q, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])[1])
+        bench(
+            f"16-bit PNG, zlib level {level}",
+            lambda lv=level: cv2.imencode(".png", q, [cv2.IMWRITE_PNG_COMPRESSION, lv])[1],
+        )
+    bench(
+        "16-bit PNG, level 1, RLE strategy",
+        lambda: cv2.imencode(
+            ".png", q, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+        )[1],
+    )
     bench("16-bit PNG as written (encode_depth_png)", lambda: encode_depth_png(depth))
     img = render_depth(depth, "inverse", 2.0, 80.0)
     bench("8-bit 3-channel rendering + PNG", lambda: encode_png(render_depth(depth, "inverse", 2.0, 80.0)))
     bench("8-bit 3-channel PNG only", lambda: cv2.imencode(".png", img, PNG_PARAMS)[1])
     bench("8-bit JPEG q=95 (lossy; not used)", lambda: cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])[1])
-    bench("sparse .npz, all 6 cameras / 6", lambda: encode_sparse(res.views, 4, 4, "weighted")[: len(encode_sparse(res.views, 4, 4, "weighted")) // 6])
+    bench(
+        "sparse .npz, all 6 cameras / 6",
+        lambda: encode_sparse(res.views, 4, 4, "weighted")[: len(encode_sparse(res.views, 4, 4, "weighted")) // 6],
+    )
     return rows
 
 
 def devkit_rate(root: Path, version: str, python: str, repeat: int) -> dict | None:
     if not Path(python).exists():
         return None
-    proc = subprocess.run([python, "-c", DEVKIT_SCRIPT, str(root), version, str(repeat)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [python, "-c", DEVKIT_SCRIPT, str(root), version, str(repeat)], capture_output=True, text=True
+    )
     if proc.returncode:
         print(proc.stderr, file=sys.stderr)
         return None
@@ -221,7 +235,10 @@ def main() -> None:
     ap.add_argument("--synthetic", type=Path, default=Path(tempfile.gettempdir()) / "pointglip-bench-synth")
     ap.add_argument("--real", type=Path, default=ROOT.parent / "shared" / "fixtures" / "nuscenes-real")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--devkit-python", default=os.environ.get("POINTGLIP_DEVKIT_PYTHON", str(ROOT / ".venv-devkit" / "bin" / "python")))
+    ap.add_argument(
+        "--devkit-python",
+        default=os.environ.get("POINTGLIP_DEVKIT_PYTHON", str(ROOT / ".venv-devkit" / "bin" / "python")),
+    )
     args = ap.parse_args()
     if not (args.synthetic / "v1.0-synth").exists():
         from pointglip_data.synth import SynthConfig, generate
@@ -244,22 +261,45 @@ def main() -> None:
         es = end_to_end_rate(root, version, ConvertConfig(format="sparse"), 1, args.repeat)
         eh = end_to_end_rate(root, version, ConvertConfig(scale=0.5), 1, args.repeat)
         dk = devkit_rate(root, version, args.devkit_python, args.repeat)
-        results[name] = {"compute_1": c1, "compute_k0": c0, "compute_2": c2, "e2e_1": e1, "e2e_2": e2, "e2e_sparse": es, "e2e_half": eh, "devkit": dk}
+        results[name] = {
+            "compute_1": c1,
+            "compute_k0": c0,
+            "compute_2": c2,
+            "e2e_1": e1,
+            "e2e_2": e2,
+            "e2e_sparse": es,
+            "e2e_half": eh,
+            "devkit": dk,
+        }
 
         def rate(r: dict, key: str = "wall_per_kf") -> str:
             return f"{1 / r[key]:.1f} kf/s" if r else "n/a"
 
         dk_cell = f"{rate(dk)} wall, {rate(dk, 'cpu_per_kf')} cpu" if dk else "n/a"
         print(f"| {name} | compute, 1 process, K=5 | {rate(c1)} wall, {rate(c1, 'cpu_per_kf')} cpu | | |")
-        print(f"| {name} | compute, 1 process, K=0 (the devkit way's job) | {rate(c0)} wall, {rate(c0, 'cpu_per_kf')} cpu | {dk_cell} | "
-              + (f"{dk['wall_per_kf'] / c0['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c0['cpu_per_kf']:.1f}x cpu |" if dk else "|"))
+        print(
+            f"| {name} | compute, 1 process, K=0 (the devkit way's job) | {rate(c0)} wall, {rate(c0, 'cpu_per_kf')} cpu | {dk_cell} | "
+            + (
+                f"{dk['wall_per_kf'] / c0['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c0['cpu_per_kf']:.1f}x cpu |"
+                if dk
+                else "|"
+            )
+        )
         if dk:
-            print(f"| {name} | compute, K=5 vs the devkit way (K=0) | {rate(c1)} wall | {rate(dk)} wall | {dk['wall_per_kf'] / c1['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c1['cpu_per_kf']:.1f}x cpu |")
+            print(
+                f"| {name} | compute, K=5 vs the devkit way (K=0) | {rate(c1)} wall | {rate(dk)} wall | {dk['wall_per_kf'] / c1['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c1['cpu_per_kf']:.1f}x cpu |"
+            )
         print(f"| {name} | compute, 2 workers, K=5 | {rate(c2)} wall | | |")
-        print(f"| {name} | end to end, PNG 1600x900, 1 process | {rate(e1)} wall, {rate(e1, 'cpu_per_kf_main_process')} cpu | | |")
+        print(
+            f"| {name} | end to end, PNG 1600x900, 1 process | {rate(e1)} wall, {rate(e1, 'cpu_per_kf_main_process')} cpu | | |"
+        )
         print(f"| {name} | end to end, PNG 1600x900, 2 workers | {rate(e2)} wall | | |")
-        print(f"| {name} | end to end, PNG 800x450 (--scale 0.5), 1 process | {rate(eh)} wall, {rate(eh, 'cpu_per_kf_main_process')} cpu | | |")
-        print(f"| {name} | end to end, --format sparse, 1 process | {rate(es)} wall, {rate(es, 'cpu_per_kf_main_process')} cpu | | |")
+        print(
+            f"| {name} | end to end, PNG 800x450 (--scale 0.5), 1 process | {rate(eh)} wall, {rate(eh, 'cpu_per_kf_main_process')} cpu | | |"
+        )
+        print(
+            f"| {name} | end to end, --format sparse, 1 process | {rate(es)} wall, {rate(es, 'cpu_per_kf_main_process')} cpu | | |"
+        )
     print("\nwhere the time goes (synthetic, compute, ms per keyframe, cProfile):\n")
     print("| stage | ms |\n|---|---|")
     for stage, ms in stage_profile(args.synthetic, "v1.0-synth", full):

@@ -35,13 +35,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sizes", default="500,5000,20000", help="Image counts, comma list.")
     parser.add_argument("--repeats", type=int, default=3, help="Runs per evaluator and size (median reported).")
     parser.add_argument("--evaluators", default=",".join(EVALUATORS), help="Comma list of: " + ", ".join(EVALUATORS))
-    parser.add_argument("--peers-max-images", type=int, default=None,
-                        help="Run pycocotools and faster-coco-eval only up to this many images (ours runs always).")
+    parser.add_argument(
+        "--peers-max-images",
+        type=int,
+        default=None,
+        help="Run pycocotools and faster-coco-eval only up to this many images (ours runs always).",
+    )
     parser.add_argument("--seed", type=int, default=0, help="Seed of the synthetic sets.")
     parser.add_argument("--work", type=Path, default=None, help="Folder for the generated files (default: a temp dir).")
     parser.add_argument("--json-out", type=Path, default=None, help="Also write every measurement as JSON here.")
-    parser.add_argument("--table-from", type=Path, default=None,
-                        help="Print the table of a previous --json-out file instead of measuring.")
+    parser.add_argument(
+        "--table-from",
+        type=Path,
+        default=None,
+        help="Print the table of a previous --json-out file instead of measuring.",
+    )
     parser.add_argument("--worker", choices=EVALUATORS, help=argparse.SUPPRESS)
     parser.add_argument("--gt", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--results", type=Path, help=argparse.SUPPRESS)
@@ -65,8 +73,11 @@ def main(argv: list[str] | None = None) -> int:
         rows = [_bench_size(n, evaluators, args, work) for n in sizes]
     _print_table(rows, args.repeats, _machine())
     if args.json_out:
-        args.json_out.write_text(json.dumps({"command": " ".join(sys.argv), "machine": _machine(),
-                                             "repeats": args.repeats, "sizes": rows}, indent=2))
+        args.json_out.write_text(
+            json.dumps(
+                {"command": " ".join(sys.argv), "machine": _machine(), "repeats": args.repeats, "sizes": rows}, indent=2
+            )
+        )
     return 0
 
 
@@ -84,15 +95,20 @@ def _bench_size(num_images: int, evaluators: list[str], args: argparse.Namespace
     res_path.write_bytes(orjson.dumps(results))
     row = {"images": num_images, "ground_truth": len(gt["annotations"]), "detections": len(results), "runs": {}}
     del gt, results
-    names = [n for n in evaluators
-             if n == "ours" or args.peers_max_images is None or num_images <= args.peers_max_images]
+    names = [
+        n for n in evaluators if n == "ours" or args.peers_max_images is None or num_images <= args.peers_max_images
+    ]
     # Interleaved (ours, peer, peer, ours, ...) so that a machine shared with other jobs loads every evaluator alike.
     for i in range(args.repeats):
         for name in names:
             run = _run_worker(name, gt_path, res_path)
             row["runs"].setdefault(name, []).append(run)
-            print(f"[{num_images} images] {name} run {i + 1}/{args.repeats}: wall {run['wall_s']:.2f} s, "
-                  f"CPU {run['cpu_s']:.2f} s, peak RSS {run['peak_rss_mb']:.0f} MB", file=sys.stderr, flush=True)
+            print(
+                f"[{num_images} images] {name} run {i + 1}/{args.repeats}: wall {run['wall_s']:.2f} s, "
+                f"CPU {run['cpu_s']:.2f} s, peak RSS {run['peak_rss_mb']:.0f} MB",
+                file=sys.stderr,
+                flush=True,
+            )
     row["agreement"] = _agreement(row["runs"])
     return row
 
@@ -148,10 +164,21 @@ def _worker(name: str, gt_path: Path, res_path: Path) -> int:
             precision = np.asarray(e.eval["precision"])
     wall1, cpu1 = time.perf_counter(), time.process_time()
     s = precision[:, :, :, 0, -1]  # per-class AP as pycocotools users compute it
-    per_class = [float(np.mean(s[:, :, k][s[:, :, k] > -1])) if (s[:, :, k] > -1).any() else -1.0
-                 for k in range(s.shape[2])]
-    print(json.dumps({"wall_s": wall1 - wall0, "cpu_s": cpu1 - cpu0, "eval_s": wall1 - loaded,
-                      "load_s": loaded - wall0, "stats": stats, "per_class_ap": per_class}))
+    per_class = [
+        float(np.mean(s[:, :, k][s[:, :, k] > -1])) if (s[:, :, k] > -1).any() else -1.0 for k in range(s.shape[2])
+    ]
+    print(
+        json.dumps(
+            {
+                "wall_s": wall1 - wall0,
+                "cpu_s": cpu1 - cpu0,
+                "eval_s": wall1 - loaded,
+                "load_s": loaded - wall0,
+                "stats": stats,
+                "per_class_ap": per_class,
+            }
+        )
+    )
     return 0
 
 
@@ -165,7 +192,9 @@ def _agreement(runs: dict[str, list[dict]]) -> dict:
             theirs = runs[peer][0]
             out[peer] = {
                 "max_abs_diff_stats": max(abs(a - b) for a, b in zip(ours["stats"], theirs["stats"])),
-                "max_abs_diff_per_class_ap": max(abs(a - b) for a, b in zip(ours["per_class_ap"], theirs["per_class_ap"])),
+                "max_abs_diff_per_class_ap": max(
+                    abs(a - b) for a, b in zip(ours["per_class_ap"], theirs["per_class_ap"])
+                ),
             }
     return out
 
@@ -176,23 +205,32 @@ def _median(runs: list[dict], key: str) -> float:
 
 def _print_table(rows: list[dict], repeats: int, machine: str) -> None:
     print(f"\nmedian of {repeats} runs, each in a fresh process; machine: {machine}\n")
-    print("| images | GT boxes | detections | evaluator | wall s | CPU s | after load s | peak RSS MB "
-          "| ours faster by (wall) | (CPU) |")
+    print(
+        "| images | GT boxes | detections | evaluator | wall s | CPU s | after load s | peak RSS MB "
+        "| ours faster by (wall) | (CPU) |"
+    )
     print("|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         ours = row["runs"].get("ours")
         for name, runs in row["runs"].items():
             wall, cpu = _median(runs, "wall_s"), _median(runs, "cpu_s")
-            ratios = ("", "") if name == "ours" or not ours else (
-                f"{wall / _median(ours, 'wall_s'):.1f}x", f"{cpu / _median(ours, 'cpu_s'):.1f}x")
-            print(f"| {row['images']:,} | {row['ground_truth']:,} | {row['detections']:,} | {name} | {wall:.2f} "
-                  f"| {cpu:.2f} | {_median(runs, 'eval_s'):.2f} | {max(r['peak_rss_mb'] for r in runs):.0f} "
-                  f"| {ratios[0]} | {ratios[1]} |")
+            ratios = (
+                ("", "")
+                if name == "ours" or not ours
+                else (f"{wall / _median(ours, 'wall_s'):.1f}x", f"{cpu / _median(ours, 'cpu_s'):.1f}x")
+            )
+            print(
+                f"| {row['images']:,} | {row['ground_truth']:,} | {row['detections']:,} | {name} | {wall:.2f} "
+                f"| {cpu:.2f} | {_median(runs, 'eval_s'):.2f} | {max(r['peak_rss_mb'] for r in runs):.0f} "
+                f"| {ratios[0]} | {ratios[1]} |"
+            )
     print("\nagreement with ours (max |difference| over the 12 statistics; over per-class AP):")
     for row in rows:
         for peer, diff in row["agreement"].items():
-            print(f"  {row['images']:,} images, {peer}: stats {diff['max_abs_diff_stats']:.3g}, "
-                  f"per-class AP {diff['max_abs_diff_per_class_ap']:.3g}")
+            print(
+                f"  {row['images']:,} images, {peer}: stats {diff['max_abs_diff_stats']:.3g}, "
+                f"per-class AP {diff['max_abs_diff_per_class_ap']:.3g}"
+            )
 
 
 def _machine() -> str:

@@ -122,7 +122,9 @@ def main() -> None:
     seeds = range(args.seeds)
 
     data, t_json = timed(lambda: json.loads(path.read_bytes()))  # TFA reads its file with json.load
-    print(f"data: {len(data['images']):,} images, {len(data['annotations']):,} boxes, {len(data['categories'])} classes")
+    print(
+        f"data: {len(data['images']):,} images, {len(data['annotations']):,} boxes, {len(data['categories'])} classes"
+    )
     src, t_index = timed(load_coco, path)  # ours: orjson + validation + arrays
     tfa, t_tfa = timed(tfa_reference, data, seeds)
     cfg = FewshotConfig(protocol="instances", shots=SHOTS, seeds=tuple(seeds), multi_class="target-only")
@@ -134,9 +136,15 @@ def main() -> None:
     n = len(SHOTS) * args.seeds
     print(f"read: json.load {t_json:.2f} s; load_coco (orjson, validate, index) {t_index:.2f} s")
     print(f"instances, {n} splits ({len(SHOTS)} shots x {args.seeds} seeds):")
-    print(f"  TFA loop (reference)      sample {t_tfa:7.2f} s   end to end {t_json + t_tfa:7.2f} s   exact K: {exact_tfa}")
-    print(f"  pointglip make_splits     sample {t_ours:7.2f} s   end to end {t_index + t_ours:7.2f} s   exact K: {exact_ours}")
-    print(f"  ratio reference / ours    sample {t_tfa / t_ours:6.1f}x   end to end {(t_json + t_tfa) / (t_index + t_ours):6.1f}x")
+    print(
+        f"  TFA loop (reference)      sample {t_tfa:7.2f} s   end to end {t_json + t_tfa:7.2f} s   exact K: {exact_tfa}"
+    )
+    print(
+        f"  pointglip make_splits     sample {t_ours:7.2f} s   end to end {t_index + t_ours:7.2f} s   exact K: {exact_ours}"
+    )
+    print(
+        f"  ratio reference / ours    sample {t_tfa / t_ours:6.1f}x   end to end {(t_json + t_tfa) / (t_index + t_ours):6.1f}x"
+    )
 
     glip, t_glip = timed(glip_reference, data, seeds)
     cfg = FewshotConfig(protocol="images", shots=(1, 3, 10), seeds=tuple(seeds))
@@ -146,14 +154,26 @@ def main() -> None:
     print(f"images, {3 * args.seeds} splits (1/3/10 shots x {args.seeds} seeds):")
     print(f"  GLIP walk (reference)     sample {t_glip:7.2f} s   end to end {t_json + t_glip:7.2f} s")
     print(f"  pointglip make_splits     sample {t_ours_img:7.2f} s   end to end {t_index + t_ours_img:7.2f} s")
-    print(f"  ratio reference / ours    sample {t_glip / t_ours_img:6.1f}x   end to end "
-          f"{(t_json + t_glip) / (t_index + t_ours_img):6.1f}x")
-    names = ["generate", "json.load", "load_coco", "TFA loop", "make_splits instances", "GLIP walk", "make_splits images"]
+    print(
+        f"  ratio reference / ours    sample {t_glip / t_ours_img:6.1f}x   end to end "
+        f"{(t_json + t_glip) / (t_index + t_ours_img):6.1f}x"
+    )
+    names = [
+        "generate",
+        "json.load",
+        "load_coco",
+        "TFA loop",
+        "make_splits instances",
+        "GLIP walk",
+        "make_splits images",
+    ]
     print("  wall seconds: " + ", ".join(f"{n} {w:.2f}" for n, w in zip(names, WALL)))
     sizes_ref = sorted(glip.values())
     sizes_ours = sorted(s.stats["units"] for s in ours_img.splits)
-    print(f"  images per split: reference {sizes_ref[0]}-{sizes_ref[-1]}, ours {sizes_ours[0]}-{sizes_ours[-1]} "
-          "(different RNGs, same rule)")
+    print(
+        f"  images per split: reference {sizes_ref[0]}-{sizes_ref[-1]}, ours {sizes_ours[0]}-{sizes_ours[-1]} "
+        "(different RNGs, same rule)"
+    )
 
 
 if __name__ == "__main__":

@@ -18,7 +18,13 @@ import argparse
 import os
 import sys
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
+_THREAD_VARS = (
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+)
 
 
 def _pin(core: int | None) -> None:
@@ -31,9 +37,15 @@ def _pin(core: int | None) -> None:
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--frames", type=int, default=90, help="rendered frames, cycling l_block, box, cylinder (default 90)")
-    p.add_argument("--seed", type=int, default=1,
-                   help="seed of the frames and of every method (default 1; the defaults were tuned on seed 7)")
+    p.add_argument(
+        "--frames", type=int, default=90, help="rendered frames, cycling l_block, box, cylinder (default 90)"
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=1,
+        help="seed of the frames and of every method (default 1; the defaults were tuned on seed 7)",
+    )
     p.add_argument("--counts", default="200,500,800,1000,3000,5000,10000", help="particle counts of Tables 1 and 2")
     p.add_argument("--no-box-counts", default=None, help="particle counts of Table 2 (default: --counts)")
     p.add_argument("--skip-no-box", action="store_true", help="skip Table 2 (no 2D preprocessing; the slow part)")
@@ -61,12 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     import time
 
     import numpy as np
-
     from rich.console import Console
 
     from pointglip_data.cli.console import make_table, progress_bar
-    from pointglip_data.io.jsonio import write_json
     from pointglip_data.io.atomic import atomic_write_text
+    from pointglip_data.io.jsonio import write_json
     from pointglip_data.pose import benchmark as bench
     from pointglip_data.pose.config import PoseConfig
 
@@ -88,12 +99,18 @@ def main(argv: list[str] | None = None) -> int:
         bank.pose_filter(name, config)
         bank.fpfh_template(name)
 
-    groups: list[tuple[str, list]] = [("Table 1: with the 2D preprocessing (box)", bench.particle_specs(config, counts, True))]
+    groups: list[tuple[str, list]] = [
+        ("Table 1: with the 2D preprocessing (box)", bench.particle_specs(config, counts, True))
+    ]
     if not args.skip_no_box:
-        groups.append(("Table 2: without the 2D preprocessing (whole frame)", bench.particle_specs(config, no_box_counts, False)))
+        groups.append(
+            ("Table 2: without the 2D preprocessing (whole frame)", bench.particle_specs(config, no_box_counts, False))
+        )
     if not args.skip_baselines:
         reference = bench.particle_specs(config, [3000], True)
-        groups.append(("Baselines on the same frames, segments and initial guess", bench.baseline_specs(config) + reference))
+        groups.append(
+            ("Baselines on the same frames, segments and initial guess", bench.baseline_specs(config) + reference)
+        )
     if not args.skip_ablation:
         groups.append(("Ablation: 3000 particles, box", bench.ablation_specs(config)))
     specs = [s for _, g in groups for s in g]
@@ -103,10 +120,37 @@ def main(argv: list[str] | None = None) -> int:
         task = progress.add_task("pose benchmark", total=len(frames) * len(unique_specs))
         results = bench.run_rows(unique_specs, frames, bank, args.seed, progress=lambda: progress.advance(task))
 
-    columns = ["method", "frames", "pos mean mm", "pos median mm", "rot mean rad", "rot median rad", "success",
-               "ADD-S<0.1d", "pre ms", "filter ms", "total mean ms", "total ms", "total p95 ms", "wall ms"]
-    keys = ["frames", "pos_mean_mm", "pos_median_mm", "rot_mean_rad", "rot_median_rad", "success", "add_s_recall",
-            "pre_median_ms", "filter_median_ms", "total_mean_ms", "total_median_ms", "total_p95_ms", "wall_median_ms"]
+    columns = [
+        "method",
+        "frames",
+        "pos mean mm",
+        "pos median mm",
+        "rot mean rad",
+        "rot median rad",
+        "success",
+        "ADD-S<0.1d",
+        "pre ms",
+        "filter ms",
+        "total mean ms",
+        "total ms",
+        "total p95 ms",
+        "wall ms",
+    ]
+    keys = [
+        "frames",
+        "pos_mean_mm",
+        "pos_median_mm",
+        "rot_mean_rad",
+        "rot_median_rad",
+        "success",
+        "add_s_recall",
+        "pre_median_ms",
+        "filter_median_ms",
+        "total_mean_ms",
+        "total_median_ms",
+        "total_p95_ms",
+        "wall_median_ms",
+    ]
     summaries = {label: bench.summarise(rs) for label, rs in results.items()}
     tables_md = []
     for title, group in groups:
@@ -114,8 +158,11 @@ def main(argv: list[str] | None = None) -> int:
         console.print(make_table(title, columns, rows))
         tables_md.append(_markdown(title, columns, rows))
 
-    by_object_labels = [lab for lab in ("PF 3000 (box)", "PF 3000 (no box)", "Open3D ICP point-to-plane",
-                                        "Open3D RANSAC+FPFH+ICP") if lab in results]
+    by_object_labels = [
+        lab
+        for lab in ("PF 3000 (box)", "PF 3000 (no box)", "Open3D ICP point-to-plane", "Open3D RANSAC+FPFH+ICP")
+        if lab in results
+    ]
     obj_rows = []
     for label in by_object_labels:
         for name in sorted({r.object_name for r in results[label]}):
@@ -133,19 +180,30 @@ def main(argv: list[str] | None = None) -> int:
         console.print(make_table("Scoring one iteration (one core)", bcols, backend_rows))
         tables_md.append(_markdown("Scoring one iteration (one core)", bcols, backend_rows))
 
-    machine = f"{_cpu_model()}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}, numpy {np.__version__}"
+    machine = (
+        f"{_cpu_model()}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}, numpy {np.__version__}"
+    )
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    footer = (f"{len(frames)} frames, seed {args.seed}, pinned to core {args.core}, one thread; machine: {machine}; "
-              f"load average at the end {load:.2f}; run took {time.perf_counter() - started:.0f} s")
+    footer = (
+        f"{len(frames)} frames, seed {args.seed}, pinned to core {args.core}, one thread; machine: {machine}; "
+        f"load average at the end {load:.2f}; run took {time.perf_counter() - started:.0f} s"
+    )
     console.print(footer)
     if args.markdown:
         atomic_write_text(args.markdown, "\n\n".join(tables_md) + "\n\n" + footer + "\n")
     if args.json_path:
-        write_json(args.json_path, {
-            "frames": len(frames), "seed": args.seed, "machine": machine, "summaries": summaries,
-            "backends": backend_rows, "settings": config.to_dict(),
-            "results": {label: [_result_dict(r) for r in rs] for label, rs in results.items()},
-        })
+        write_json(
+            args.json_path,
+            {
+                "frames": len(frames),
+                "seed": args.seed,
+                "machine": machine,
+                "summaries": summaries,
+                "backends": backend_rows,
+                "settings": config.to_dict(),
+                "results": {label: [_result_dict(r) for r in rs] for label, rs in results.items()},
+            },
+        )
     return 0
 
 
@@ -182,10 +240,17 @@ def _markdown(title: str, columns: list[str], rows: list[list]) -> str:
 def _result_dict(r) -> dict:
     e = r.errors
     return {
-        "frame": r.frame, "object": r.object_name, "failure": r.failure,
-        "position_m": None if e is None else e.position_m, "rotation_rad": None if e is None else e.rotation_rad,
-        "add_s_m": None if e is None else e.add_s_m, "success": None if e is None else e.success,
-        "preprocess_ms": r.preprocess_ms, "filter_ms": r.filter_ms, "total_ms": r.total_ms, "wall_ms": r.total_wall_ms,
+        "frame": r.frame,
+        "object": r.object_name,
+        "failure": r.failure,
+        "position_m": None if e is None else e.position_m,
+        "rotation_rad": None if e is None else e.rotation_rad,
+        "add_s_m": None if e is None else e.add_s_m,
+        "success": None if e is None else e.success,
+        "preprocess_ms": r.preprocess_ms,
+        "filter_ms": r.filter_ms,
+        "total_ms": r.total_ms,
+        "wall_ms": r.total_wall_ms,
     }
 
 

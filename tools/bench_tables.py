@@ -75,28 +75,79 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
     dump("category", cats)
     dump("attribute", [{"token": tok("attr", i), "name": f"attr.{i}", "description": "d"} for i in range(8)])
     dump("visibility", [{"token": str(i + 1), "level": f"v{i}", "description": "d"} for i in range(4)])
-    dump("sensor", [{"token": tok("sensor", c), "channel": c, "modality": c.split("_")[0].lower().replace("cam", "camera")} for c in CHANNELS])
-    logs = [{"token": tok("log", i), "logfile": f"log{i}", "vehicle": "n015", "date_captured": "2018-07-24", "location": "singapore-onenorth"} for i in range(n_logs)]
+    dump(
+        "sensor",
+        [
+            {"token": tok("sensor", c), "channel": c, "modality": c.split("_")[0].lower().replace("cam", "camera")}
+            for c in CHANNELS
+        ],
+    )
+    logs = [
+        {
+            "token": tok("log", i),
+            "logfile": f"log{i}",
+            "vehicle": "n015",
+            "date_captured": "2018-07-24",
+            "location": "singapore-onenorth",
+        }
+        for i in range(n_logs)
+    ]
     dump("log", logs)
-    png = bytes.fromhex("89504e470d0a1a0a0000000d4948445200000001000000010800000000" "3a7e9b550000000a49444154789c63600000000200015e7a9e0d0000000049454e44ae426082")
+    png = bytes.fromhex(
+        "89504e470d0a1a0a0000000d4948445200000001000000010800000000"
+        "3a7e9b550000000a49444154789c63600000000200015e7a9e0d0000000049454e44ae426082"
+    )
     maps = []
     for m in range(4):
         fn = f"maps/{tok('map', m)}.png"
         (root / fn).write_bytes(png)
-        maps.append({"token": tok("map", m), "log_tokens": [lg["token"] for lg in logs[m::4]], "category": "semantic_prior", "filename": fn})
+        maps.append(
+            {
+                "token": tok("map", m),
+                "log_tokens": [lg["token"] for lg in logs[m::4]],
+                "category": "semantic_prior",
+                "filename": fn,
+            }
+        )
     dump("map", maps)
     cs = []
     for s in range(n_scenes):
         for c in CHANNELS:
             K = [[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]] if c.startswith("CAM") else []
-            cs.append({"token": tok("cs", s, c), "sensor_token": tok("sensor", c), "translation": [1.0, 0.0, 1.5], "rotation": [0.5, -0.5, 0.5, -0.5], "camera_intrinsic": K})
+            cs.append(
+                {
+                    "token": tok("cs", s, c),
+                    "sensor_token": tok("sensor", c),
+                    "translation": [1.0, 0.0, 1.5],
+                    "rotation": [0.5, -0.5, 0.5, -0.5],
+                    "camera_intrinsic": K,
+                }
+            )
     dump("calibrated_sensor", cs)
     scenes, samples = [], []
     for s in range(n_scenes):
         toks = [tok("sample", s, k) for k in range(per_scene)]
-        scenes.append({"token": tok("scene", s), "log_token": logs[s % n_logs]["token"], "nbr_samples": per_scene, "first_sample_token": toks[0], "last_sample_token": toks[-1], "name": f"scene-{s:04d}", "description": "synthetic benchmark scene"})
+        scenes.append(
+            {
+                "token": tok("scene", s),
+                "log_token": logs[s % n_logs]["token"],
+                "nbr_samples": per_scene,
+                "first_sample_token": toks[0],
+                "last_sample_token": toks[-1],
+                "name": f"scene-{s:04d}",
+                "description": "synthetic benchmark scene",
+            }
+        )
         for k in range(per_scene):
-            samples.append({"token": toks[k], "timestamp": 1_530_000_000_000_000 + s * 10**9 + k * 500_000, "prev": toks[k - 1] if k else "", "next": toks[k + 1] if k + 1 < per_scene else "", "scene_token": tok("scene", s)})
+            samples.append(
+                {
+                    "token": toks[k],
+                    "timestamp": 1_530_000_000_000_000 + s * 10**9 + k * 500_000,
+                    "prev": toks[k - 1] if k else "",
+                    "next": toks[k + 1] if k + 1 < per_scene else "",
+                    "scene_token": tok("scene", s),
+                }
+            )
     dump("scene", scenes)
     dump("sample", samples)
     sd_w, ep_w = TableWriter(tdir / "sample_data.json"), TableWriter(tdir / "ego_pose.json")
@@ -113,9 +164,31 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
                 cam = c.startswith("CAM")
                 folder = "samples" if key else "sweeps"
                 ext = "jpg" if cam else ("pcd.bin" if c == "LIDAR_TOP" else "pcd")
-                sd_chunk.append({"token": toks[j], "sample_token": tok("sample", s, k), "ego_pose_token": toks[j], "calibrated_sensor_token": tok("cs", s, c), "timestamp": ts, "fileformat": "jpg" if cam else "pcd", "is_key_frame": key, "height": 900 if cam else 0, "width": 1600 if cam else 0, "filename": f"{folder}/{c}/n015-2018-07-24-11-22-45+0800__{c}__{ts}.{ext}", "prev": toks[j - 1] if j else "", "next": toks[j + 1] if j + 1 < n else ""})
+                sd_chunk.append(
+                    {
+                        "token": toks[j],
+                        "sample_token": tok("sample", s, k),
+                        "ego_pose_token": toks[j],
+                        "calibrated_sensor_token": tok("cs", s, c),
+                        "timestamp": ts,
+                        "fileformat": "jpg" if cam else "pcd",
+                        "is_key_frame": key,
+                        "height": 900 if cam else 0,
+                        "width": 1600 if cam else 0,
+                        "filename": f"{folder}/{c}/n015-2018-07-24-11-22-45+0800__{c}__{ts}.{ext}",
+                        "prev": toks[j - 1] if j else "",
+                        "next": toks[j + 1] if j + 1 < n else "",
+                    }
+                )
                 yaw = rng.uniform(-np.pi, np.pi)
-                ep_chunk.append({"token": toks[j], "timestamp": ts, "rotation": [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))], "translation": [float(v) for v in rng.uniform(0, 2000, 2)] + [0.0]})
+                ep_chunk.append(
+                    {
+                        "token": toks[j],
+                        "timestamp": ts,
+                        "rotation": [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))],
+                        "translation": [float(v) for v in rng.uniform(0, 2000, 2)] + [0.0],
+                    }
+                )
         sd_w.write(sd_chunk)
         ep_w.write(ep_chunk)
         n_sd += len(sd_chunk)
@@ -132,10 +205,33 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
             first = int(rng.integers(0, per_scene - 15))
             atoks = [tok("ann", s, i, k) for k in range(15)]
             itok = tok("inst", s, i)
-            instances.append({"token": itok, "category_token": cats[int(rng.integers(0, 23))]["token"], "nbr_annotations": 15, "first_annotation_token": atoks[0], "last_annotation_token": atoks[-1]})
+            instances.append(
+                {
+                    "token": itok,
+                    "category_token": cats[int(rng.integers(0, 23))]["token"],
+                    "nbr_annotations": 15,
+                    "first_annotation_token": atoks[0],
+                    "last_annotation_token": atoks[-1],
+                }
+            )
             for k in range(15):
                 yaw = rng.uniform(-np.pi, np.pi)
-                chunk.append({"token": atoks[k], "sample_token": tok("sample", s, first + k), "instance_token": itok, "visibility_token": str(int(rng.integers(1, 5))), "attribute_tokens": [tok("attr", int(rng.integers(0, 8)))], "translation": [float(v) for v in rng.uniform(0, 2000, 3)], "size": [float(v) for v in rng.uniform(0.5, 5, 3)], "rotation": [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))], "prev": atoks[k - 1] if k else "", "next": atoks[k + 1] if k < 14 else "", "num_lidar_pts": int(rng.integers(0, 500)), "num_radar_pts": int(rng.integers(0, 20))})
+                chunk.append(
+                    {
+                        "token": atoks[k],
+                        "sample_token": tok("sample", s, first + k),
+                        "instance_token": itok,
+                        "visibility_token": str(int(rng.integers(1, 5))),
+                        "attribute_tokens": [tok("attr", int(rng.integers(0, 8)))],
+                        "translation": [float(v) for v in rng.uniform(0, 2000, 3)],
+                        "size": [float(v) for v in rng.uniform(0.5, 5, 3)],
+                        "rotation": [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))],
+                        "prev": atoks[k - 1] if k else "",
+                        "next": atoks[k + 1] if k < 14 else "",
+                        "num_lidar_pts": int(rng.integers(0, 500)),
+                        "num_radar_pts": int(rng.integers(0, 20)),
+                    }
+                )
         ann_w.write(chunk)
         n_ann += len(chunk)
     ann_w.close()
@@ -173,7 +269,10 @@ def main() -> None:
     ap.add_argument("--root", type=Path, default=Path("/tmp/pointglip-bench-tables"))
     ap.add_argument("--scale", type=float, default=1.0, help="fraction of v1.0-trainval's size")
     ap.add_argument("--repeat", type=int, default=1)
-    ap.add_argument("--devkit-python", default=os.environ.get("POINTGLIP_DEVKIT_PYTHON", str(ROOT / ".venv-devkit" / "bin" / "python")))
+    ap.add_argument(
+        "--devkit-python",
+        default=os.environ.get("POINTGLIP_DEVKIT_PYTHON", str(ROOT / ".venv-devkit" / "bin" / "python")),
+    )
     args = ap.parse_args()
     if not (args.root / VERSION / "sample_annotation.json").exists():
         print(f"making tables in {args.root} ...", file=sys.stderr)
@@ -181,17 +280,25 @@ def main() -> None:
         print(json.dumps(counts), file=sys.stderr)
     size_mb = sum(p.stat().st_size for p in (args.root / VERSION).glob("*.json")) / 2**20
     rows = []
-    for name, python, code in (("nuscenes-devkit", args.devkit_python, DEVKIT), ("pointglip-data", sys.executable, OURS)):
+    for name, python, code in (
+        ("nuscenes-devkit", args.devkit_python, DEVKIT),
+        ("pointglip-data", sys.executable, OURS),
+    ):
         for _ in range(args.repeat):
             res = run(python, code, args.root)
             rows.append((name, res))
-            print(f"{name:16s} wall {res['seconds']:7.1f} s  cpu {res['cpu_seconds']:7.1f} s  peak RSS {res['peak_rss_mb']:8.0f} MB  rows {res['check']}", flush=True)
+            print(
+                f"{name:16s} wall {res['seconds']:7.1f} s  cpu {res['cpu_seconds']:7.1f} s  peak RSS {res['peak_rss_mb']:8.0f} MB  rows {res['check']}",
+                flush=True,
+            )
     best = {n: min(r["seconds"] for m, r in rows if m == n) for n in ("nuscenes-devkit", "pointglip-data")}
     cpu = {n: min(r["cpu_seconds"] for m, r in rows if m == n) for n in ("nuscenes-devkit", "pointglip-data")}
     mem = {n: min(r["peak_rss_mb"] for m, r in rows if m == n) for n in ("nuscenes-devkit", "pointglip-data")}
-    print(f"tables: {size_mb:.0f} MB of JSON; wall-time ratio devkit/ours = {best['nuscenes-devkit'] / best['pointglip-data']:.2f}x, "
-          f"cpu-time ratio = {cpu['nuscenes-devkit'] / cpu['pointglip-data']:.2f}x, "
-          f"memory ratio devkit/ours = {mem['nuscenes-devkit'] / mem['pointglip-data']:.2f}x")
+    print(
+        f"tables: {size_mb:.0f} MB of JSON; wall-time ratio devkit/ours = {best['nuscenes-devkit'] / best['pointglip-data']:.2f}x, "
+        f"cpu-time ratio = {cpu['nuscenes-devkit'] / cpu['pointglip-data']:.2f}x, "
+        f"memory ratio devkit/ours = {mem['nuscenes-devkit'] / mem['pointglip-data']:.2f}x"
+    )
 
 
 if __name__ == "__main__":

@@ -52,8 +52,9 @@ def parse_args(argv=None):
     p.add_argument("--data", type=Path, default=None, help="an existing convert output folder to use instead")
     p.add_argument("--threads", type=int, default=1, help="torch threads per run (1 on a shared machine)")
     p.add_argument("--jobs", type=int, default=1, help="training runs in parallel (processes)")
-    p.add_argument("--only", default="shots,percent,baselines,heldout,transfer,synonyms",
-                   help="comma list of experiments to run")
+    p.add_argument(
+        "--only", default="shots,percent,baselines,heldout,transfer,synonyms", help="comma list of experiments to run"
+    )
     return p.parse_args(argv)
 
 
@@ -70,12 +71,14 @@ def ensure_dataset(args) -> Path:
         return args.data
     data, conv = args.work / "data", args.work / "converted"
     if not (conv / "coco_val.json").is_file():
-        cfg = SynthConfig(scenes=args.scenes, samples_per_scene=args.samples_per_scene, seed=0, sweeps=False,
-                          camera_images=True)
+        cfg = SynthConfig(
+            scenes=args.scenes, samples_per_scene=args.samples_per_scene, seed=0, sweeps=False, camera_images=True
+        )
         if not (data / cfg.version).is_dir():
             generate(cfg, data)
-        convert_dataset(data, cfg.version, conv, ConvertConfig(scale=args.scale, classes="detection",
-                                                               camera_images=True))
+        convert_dataset(
+            data, cfg.version, conv, ConvertConfig(scale=args.scale, classes="detection", camera_images=True)
+        )
     return conv
 
 
@@ -88,8 +91,9 @@ def make_split_files(conv: Path, work: Path, protocol: str, values: list, seeds:
     if protocol == "percent":
         cfg = FewshotConfig(protocol="percent", shots=(), percents=tuple(values), seeds=tuple(seeds), stratify=True)
     else:
-        cfg = FewshotConfig(protocol=protocol, shots=tuple(values), seeds=tuple(seeds),
-                            classes=tuple(classes) if classes else None)
+        cfg = FewshotConfig(
+            protocol=protocol, shots=tuple(values), seeds=tuple(seeds), classes=tuple(classes) if classes else None
+        )
     result = make_splits(conv / "coco_train.json", cfg)
     write_splits(result, folder, overwrite=True)
     return {(s.value, s.seed): folder / s.file_name for s in result.splits}
@@ -102,8 +106,13 @@ def train_and_score(args, conv: Path, split: Path, run: Path, image_field: str =
     from pointglip_data.evaluate import evaluate
 
     encoding = args.input if image_field == "file_name" else "rendering"
-    cfg = TrainConfig(model=ModelConfig(image_max_side=args.image_size, input_encoding=encoding), epochs=args.epochs,
-                      val_max_images=0, threads=args.threads, image_field=image_field)
+    cfg = TrainConfig(
+        model=ModelConfig(image_max_side=args.image_size, input_encoding=encoding),
+        epochs=args.epochs,
+        val_max_images=0,
+        threads=args.threads,
+        image_field=image_field,
+    )
     t0 = time.perf_counter()
     result = train(cfg, split, conv / "coco_val.json", conv, run, overwrite=True)
     seconds = time.perf_counter() - t0
@@ -111,14 +120,23 @@ def train_and_score(args, conv: Path, split: Path, run: Path, image_field: str =
     model = BuiltinBackend.from_checkpoint(run / "best.pt")
     names = list(model.class_names)
     ids = [val.category_id_by_name()[n] for n in names]
-    report = evaluate(conv / "coco_val.json", detect(model, val.images, names, ids, DetectSettings()),
-                      allow_empty=True, categories=ids)
+    report = evaluate(
+        conv / "coco_val.json",
+        detect(model, val.images, names, ids, DetectSettings()),
+        allow_empty=True,
+        categories=ids,
+    )
     epochs = result.metrics
     return {
-        "split": split.name, "train_images": len(load_coco(split, conv, check_files=False).images),
-        "AP": report.stats[0], "AP50": report.stats[1], "AP75": report.stats[2],
+        "split": split.name,
+        "train_images": len(load_coco(split, conv, check_files=False).images),
+        "AP": report.stats[0],
+        "AP50": report.stats[1],
+        "AP75": report.stats[2],
         "per_class_AP50": {c.name: c.ap50 for c in report.categories},
-        "best_epoch": result.best_epoch, "epochs_run": result.epochs_run, "stopped": result.stopped,
+        "best_epoch": result.best_epoch,
+        "epochs_run": result.epochs_run,
+        "stopped": result.stopped,
         "seconds": round(seconds, 1),
         "epoch_train_seconds": float(np.median([e["train_seconds"] for e in epochs])),
         "epoch_val_seconds": float(np.median([e["val_seconds"] for e in epochs])),
@@ -134,14 +152,18 @@ def baselines(args, conv: Path, splits: dict) -> dict:
     val = load_coco(conv / "coco_val.json", conv)
     names, ids = list(val.categories.values()), list(val.categories)
     out = {}
-    rep = evaluate(conv / "coco_val.json", detect(open_backend("depth-blob"), val.images, names, ids,
-                                                  DetectSettings()), allow_empty=True)
+    rep = evaluate(
+        conv / "coco_val.json",
+        detect(open_backend("depth-blob"), val.images, names, ids, DetectSettings()),
+        allow_empty=True,
+    )
     out["depth-blob"] = {"AP": rep.stats[0], "AP50": rep.stats[1], "AP75": rep.stats[2]}
     rows = []
-    for (k, seed), split in sorted(splits.items()):
+    for (_k, seed), split in sorted(splits.items()):
         backend = open_backend("random-boxes", seed=seed, train_json=str(split))
-        rep = evaluate(conv / "coco_val.json", detect(backend, val.images, names, ids, DetectSettings()),
-                       allow_empty=True)
+        rep = evaluate(
+            conv / "coco_val.json", detect(backend, val.images, names, ids, DetectSettings()), allow_empty=True
+        )
         rows.append({"split": split.name, "AP": rep.stats[0], "AP50": rep.stats[1], "AP75": rep.stats[2]})
     out["random-boxes"] = rows
     return out
@@ -169,8 +191,7 @@ def heldout_scores(args, conv: Path, seed: int) -> dict:
     model = BuiltinBackend.from_checkpoint(run / "best.pt")
     names = list(val.categories.values())
     ids = list(val.categories)
-    report = evaluate(conv / "coco_val.json", detect(model, val.images, names, ids, DetectSettings()),
-                      allow_empty=True)
+    report = evaluate(conv / "coco_val.json", detect(model, val.images, names, ids, DetectSettings()), allow_empty=True)
     per = {c.name: c.ap50 for c in report.categories}
     row["heldout"] = {n: per[n] for n in held}
     row["seen"] = {n: per[n] for n in seen}
@@ -179,8 +200,14 @@ def heldout_scores(args, conv: Path, seed: int) -> dict:
     return row
 
 
-SYNONYMS = {"truck": "lorry", "car": "automobile", "pedestrian": "person", "traffic cone": "pylon",
-            "bicycle": "bike", "barrier": "road barricade"}
+SYNONYMS = {
+    "truck": "lorry",
+    "car": "automobile",
+    "pedestrian": "person",
+    "traffic cone": "pylon",
+    "bicycle": "bike",
+    "barrier": "road barricade",
+}
 
 
 def synonym_scores(conv: Path, checkpoint: Path) -> dict:
@@ -212,33 +239,47 @@ def summarize(results: dict) -> str:
 
     shot_rows = [r for k, r in results.items() if k.startswith("shots/")]
     if shot_rows:
-        lines += ["| split | seeds | train images | AP | AP50 | AP75 | epochs (best) | s/epoch |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        lines += [
+            "| split | seeds | train images | AP | AP50 | AP75 | epochs (best) | s/epoch |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
         groups: dict = {}
         for k, r in results.items():
             if k.startswith(("shots/", "percent/")):
                 groups.setdefault(k.split("/")[1], []).append(r)
         for name, rows in groups.items():
-            lines.append(f"| {name} | {len(rows)} | {np.mean([r['train_images'] for r in rows]):.0f} "
-                         f"| {ms([r['AP'] for r in rows])} | {ms([r['AP50'] for r in rows])} "
-                         f"| {ms([r['AP75'] for r in rows])} "
-                         f"| {np.mean([r['epochs_run'] for r in rows]):.0f} ({np.mean([r['best_epoch'] for r in rows]):.0f}) "
-                         f"| {np.mean([r['epoch_train_seconds'] + r['epoch_val_seconds'] for r in rows]):.1f} |")
+            lines.append(
+                f"| {name} | {len(rows)} | {np.mean([r['train_images'] for r in rows]):.0f} "
+                f"| {ms([r['AP'] for r in rows])} | {ms([r['AP50'] for r in rows])} "
+                f"| {ms([r['AP75'] for r in rows])} "
+                f"| {np.mean([r['epochs_run'] for r in rows]):.0f} ({np.mean([r['best_epoch'] for r in rows]):.0f}) "
+                f"| {np.mean([r['epoch_train_seconds'] + r['epoch_val_seconds'] for r in rows]):.1f} |"
+            )
     if "baselines" in results:
         b = results["baselines"]
-        lines += ["", "| baseline | AP | AP50 | AP75 |", "| --- | --- | --- | --- |",
-                  f"| depth-blob (non-learned) | {ms([b['depth-blob']['AP']])} | {ms([b['depth-blob']['AP50']])} "
-                  f"| {ms([b['depth-blob']['AP75']])} |",
-                  f"| random boxes (split-sized, {len(b['random-boxes'])} splits) | {ms([r['AP'] for r in b['random-boxes']])} "
-                  f"| {ms([r['AP50'] for r in b['random-boxes']])} | {ms([r['AP75'] for r in b['random-boxes']])} |"]
+        lines += [
+            "",
+            "| baseline | AP | AP50 | AP75 |",
+            "| --- | --- | --- | --- |",
+            f"| depth-blob (non-learned) | {ms([b['depth-blob']['AP']])} | {ms([b['depth-blob']['AP50']])} "
+            f"| {ms([b['depth-blob']['AP75']])} |",
+            f"| random boxes (split-sized, {len(b['random-boxes'])} splits) | {ms([r['AP'] for r in b['random-boxes']])} "
+            f"| {ms([r['AP50'] for r in b['random-boxes']])} | {ms([r['AP75'] for r in b['random-boxes']])} |",
+        ]
     for k, r in results.items():
         if k.startswith("heldout/"):
-            lines += ["", f"held-out classes ({k}): mean AP50 held-out {100 * r['heldout_mean_AP50']:.2f}, "
-                      f"seen {100 * r['seen_mean_AP50']:.2f}; per held-out class "
-                      + ", ".join(f"{n} {100 * v:.2f}" for n, v in r["heldout"].items())]
+            lines += [
+                "",
+                f"held-out classes ({k}): mean AP50 held-out {100 * r['heldout_mean_AP50']:.2f}, "
+                f"seen {100 * r['seen_mean_AP50']:.2f}; per held-out class "
+                + ", ".join(f"{n} {100 * v:.2f}" for n, v in r["heldout"].items()),
+            ]
     if "synonyms" in results:
-        lines += ["", "| class (prompted alone) | AP50 by its name | synonym | AP50 by the synonym |",
-                  "| --- | --- | --- | --- |"]
+        lines += [
+            "",
+            "| class (prompted alone) | AP50 by its name | synonym | AP50 by the synonym |",
+            "| --- | --- | --- | --- |",
+        ]
         for name, r in results["synonyms"]["classes"].items():
             lines.append(f"| {name} | {100 * r['name_AP50']:.2f} | {r['synonym']} | {100 * r['synonym_AP50']:.2f} |")
     for k, r in results.items():
@@ -255,28 +296,46 @@ def main(argv=None) -> int:
     only = set(args.only.split(","))
     seeds = ints(args.seeds)
     conv = ensure_dataset(args)
-    results["machine"] = {"python": platform.python_version(), "processor": platform.processor(),
-                          "cpus": __import__("os").cpu_count(), "threads": args.threads}
+    results["machine"] = {
+        "python": platform.python_version(),
+        "processor": platform.processor(),
+        "cpus": __import__("os").cpu_count(),
+        "threads": args.threads,
+    }
 
     tasks: list[tuple[str, object, tuple]] = []  # (result key, function, arguments), run below
 
     shot_splits = make_split_files(conv, args.work, "instances", ints(args.shots), seeds)
     if "shots" in only:
         for (k, seed), split in sorted(shot_splits.items()):
-            tasks.append((f"shots/{k}-shot/seed{seed}", train_and_score,
-                          (args, conv, split, args.work / "runs" / f"{k}shot_seed{seed}")))
+            tasks.append(
+                (
+                    f"shots/{k}-shot/seed{seed}",
+                    train_and_score,
+                    (args, conv, split, args.work / "runs" / f"{k}shot_seed{seed}"),
+                )
+            )
     if "percent" in only:
         pct = [float(p) for p in args.percent.split(",")]
         for (p, seed), split in sorted(make_split_files(conv, args.work, "percent", pct, seeds).items()):
-            tasks.append((f"percent/{p:g}%/seed{seed}", train_and_score,
-                          (args, conv, split, args.work / "runs" / f"{p:g}pct_seed{seed}")))
+            tasks.append(
+                (
+                    f"percent/{p:g}%/seed{seed}",
+                    train_and_score,
+                    (args, conv, split, args.work / "runs" / f"{p:g}pct_seed{seed}"),
+                )
+            )
     if "heldout" in only:
         tasks.append((f"heldout/seed{seeds[0]}", heldout_scores, (args, conv, seeds[0])))
     if "transfer" in only:
         k = max(ints(args.shots))
-        tasks.append((f"transfer/camera-to-depth/{k}-shot/seed{seeds[0]}", train_and_score,
-                      (args, conv, shot_splits[(k, seeds[0])], args.work / "runs" / "transfer_camera",
-                       "camera_file_name")))
+        tasks.append(
+            (
+                f"transfer/camera-to-depth/{k}-shot/seed{seeds[0]}",
+                train_and_score,
+                (args, conv, shot_splits[(k, seeds[0])], args.work / "runs" / "transfer_camera", "camera_file_name"),
+            )
+        )
     if "baselines" in only and "baselines" not in results:
         results["baselines"] = baselines(args, conv, shot_splits)
         write_json(results_path, results)

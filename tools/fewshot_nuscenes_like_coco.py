@@ -15,7 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")  # ring order
+CAMERAS = (
+    "CAM_FRONT",
+    "CAM_FRONT_RIGHT",
+    "CAM_BACK_RIGHT",
+    "CAM_BACK",
+    "CAM_BACK_LEFT",
+    "CAM_FRONT_LEFT",
+)  # ring order
 # Prompt name, raw nuScenes name, share of nuScenes' train boxes (approximate, detection classes).
 CLASSES = (
     ("car", "vehicle.car", 0.43),
@@ -31,7 +38,9 @@ CLASSES = (
 )
 
 
-def nuscenes_like_coco(keyframes: int, seed: int = 0, objects_per_keyframe: float = 30.0, edge_share: float = 0.25) -> dict:
+def nuscenes_like_coco(
+    keyframes: int, seed: int = 0, objects_per_keyframe: float = 30.0, edge_share: float = 0.25
+) -> dict:
     """The COCO dict: `keyframes` x 6 images; about `objects_per_keyframe` objects each, `edge_share` of them seen
     by two adjacent cameras."""
     rng = np.random.default_rng(seed)
@@ -91,8 +100,12 @@ def nuscenes_like_coco(keyframes: int, seed: int = 0, objects_per_keyframe: floa
         for i in range(n_box)
     ]
     categories = [{"id": i + 1, "name": n, "nuscenes_name": raw} for i, (n, raw, _) in enumerate(CLASSES)]
-    return {"info": {"description": "nuScenes-like COCO (convert layout), tools/fewshot_nuscenes_like_coco.py"},
-            "images": images, "annotations": annotations, "categories": categories}
+    return {
+        "info": {"description": "nuScenes-like COCO (convert layout), tools/fewshot_nuscenes_like_coco.py"},
+        "images": images,
+        "annotations": annotations,
+        "categories": categories,
+    }
 
 
 def main() -> None:

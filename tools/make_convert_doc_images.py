@@ -51,18 +51,44 @@ def main() -> None:
     work = args.work
     data = work / "data"
     if not (data / "v1.0-synth").exists():
-        pointglip("synth", "--out", str(data), "--scenes", "1", "--samples-per-scene", "3", "--no-sweeps", "--seed", "7", "--quiet")
+        pointglip(
+            "synth",
+            "--out",
+            str(data),
+            "--scenes",
+            "1",
+            "--samples-per-scene",
+            "3",
+            "--no-sweeps",
+            "--seed",
+            "7",
+            "--quiet",
+        )
     DOCS.mkdir(parents=True, exist_ok=True)
     sample = None
     for name, extra in VARIANTS.items():
         out = work / f"conv_{name}"
-        pointglip("convert", str(data), "--version", "v1.0-synth", "--split", "all", "--out", str(out), "--overwrite", "--quiet", *extra)
+        pointglip(
+            "convert",
+            str(data),
+            "--version",
+            "v1.0-synth",
+            "--split",
+            "all",
+            "--out",
+            str(out),
+            "--overwrite",
+            "--quiet",
+            *extra,
+        )
         if sample is None:
             import json
 
             sample = list(json.loads((out / "manifest.json").read_text())["keyframes"])[1]
         png = work / f"preview_{name}.png"
-        pointglip("preview", str(out), "--sample", sample, "--out", str(png), *(["--no-camera"] if name != "default" else []))
+        pointglip(
+            "preview", str(out), "--sample", sample, "--out", str(png), *(["--no-camera"] if name != "default" else [])
+        )
         shrink(png, DOCS / f"convert_{name}.png", 1400, crop_row=None if name == "default" else 0)
     if (REAL / "v1.0-mini").exists():
         out = work / "conv_real"

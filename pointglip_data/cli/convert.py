@@ -21,27 +21,53 @@ def register(app: typer.Typer) -> None:
 
 def convert(
     dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot (real, or made by `pointglip synth`)."),
-    version: str = typer.Option(DEFAULT_VERSION, "--version", "-v", help="Table folder, e.g. v1.0-mini, v1.0-trainval, v1.0-synth."),
+    version: str = typer.Option(
+        DEFAULT_VERSION, "--version", "-v", help="Table folder, e.g. v1.0-mini, v1.0-trainval, v1.0-synth."
+    ),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (depth maps, COCO files, box tensors, manifest)."),
-    split: str = typer.Option(None, "--split", help="Comma-separated splits: train, val, test, mini_train, mini_val, all (default: the dataset's own)."),
+    split: str = typer.Option(
+        None,
+        "--split",
+        help="Comma-separated splits: train, val, test, mini_train, mini_val, all (default: the dataset's own).",
+    ),
     min_depth: float = typer.Option(1.0, "--min-depth", help="Drop points nearer than this to a camera, metres."),
-    max_points: int = typer.Option(50_000, "--max-points", help="Cap on lidar points per keyframe (deterministic subsample)."),
+    max_points: int = typer.Option(
+        50_000, "--max-points", help="Cap on lidar points per keyframe (deterministic subsample)."
+    ),
     sweeps: int = typer.Option(1, "--sweeps", help="Aggregate this many sweeps per keyframe (motion-compensated)."),
-    interp_points: int = typer.Option(5, "--interp-points", help="Points inserted between neighbouring returns of a ring (cubic)."),
-    max_gap: float = typer.Option(1.0, "--max-gap", help="No interpolation across a range jump larger than this, metres."),
-    rings: str = typer.Option("auto", "--rings", help="Ring index: auto, column (5th column), elevation (from angles)."),
+    interp_points: int = typer.Option(
+        5, "--interp-points", help="Points inserted between neighbouring returns of a ring (cubic)."
+    ),
+    max_gap: float = typer.Option(
+        1.0, "--max-gap", help="No interpolation across a range jump larger than this, metres."
+    ),
+    rings: str = typer.Option(
+        "auto", "--rings", help="Ring index: auto, column (5th column), elevation (from angles)."
+    ),
     splat: str = typer.Option("weighted", "--splat", help="weighted (mean over the window) or zbuffer (nearest wins)."),
     size_x: int = typer.Option(4, "--size-x", help="Splat window width, pixels."),
     size_y: int = typer.Option(4, "--size-y", help="Splat window height, pixels."),
     image_mode: str = typer.Option("inverse", "--image-mode", help="8-bit rendering: inverse, linear, turbo, jet."),
-    scale: float = typer.Option(1.0, "--scale", help="Output resolution relative to the camera's (0.25 gives 400x225)."),
+    scale: float = typer.Option(
+        1.0, "--scale", help="Output resolution relative to the camera's (0.25 gives 400x225)."
+    ),
     format: str = typer.Option("png", "--format", help="png (16-bit depth + 8-bit rendering), sparse (points), both."),
-    box_mode: str = typer.Option("clip", "--box-mode", help="clip (near-plane clipped, tight) or devkit (nuScenes/mmdet3d recipe)."),
-    min_visibility: float = typer.Option(0.2, "--min-visibility", help="Cull 2D boxes less visible than this in the depth map."),
+    box_mode: str = typer.Option(
+        "clip", "--box-mode", help="clip (near-plane clipped, tight) or devkit (nuScenes/mmdet3d recipe)."
+    ),
+    min_visibility: float = typer.Option(
+        0.2, "--min-visibility", help="Cull 2D boxes less visible than this in the depth map."
+    ),
     min_points: int = typer.Option(1, "--min-points", help="Cull 2D boxes with fewer lidar points in that camera."),
-    classes: str = typer.Option("raw", "--classes", help="raw (23 categories), detection (10 classes) or a JSON mapping file."),
-    max_boxes: int = typer.Option(0, "--max-boxes", help="Rows of the padded box tensors (0 = largest count in the data)."),
-    camera_images: bool = typer.Option(False, "--camera-images", help="Also write the camera images at the output resolution."),
+    classes: str = typer.Option(
+        "raw", "--classes", help="raw (23 categories), detection (10 classes) or a JSON mapping file."
+    ),
+    max_boxes: int = typer.Option(
+        0, "--max-boxes", help="Rows of the padded box tensors (0 = largest count in the data)."
+    ),
+    camera_images: bool = typer.Option(
+        False, "--camera-images", help="Also write the camera images at the output resolution."
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the --max-points subsampling."),
     workers: int = typer.Option(1, "--workers", "-j", help="Keyframes converted in parallel processes."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Start over instead of resuming a previous run in OUT."),
@@ -91,11 +117,16 @@ def convert(
         crow = [("kept", cul["kept"])] + [(f"culled: {k.replace('_', ' ')}", v) for k, v in cul["culled"].items()]
         if cul["score"]:
             sc = cul["score"]
-            crow += [("culling precision (synthetic truth)", sc["precision"] or 0.0), ("culling recall", sc["recall"] or 0.0)]
+            crow += [
+                ("culling precision (synthetic truth)", sc["precision"] or 0.0),
+                ("culling recall", sc["recall"] or 0.0),
+            ]
         con.print(make_table("2D boxes", ["", "count"], crow))
         if failed:
             con.print(f"[bold red]{len(failed)} keyframe(s) failed[/] (see manifest.json)")
-        con.print(f"next: pointglip preview {out} --sample {next(iter(manifest['keyframes']), 'TOKEN')} --out preview.png")
+        con.print(
+            f"next: pointglip preview {out} --sample {next(iter(manifest['keyframes']), 'TOKEN')} --out preview.png"
+        )
     return 1 if failed else 0
 
 

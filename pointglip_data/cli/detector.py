@@ -5,7 +5,6 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -57,11 +56,16 @@ def _show_progress(quiet: bool, json_out: bool) -> bool:
 
 def train(
     train_json: Path = typer.Option(..., "--train", help="COCO training split.", show_default=False),
-    val_json: Path = typer.Option(..., "--val", help="COCO validation file (early stopping on its AP50).",
-                                  show_default=False),
-    images: Optional[Path] = typer.Option(None, "--images", help="Folder the images' file names are relative to "
-                                          "(convert's output folder); default: the --train file's folder.",
-                                          show_default=False),
+    val_json: Path = typer.Option(
+        ..., "--val", help="COCO validation file (early stopping on its AP50).", show_default=False
+    ),
+    images: Path | None = typer.Option(
+        None,
+        "--images",
+        help="Folder the images' file names are relative to "
+        "(convert's output folder); default: the --train file's folder.",
+        show_default=False,
+    ),
     out: Path = typer.Option(..., "--out", help="Run folder for checkpoints and metrics.", show_default=False),
     epochs: int = typer.Option(60, "--epochs", help="Maximum epochs."),
     patience: int = typer.Option(8, "--patience", help="Stop after this many epochs without a better val AP50."),
@@ -69,24 +73,38 @@ def train(
     lr: float = typer.Option(2e-3, "--lr", help="AdamW learning rate (warmup, then cosine decay)."),
     seed: int = typer.Option(0, "--seed", help="Seed of weights, data order and augmentation."),
     image_size: int = typer.Option(320, "--image-size", help="Long side of the network input in pixels."),
-    image_field: str = typer.Option("file_name", "--image-field",
-                                    help="Image field to train on: file_name (depth) or camera_file_name (camera "
-                                    "images; validation stays on depth: the paper's transfer setting)."),
-    input_encoding: str = typer.Option("auto", "--input", help="rendering (the 8-bit depth image, as the paper), "
-                                       "hha (rendering, height above the road, gap-closed inverse depth; needs "
-                                       "convert's depth_file and cam_intrinsic), or auto (hha where possible)."),
-    text_encoder: str = typer.Option("minilm", "--text-encoder",
-                                     help="minilm (pretrained, open vocabulary) or class-embedding (closed set)."),
+    image_field: str = typer.Option(
+        "file_name",
+        "--image-field",
+        help="Image field to train on: file_name (depth) or camera_file_name (camera "
+        "images; validation stays on depth: the paper's transfer setting).",
+    ),
+    input_encoding: str = typer.Option(
+        "auto",
+        "--input",
+        help="rendering (the 8-bit depth image, as the paper), "
+        "hha (rendering, height above the road, gap-closed inverse depth; needs "
+        "convert's depth_file and cam_intrinsic), or auto (hha where possible).",
+    ),
+    text_encoder: str = typer.Option(
+        "minilm", "--text-encoder", help="minilm (pretrained, open vocabulary) or class-embedding (closed set)."
+    ),
     separator: str = typer.Option(". ", "--separator", help="Prompt separator: '. ' (GLIP) or ', ' (the paper)."),
     fusion_layers: int = typer.Option(1, "--fusion-layers", help="Bidirectional fusion layers (0 disables fusion)."),
     backbone: str = typer.Option("small", "--backbone", help="small (from scratch) or resnet18 (torchvision layout)."),
-    backbone_weights: Optional[Path] = typer.Option(None, "--backbone-weights", help="A torchvision-format "
-                                                    "resnet18 state dict on disk to start from.", show_default=False),
-    val_max_images: int = typer.Option(150, "--val-max-images", help="Score this many (seeded) val images per "
-                                       "epoch; 0 = all."),
+    backbone_weights: Path | None = typer.Option(
+        None,
+        "--backbone-weights",
+        help="A torchvision-format resnet18 state dict on disk to start from.",
+        show_default=False,
+    ),
+    val_max_images: int = typer.Option(
+        150, "--val-max-images", help="Score this many (seeded) val images per epoch; 0 = all."
+    ),
     min_epochs: int = typer.Option(0, "--min-epochs", help="Never stop early before this epoch."),
-    threads: int = typer.Option(0, "--threads", help="Torch threads; 0 = all cores (1 is faster when other "
-                                "processes share the cores)."),
+    threads: int = typer.Option(
+        0, "--threads", help="Torch threads; 0 = all cores (1 is faster when other processes share the cores)."
+    ),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from last.pt."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a run already in --out."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
@@ -97,17 +115,44 @@ def train(
     if resume and overwrite:
         raise UsageError("--resume and --overwrite exclude each other")
     cfg = TrainConfig(
-        model=ModelConfig(image_max_side=image_size, input_encoding=input_encoding, text_encoder=text_encoder,
-                          prompt_separator=separator,
-                          fusion_layers=fusion_layers, backbone=backbone),
-        epochs=epochs, patience=patience, batch_size=batch, lr=lr, seed=seed, image_field=image_field,
-        val_max_images=val_max_images, min_epochs=min_epochs, threads=threads,
+        model=ModelConfig(
+            image_max_side=image_size,
+            input_encoding=input_encoding,
+            text_encoder=text_encoder,
+            prompt_separator=separator,
+            fusion_layers=fusion_layers,
+            backbone=backbone,
+        ),
+        epochs=epochs,
+        patience=patience,
+        batch_size=batch,
+        lr=lr,
+        seed=seed,
+        image_field=image_field,
+        val_max_images=val_max_images,
+        min_epochs=min_epochs,
+        threads=threads,
     ).validate()
-    result = run_training(cfg, train_json, val_json, images if images is not None else train_json.parent, out,
-                          backbone_weights=str(backbone_weights) if backbone_weights else None, resume=resume,
-                          overwrite=overwrite, show_progress=_show_progress(quiet, json_out), quiet=quiet or json_out)
-    summary = {"out": str(out), "best_epoch": result.best_epoch, "best_val_ap50": result.best_ap50,
-               "epochs_run": result.epochs_run, "stopped": result.stopped, "seconds": round(result.seconds, 1)}
+    result = run_training(
+        cfg,
+        train_json,
+        val_json,
+        images if images is not None else train_json.parent,
+        out,
+        backbone_weights=str(backbone_weights) if backbone_weights else None,
+        resume=resume,
+        overwrite=overwrite,
+        show_progress=_show_progress(quiet, json_out),
+        quiet=quiet or json_out,
+    )
+    summary = {
+        "out": str(out),
+        "best_epoch": result.best_epoch,
+        "best_val_ap50": result.best_ap50,
+        "epochs_run": result.epochs_run,
+        "stopped": result.stopped,
+        "seconds": round(result.seconds, 1),
+    }
     if json_out:
         print_json(summary)
     elif not quiet:
@@ -115,8 +160,20 @@ def train(
         stdout().print(make_table(f"train: {train_json.name} -> {out}", ["", "value"], rows))
 
 
-def run_training(cfg, train_json, val_json, images, out, *, backbone_weights=None, resume=False, overwrite=False,
-                 show_progress=False, quiet=False, val_images_root=None):  # noqa: ANN001
+def run_training(
+    cfg,
+    train_json,
+    val_json,
+    images,
+    out,
+    *,
+    backbone_weights=None,
+    resume=False,
+    overwrite=False,
+    show_progress=False,
+    quiet=False,
+    val_images_root=None,
+):  # noqa: ANN001
     """`detector.train.train` with a progress bar (loss, validation AP50, ETA) and a line per epoch."""
     from pointglip_data.detector.train import train as train_detector
 
@@ -125,46 +182,75 @@ def run_training(cfg, train_json, val_json, images, out, *, backbone_weights=Non
         state = {"best": None}
 
         def on_step(info: dict) -> None:
-            progress.update(task, total=cfg.epochs * info["steps"], advance=1,
-                            description=f"epoch {info['epoch']}/{cfg.epochs} loss {info['loss']:.3f}"
-                            + (f" best AP50 {state['best']:.3f}" if state["best"] is not None else ""))
+            progress.update(
+                task,
+                total=cfg.epochs * info["steps"],
+                advance=1,
+                description=f"epoch {info['epoch']}/{cfg.epochs} loss {info['loss']:.3f}"
+                + (f" best AP50 {state['best']:.3f}" if state["best"] is not None else ""),
+            )
 
         def on_epoch(rec: dict) -> None:
             if rec["best"]:
                 state["best"] = rec["val_ap50"]
             if not quiet and not show_progress:
-                stderr().print(f"epoch {rec['epoch']}: loss {rec['loss']:.3f} val AP50 {rec['val_ap50']:.3f}"
-                               f"{' (best)' if rec['best'] else ''} [{rec['train_seconds'] + rec['val_seconds']:.1f}s]")
+                stderr().print(
+                    f"epoch {rec['epoch']}: loss {rec['loss']:.3f} val AP50 {rec['val_ap50']:.3f}"
+                    f"{' (best)' if rec['best'] else ''} [{rec['train_seconds'] + rec['val_seconds']:.1f}s]"
+                )
 
-        return train_detector(cfg, train_json, val_json, images, out, val_images_root=val_images_root,
-                              backbone_weights=backbone_weights, resume=resume, overwrite=overwrite,
-                              on_step=on_step, on_epoch=on_epoch)
+        return train_detector(
+            cfg,
+            train_json,
+            val_json,
+            images,
+            out,
+            val_images_root=val_images_root,
+            backbone_weights=backbone_weights,
+            resume=resume,
+            overwrite=overwrite,
+            on_step=on_step,
+            on_epoch=on_epoch,
+        )
 
 
 def detect(
     images: Path = typer.Option(..., "--images", help="COCO file listing the images to run on.", show_default=False),
     out: Path = typer.Option(..., "--out", help="Results file (COCO results JSON).", show_default=False),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="builtin: best.pt / last.pt or a run "
-                                              "folder.", show_default=False),
-    backend: str = typer.Option("builtin", "--backend", help="builtin, hf-grounding-dino, hf-owlv2, random-boxes "
-                                "or depth-blob."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="hf-* backends: a saved model folder.",
-                                           show_default=False),
-    prompt: Optional[str] = typer.Option(None, "--prompt", help="Class names, e.g. \"car. truck. traffic cone\".",
-                                         show_default=False),
-    image_root: Optional[Path] = typer.Option(None, "--image-root", help="Folder the file names are relative to; "
-                                              "default: the COCO file's folder.", show_default=False),
+    checkpoint: Path | None = typer.Option(
+        None, "--checkpoint", help="builtin: best.pt / last.pt or a run folder.", show_default=False
+    ),
+    backend: str = typer.Option(
+        "builtin", "--backend", help="builtin, hf-grounding-dino, hf-owlv2, random-boxes or depth-blob."
+    ),
+    weights: Path | None = typer.Option(
+        None, "--weights", help="hf-* backends: a saved model folder.", show_default=False
+    ),
+    prompt: str | None = typer.Option(
+        None, "--prompt", help='Class names, e.g. "car. truck. traffic cone".', show_default=False
+    ),
+    image_root: Path | None = typer.Option(
+        None,
+        "--image-root",
+        help="Folder the file names are relative to; default: the COCO file's folder.",
+        show_default=False,
+    ),
     image_field: str = typer.Option("file_name", "--image-field", help="file_name (depth) or camera_file_name."),
     score_thr: float = typer.Option(0.05, "--score-thr", help="Drop detections scoring below this."),
     nms_iou: float = typer.Option(0.6, "--nms-iou", help="Per-class NMS IoU threshold."),
     max_dets: int = typer.Option(100, "--max-dets", help="Keep at most this many detections per image."),
     batch: int = typer.Option(4, "--batch", help="Images per forward pass."),
-    device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: cuda when present).",
-                                         show_default=False),
+    device: str | None = typer.Option(
+        None, "--device", help="cpu or cuda (default: cuda when present).", show_default=False
+    ),
     threads: int = typer.Option(0, "--threads", help="Torch threads on CPU; 0 = all cores."),
     seed: int = typer.Option(0, "--seed", help="random-boxes: seed of the boxes."),
-    size_prior: Optional[Path] = typer.Option(None, "--size-prior", help="random-boxes: a COCO training file whose "
-                                              "box sizes the random boxes follow.", show_default=False),
+    size_prior: Path | None = typer.Option(
+        None,
+        "--size-prior",
+        help="random-boxes: a COCO training file whose box sizes the random boxes follow.",
+        show_default=False,
+    ),
     with_names: bool = typer.Option(False, "--with-names", help="Add category_name to every result."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out file."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
@@ -184,9 +270,14 @@ def detect(
         raise OutputError(f"{out}: exists (pass --overwrite to replace it)")
     names = parse_prompt(prompt) if prompt is not None else None
     coco = load_coco(images, image_root, image_field=image_field)
-    model = open_backend(backend, checkpoint=str(checkpoint) if checkpoint else None,
-                         weights=str(weights) if weights else None, device=device, seed=seed,
-                         train_json=str(size_prior) if size_prior else None)
+    model = open_backend(
+        backend,
+        checkpoint=str(checkpoint) if checkpoint else None,
+        weights=str(weights) if weights else None,
+        device=device,
+        seed=seed,
+        train_json=str(size_prior) if size_prior else None,
+    )
     if names is None:
         names = list(getattr(model, "class_names", None) or coco.categories.values())
     names = checked_names(model, names)
@@ -196,22 +287,41 @@ def detect(
     set_threads(threads)
     with progress_bar(_show_progress(quiet, json_out)) as progress:
         task = progress.add_task(f"detect ({backend})", total=len(coco.images))
-        results = run_detect(model, coco.images, names, category_ids, settings,
-                             on_batch=lambda n: progress.advance(task, n), with_names=with_names or absent)
+        results = run_detect(
+            model,
+            coco.images,
+            names,
+            category_ids,
+            settings,
+            on_batch=lambda n: progress.advance(task, n),
+            with_names=with_names or absent,
+        )
     validate(results, "detections")
     write_json(out, results, indent=False)
     seconds = time.perf_counter() - t0
     counts = {n: 0 for n in names}
     for r in results:
         counts[names[category_ids.index(r["category_id"])]] += 1
-    summary = {"out": str(out), "backend": backend, "images": len(coco.images), "detections": len(results),
-               "per_class": counts, "seconds": round(seconds, 2)}
+    summary = {
+        "out": str(out),
+        "backend": backend,
+        "images": len(coco.images),
+        "detections": len(results),
+        "per_class": counts,
+        "seconds": round(seconds, 2),
+    }
     if json_out:
         print_json(summary)
     elif not quiet:
         rows = [[n, cid, counts[n]] for n, cid in zip(names, category_ids)]
-        stdout().print(make_table(f"detect ({backend}): {len(results)} detections on {len(coco.images)} images "
-                                  f"in {seconds:.1f}s -> {out}", ["class", "category id", "detections"], rows))
+        stdout().print(
+            make_table(
+                f"detect ({backend}): {len(results)} detections on {len(coco.images)} images "
+                f"in {seconds:.1f}s -> {out}",
+                ["class", "category id", "detections"],
+                rows,
+            )
+        )
 
 
 def demo(
@@ -219,7 +329,7 @@ def demo(
     tiny: bool = typer.Option(False, "--tiny", help="A minimal run (CI): fewer scenes, epochs and images."),
     shots: int = typer.Option(10, "--shots", help="K of the instances few-shot split."),
     seed: int = typer.Option(0, "--seed", help="Seed of every stage."),
-    epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the maximum epochs.", show_default=False),
+    epochs: int | None = typer.Option(None, "--epochs", help="Override the maximum epochs.", show_default=False),
     overwrite: bool = typer.Option(False, "--overwrite", help="Start over in an existing --out."),
     json_out: bool = typer.Option(False, "--json", help="Print the evaluation summary as JSON on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the final evaluation table."),
@@ -229,8 +339,13 @@ def demo(
     cfg = DemoConfig.tiny(seed=seed, shots=shots) if tiny else DemoConfig(seed=seed, shots=shots)
     if epochs is not None:
         cfg = cfg.with_epochs(epochs)
-    outcome = run_demo(cfg, out, overwrite=overwrite, log=None if (quiet or json_out) else stderr().print,
-                       show_progress=_show_progress(quiet, json_out))
+    outcome = run_demo(
+        cfg,
+        out,
+        overwrite=overwrite,
+        log=None if (quiet or json_out) else stderr().print,
+        show_progress=_show_progress(quiet, json_out),
+    )
     if json_out:
         print_json(outcome.summary)
         return

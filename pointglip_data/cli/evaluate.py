@@ -6,7 +6,6 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -35,22 +34,34 @@ def register(app: typer.Typer) -> None:
 
 def evaluate_command(
     gt: Path = typer.Option(..., "--gt", help="COCO ground-truth file.", show_default=False),
-    results: Path = typer.Option(..., "--results", help="COCO results file (a JSON list of detections).",
-                                 show_default=False),
-    out: Optional[Path] = typer.Option(None, "--out", help="Report folder to write (nothing is written without it).",
-                                       show_default=False),
-    categories: Optional[str] = typer.Option(
-        None, "--categories", help="Evaluate only these categories: names or ids, comma list (e.g. car,truck or 1,3).",
+    results: Path = typer.Option(
+        ..., "--results", help="COCO results file (a JSON list of detections).", show_default=False
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", help="Report folder to write (nothing is written without it).", show_default=False
+    ),
+    categories: str | None = typer.Option(
+        None,
+        "--categories",
+        help="Evaluate only these categories: names or ids, comma list (e.g. car,truck or 1,3).",
         show_default=False,
     ),
-    iou_thresholds: Optional[str] = typer.Option(
-        None, "--iou-thresholds", help="IoU thresholds, comma list (default: COCO's 0.50:0.05:0.95).",
+    iou_thresholds: str | None = typer.Option(
+        None,
+        "--iou-thresholds",
+        help="IoU thresholds, comma list (default: COCO's 0.50:0.05:0.95).",
         show_default=False,
     ),
-    max_dets: str = typer.Option("1,10,100", "--max-dets", help="Detection caps per image and category (three or more)."),
-    score_threshold: float = typer.Option(0.5, "--score-threshold", help="Score from which detections are counted as TP/FP."),
+    max_dets: str = typer.Option(
+        "1,10,100", "--max-dets", help="Detection caps per image and category (three or more)."
+    ),
+    score_threshold: float = typer.Option(
+        0.5, "--score-threshold", help="Score from which detections are counted as TP/FP."
+    ),
     count_iou: float = typer.Option(0.5, "--count-iou", help="IoU at which TP/FP/FN are counted."),
-    skip_invalid: bool = typer.Option(False, "--skip-invalid", help="Drop invalid result entries (with a count) instead of failing."),
+    skip_invalid: bool = typer.Option(
+        False, "--skip-invalid", help="Drop invalid result entries (with a count) instead of failing."
+    ),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots into --out."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a report already in --out."),
     json_out: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout (no tables)."),
@@ -62,8 +73,12 @@ def evaluate_command(
     from pointglip_data.evaluate.writer import check_report_folder, write_report
 
     ious = COCO_IOU_THRESHOLDS if iou_thresholds is None else _floats(iou_thresholds, "--iou-thresholds")
-    settings = EvalSettings(iou_thresholds=ious, max_dets=_ints(max_dets, "--max-dets"),
-                            score_threshold=score_threshold, count_iou=count_iou)
+    settings = EvalSettings(
+        iou_thresholds=ious,
+        max_dets=_ints(max_dets, "--max-dets"),
+        score_threshold=score_threshold,
+        count_iou=count_iou,
+    )
     if out is not None:
         check_report_folder(out, overwrite=overwrite)  # before the work, not after it
     show_progress = not (quiet or json_out) and sys.stderr.isatty()
@@ -96,19 +111,49 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
     if not console.is_terminal:
         console.width = max(console.width, 120)  # piped output: keep whole class names and numbers
     rows = [[name, label, _metric(v)] for name, label, v in zip(STAT_NAMES, stat_labels(report.settings), report.stats)]
-    title = (f"evaluate: {report.num_detections:,} detections on {report.num_images:,} images, "
-             f"{report.num_ground_truth:,} ground-truth boxes ({report.seconds:.2f} s)")
+    title = (
+        f"evaluate: {report.num_detections:,} detections on {report.num_images:,} images, "
+        f"{report.num_ground_truth:,} ground-truth boxes ({report.seconds:.2f} s)"
+    )
     console.print(make_table(title, ["metric", "pycocotools label", "value"], rows))
     s = report.settings
-    body = [[c.name, c.num_ground_truth, c.num_detections, _metric(c.ap), _metric(c.ap50), _metric(c.ap75),
-             _metric(c.ar100), c.counts.tp, c.counts.fp, c.counts.fn] for c in report.categories]
+    body = [
+        [
+            c.name,
+            c.num_ground_truth,
+            c.num_detections,
+            _metric(c.ap),
+            _metric(c.ap50),
+            _metric(c.ap75),
+            _metric(c.ar100),
+            c.counts.tp,
+            c.counts.fp,
+            c.counts.fn,
+        ]
+        for c in report.categories
+    ]
     c = report.counts
-    body.append(["all", report.num_ground_truth, report.num_detections, _metric(report.stats[0]),
-                 _metric(report.stats[1]), _metric(report.stats[2]), _metric(report.stats[8]), c.tp, c.fp, c.fn])
-    console.print(make_table(
-        f"per class (TP/FP/FN at IoU >= {s.count_iou:g}, score >= {s.score_threshold:g})",
-        ["class", "gt", "dets", "AP", "AP50", "AP75", "AR100", "TP", "FP", "FN"], body,
-    ))
+    body.append(
+        [
+            "all",
+            report.num_ground_truth,
+            report.num_detections,
+            _metric(report.stats[0]),
+            _metric(report.stats[1]),
+            _metric(report.stats[2]),
+            _metric(report.stats[8]),
+            c.tp,
+            c.fp,
+            c.fn,
+        ]
+    )
+    console.print(
+        make_table(
+            f"per class (TP/FP/FN at IoU >= {s.count_iou:g}, score >= {s.score_threshold:g})",
+            ["class", "gt", "dets", "AP", "AP50", "AP75", "AR100", "TP", "FP", "FN"],
+            body,
+        )
+    )
     if out is not None:
         console.print(f"report: {out / 'report.json'}, {out / 'report.md'}")
 

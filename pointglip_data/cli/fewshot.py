@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -32,47 +31,67 @@ def register(app: typer.Typer) -> None:
 
 def fewshot(
     coco: Path = typer.Argument(..., help="Source COCO file (e.g. convert's coco_train.json).", show_default=False),
-    count: Optional[str] = typer.Option(
-        None, "--count", help="K-shot protocol: 'instances' (TFA/DeFRCN, default) or 'images' (GLIP/ODinW).",
+    count: str | None = typer.Option(
+        None,
+        "--count",
+        help="K-shot protocol: 'instances' (TFA/DeFRCN, default) or 'images' (GLIP/ODinW).",
         show_default=False,
     ),
-    percent: Optional[str] = typer.Option(
-        None, "--percent", help="Percentage protocol instead of K-shot: comma list in (0, 100], e.g. 1,2,5.",
+    percent: str | None = typer.Option(
+        None,
+        "--percent",
+        help="Percentage protocol instead of K-shot: comma list in (0, 100], e.g. 1,2,5.",
         show_default=False,
     ),
     shots: str = typer.Option("1,3,5,10", "--shots", help="K values, comma list (e.g. 1,3,5,10)."),
     seeds: str = typer.Option("0", "--seeds", help="Seeds: list and/or ranges, e.g. 0-9 or 3,30,300."),
-    multi_class: Optional[str] = typer.Option(
-        None, "--multi-class",
+    multi_class: str | None = typer.Option(
+        None,
+        "--multi-class",
         help="instances only: 'union' (DeFRCN, default: an image taken for several classes carries all their taken "
         "boxes) or 'target-only' (TFA: one image entry per (image, class), other classes left out).",
         show_default=False,
     ),
-    nested: bool = typer.Option(True, "--nested/--no-nested", help="For one seed, smaller splits lie inside larger ones (TFA)."),
-    stratify: bool = typer.Option(False, "--stratify", help="percent only: every sampled class keeps at least one image."),
+    nested: bool = typer.Option(
+        True, "--nested/--no-nested", help="For one seed, smaller splits lie inside larger ones (TFA)."
+    ),
+    stratify: bool = typer.Option(
+        False, "--stratify", help="percent only: every sampled class keeps at least one image."
+    ),
     strict: bool = typer.Option(False, "--strict", help="Fail instead of warning when a class cannot get exactly K."),
-    classes: Optional[str] = typer.Option(
-        None, "--classes", help="Sample only these classes (names or ids, comma list); others count as unlabeled.",
+    classes: str | None = typer.Option(
+        None,
+        "--classes",
+        help="Sample only these classes (names or ids, comma list); others count as unlabeled.",
         show_default=False,
     ),
     skip_empty_classes: bool = typer.Option(
         False, "--skip-empty-classes", help="Skip (with a warning) sampled classes that have no non-crowd box."
     ),
-    group_by: Optional[str] = typer.Option(
-        None, "--group-by",
+    group_by: str | None = typer.Option(
+        None,
+        "--group-by",
         help="Sample images sharing this field's value as one unit, e.g. sample_token (the six cameras of a keyframe).",
         show_default=False,
     ),
-    val_images: Optional[int] = typer.Option(
-        None, "--val-images", help="Hold out N images (whole units) as val.json; no split touches them.", show_default=False
+    val_images: int | None = typer.Option(
+        None,
+        "--val-images",
+        help="Hold out N images (whole units) as val.json; no split touches them.",
+        show_default=False,
     ),
-    val_split: Optional[Path] = typer.Option(
+    val_split: Path | None = typer.Option(
         None, "--val-split", help="A COCO file of validation images to keep out of every split.", show_default=False
     ),
-    val_key: str = typer.Option("file_name", "--val-key", help="Image field matching --val-split images to the source."),
-    val_seed: int = typer.Option(0, "--val-seed", help="Seed of the --val-images draw (the same hold-out for every seed)."),
-    val_group_by: Optional[str] = typer.Option(
-        None, "--val-group-by",
+    val_key: str = typer.Option(
+        "file_name", "--val-key", help="Image field matching --val-split images to the source."
+    ),
+    val_seed: int = typer.Option(
+        0, "--val-seed", help="Seed of the --val-images draw (the same hold-out for every seed)."
+    ),
+    val_group_by: str | None = typer.Option(
+        None,
+        "--val-group-by",
         help="Hold out images sharing this field's value together (default: --group-by), e.g. sample_token, "
         "while the splits still sample single images.",
         show_default=False,
@@ -148,7 +167,11 @@ def _print_summary(manifest: dict, out: Path) -> None:
             row.append(ov["images"] + (ov["groups"] or 0))
         rows.append(row)
     src = manifest["source"]
-    console.print(_wide_first_column(make_table(f"fewshot: {len(splits)} splits from {src['file']} -> {out}", columns, rows), rows))
+    console.print(
+        _wide_first_column(
+            make_table(f"fewshot: {len(splits)} splits from {src['file']} -> {out}", columns, rows), rows
+        )
+    )
     first_seed = manifest["config"]["seeds"][0]
     per_class = [s for s in splits if s["seed"] == first_seed]
     if per_class:
@@ -165,12 +188,20 @@ def _print_summary(manifest: dict, out: Path) -> None:
                     cell += f" [{c['overshoot']} over K]"
                 cells.append(cell if c["sampled"] or c["boxes"] or c["unlabeled"] else "-")
             body.append([cat["name"], *cells])
-        console.print(_wide_first_column(make_table(f"boxes per class, seed {first_seed} (+ unlabeled objects)", cols, body), body))
+        console.print(
+            _wide_first_column(
+                make_table(f"boxes per class, seed {first_seed} (+ unlabeled objects)", cols, body), body
+            )
+        )
     if manifest["validation"]:
         v = manifest["validation"]
         held = v.get("images") if v["mode"] == "sampled" else v.get("excluded_images")
-        shared = sum((s["validation_overlap"]["images"] or 0) + (s["validation_overlap"]["groups"] or 0) for s in splits)
-        console.print(f"validation ({v['mode']}, {v['file']}): {held} images held out; shared with the splits: {shared}")
+        shared = sum(
+            (s["validation_overlap"]["images"] or 0) + (s["validation_overlap"]["groups"] or 0) for s in splits
+        )
+        console.print(
+            f"validation ({v['mode']}, {v['file']}): {held} images held out; shared with the splits: {shared}"
+        )
     console.print(f"manifest: {out / 'splits_manifest.json'}")
 
 

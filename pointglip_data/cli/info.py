@@ -17,8 +17,14 @@ def register(app: typer.Typer) -> None:
 
 def info(
     dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot (holds VERSION/*.json, samples/, sweeps/)."),
-    version: str = typer.Option(DEFAULT_VERSION, "--version", "-v", help="Table folder inside the dataroot, e.g. v1.0-trainval, v1.0-synth."),
-    check_files: bool = typer.Option(True, "--check-files/--no-check-files", help="Check that keyframe lidar and camera files exist (and lidar sizes)."),
+    version: str = typer.Option(
+        DEFAULT_VERSION, "--version", "-v", help="Table folder inside the dataroot, e.g. v1.0-trainval, v1.0-synth."
+    ),
+    check_files: bool = typer.Option(
+        True,
+        "--check-files/--no-check-files",
+        help="Check that keyframe lidar and camera files exist (and lidar sizes).",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only problems."),
 ) -> int:
@@ -62,7 +68,9 @@ def info(
             )
         )
         n_warn = len(summary["problems"]) - len(errors)
-        con.print(f"{len(errors)} error(s), {n_warn} warning(s)" + (" (listed on stderr)" if summary["problems"] else ""))
+        con.print(
+            f"{len(errors)} error(s), {n_warn} warning(s)" + (" (listed on stderr)" if summary["problems"] else "")
+        )
     return 3 if errors else 0
 
 

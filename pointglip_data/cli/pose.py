@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
@@ -61,7 +60,10 @@ visible box), mesh.ply (the object's coloured mesh) and gt_pose.json (true T_cam
 def register(app: typer.Typer) -> None:
     """Add `pointglip pose` and its subcommands to `app`."""
     pose_app = typer.Typer(
-        name="pose", help=HELP, no_args_is_help=True, add_completion=False,
+        name="pose",
+        help=HELP,
+        no_args_is_help=True,
+        add_completion=False,
         context_settings={"help_option_names": ["-h", "--help"]},
     )
     pose_app.command("template", help=TEMPLATE_HELP, no_args_is_help=True)(template_command)
@@ -78,19 +80,25 @@ def _refuse_existing(paths: list[Path], overwrite: bool) -> None:
 
 def template_command(
     mesh: Path = typer.Option(..., "--mesh", help="Coloured mesh (PLY/OBJ/STL, vertex colours).", show_default=False),
-    out: Path = typer.Option(..., "--out", help="Template file to write (.npz; a .ply is written beside it).",
-                             show_default=False),
-    scan: Optional[List[Path]] = typer.Option(
-        None, "--scan", help="Coloured partial scan (PLY point cloud, roughly in the mesh's frame); repeatable.",
+    out: Path = typer.Option(
+        ..., "--out", help="Template file to write (.npz; a .ply is written beside it).", show_default=False
+    ),
+    scan: list[Path] | None = typer.Option(
+        None,
+        "--scan",
+        help="Coloured partial scan (PLY point cloud, roughly in the mesh's frame); repeatable.",
         show_default=False,
     ),
     samples: int = typer.Option(20000, "--samples", help="Points sampled on the mesh before the voxel filter."),
     voxel: float = typer.Option(0.004, "--voxel", help="Voxel filter edge (m); use the same for segments."),
     radius: float = typer.Option(0.012, "--radius", help="Neighbourhood radius (m) for normals and curvature."),
     keypoints: int = typer.Option(256, "--keypoints", help="Keypoints picked by farthest point sampling."),
-    symmetry: str = typer.Option("none", "--symmetry", help="Object symmetry for the metrics: none, axis_z, axis_z_flip."),
-    name: Optional[str] = typer.Option(None, "--name", help="Template name recorded in pose.json (default: the mesh "
-                                       "file's stem).", show_default=False),
+    symmetry: str = typer.Option(
+        "none", "--symmetry", help="Object symmetry for the metrics: none, axis_z, axis_z_flip."
+    ),
+    name: str | None = typer.Option(
+        None, "--name", help="Template name recorded in pose.json (default: the mesh file's stem).", show_default=False
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the sampling."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing template."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
@@ -111,16 +119,33 @@ def template_command(
     colored = load_mesh(mesh, symmetry)
     scans = [(*load_scan(p), np.eye(4)) for p in scan or []]
     template, fitness = template_from_mesh(
-        colored.vertices, colored.triangles, colored.face_colors, settings, np.random.default_rng(seed),
-        scans=scans, symmetry=symmetry, name=name or colored.name, where=str(mesh),
+        colored.vertices,
+        colored.triangles,
+        colored.face_colors,
+        settings,
+        np.random.default_rng(seed),
+        scans=scans,
+        symmetry=symmetry,
+        name=name or colored.name,
+        where=str(mesh),
     )
-    meta = {"mesh": str(mesh), "scans": [str(p) for p in scan or []], "scan_icp_fitness": fitness,
-            "settings": dataclasses.asdict(settings), "seed": seed}
+    meta = {
+        "mesh": str(mesh),
+        "scans": [str(p) for p in scan or []],
+        "scan_icp_fitness": fitness,
+        "settings": dataclasses.asdict(settings),
+        "seed": seed,
+    }
     ply = save_template(template, out, meta)
     summary = {
-        "template": str(out), "ply": str(ply), "name": template.name, "points": int(len(template.points_obj)),
-        "keypoints": int(len(template.keypoints)), "diameter_m": round(template.diameter, 6),
-        "curvature_mean": round(float(template.curvature.mean()), 6), "scan_icp_fitness": [round(f, 4) for f in fitness],
+        "template": str(out),
+        "ply": str(ply),
+        "name": template.name,
+        "points": int(len(template.points_obj)),
+        "keypoints": int(len(template.keypoints)),
+        "diameter_m": round(template.diameter, 6),
+        "curvature_mean": round(float(template.curvature.mean()), 6),
+        "scan_icp_fitness": [round(f, 4) for f in fitness],
     }
     if json_out:
         print_json(summary)
@@ -131,25 +156,33 @@ def template_command(
 
 def estimate_command(
     color: Path = typer.Option(..., "--color", help="Colour image (PNG/JPG).", show_default=False),
-    depth: Path = typer.Option(..., "--depth", help="Depth: 16-bit PNG (mm, see --depth-scale) or .npy (metres).",
-                               show_default=False),
+    depth: Path = typer.Option(
+        ..., "--depth", help="Depth: 16-bit PNG (mm, see --depth-scale) or .npy (metres).", show_default=False
+    ),
     intrinsics: Path = typer.Option(..., "--intrinsics", help="Intrinsics JSON (3x3 list).", show_default=False),
-    template: Path = typer.Option(..., "--template", help="Template .npz from `pointglip pose template`.",
-                                  show_default=False),
-    box: Optional[Path] = typer.Option(None, "--box", help="Box JSON \\[x1, y1, x2, y2] or a COCO results list.",
-                                       show_default=False),
-    out: Optional[Path] = typer.Option(None, "--out", help="pose.json to write (nothing is written without it).",
-                                       show_default=False),
-    category: Optional[int] = typer.Option(None, "--category", help="category_id to take from a COCO results list.",
-                                           show_default=False),
-    image_id: Optional[int] = typer.Option(None, "--image-id", help="image_id to take from a COCO results list.",
-                                           show_default=False),
+    template: Path = typer.Option(
+        ..., "--template", help="Template .npz from `pointglip pose template`.", show_default=False
+    ),
+    box: Path | None = typer.Option(
+        None, "--box", help="Box JSON \\[x1, y1, x2, y2] or a COCO results list.", show_default=False
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", help="pose.json to write (nothing is written without it).", show_default=False
+    ),
+    category: int | None = typer.Option(
+        None, "--category", help="category_id to take from a COCO results list.", show_default=False
+    ),
+    image_id: int | None = typer.Option(
+        None, "--image-id", help="image_id to take from a COCO results list.", show_default=False
+    ),
     depth_scale: float = typer.Option(1000.0, "--depth-scale", help="Depth PNG units per metre (1000 = millimetres)."),
     no_box: bool = typer.Option(False, "--no-box", help="No 2D preprocessing: run on the whole frame."),
     particles: int = typer.Option(3000, "--particles", help="Particles (the maximum when KLD adapts the count)."),
     iterations: int = typer.Option(8, "--iterations", help="Filter iterations (resample + diffuse)."),
     points: int = typer.Option(128, "--points", help="Segment points scored per particle."),
-    sigma_t: float = typer.Option(0.01, "--sigma-t", help="Resampling noise on translation (m) at the first iteration."),
+    sigma_t: float = typer.Option(
+        0.01, "--sigma-t", help="Resampling noise on translation (m) at the first iteration."
+    ),
     sigma_r: float = typer.Option(0.4, "--sigma-r", help="Resampling noise on rotation (rad) at the first iteration."),
     shrink: float = typer.Option(0.6, "--shrink", help="Noise factor per iteration (1 = constant noise)."),
     kld: bool = typer.Option(True, "--kld/--no-kld", help="Adapt the particle count by KLD sampling."),
@@ -159,10 +192,12 @@ def estimate_command(
     no_hsv: bool = typer.Option(False, "--no-hsv", help="Switch off the HSV colour criterion."),
     cluster: str = typer.Option("iou", "--cluster", help="Cluster to keep: iou (fills the box), centre, largest."),
     backend: str = typer.Option("numpy", "--backend", help="Scoring backend: numpy or torch (CPU)."),
-    prior: Optional[Path] = typer.Option(None, "--prior", help="Previous pose.json: track from it instead of searching.",
-                                         show_default=False),
-    overlay: Optional[Path] = typer.Option(None, "--overlay", help="Also write a PNG of the segment and the template "
-                                           "at the estimate.", show_default=False),
+    prior: Path | None = typer.Option(
+        None, "--prior", help="Previous pose.json: track from it instead of searching.", show_default=False
+    ),
+    overlay: Path | None = typer.Option(
+        None, "--overlay", help="Also write a PNG of the segment and the template at the estimate.", show_default=False
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing --out / --overlay files."),
     json_out: bool = typer.Option(False, "--json", help="Print pose.json on stdout (no table)."),
@@ -182,16 +217,28 @@ def estimate_command(
     if box is None and not no_box:
         raise UsageError("give --box (a box or detections JSON), or --no-box to run on the whole frame")
     _refuse_existing([p for p in (out, overlay) if p is not None], overwrite)
-    config = PoseConfig(seed=seed).with_changes(
-        use_box=not no_box,
-        **{
-            "filter.particles": particles, "filter.iterations": iterations, "filter.points": points,
-            "filter.sigma_translation_m": sigma_t, "filter.sigma_rotation_rad": sigma_r, "filter.shrink": shrink,
-            "filter.kld": kld, "filter.refine_icp": refine_icp, "filter.backend": backend,
-            "likelihood.use_distance": not no_distance, "likelihood.use_curvature": not no_curvature,
-            "likelihood.use_hsv": not no_hsv, "segment.cluster": cluster,
-        },
-    ).check()
+    config = (
+        PoseConfig(seed=seed)
+        .with_changes(
+            use_box=not no_box,
+            **{
+                "filter.particles": particles,
+                "filter.iterations": iterations,
+                "filter.points": points,
+                "filter.sigma_translation_m": sigma_t,
+                "filter.sigma_rotation_rad": sigma_r,
+                "filter.shrink": shrink,
+                "filter.kld": kld,
+                "filter.refine_icp": refine_icp,
+                "filter.backend": backend,
+                "likelihood.use_distance": not no_distance,
+                "likelihood.use_curvature": not no_curvature,
+                "likelihood.use_hsv": not no_hsv,
+                "segment.cluster": cluster,
+            },
+        )
+        .check()
+    )
     rgb = load_color(color)
     depth_m = load_depth(depth, depth_scale)
     K = load_intrinsics(intrinsics)
@@ -201,11 +248,21 @@ def estimate_command(
     pose_filter = PoseFilter(tpl, config)
     prior_particles = Particles.from_pose(read_pose(prior)) if prior is not None else None
     estimate, segment = estimate_pose(
-        frame, box_xyxy, pose_filter, np.random.default_rng(seed), prior=prior_particles, where=str(box),
+        frame,
+        box_xyxy,
+        pose_filter,
+        np.random.default_rng(seed),
+        prior=prior_particles,
+        where=str(box),
     )
-    inputs = {"color": str(color), "depth": str(depth), "intrinsics": str(intrinsics),
-              "box": None if box is None or no_box else str(box), "template": str(template),
-              "prior": None if prior is None else str(prior)}
+    inputs = {
+        "color": str(color),
+        "depth": str(depth),
+        "intrinsics": str(intrinsics),
+        "box": None if box is None or no_box else str(box),
+        "template": str(template),
+        "prior": None if prior is None else str(prior),
+    }
     record = pose_record(estimate, segment, tpl, config, inputs, box_xyxy, box_source)
     validate(record, "pose")
     if out is not None:
@@ -213,8 +270,10 @@ def estimate_command(
     if overlay is not None:
         from pointglip_data.pose.overlay import save_overlay
 
-        title = (f"{tpl.name}: {segment.stats['points']} segment points, {config.filter.particles} particles, "
-                 f"score {estimate.score:.3f}")
+        title = (
+            f"{tpl.name}: {segment.stats['points']} segment points, {config.filter.particles} particles, "
+            f"score {estimate.score:.3f}"
+        )
         save_overlay(overlay, frame, segment, tpl, estimate.T_cam_from_obj, title=title)
     if json_out:
         print_json(record)
@@ -263,14 +322,22 @@ def render_command(
     write_json(out / "box.json", frame.box_xyxy.tolist())
     save_mesh(frame.mesh, out / "mesh.ply")
     truth = {
-        "object": object_name, "symmetry": frame.mesh.symmetry, "T_cam_from_obj": np.round(frame.T_cam_from_object, 9).tolist(),
-        "box_xyxy": frame.box_xyxy.tolist(), "visible_fraction": round(frame.visible_fraction, 4), "seed": seed,
+        "object": object_name,
+        "symmetry": frame.mesh.symmetry,
+        "T_cam_from_obj": np.round(frame.T_cam_from_object, 9).tolist(),
+        "box_xyxy": frame.box_xyxy.tolist(),
+        "visible_fraction": round(frame.visible_fraction, 4),
+        "seed": seed,
     }
     write_json(out / "gt_pose.json", truth)
     if json_out:
         print_json(truth)
     elif not quiet:
-        rows = [("object", object_name), ("folder", str(out)), ("box_xyxy", truth["box_xyxy"]),
-                ("visible fraction", truth["visible_fraction"]),
-                ("translation (m)", ", ".join(f"{v:.4f}" for v in frame.T_cam_from_object[:3, 3]))]
+        rows = [
+            ("object", object_name),
+            ("folder", str(out)),
+            ("box_xyxy", truth["box_xyxy"]),
+            ("visible fraction", truth["visible_fraction"]),
+            ("translation (m)", ", ".join(f"{v:.4f}" for v in frame.T_cam_from_object[:3, 3])),
+        ]
         stdout().print(make_table("pose render", ["field", "value"], rows))

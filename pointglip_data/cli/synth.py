@@ -21,9 +21,13 @@ def synth(
     samples_per_scene: int = typer.Option(10, "--samples-per-scene", help="Keyframes per scene (2 Hz)."),
     seed: int = typer.Option(0, "--seed", help="Random seed; the same arguments give byte-identical files."),
     objects: int = typer.Option(60, "--objects", help="Annotated objects placed per scene (before visibility)."),
-    sweeps: bool = typer.Option(True, "--sweeps/--no-sweeps", help="Also write the 20 Hz lidar sweeps between keyframes."),
+    sweeps: bool = typer.Option(
+        True, "--sweeps/--no-sweeps", help="Also write the 20 Hz lidar sweeps between keyframes."
+    ),
     camera_images: bool = typer.Option(True, "--camera-images/--no-camera-images", help="Render the six camera JPEGs."),
-    val_scenes: int = typer.Option(None, "--val-scenes", help="Scenes put in the val split (default: 1 in 5, at least 1)."),
+    val_scenes: int = typer.Option(
+        None, "--val-scenes", help="Scenes put in the val split (default: 1 in 5, at least 1)."
+    ),
     version: str = typer.Option(DEFAULT_VERSION, "--version", "-v", help="Name of the table folder."),
     workers: int = typer.Option(1, "--workers", "-j", help="Scenes simulated in parallel processes."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a dataset already in OUT."),
@@ -45,7 +49,9 @@ def synth(
     start = time.perf_counter()
     with progress_bar(enabled=not (quiet or as_json)) as progress:
         task = progress.add_task("simulating scenes", total=scenes)
-        summary = generate(config, out, workers=workers, overwrite=overwrite, on_scene=lambda _i: progress.advance(task))
+        summary = generate(
+            config, out, workers=workers, overwrite=overwrite, on_scene=lambda _i: progress.advance(task)
+        )
     summary["seconds"] = round(time.perf_counter() - start, 2)
     if as_json:
         print_json(summary)
@@ -55,7 +61,10 @@ def synth(
             make_table(
                 f"synthetic dataset written to {out} ({summary['seconds']} s)",
                 ["", "count"],
-                [(k, summary[k]) for k in ("scenes", "keyframes", "lidar_sweeps", "camera_images", "annotations", "instances")],
+                [
+                    (k, summary[k])
+                    for k in ("scenes", "keyframes", "lidar_sweeps", "camera_images", "annotations", "instances")
+                ],
             )
         )
         con.print(make_table("annotations per category", ["category", "boxes"], summary["categories"].items()))

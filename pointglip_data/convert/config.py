@@ -55,9 +55,18 @@ class ConvertConfig:
         need(self.rings in RING_MODES, f"--rings must be one of {', '.join(RING_MODES)}, got {self.rings!r}")
         need(self.num_rings >= 1, f"--num-rings must be >= 1, got {self.num_rings}")
         need(self.splat in SPLAT_MODES, f"--splat must be one of {', '.join(SPLAT_MODES)}, got {self.splat!r}")
-        need(1 <= self.size_x <= 31 and 1 <= self.size_y <= 31, f"--size-x/--size-y must be 1..31, got {self.size_x}x{self.size_y}")
-        need(self.image_mode in IMAGE_MODES, f"--image-mode must be one of {', '.join(IMAGE_MODES)}, got {self.image_mode!r}")
-        need(0 < self.render_min_depth < self.render_max_depth, "--render-min-depth must be > 0 and below --render-max-depth")
+        need(
+            1 <= self.size_x <= 31 and 1 <= self.size_y <= 31,
+            f"--size-x/--size-y must be 1..31, got {self.size_x}x{self.size_y}",
+        )
+        need(
+            self.image_mode in IMAGE_MODES,
+            f"--image-mode must be one of {', '.join(IMAGE_MODES)}, got {self.image_mode!r}",
+        )
+        need(
+            0 < self.render_min_depth < self.render_max_depth,
+            "--render-min-depth must be > 0 and below --render-max-depth",
+        )
         need(0 < self.scale <= 1.0, f"--scale must be in (0, 1], got {self.scale}")
         need(self.format in FORMATS, f"--format must be one of {', '.join(FORMATS)}, got {self.format!r}")
         need(self.box_mode in BOX_MODES, f"--box-mode must be one of {', '.join(BOX_MODES)}, got {self.box_mode!r}")

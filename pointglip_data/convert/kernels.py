@@ -58,7 +58,28 @@ def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa:
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _emit(xc, yc, zc, q, K, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, acc_w, acc_d, out_uv, out_d, out_i, m):  # noqa: ANN001, ANN202, PLR0913
+def _emit(
+    xc,
+    yc,
+    zc,
+    q,
+    K,
+    width,
+    height,
+    margin_x,
+    margin_y,
+    sx,
+    sy,
+    mode,
+    uv_q,
+    depth_q,
+    acc_w,
+    acc_d,
+    out_uv,
+    out_d,
+    out_i,
+    m,
+):  # noqa: ANN001, ANN202, PLR0913
     """Project one camera-frame point; if it is in view, quantise, record and splat it. Returns the new count."""
     w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
     uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
@@ -87,7 +108,30 @@ def _emit(xc, yc, zc, q, K, width, height, margin_x, margin_y, sx, sy, mode, uv_
 
 
 @njit(cache=True, nogil=True)
-def project_densify_splat(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, max_depth, acc_w, out):  # noqa: ANN001, ANN201, PLR0913
+def project_densify_splat(
+    points,
+    i0,
+    i1,
+    i2,
+    i3,
+    W,
+    R,
+    t,
+    K,
+    min_depth,
+    width,
+    height,
+    margin_x,
+    margin_y,
+    sx,
+    sy,
+    mode,
+    uv_q,
+    depth_q,
+    max_depth,
+    acc_w,
+    out,
+):  # noqa: ANN001, ANN201, PLR0913
     """One pass per camera: lidar-frame points (N, 3) and the Catmull-Rom points between ring pairs (i0..i3,
     weights W (k, 4)) -> camera (R, t) -> pixels (K) -> quantised -> splatted.
 
@@ -119,7 +163,28 @@ def project_densify_splat(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, 
     for q in range(n):
         zc = pc[q, 2]
         if min_depth <= zc < max_depth:
-            m = _emit(pc[q, 0], pc[q, 1], zc, q, K, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, acc_w, acc_d, out_uv, out_d, out_i, m)
+            m = _emit(
+                pc[q, 0],
+                pc[q, 1],
+                zc,
+                q,
+                K,
+                width,
+                height,
+                margin_x,
+                margin_y,
+                sx,
+                sy,
+                mode,
+                uv_q,
+                depth_q,
+                acc_w,
+                acc_d,
+                out_uv,
+                out_d,
+                out_i,
+                m,
+            )
     # Per point, the five half-space margins of the view (depth >= min_depth, u >= -mx, u < W + mx, v >= -my,
     # v < H + my), each linear in the point's camera coordinates. A Catmull-Rom point's margin is the same
     # combination of its control points' margins; with weights summing to 1 and negative weights summing to at
@@ -155,7 +220,28 @@ def project_densify_splat(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, 
                 continue
             xc = W[j, 0] * pc[a0, 0] + W[j, 1] * pc[a1, 0] + W[j, 2] * pc[a2, 0] + W[j, 3] * pc[a3, 0]
             yc = W[j, 0] * pc[a0, 1] + W[j, 1] * pc[a1, 1] + W[j, 2] * pc[a2, 1] + W[j, 3] * pc[a3, 1]
-            m = _emit(xc, yc, zc, n + p * k + j, K, width, height, margin_x, margin_y, sx, sy, mode, uv_q, depth_q, acc_w, acc_d, out_uv, out_d, out_i, m)
+            m = _emit(
+                xc,
+                yc,
+                zc,
+                n + p * k + j,
+                K,
+                width,
+                height,
+                margin_x,
+                margin_y,
+                sx,
+                sy,
+                mode,
+                uv_q,
+                depth_q,
+                acc_w,
+                acc_d,
+                out_uv,
+                out_d,
+                out_i,
+                m,
+            )
     _finish(acc_w, acc_d, width, height, mode)
     return out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
 

@@ -16,9 +16,9 @@ from pointglip_data.convert.densify import (
     cap_points,
     catmull_rom_weights,
     densify_rings,
-    ring_pair_indices,
     drop_invalid,
     ring_column_usable,
+    ring_pair_indices,
     rings_from_elevation,
 )
 from pointglip_data.convert.kernels import count_points_in_boxes, project_densify_splat, visible_fractions
@@ -29,7 +29,6 @@ from pointglip_data.geometry.boxes3d import box_corners
 from pointglip_data.geometry.transforms import (
     apply_matrix,
     apply_transform,
-    invert_transform,
     matrix_to_quaternion,
     quaternion_to_matrix,
 )
@@ -172,7 +171,11 @@ class DepthBuffers:
 
 
 def process_keyframe(
-    keyframe: Keyframe, points: np.ndarray, config: ConvertConfig, classes: ClassMap, buffers: DepthBuffers | None = None
+    keyframe: Keyframe,
+    points: np.ndarray,
+    config: ConvertConfig,
+    classes: ClassMap,
+    buffers: DepthBuffers | None = None,
 ) -> KeyframeResult:
     """The whole per-keyframe computation.
 
@@ -186,7 +189,11 @@ def process_keyframe(
     n_orig = len(pts)
     xyz = np.ascontiguousarray(pts[:, :3])
     k = config.interp_points
-    pairs = ring_pair_indices(pts, ring_groups(pts), config.max_gap) if k > 0 else tuple(np.zeros(0, np.int64) for _ in range(4))
+    pairs = (
+        ring_pair_indices(pts, ring_groups(pts), config.max_gap)
+        if k > 0
+        else tuple(np.zeros(0, np.int64) for _ in range(4))
+    )
     weights = catmull_rom_weights(k) if k > 0 else np.zeros((0, 4))
     ann = keyframe.annotations
     cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
@@ -233,7 +240,13 @@ def process_keyframe(
         in_view_orig = index[index < n_orig]
         counts = count_points_in_boxes(xyz, *box_test, in_view_orig)
         fractions = visible_fractions(
-            np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1]), depth, xyxy, near_z, config.occlusion_margin, area_ok
+            np.ascontiguousarray(uv[:, 0]),
+            np.ascontiguousarray(uv[:, 1]),
+            depth,
+            xyxy,
+            near_z,
+            config.occlusion_margin,
+            area_ok,
         )
         proj_c = apply_matrix(K, centers_c)
         for j, row in enumerate(converted):
@@ -275,4 +288,10 @@ def _box_test(centers: np.ndarray, sizes: np.ndarray, rotations: np.ndarray) -> 
     axes = np.stack([corners[:, 4] - p1, corners[:, 1] - p1, corners[:, 3] - p1], axis=1)
     sq = np.einsum("mij,mij->mi", axes, axes)
     radius = 0.5 * np.linalg.norm(sizes.reshape(-1, 3), axis=1) + 1e-6
-    return (np.ascontiguousarray(p1), np.ascontiguousarray(axes), np.ascontiguousarray(sq), np.ascontiguousarray(corners.mean(axis=1)), radius)
+    return (
+        np.ascontiguousarray(p1),
+        np.ascontiguousarray(axes),
+        np.ascontiguousarray(sq),
+        np.ascontiguousarray(corners.mean(axis=1)),
+        radius,
+    )

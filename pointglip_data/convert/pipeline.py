@@ -128,7 +128,9 @@ def write_keyframe_files(result: KeyframeResult, job: Job) -> dict[str, dict[str
         paths = keyframe_paths(kf.token, view.camera)
         entry: dict[str, str] = {}
         if config.writes_png:
-            rendering = render_depth(view.depth_map, config.image_mode, config.render_min_depth, config.render_max_depth)
+            rendering = render_depth(
+                view.depth_map, config.image_mode, config.render_min_depth, config.render_max_depth
+            )
             atomic_write_bytes(out / paths["depth_file"], encode_depth_png(view.depth_map), fsync=False)
             atomic_write_bytes(out / paths["file_name"], encode_png(rendering), fsync=False)
             entry["file_name"] = paths["file_name"]
@@ -137,7 +139,9 @@ def write_keyframe_files(result: KeyframeResult, job: Job) -> dict[str, dict[str
             src = kf.path(view.data)
             img = cv2.imread(str(src), cv2.IMREAD_COLOR)
             if img is None:
-                raise DatasetFormatError(f"{src}: camera image is missing or unreadable (sample {kf.token}, {view.camera})")
+                raise DatasetFormatError(
+                    f"{src}: camera image is missing or unreadable (sample {kf.token}, {view.camera})"
+                )
             img = cv2.resize(img, (view.width, view.height), interpolation=cv2.INTER_AREA)
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 92])
             atomic_write_bytes(out / paths["camera_file_name"], buf.tobytes(), fsync=False)
@@ -191,7 +195,11 @@ def make_record(result: KeyframeResult, job: Job, files: dict[str, dict[str, str
             }
         )
     # 3D boxes nearest first, so that truncation to --max-boxes drops the farthest
-    order = np.argsort(np.linalg.norm(result.boxes3d[:, :3], axis=1), kind="stable") if len(result.boxes3d) else np.zeros(0, int)
+    order = (
+        np.argsort(np.linalg.norm(result.boxes3d[:, :3], axis=1), kind="stable")
+        if len(result.boxes3d)
+        else np.zeros(0, int)
+    )
     boxes3d = result.boxes3d[order]
     boxes2d = {cam: [] for cam in CAMERAS}
     for b in sorted(result.boxes2d, key=lambda b: b.depth):
@@ -267,7 +275,15 @@ def convert_dataset(
 
     def make_job(name: str, token: str) -> Job:
         kf = reader.keyframe(token)
-        return Job(kf, reader.sweep_chain(kf, config.sweeps), name, config, classes, out, gt.get(token) if gt is not None else None)
+        return Job(
+            kf,
+            reader.sweep_chain(kf, config.sweeps),
+            name,
+            config,
+            classes,
+            out,
+            gt.get(token) if gt is not None else None,
+        )
 
     def finished(token: str, record: dict[str, Any] | None, error: PointglipError | None) -> None:
         if record is not None:
@@ -384,7 +400,14 @@ def assemble(
             ids = {}
             for cam_i, img in enumerate(rec["images"]):
                 ids[img["camera"]] = image_id + cam_i + 1
-                images.append({"id": ids[img["camera"]], **_image_fields(img), "sample_token": token, "scene_name": rec["scene_name"]})
+                images.append(
+                    {
+                        "id": ids[img["camera"]],
+                        **_image_fields(img),
+                        "sample_token": token,
+                        "scene_name": rec["scene_name"],
+                    }
+                )
             image_id += len(CAMERAS)
             for a in rec["annotations"]:
                 fields = {k: v for k, v in a.items() if k != "camera"}
@@ -433,7 +456,11 @@ def assemble(
             "camera_images": "camera/CAM/<sample_token>.jpg" if config.camera_images else None,
         },
         "keyframes": {
-            t: ({"status": "done", "split": done[t]["split"]} if t in done else {"status": "failed", "error": failures.get(t, "not converted")})
+            t: (
+                {"status": "done", "split": done[t]["split"]}
+                if t in done
+                else {"status": "failed", "error": failures.get(t, "not converted")}
+            )
             for t in all_tokens
         },
     }
@@ -442,7 +469,18 @@ def assemble(
 
 
 def _image_fields(img: dict[str, Any]) -> dict[str, Any]:
-    keys = ("file_name", "width", "height", "camera", "sample_data_token", "timestamp", "cam_intrinsic", "depth_file", "camera_file_name", "nuscenes_filename")
+    keys = (
+        "file_name",
+        "width",
+        "height",
+        "camera",
+        "sample_data_token",
+        "timestamp",
+        "cam_intrinsic",
+        "depth_file",
+        "camera_file_name",
+        "nuscenes_filename",
+    )
     return {k: img[k] for k in keys if k in img}
 
 

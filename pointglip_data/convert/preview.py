@@ -37,7 +37,9 @@ def make_preview(
     from the COCO files; with `with_camera`, the camera image (from the conversion's dataroot) sits beside each.
     """
     out = Path(out_dir)
-    manifest = read_json(out / "manifest.json", error=OutputError, what="conversion manifest (run pointglip convert first)")
+    manifest = read_json(
+        out / "manifest.json", error=OutputError, what="conversion manifest (run pointglip convert first)"
+    )
     images, anns, cats = [], [], {}
     for coco_file in manifest["files"]["coco"].values():
         coco = read_json(out / coco_file, error=OutputError, what="COCO file")
@@ -58,7 +60,9 @@ def make_preview(
             im = by_cam.get(cam)
             if im is None:
                 continue
-            tiles.append(_depth_tile(out, im, [a for a in anns if a["image_id"] == im["id"]], cats, image_mode, manifest))
+            tiles.append(
+                _depth_tile(out, im, [a for a in anns if a["image_id"] == im["id"]], cats, image_mode, manifest)
+            )
             if with_camera:
                 tiles.append(_camera_tile(dataroot, im, tiles[-1].shape))
         if tiles:
@@ -70,7 +74,9 @@ def make_preview(
     return Path(path)
 
 
-def _depth_tile(out: Path, im: dict, anns: list[dict], cats: dict[int, str], image_mode: str | None, manifest: dict) -> np.ndarray:
+def _depth_tile(
+    out: Path, im: dict, anns: list[dict], cats: dict[int, str], image_mode: str | None, manifest: dict
+) -> np.ndarray:
     if image_mode is not None or "file_name" not in im:
         if "depth_file" in im:
             depth = decode_depth_png((out / im["depth_file"]).read_bytes())
@@ -101,6 +107,8 @@ def _camera_tile(dataroot: Path, im: dict, shape: tuple[int, ...]) -> np.ndarray
     img = cv2.imread(str(src), cv2.IMREAD_COLOR) if src.is_file() else None
     if img is None:
         tile = np.full(shape, 40, np.uint8)
-        cv2.putText(tile, "no camera image", (10, shape[0] // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (200, 200, 200), 1, cv2.LINE_AA)
+        cv2.putText(
+            tile, "no camera image", (10, shape[0] // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (200, 200, 200), 1, cv2.LINE_AA
+        )
         return tile
     return cv2.resize(img, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)

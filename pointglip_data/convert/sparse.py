@@ -40,7 +40,13 @@ class SparseView:
     def render(self, size_x: int | None = None, size_y: int | None = None, splat: str | None = None) -> np.ndarray:
         """Dense (height, width) float32 depth map in metres; the converter's settings unless overridden."""
         return splat_depth(
-            self.uv, self.depth, self.width, self.height, size_x or self.size_x, size_y or self.size_y, splat or self.splat
+            self.uv,
+            self.depth,
+            self.width,
+            self.height,
+            size_x or self.size_x,
+            size_y or self.size_y,
+            splat or self.splat,
         )
 
 

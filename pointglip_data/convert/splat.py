@@ -27,5 +27,7 @@ def splat_depth(
     d = np.ascontiguousarray(depth, dtype=np.float64)
     out = np.zeros((int(height), int(width)), dtype=np.float32)
     acc_w = np.zeros((int(height), int(width)), dtype=np.float32)
-    splat_points(u, v, d, int(width), int(height), int(size_x), int(size_y), MODES[mode], acc_w.reshape(-1), out.reshape(-1))
+    splat_points(
+        u, v, d, int(width), int(height), int(size_x), int(size_y), MODES[mode], acc_w.reshape(-1), out.reshape(-1)
+    )
     return out

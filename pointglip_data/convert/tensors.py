@@ -66,7 +66,10 @@ def write_box_tensors(path: str | os.PathLike[str], tensors: BoxTensors) -> None
         pa.FixedSizeListArray.from_arrays(pa.array(tensors.boxes3d.reshape(-1), f64), 11), M
     )
     b2 = pa.FixedSizeListArray.from_arrays(
-        pa.FixedSizeListArray.from_arrays(pa.FixedSizeListArray.from_arrays(pa.array(tensors.boxes2d.reshape(-1), f64), 5), M), 6
+        pa.FixedSizeListArray.from_arrays(
+            pa.FixedSizeListArray.from_arrays(pa.array(tensors.boxes2d.reshape(-1), f64), 5), M
+        ),
+        6,
     )
     n2 = pa.FixedSizeListArray.from_arrays(pa.array(tensors.num_boxes2d.reshape(-1), pa.int32()), 6)
     table = pa.table(

@@ -21,30 +21,37 @@ class Assignment:
     """For every location a: `matched` (A,) index of its ground-truth box or -1 (background); `ignore` (A,) bool
     marks locations inside crowd regions, which take no classification loss."""
 
-    matched: "torch.Tensor"
-    ignore: "torch.Tensor"
+    matched: torch.Tensor
+    ignore: torch.Tensor
 
 
-def anchors_from_points(points_xy: "torch.Tensor", strides: "torch.Tensor", anchor_scale: float) -> "torch.Tensor":
+def anchors_from_points(points_xy: torch.Tensor, strides: torch.Tensor, anchor_scale: float) -> torch.Tensor:
     """(A, 2) location centres and (A,) strides -> (A, 4) square xyxy anchors of side anchor_scale * stride."""
     half = (0.5 * anchor_scale * strides)[:, None]
     return torch.cat((points_xy - half, points_xy + half), dim=1)
 
 
-def points_inside(points_xy: "torch.Tensor", boxes_xyxy: "torch.Tensor", margin: float = 0.01) -> "torch.Tensor":
+def points_inside(points_xy: torch.Tensor, boxes_xyxy: torch.Tensor, margin: float = 0.01) -> torch.Tensor:
     """(A, 2) points, (G, 4) boxes -> (A, G) bool: the point lies inside the box by at least `margin` pixels."""
     x, y = points_xy[:, 0:1], points_xy[:, 1:2]
-    d = torch.stack((x - boxes_xyxy[None, :, 0], y - boxes_xyxy[None, :, 1], boxes_xyxy[None, :, 2] - x,
-                     boxes_xyxy[None, :, 3] - y), dim=-1)
+    d = torch.stack(
+        (
+            x - boxes_xyxy[None, :, 0],
+            y - boxes_xyxy[None, :, 1],
+            boxes_xyxy[None, :, 2] - x,
+            boxes_xyxy[None, :, 3] - y,
+        ),
+        dim=-1,
+    )
     return d.min(dim=-1).values > margin
 
 
 def atss_assign(
-    points_xy: "torch.Tensor",
-    strides: "torch.Tensor",
+    points_xy: torch.Tensor,
+    strides: torch.Tensor,
     level_sizes: list[int],
-    gt_xyxy: "torch.Tensor",
-    crowd_xyxy: "torch.Tensor",
+    gt_xyxy: torch.Tensor,
+    crowd_xyxy: torch.Tensor,
     *,
     anchor_scale: float = 4.0,
     topk: int = 9,

@@ -34,14 +34,14 @@ class BasicBlock(nn.Module):
             else nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False), nn.BatchNorm2d(c_out))
         )
 
-    def forward(self, x: "torch.Tensor") -> "torch.Tensor":
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         out = F.relu(self.bn1(self.conv1(x)), inplace=True)
         out = self.bn2(self.conv2(out))
         skip = x if self.downsample is None else self.downsample(x)
         return F.relu(out + skip, inplace=True)
 
 
-def _layer(c_in: int, c_out: int, blocks: int, stride: int) -> "nn.Sequential":
+def _layer(c_in: int, c_out: int, blocks: int, stride: int) -> nn.Sequential:
     return nn.Sequential(BasicBlock(c_in, c_out, stride), *[BasicBlock(c_out, c_out) for _ in range(blocks - 1)])
 
 
@@ -63,7 +63,9 @@ class Backbone(nn.Module):
             w = widths
             self.conv1 = nn.Conv2d(3, w[0], 3, 2, 1, bias=False)
             self.bn1 = nn.BatchNorm2d(w[0])
-            self.maxpool = nn.Sequential(nn.Conv2d(w[0], w[1], 3, 2, 1, bias=False), nn.BatchNorm2d(w[1]), nn.ReLU(True))
+            self.maxpool = nn.Sequential(
+                nn.Conv2d(w[0], w[1], 3, 2, 1, bias=False), nn.BatchNorm2d(w[1]), nn.ReLU(True)
+            )
             self.layer1 = nn.Identity()
             self.layer2 = _layer(w[1], w[2], blocks, 2)
             self.layer3 = _layer(w[2], w[3], blocks, 2)
@@ -72,7 +74,7 @@ class Backbone(nn.Module):
         else:
             raise ModelError(f"backbone {kind!r} is not one of {list(BACKBONES)}")
 
-    def forward(self, images: "torch.Tensor") -> list["torch.Tensor"]:
+    def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
         x = self.maxpool(F.relu(self.bn1(self.conv1(images)), inplace=True))
         c3 = self.layer2(self.layer1(x))
         c4 = self.layer3(c3)
@@ -87,7 +89,7 @@ class FPN(nn.Module):
         self.lateral = nn.ModuleList(nn.Conv2d(c, dim, 1) for c in in_channels)
         self.smooth = nn.ModuleList(nn.Conv2d(dim, dim, 3, padding=1) for _ in in_channels)
 
-    def forward(self, feats: list["torch.Tensor"]) -> list["torch.Tensor"]:
+    def forward(self, feats: list[torch.Tensor]) -> list[torch.Tensor]:
         laterals = [lat(f) for lat, f in zip(self.lateral, feats)]
         for i in range(len(laterals) - 1, 0, -1):
             up = F.interpolate(laterals[i], size=laterals[i - 1].shape[-2:], mode="nearest")
@@ -102,7 +104,7 @@ def load_backbone_weights(backbone: Backbone, path: str) -> int:
     """
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types (pickle, zip, runtime) for foreign files
+    except Exception as exc:  # noqa: BLE001 - torch raises several types (pickle, zip, runtime) for foreign files
         raise ModelError(f"{path}: cannot read backbone weights ({type(exc).__name__})") from None
     if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
         state = state["state_dict"]

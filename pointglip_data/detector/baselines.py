@@ -32,8 +32,12 @@ class RandomBoxesBaseline:
             from pointglip_data.detector.data import load_coco
 
             coco = load_coco(train_json, check_files=False)
-            sizes = [b.boxes_xywh[:, 2:] / np.array([im.width, im.height])
-                     for im in coco.images for b in [coco.boxes[im.id]] if len(b.boxes_xywh)]
+            sizes = [
+                b.boxes_xywh[:, 2:] / np.array([im.width, im.height])
+                for im in coco.images
+                for b in [coco.boxes[im.id]]
+                if len(b.boxes_xywh)
+            ]
             if sizes:
                 self.relative_sizes = np.concatenate(sizes)
 
@@ -52,7 +56,9 @@ class RandomBoxesBaseline:
             wh = wh * np.array([image.width, image.height])
             xy = rng.uniform(0, 1, size=(n, 2)) * (np.array([image.width, image.height]) - wh).clip(min=0)
             boxes = np.concatenate((xy, xy + wh), axis=1)
-            out.append(Detections(boxes, rng.uniform(0, 1, n), np.repeat(np.arange(len(names)), RANDOM_BOXES_PER_CLASS)))
+            out.append(
+                Detections(boxes, rng.uniform(0, 1, n), np.repeat(np.arange(len(names)), RANDOM_BOXES_PER_CLASS))
+            )
         return out
 
 
@@ -72,13 +78,15 @@ class DepthBlobBaseline:
             k = np.asarray(image.intrinsic) if image.intrinsic is not None else None
             boxes, scores = depth_blobs(depth, k)
             c = len(names)
-            out.append(Detections(np.repeat(boxes, c, axis=0), np.repeat(scores, c),
-                                  np.tile(np.arange(c), len(scores))))
+            out.append(
+                Detections(np.repeat(boxes, c, axis=0), np.repeat(scores, c), np.tile(np.arange(c), len(scores)))
+            )
         return out
 
 
-def depth_blobs(depth: np.ndarray, intrinsic: np.ndarray | None = None, *, depth_step: float = 0.08
-                ) -> tuple[np.ndarray, np.ndarray]:
+def depth_blobs(
+    depth: np.ndarray, intrinsic: np.ndarray | None = None, *, depth_step: float = 0.08
+) -> tuple[np.ndarray, np.ndarray]:
     """(H, W) depth (0 = none; any scale) and optional 3x3 intrinsic -> blob boxes (N, 4) xyxy, scores (N,).
 
     Pixels between 0.15 and 3 camera heights above the road (`depthgeom.lift`), cut wherever depth jumps by more

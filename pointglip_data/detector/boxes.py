@@ -31,7 +31,9 @@ def cxcywh_to_xyxy(boxes_cxcywh: torch.Tensor) -> torch.Tensor:
 
 def box_area(boxes_xyxy: torch.Tensor) -> torch.Tensor:
     """(N, 4) -> (N,) areas; inverted boxes count as zero."""
-    return (boxes_xyxy[..., 2] - boxes_xyxy[..., 0]).clamp(min=0) * (boxes_xyxy[..., 3] - boxes_xyxy[..., 1]).clamp(min=0)
+    return (boxes_xyxy[..., 2] - boxes_xyxy[..., 0]).clamp(min=0) * (boxes_xyxy[..., 3] - boxes_xyxy[..., 1]).clamp(
+        min=0
+    )
 
 
 def clip_boxes(boxes_xyxy: torch.Tensor, width: float, height: float) -> torch.Tensor:
@@ -56,12 +58,14 @@ def generalized_iou_aligned(pred_xyxy: torch.Tensor, target_xyxy: torch.Tensor, 
     inter = (rb - lt).clamp(min=0).prod(-1)
     union = box_area(pred_xyxy) + box_area(target_xyxy) - inter
     iou = inter / union.clamp(min=eps)
-    hull = (torch.maximum(pred_xyxy[:, 2:], target_xyxy[:, 2:]) - torch.minimum(pred_xyxy[:, :2], target_xyxy[:, :2]))
+    hull = torch.maximum(pred_xyxy[:, 2:], target_xyxy[:, 2:]) - torch.minimum(pred_xyxy[:, :2], target_xyxy[:, :2])
     hull_area = hull.clamp(min=0).prod(-1)
     return iou - (hull_area - union) / hull_area.clamp(min=eps)
 
 
-def nms(boxes_xyxy: torch.Tensor, scores: torch.Tensor, iou_threshold: float, max_keep: int | None = None) -> torch.Tensor:
+def nms(
+    boxes_xyxy: torch.Tensor, scores: torch.Tensor, iou_threshold: float, max_keep: int | None = None
+) -> torch.Tensor:
     """Greedy non-maximum suppression; indices of kept boxes, highest score first (ties keep input order).
 
     Each kept box suppresses, in one vector operation, the later boxes it overlaps by more than `iou_threshold`; the
@@ -92,8 +96,13 @@ def nms(boxes_xyxy: torch.Tensor, scores: torch.Tensor, iou_threshold: float, ma
     return order[torch.tensor(keep, dtype=torch.long, device=order.device)]
 
 
-def batched_nms(boxes_xyxy: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor, iou_threshold: float,
-                max_keep: int | None = None) -> torch.Tensor:
+def batched_nms(
+    boxes_xyxy: torch.Tensor,
+    scores: torch.Tensor,
+    labels: torch.Tensor,
+    iou_threshold: float,
+    max_keep: int | None = None,
+) -> torch.Tensor:
     """Per-class NMS: boxes of different `labels` never suppress each other; returns kept indices by score.
 
     Uses the coordinate-offset trick (each class shifted to its own disjoint region), as torchvision does.

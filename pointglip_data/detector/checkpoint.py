@@ -20,8 +20,13 @@ torch = require("torch", "detector")
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Write `payload` (tensors, numbers, strings, lists, dicts) with the format header, atomically."""
-    full = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, "backend": BUILTIN_BACKEND,
-            "toolkit_version": __version__, **payload}
+    full = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_VERSION,
+        "backend": BUILTIN_BACKEND,
+        "toolkit_version": __version__,
+        **payload,
+    }
     with atomic_path(path) as tmp:
         torch.save(full, tmp)
 
@@ -42,8 +47,10 @@ def load_checkpoint(path: str | Path, *, backend: str = BUILTIN_BACKEND) -> dict
         raise ModelError(f"{p}: not a pointglip detector checkpoint (not a torch file)")
     try:
         data = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for corrupt or foreign files
-        raise ModelError(f"{p}: cannot read checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") from None
+    except Exception as exc:  # noqa: BLE001 - torch raises several types for corrupt or foreign files
+        raise ModelError(
+            f"{p}: cannot read checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
+        ) from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise ModelError(f"{p}: not a pointglip detector checkpoint (no '{CHECKPOINT_FORMAT}' header)")
     version = data.get("format_version")

@@ -43,7 +43,7 @@ class ModelConfig:
     prompt_separator: str = ". "
     class_names: tuple[str, ...] = ()  # the training classes, in category-id order
 
-    def validate(self) -> "ModelConfig":
+    def validate(self) -> ModelConfig:
         if self.text_encoder not in TEXT_ENCODERS:
             raise UsageError(f"text encoder {self.text_encoder!r} is not one of {list(TEXT_ENCODERS)}")
         if self.image_max_side < 64:
@@ -84,7 +84,7 @@ class TrainConfig:
     val_score_thr: float = 0.05
     threads: int = 0  # 0: all cores
 
-    def validate(self) -> "TrainConfig":
+    def validate(self) -> TrainConfig:
         self.model.validate()
         for name in ("epochs", "batch_size"):
             if getattr(self, name) < 1:

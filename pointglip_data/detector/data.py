@@ -68,8 +68,9 @@ def _field(obj: dict, key: str, kind: type | tuple[type, ...], where: str, path:
     return value
 
 
-def load_coco(path: str | Path, images_root: str | Path | None = None, *, image_field: str = "file_name",
-              check_files: bool = True) -> CocoSet:
+def load_coco(
+    path: str | Path, images_root: str | Path | None = None, *, image_field: str = "file_name", check_files: bool = True
+) -> CocoSet:
     """Read a COCO file; image paths resolve against `images_root` (default: the file's folder).
 
     Raises CocoFormatError naming the entry and field of a malformed file, and UsageError when images are missing.
@@ -93,9 +94,16 @@ def load_coco(path: str | Path, images_root: str | Path | None = None, *, image_
         if not isinstance(name, str):
             raise CocoFormatError(f"{path}: {where} has no '{image_field}' field (a file name)")
         depth = img.get("depth_file")
-        images.append(CocoImage(_field(img, "id", int, where, path), root / name,
-                                _field(img, "width", int, where, path), _field(img, "height", int, where, path),
-                                root / depth if isinstance(depth, str) else None, _intrinsic(img.get("cam_intrinsic"))))
+        images.append(
+            CocoImage(
+                _field(img, "id", int, where, path),
+                root / name,
+                _field(img, "width", int, where, path),
+                _field(img, "height", int, where, path),
+                root / depth if isinstance(depth, str) else None,
+                _intrinsic(img.get("cam_intrinsic")),
+            )
+        )
     image_ids = {im.id for im in images}
     per_image: dict[int, list] = {im.id: [] for im in images}
     for i, ann in enumerate(data.get("annotations", [])):

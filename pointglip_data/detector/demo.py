@@ -44,12 +44,20 @@ class DemoConfig:
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20, val_max_images=100))
 
     @classmethod
-    def tiny(cls, *, seed: int = 0, shots: int = 10) -> "DemoConfig":
-        train = TrainConfig(model=ModelConfig(image_max_side=160), epochs=2, batch_size=8, min_steps_per_epoch=4,
-                            warmup_iters=4, val_max_images=12, seed=seed, threads=1)
+    def tiny(cls, *, seed: int = 0, shots: int = 10) -> DemoConfig:
+        train = TrainConfig(
+            model=ModelConfig(image_max_side=160),
+            epochs=2,
+            batch_size=8,
+            min_steps_per_epoch=4,
+            warmup_iters=4,
+            val_max_images=12,
+            seed=seed,
+            threads=1,
+        )
         return cls(seed=seed, scenes=2, samples_per_scene=2, objects_per_scene=30, shots=shots, train=train)
 
-    def with_epochs(self, epochs: int) -> "DemoConfig":
+    def with_epochs(self, epochs: int) -> DemoConfig:
         return replace(self, train=replace(self.train, epochs=epochs))
 
 
@@ -61,8 +69,14 @@ class DemoOutcome:
     table: Any
 
 
-def run_demo(cfg: DemoConfig, out: str | Path, *, overwrite: bool = False,
-             log: Callable[[str], None] | None = None, show_progress: bool = False) -> DemoOutcome:
+def run_demo(
+    cfg: DemoConfig,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    log: Callable[[str], None] | None = None,
+    show_progress: bool = False,
+) -> DemoOutcome:
     """Run the pipeline into `out` (which must be empty of an earlier demo unless `overwrite`)."""
     from pointglip_data.convert import ConvertConfig, convert_dataset
     from pointglip_data.detector.data import load_coco
@@ -86,8 +100,14 @@ def run_demo(cfg: DemoConfig, out: str | Path, *, overwrite: bool = False,
         seconds[name] = round(time.perf_counter() - seconds[name], 2)
 
     stage("synth")
-    synth_cfg = SynthConfig(scenes=cfg.scenes, samples_per_scene=cfg.samples_per_scene, seed=cfg.seed,
-                            objects_per_scene=cfg.objects_per_scene, sweeps=False, camera_images=False)
+    synth_cfg = SynthConfig(
+        scenes=cfg.scenes,
+        samples_per_scene=cfg.samples_per_scene,
+        seed=cfg.seed,
+        objects_per_scene=cfg.objects_per_scene,
+        sweeps=False,
+        camera_images=False,
+    )
     generate(synth_cfg, out / "data")
     done("synth")
 
@@ -107,8 +127,9 @@ def run_demo(cfg: DemoConfig, out: str | Path, *, overwrite: bool = False,
     stage("train")
     from pointglip_data.cli.detector import run_training
 
-    result = run_training(cfg.train, split_path, coco_val, out / "converted", out / "run",
-                          show_progress=show_progress, quiet=log is None)
+    result = run_training(
+        cfg.train, split_path, coco_val, out / "converted", out / "run", show_progress=show_progress, quiet=log is None
+    )
     done("train")
 
     stage("detect")
@@ -133,18 +154,37 @@ def run_demo(cfg: DemoConfig, out: str | Path, *, overwrite: bool = False,
     files = write_report(reports["detector"], out / "report")
     done("evaluate")
 
-    scores = {key: {"AP": r.stats[0], "AP50": r.stats[1], "AP75": r.stats[2], "detections": r.num_detections}
-              for key, r in reports.items()}
+    scores = {
+        key: {"AP": r.stats[0], "AP50": r.stats[1], "AP75": r.stats[2], "detections": r.num_detections}
+        for key, r in reports.items()
+    }
     summary = {
-        "format": "pointglip-demo", "toolkit_version": __version__, "out": str(out),
-        "settings": {"seed": cfg.seed, "scenes": cfg.scenes, "samples_per_scene": cfg.samples_per_scene,
-                     "objects_per_scene": cfg.objects_per_scene, "scale": cfg.scale, "classes": cfg.classes,
-                     "shots": cfg.shots, "train": to_dict(cfg.train)},
-        "split": str(split_path), "train_images": len(splits.splits[0].coco["images"]),
-        "val_images": len(val.images), "best_epoch": result.best_epoch, "epochs_run": result.epochs_run,
-        "stopped": result.stopped, "seconds": seconds, "scores": scores, "report": str(files.json),
-        "per_class": [{"name": c.name, "gt": c.num_ground_truth, "AP": c.ap, "AP50": c.ap50, "AP75": c.ap75}
-                      for c in reports["detector"].categories],
+        "format": "pointglip-demo",
+        "toolkit_version": __version__,
+        "out": str(out),
+        "settings": {
+            "seed": cfg.seed,
+            "scenes": cfg.scenes,
+            "samples_per_scene": cfg.samples_per_scene,
+            "objects_per_scene": cfg.objects_per_scene,
+            "scale": cfg.scale,
+            "classes": cfg.classes,
+            "shots": cfg.shots,
+            "train": to_dict(cfg.train),
+        },
+        "split": str(split_path),
+        "train_images": len(splits.splits[0].coco["images"]),
+        "val_images": len(val.images),
+        "best_epoch": result.best_epoch,
+        "epochs_run": result.epochs_run,
+        "stopped": result.stopped,
+        "seconds": seconds,
+        "scores": scores,
+        "report": str(files.json),
+        "per_class": [
+            {"name": c.name, "gt": c.num_ground_truth, "AP": c.ap, "AP50": c.ap50, "AP75": c.ap75}
+            for c in reports["detector"].categories
+        ],
     }
     write_json(out / "demo.json", summary)
     return DemoOutcome(summary, evaluation_table(summary))
@@ -173,14 +213,20 @@ def evaluation_table(summary: dict[str, Any]):
         f"demo: {s['shots']}-shot split ({summary['train_images']} images), {summary['val_images']} val images, "
         f"best epoch {summary['best_epoch']} of {summary['epochs_run']}",
         ["model", "AP", "AP50", "AP75", "detections"],
-        [[k, metric(v["AP"]), metric(v["AP50"]), metric(v["AP75"]), v["detections"]]
-         for k, v in summary["scores"].items()],
+        [
+            [k, metric(v["AP"]), metric(v["AP50"]), metric(v["AP75"]), v["detections"]]
+            for k, v in summary["scores"].items()
+        ],
     )
-    per_class = make_table("detector per class (val)", ["class", "gt", "AP", "AP50", "AP75"],
-                           [[c["name"], c["gt"], metric(c["AP"]), metric(c["AP50"]), metric(c["AP75"])]
-                            for c in summary["per_class"]])
+    per_class = make_table(
+        "detector per class (val)",
+        ["class", "gt", "AP", "AP50", "AP75"],
+        [[c["name"], c["gt"], metric(c["AP"]), metric(c["AP50"]), metric(c["AP75"])] for c in summary["per_class"]],
+    )
     lines = [head, per_class, f"report: {summary['report']}"]
     if s["train"]["epochs"] < SHORT_RUN_EPOCHS:
-        lines.append(f"note: {s['train']['epochs']} epochs check the chain, they do not train a useful detector "
-                     "(the full demo and docs/benchmarks.md do)")
+        lines.append(
+            f"note: {s['train']['epochs']} epochs check the chain, they do not train a useful detector "
+            "(the full demo and docs/benchmarks.md do)"
+        )
     return Group(*lines)

@@ -87,8 +87,10 @@ def lift(depth: np.ndarray, intrinsic: np.ndarray | None) -> Lifted | None:
 def check_hha_inputs(image: CocoImage) -> None:
     """Raise UsageError unless the image has what the hha encoding reads: a depth file on disk and an intrinsic."""
     if image.depth_path is None or image.intrinsic is None:
-        raise UsageError(f"image {image.id} ({image.path.name}): the hha input needs 'depth_file' and "
-                         "'cam_intrinsic' in the COCO image record (convert writes both)")
+        raise UsageError(
+            f"image {image.id} ({image.path.name}): the hha input needs 'depth_file' and "
+            "'cam_intrinsic' in the COCO image record (convert writes both)"
+        )
     if not image.depth_path.is_file():
         raise UsageError(f"image {image.id}: depth file {image.depth_path} not found (the hha input reads it)")
 

@@ -34,15 +34,15 @@ class BiAttention(nn.Module):
         self.gamma_image = nn.Parameter(torch.full((dim,), init_scale))
         self.gamma_text = nn.Parameter(torch.full((dim,), init_scale))
 
-    def _split(self, x: "torch.Tensor") -> "torch.Tensor":
+    def _split(self, x: torch.Tensor) -> torch.Tensor:
         b, n, _ = x.shape
         return x.view(b, n, self.heads, self.head_dim).transpose(1, 2)  # (B, h, n, dh)
 
-    def _merge(self, x: "torch.Tensor") -> "torch.Tensor":
+    def _merge(self, x: torch.Tensor) -> torch.Tensor:
         b, h, n, dh = x.shape
         return x.transpose(1, 2).reshape(b, n, h * dh)
 
-    def forward(self, image: "torch.Tensor", text: "torch.Tensor", text_mask: "torch.Tensor"):
+    def forward(self, image: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor):
         img_n, txt_n = self.norm_image(image), self.norm_text(text)
         q = self._split(self.q_image(img_n))
         k = self._split(self.k_text(txt_n))
@@ -66,7 +66,7 @@ class Fusion(nn.Module):
         super().__init__()
         self.layers = nn.ModuleList(BiAttention(dim, heads) for _ in range(layers))
 
-    def forward(self, levels: list["torch.Tensor"], text: "torch.Tensor", text_mask: "torch.Tensor"):
+    def forward(self, levels: list[torch.Tensor], text: torch.Tensor, text_mask: torch.Tensor):
         """levels: [(B, D, H_l, W_l)], text (B, T, D) -> (fused levels, fused text)."""
         if not self.layers:
             return levels, text

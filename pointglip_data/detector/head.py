@@ -16,7 +16,7 @@ nn = torch.nn
 F = torch.nn.functional
 
 
-def _tower(dim: int, convs: int) -> "nn.Sequential":
+def _tower(dim: int, convs: int) -> nn.Sequential:
     layers: list[nn.Module] = []
     for _ in range(convs):
         layers += [nn.Conv2d(dim, dim, 3, padding=1), nn.GroupNorm(min(16, dim // 4), dim), nn.ReLU(inplace=True)]
@@ -44,7 +44,7 @@ class GroundingHead(nn.Module):
             nn.init.normal_(m.weight, std=0.01)
             nn.init.zeros_(m.bias)
 
-    def forward(self, levels: list["torch.Tensor"], text: "torch.Tensor"):
+    def forward(self, levels: list[torch.Tensor], text: torch.Tensor):
         tokens = F.normalize(self.token_proj(text), dim=-1)  # (B, T, E)
         token_bias = self.token_bias(text).squeeze(-1) + self.bias0  # (B, T)
         scale = self.log_scale.exp().clamp(max=100.0)

@@ -40,7 +40,7 @@ class DetectSettings:
     max_dets: int = 100
     batch_size: int = 4
 
-    def validate(self) -> "DetectSettings":
+    def validate(self) -> DetectSettings:
         if not 0.0 <= self.score_thr < 1.0:
             raise UsageError(f"--score-thr {self.score_thr} is outside [0, 1)")
         if not 0.0 < self.nms_iou <= 1.0:
@@ -63,8 +63,11 @@ def resolve_categories(names: Sequence[str], categories: dict[int, str]) -> list
             absent.append(f"{n} -> {cid}")
         ids.append(cid)
     if absent:
-        warnings.warn(f"prompt names classes absent from the COCO file; new category ids: {', '.join(absent)}",
-                      PointglipWarning, stacklevel=2)
+        warnings.warn(
+            f"prompt names classes absent from the COCO file; new category ids: {', '.join(absent)}",
+            PointglipWarning,
+            stacklevel=2,
+        )
     return ids
 
 
@@ -82,20 +85,25 @@ def finalize(det: Detections, width: int, height: int, settings: DetectSettings)
     if len(scores) > PRE_NMS_TOPK:
         top = np.argsort(-scores, kind="stable")[:PRE_NMS_TOPK]
         boxes, scores, labels = boxes[top], scores[top], labels[top]
-    keep = batched_nms(torch.from_numpy(boxes), torch.from_numpy(scores), torch.from_numpy(labels), settings.nms_iou,
-                       settings.max_dets).numpy()
+    keep = batched_nms(
+        torch.from_numpy(boxes), torch.from_numpy(scores), torch.from_numpy(labels), settings.nms_iou, settings.max_dets
+    ).numpy()
     return Detections(boxes[keep], scores[keep], labels[keep])
 
 
-def to_coco_results(image_id: int, det: Detections, category_ids: Sequence[int],
-                    names: Sequence[str] | None = None) -> list[dict[str, Any]]:
+def to_coco_results(
+    image_id: int, det: Detections, category_ids: Sequence[int], names: Sequence[str] | None = None
+) -> list[dict[str, Any]]:
     """COCO results entries (image_id, category_id, bbox [x, y, w, h], score) rounded to 1e-3 px and 1e-5."""
     out = []
     for box, score, label in zip(det.boxes_xyxy, det.scores, det.labels):
         x0, y0, x1, y1 = (float(v) for v in box)
-        rec = {"image_id": int(image_id), "category_id": int(category_ids[int(label)]),
-               "bbox": [round(x0, 3), round(y0, 3), round(x1 - x0, 3), round(y1 - y0, 3)],
-               "score": round(float(score), 5)}
+        rec = {
+            "image_id": int(image_id),
+            "category_id": int(category_ids[int(label)]),
+            "bbox": [round(x0, 3), round(y0, 3), round(x1 - x0, 3), round(y1 - y0, 3)],
+            "score": round(float(score), 5),
+        }
         if names is not None:
             rec["category_name"] = names[int(label)]
         out.append(rec)
@@ -129,12 +137,17 @@ def checked_names(backend: Any, names: Sequence[str]) -> list[str]:
     """The prompt names the backend can score; unknown ones are dropped with a warning; none known is an error."""
     known = backend.known_names(list(names))
     if not known:
-        raise ModelError(f"prompt names no class this {backend.name} checkpoint knows: {list(names)}; "
-                         f"it was trained on {backend.class_names}")
+        raise ModelError(
+            f"prompt names no class this {backend.name} checkpoint knows: {list(names)}; "
+            f"it was trained on {backend.class_names}"
+        )
     dropped = [n for n in names if n not in known]
     if dropped:
-        warnings.warn(f"closed-set {backend.name} checkpoint ignores names it was not trained on: {dropped}",
-                      PointglipWarning, stacklevel=2)
+        warnings.warn(
+            f"closed-set {backend.name} checkpoint ignores names it was not trained on: {dropped}",
+            PointglipWarning,
+            stacklevel=2,
+        )
     return known
 
 
@@ -143,8 +156,9 @@ class BuiltinBackend:
 
     name = "builtin"
 
-    def __init__(self, model: Any, train_config: Any, *, cache: ImageCache | None = None,
-                 epoch: int | None = None) -> None:
+    def __init__(
+        self, model: Any, train_config: Any, *, cache: ImageCache | None = None, epoch: int | None = None
+    ) -> None:
         self.model, self.train_config, self.config = model, train_config, model.cfg
         self.class_names = list(model.cfg.class_names)
         self.device = next(model.parameters()).device
@@ -152,7 +166,7 @@ class BuiltinBackend:
         self.epoch = epoch
 
     @classmethod
-    def from_checkpoint(cls, checkpoint: str | Path, device: str | None = None) -> "BuiltinBackend":
+    def from_checkpoint(cls, checkpoint: str | Path, device: str | None = None) -> BuiltinBackend:
         """Restore the model of a checkpoint file (or of a run folder's best.pt) onto `device` (default: cuda if
         present)."""
         torch = require("torch", "detector")
@@ -201,8 +215,15 @@ class BuiltinBackend:
         return dets
 
 
-def open_backend(name: str, *, checkpoint: str | None = None, weights: str | None = None,
-                 device: str | None = None, seed: int = 0, train_json: str | None = None) -> Any:
+def open_backend(
+    name: str,
+    *,
+    checkpoint: str | None = None,
+    weights: str | None = None,
+    device: str | None = None,
+    seed: int = 0,
+    train_json: str | None = None,
+) -> Any:
     """Build the backend `name` from a checkpoint (builtin), a weights folder (hf-*), or nothing (baselines)."""
     if name == "builtin":
         if weights is not None:

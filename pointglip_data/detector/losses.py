@@ -23,12 +23,12 @@ class Targets:
     """One image's boxes in input pixels: `boxes_xyxy` (G, 4), `labels` (G,) class index into the caption's names,
     `crowd_xyxy` (K, 4) ignore regions."""
 
-    boxes_xyxy: "torch.Tensor"
-    labels: "torch.Tensor"
-    crowd_xyxy: "torch.Tensor"
+    boxes_xyxy: torch.Tensor
+    labels: torch.Tensor
+    crowd_xyxy: torch.Tensor
 
 
-def sigmoid_focal_loss(logits: "torch.Tensor", targets: "torch.Tensor", alpha: float = 0.25, gamma: float = 2.0):
+def sigmoid_focal_loss(logits: torch.Tensor, targets: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0):
     """Element-wise focal loss (Lin et al. 2017) on logits and 0/1 targets of the same shape."""
     p = logits.sigmoid()
     ce = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
@@ -37,7 +37,7 @@ def sigmoid_focal_loss(logits: "torch.Tensor", targets: "torch.Tensor", alpha: f
     return alpha_t * ce * (1 - p_t) ** gamma
 
 
-def centerness_target(points_xy: "torch.Tensor", boxes_xyxy: "torch.Tensor") -> "torch.Tensor":
+def centerness_target(points_xy: torch.Tensor, boxes_xyxy: torch.Tensor) -> torch.Tensor:
     """(P, 2) points and their (P, 4) boxes -> (P,) FCOS centerness sqrt(min(l,r)/max(l,r) * min(t,b)/max(t,b))."""
     l = points_xy[:, 0] - boxes_xyxy[:, 0]
     t = points_xy[:, 1] - boxes_xyxy[:, 1]
@@ -45,26 +45,35 @@ def centerness_target(points_xy: "torch.Tensor", boxes_xyxy: "torch.Tensor") -> 
     b = boxes_xyxy[:, 3] - points_xy[:, 1]
     lr = torch.stack((l, r), 1).clamp(min=0)
     tb = torch.stack((t, b), 1).clamp(min=0)
-    ratio = (lr.min(1).values / lr.max(1).values.clamp(min=1e-6)) * (tb.min(1).values / tb.max(1).values.clamp(min=1e-6))
+    ratio = (lr.min(1).values / lr.max(1).values.clamp(min=1e-6)) * (
+        tb.min(1).values / tb.max(1).values.clamp(min=1e-6)
+    )
     return ratio.clamp(min=1e-4).sqrt()  # points outside the box (lonely fallbacks) still get a small target
 
 
 def detection_loss(
     out: DenseOutput,
     targets: list[Targets],
-    positive_map: "torch.Tensor",
-    text_mask: "torch.Tensor",
+    positive_map: torch.Tensor,
+    text_mask: torch.Tensor,
     *,
     anchor_scale: float,
     topk: int,
-) -> dict[str, "torch.Tensor"]:
+) -> dict[str, torch.Tensor]:
     """Losses for a batch: {"cls", "box", "ctr", "total"}; `positive_map` (C, T) maps class index to tokens."""
     cls_targets = torch.zeros_like(out.logits)
     cls_weight = torch.ones(out.logits.shape[:2], device=out.logits.device)
     pos_img, pos_loc, pos_boxes = [], [], []
     for b, tgt in enumerate(targets):
-        a = atss_assign(out.points, out.strides, list(out.level_sizes), tgt.boxes_xyxy, tgt.crowd_xyxy,
-                        anchor_scale=anchor_scale, topk=topk)
+        a = atss_assign(
+            out.points,
+            out.strides,
+            list(out.level_sizes),
+            tgt.boxes_xyxy,
+            tgt.crowd_xyxy,
+            anchor_scale=anchor_scale,
+            topk=topk,
+        )
         cls_weight[b, a.ignore] = 0.0
         loc = (a.matched >= 0).nonzero()[:, 0]
         if loc.numel():

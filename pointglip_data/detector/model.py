@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pointglip_data.detector.backbone import STRIDES, FPN, Backbone
+from pointglip_data.detector.backbone import FPN, STRIDES, Backbone
 from pointglip_data.detector.config import ModelConfig
 from pointglip_data.detector.fusion import Fusion
 from pointglip_data.detector.head import GroundingHead, location_grid
@@ -28,14 +28,14 @@ class DenseOutput:
     """Per image b and location a: token logits (B, A, T), box distances ltrb (B, A, 4) in input pixels, centerness
     logits (B, A); plus the locations (A, 2) pixel centres, (A,) strides and the location count of each level."""
 
-    logits: "torch.Tensor"
-    ltrb: "torch.Tensor"
-    centerness: "torch.Tensor"
-    points: "torch.Tensor"
-    strides: "torch.Tensor"
+    logits: torch.Tensor
+    ltrb: torch.Tensor
+    centerness: torch.Tensor
+    points: torch.Tensor
+    strides: torch.Tensor
     level_sizes: tuple[int, ...]
 
-    def boxes_xyxy(self) -> "torch.Tensor":
+    def boxes_xyxy(self) -> torch.Tensor:
         """(B, A, 4) decoded boxes in input pixels."""
         p = self.points[None]
         return torch.cat((p - self.ltrb[..., :2], p + self.ltrb[..., 2:]), dim=-1)
@@ -60,7 +60,7 @@ class GroundingDetector(nn.Module):
         self.fusion = Fusion(cfg.embed_dim, cfg.fusion_heads, cfg.fusion_layers)
         self.head = GroundingHead(cfg.embed_dim, cfg.align_dim, cfg.head_convs, STRIDES, cfg.prior_prob)
 
-    def forward(self, images_uint8: "torch.Tensor", encoded: EncodedText) -> DenseOutput:
+    def forward(self, images_uint8: torch.Tensor, encoded: EncodedText) -> DenseOutput:
         """images_uint8: (B, 3, H, W) uint8 or float in [0, 255], H and W multiples of 32; one caption for the batch."""
         x = (images_uint8.float() - PIXEL_MEAN) / PIXEL_STD
         levels = self.fpn(self.backbone(x))
@@ -73,14 +73,14 @@ class GroundingDetector(nn.Module):
         points, strides = location_grid(shapes, STRIDES, device=x.device)
         return DenseOutput(logits, ltrb, ctr, points, strides, tuple(h * w for h, w in shapes))
 
-    def trainable_state(self) -> dict[str, "torch.Tensor"]:
+    def trainable_state(self) -> dict[str, torch.Tensor]:
         """The state dict without a frozen pretrained text encoder (it is reloaded from its package instead)."""
         state = self.state_dict()
         if isinstance(self.text_encoder, MiniLMText) and not self.cfg.train_text:
             state = {k: v for k, v in state.items() if not k.startswith("text_encoder.")}
         return state
 
-    def load_trainable_state(self, state: dict[str, "torch.Tensor"]) -> None:
+    def load_trainable_state(self, state: dict[str, torch.Tensor]) -> None:
         missing, unexpected = self.load_state_dict(state, strict=False)
         frozen_text = isinstance(self.text_encoder, MiniLMText) and not self.cfg.train_text
         missing = [k for k in missing if not (frozen_text and k.startswith("text_encoder."))]
@@ -90,7 +90,7 @@ class GroundingDetector(nn.Module):
             raise ModelError(f"checkpoint does not fit the model (missing {missing[:3]}, unexpected {unexpected[:3]})")
 
 
-def scores_per_class(token_logits: "torch.Tensor", positive_map: "torch.Tensor") -> "torch.Tensor":
+def scores_per_class(token_logits: torch.Tensor, positive_map: torch.Tensor) -> torch.Tensor:
     """GLIP's rule: (..., T) token logits and (C, T) positive map -> (..., C) mean token probability over each span."""
     weights = positive_map / positive_map.sum(-1, keepdim=True).clamp(min=1.0)
     return token_logits.sigmoid() @ weights.T

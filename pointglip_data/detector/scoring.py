@@ -75,8 +75,9 @@ def subset_gt(gt: dict[str, Any], image_ids: set[int], category_ids: set[int]) -
     """A COCO dict restricted to some images and categories (annotations of other categories dropped)."""
     return {
         "images": [im for im in gt["images"] if im["id"] in image_ids],
-        "annotations": [a for a in gt.get("annotations", []) if a["image_id"] in image_ids
-                        and a["category_id"] in category_ids],
+        "annotations": [
+            a for a in gt.get("annotations", []) if a["image_id"] in image_ids and a["category_id"] in category_ids
+        ],
         "categories": [c for c in gt["categories"] if c["id"] in category_ids],
     }
 

@@ -28,11 +28,11 @@ class EncodedText:
     """One caption encoded: `features` (T, 384) float32, `mask` (T,) bool (real tokens), `positive_map` (C, T) 0/1
     float32 marking the tokens of each of the caption's C names."""
 
-    features: "torch.Tensor"
-    mask: "torch.Tensor"
-    positive_map: "torch.Tensor"
+    features: torch.Tensor
+    mask: torch.Tensor
+    positive_map: torch.Tensor
 
-    def to(self, device: "torch.device | str") -> "EncodedText":
+    def to(self, device: torch.device | str) -> EncodedText:
         return EncodedText(self.features.to(device), self.mask.to(device), self.positive_map.to(device))
 
 
@@ -55,7 +55,7 @@ def quiet_transformers():
     return transformers
 
 
-def positive_map_from_offsets(offsets: "torch.Tensor", spans: tuple[tuple[int, int], ...]) -> "torch.Tensor":
+def positive_map_from_offsets(offsets: torch.Tensor, spans: tuple[tuple[int, int], ...]) -> torch.Tensor:
     """(T, 2) token character offsets and C name spans -> (C, T) 0/1 map; special tokens (offset (0, 0)) map to none.
 
     A token belongs to a name when its characters lie inside the name's span (GLIP's `create_positive_map`).
@@ -85,7 +85,7 @@ class MiniLMText(nn.Module):
         self.bert.requires_grad_(trainable)
         self._cache: dict[str, EncodedText] = {}
 
-    def train(self, mode: bool = True) -> "MiniLMText":
+    def train(self, mode: bool = True) -> MiniLMText:
         super().train(mode)
         if not self.trainable:
             self.bert.eval()  # frozen: no dropout, so cached encodings equal fresh ones
@@ -135,4 +135,6 @@ class ClassEmbeddingText(nn.Module):
         ids = torch.tensor([self.index[normalize_name(n)] for n in caption.names], device=self.embedding.weight.device)
         features = self.embedding(ids)
         n = len(caption.names)
-        return EncodedText(features, torch.ones(n, dtype=torch.bool, device=ids.device), torch.eye(n, device=ids.device))
+        return EncodedText(
+            features, torch.ones(n, dtype=torch.bool, device=ids.device), torch.eye(n, device=ids.device)
+        )

@@ -60,8 +60,13 @@ class TrainData:
     val_gt: dict[str, Any]
 
 
-def prepare_data(cfg: TrainConfig, train_json: str | Path, val_json: str | Path, images_root: str | Path | None,
-                 val_images_root: str | Path | None = None) -> TrainData:
+def prepare_data(
+    cfg: TrainConfig,
+    train_json: str | Path,
+    val_json: str | Path,
+    images_root: str | Path | None,
+    val_images_root: str | Path | None = None,
+) -> TrainData:
     """Load and check both COCO files; classes are the training file's categories (those with boxes there)."""
     train = load_coco(train_json, images_root, image_field=cfg.image_field)
     val_field = "file_name" if cfg.image_field == "camera_file_name" else cfg.image_field
@@ -132,8 +137,10 @@ def _check_run_folder(out: Path, cfg: TrainConfig, data_record: dict, resume: bo
     new = to_dict(cfg)
     for key in sorted(set(old) | set(new)):
         if key not in RESUMABLE and old.get(key) != new.get(key):
-            raise OutputError(f"{out}: the run was made with {key}={old.get(key)!r}, not {new.get(key)!r}; "
-                              "use the same settings to resume, or --overwrite")
+            raise OutputError(
+                f"{out}: the run was made with {key}={old.get(key)!r}, not {new.get(key)!r}; "
+                "use the same settings to resume, or --overwrite"
+            )
     if ck.get("data") != data_record:
         raise OutputError(f"{out}: the run was trained on other files ({ck.get('data')}); use --overwrite")
     return ck
@@ -157,15 +164,37 @@ def train(
     torch = require("torch", "detector")
     threads = torch.get_num_threads()
     try:
-        return _train(cfg, train_json, val_json, images_root, out_dir, val_images_root=val_images_root,
-                      backbone_weights=backbone_weights, resume=resume, overwrite=overwrite, on_step=on_step,
-                      on_epoch=on_epoch)
+        return _train(
+            cfg,
+            train_json,
+            val_json,
+            images_root,
+            out_dir,
+            val_images_root=val_images_root,
+            backbone_weights=backbone_weights,
+            resume=resume,
+            overwrite=overwrite,
+            on_step=on_step,
+            on_epoch=on_epoch,
+        )
     finally:
         torch.set_num_threads(threads)  # the thread count is process-wide; leave it as found
 
 
-def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, backbone_weights, resume, overwrite,
-           on_step, on_epoch) -> TrainResult:  # noqa: ANN001
+def _train(
+    cfg,
+    train_json,
+    val_json,
+    images_root,
+    out_dir,
+    *,
+    val_images_root,
+    backbone_weights,
+    resume,
+    overwrite,
+    on_step,
+    on_epoch,
+) -> TrainResult:  # noqa: ANN001
     torch = require("torch", "detector")
     from pointglip_data.detector.backbone import load_backbone_weights
     from pointglip_data.detector.losses import detection_loss
@@ -174,11 +203,15 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     cfg.validate()
     torch.set_num_threads(cfg.threads or machine_cores())
     data = prepare_data(cfg, train_json, val_json, images_root, val_images_root)
-    cfg = replace(cfg, model=replace(cfg.model, class_names=data.class_names,
-                                     input_encoding=resolve_encoding(cfg, data)))
+    cfg = replace(
+        cfg, model=replace(cfg.model, class_names=data.class_names, input_encoding=resolve_encoding(cfg, data))
+    )
     out = Path(out_dir)
-    data_record = {"train": str(Path(train_json).resolve()), "val": str(Path(val_json).resolve()),
-                   "images": str(Path(images_root).resolve()) if images_root else None}
+    data_record = {
+        "train": str(Path(train_json).resolve()),
+        "val": str(Path(val_json).resolve()),
+        "images": str(Path(images_root).resolve()) if images_root else None,
+    }
     torch.manual_seed(cfg.seed)
     model = GroundingDetector(cfg.model)
     if backbone_weights and not resume:  # a resumed run takes its weights from last.pt
@@ -187,8 +220,9 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     params = [p for p in model.parameters() if p.requires_grad]
     decay = [p for p in params if p.ndim > 1]
     no_decay = [p for p in params if p.ndim <= 1]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
-                             {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+    opt = torch.optim.AdamW(
+        [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr
+    )
     metrics: list[dict[str, Any]] = []
     best_ap50, best_epoch, bad_epochs, start_epoch = -1.0, -1, 0, 0
     if ck is not None:
@@ -202,8 +236,9 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     train_images = sorted(data.train.images, key=lambda im: im.id)
     cache = ImageCache(cfg.model.image_max_side, encoding=cfg.model.input_encoding)
     val_cache = ImageCache(cfg.model.image_max_side, encoding=cfg.model.input_encoding)
-    canvas = tuple(max(c) for c in zip(*[canvas_size(im.width, im.height, cfg.model.image_max_side)[1:]
-                                          for im in train_images]))
+    canvas = tuple(
+        max(c) for c in zip(*[canvas_size(im.width, im.height, cfg.model.image_max_side)[1:] for im in train_images])
+    )
     # A few-shot split is a handful of batches; it is repeated (fresh order and augmentation each pass) so an epoch
     # has at least `min_steps_per_epoch` steps and validation does not dominate the run.
     iters = max(math.ceil(len(train_images) / cfg.batch_size), cfg.min_steps_per_epoch)
@@ -226,14 +261,22 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
             for group in opt.param_groups:
                 group["lr"] = lr
             idx = order[it * cfg.batch_size : (it + 1) * cfg.batch_size]
-            images, targets, encoded = _batch(cfg, data, [train_images[i] for i in idx], cache, canvas, rng,
-                                              model.text_encoder)
+            images, targets, encoded = _batch(
+                cfg, data, [train_images[i] for i in idx], cache, canvas, rng, model.text_encoder
+            )
             outputs = model(images, encoded)
-            losses = detection_loss(outputs, targets, encoded.positive_map, encoded.mask,
-                                    anchor_scale=cfg.model.anchor_scale, topk=cfg.model.atss_topk)
+            losses = detection_loss(
+                outputs,
+                targets,
+                encoded.positive_map,
+                encoded.mask,
+                anchor_scale=cfg.model.anchor_scale,
+                topk=cfg.model.atss_topk,
+            )
             if not torch.isfinite(losses["total"]):
-                raise ModelError(f"training diverged at epoch {epoch + 1}, step {it + 1} (loss "
-                                 f"{float(losses['total'])}); lower --lr")
+                raise ModelError(
+                    f"training diverged at epoch {epoch + 1}, step {it + 1} (loss {float(losses['total'])}); lower --lr"
+                )
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
             torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
@@ -252,19 +295,37 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
         else:
             bad_epochs += 1
         record = {
-            "epoch": epoch + 1, "lr": lr, "loss": sums["total"] / iters, "loss_cls": sums["cls"] / iters,
-            "loss_box": sums["box"] / iters, "loss_ctr": sums["ctr"] / iters, "val_ap": scores.ap,
-            "val_ap50": scores.ap50, "val_ap75": scores.ap75, "val_detections": n_results,
-            "train_seconds": round(train_seconds, 3), "val_seconds": round(val_seconds, 3), "best": improved,
+            "epoch": epoch + 1,
+            "lr": lr,
+            "loss": sums["total"] / iters,
+            "loss_cls": sums["cls"] / iters,
+            "loss_box": sums["box"] / iters,
+            "loss_ctr": sums["ctr"] / iters,
+            "val_ap": scores.ap,
+            "val_ap50": scores.ap50,
+            "val_ap75": scores.ap75,
+            "val_detections": n_results,
+            "train_seconds": round(train_seconds, 3),
+            "val_seconds": round(val_seconds, 3),
+            "best": improved,
         }
         metrics.append(record)
         if epoch + 1 >= cfg.min_epochs and bad_epochs >= cfg.patience:
             stopped = "patience"
         elif epoch + 1 == cfg.epochs:
             stopped = "max-epochs"
-        payload = {"config": to_dict(cfg), "data": data_record, "model_state": model.trainable_state(),
-                   "optimizer": opt.state_dict(), "epoch": epoch, "best_ap50": best_ap50, "best_epoch": best_epoch,
-                   "bad_epochs": bad_epochs, "metrics": metrics, "stopped": stopped}
+        payload = {
+            "config": to_dict(cfg),
+            "data": data_record,
+            "model_state": model.trainable_state(),
+            "optimizer": opt.state_dict(),
+            "epoch": epoch,
+            "best_ap50": best_ap50,
+            "best_epoch": best_epoch,
+            "bad_epochs": bad_epochs,
+            "metrics": metrics,
+            "stopped": stopped,
+        }
         if improved:
             save_checkpoint(out / "best.pt", payload)
         save_checkpoint(out / "last.pt", payload)
@@ -277,22 +338,42 @@ def _train(cfg, train_json, val_json, images_root, out_dir, *, val_images_root, 
     return TrainResult(out, best_epoch, best_ap50, len(metrics), stopped, time.perf_counter() - t_run, metrics)
 
 
-def _batch(cfg: TrainConfig, data: TrainData, images: list, cache: ImageCache, canvas: tuple[int, int],
-           rng: np.random.Generator, text_encoder: Any):
+def _batch(
+    cfg: TrainConfig,
+    data: TrainData,
+    images: list,
+    cache: ImageCache,
+    canvas: tuple[int, int],
+    rng: np.random.Generator,
+    text_encoder: Any,
+):
     """One training step's input: augmented images (B, 3, H, W) uint8, their targets, and the caption encoded with
     the classes in a fresh order (each box's label is its class's position in that caption)."""
     torch = require("torch", "detector")
     from pointglip_data.detector.losses import Targets
 
-    samples = [make_sample(im, cache, data.train.boxes[im.id], data.train_labels, canvas, rng, hflip=cfg.hflip,
-                           scale_jitter=cfg.scale_jitter) for im in images]
+    samples = [
+        make_sample(
+            im,
+            cache,
+            data.train.boxes[im.id],
+            data.train_labels,
+            canvas,
+            rng,
+            hflip=cfg.hflip,
+            scale_jitter=cfg.scale_jitter,
+        )
+        for im in images
+    ]
     names = data.class_names
     perm = rng.permutation(len(names)) if cfg.shuffle_prompt else np.arange(len(names))
     rank = np.argsort(perm)  # class index -> its position in this batch's caption
     encoded = text_encoder.encode(build_caption([names[i] for i in perm], cfg.model.prompt_separator))
     batch = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2)
-    targets = [Targets(torch.from_numpy(s.boxes_xyxy), torch.from_numpy(rank[s.labels]), torch.from_numpy(s.crowd_xyxy))
-               for s in samples]
+    targets = [
+        Targets(torch.from_numpy(s.boxes_xyxy), torch.from_numpy(rank[s.labels]), torch.from_numpy(s.crowd_xyxy))
+        for s in samples
+    ]
     return batch, targets, encoded
 
 
@@ -300,18 +381,39 @@ def _validate(model: Any, cfg: TrainConfig, data: TrainData, cache: ImageCache):
     """Detect on the validation subset and score it: (Scores, number of detections)."""
     model.eval()
     backend = BuiltinBackend(model, cfg, cache=cache)
-    results = detect(backend, data.val_images, list(data.class_names), data.val_category_ids,
-                     DetectSettings(score_thr=cfg.val_score_thr, batch_size=cfg.batch_size))
+    results = detect(
+        backend,
+        data.val_images,
+        list(data.class_names),
+        data.val_category_ids,
+        DetectSettings(score_thr=cfg.val_score_thr, batch_size=cfg.batch_size),
+    )
     return score_detections(data.val_gt, results), len(results)
 
 
-def _write_metrics(out: Path, cfg: TrainConfig, data: TrainData, data_record: dict, metrics: list, best_epoch: int,
-                   best_ap50: float, stopped: str) -> None:
+def _write_metrics(
+    out: Path,
+    cfg: TrainConfig,
+    data: TrainData,
+    data_record: dict,
+    metrics: list,
+    best_epoch: int,
+    best_ap50: float,
+    stopped: str,
+) -> None:
     doc = {
-        "format": METRICS_FORMAT, "format_version": 1, "toolkit_version": __version__, "config": to_dict(cfg),
-        "data": data_record, "classes": list(data.class_names), "train_images": len(data.train.images),
-        "val_images": len(data.val_images), "best_epoch": best_epoch, "best_val_ap50": best_ap50,
-        "stopped": stopped, "epochs": metrics,
+        "format": METRICS_FORMAT,
+        "format_version": 1,
+        "toolkit_version": __version__,
+        "config": to_dict(cfg),
+        "data": data_record,
+        "classes": list(data.class_names),
+        "train_images": len(data.train.images),
+        "val_images": len(data.val_images),
+        "best_epoch": best_epoch,
+        "best_val_ap50": best_ap50,
+        "stopped": stopped,
+        "epochs": metrics,
     }
     validate(doc, "train_metrics")
     write_json(out / "metrics.json", doc)

@@ -1,9 +1,9 @@
 """COCO bbox evaluation identical to pycocotools' COCOeval, vectorised with numpy, plus the report it writes.
 
-    from pointglip_data.evaluate import evaluate, write_report
-    report = evaluate("coco_val.json", "dets.json")      # or dicts, lists, arrays
-    report.stats, report.category("car").ap, report.counts.tp
-    write_report(report, "report/")                       # report.json, report.md, plots/*.png
+from pointglip_data.evaluate import evaluate, write_report
+report = evaluate("coco_val.json", "dets.json")      # or dicts, lists, arrays
+report.stats, report.category("car").ap, report.counts.tp
+write_report(report, "report/")                       # report.json, report.md, plots/*.png
 """
 
 from pointglip_data.evaluate.coco import CocoDetections, CocoGroundTruth, load_detections, load_ground_truth

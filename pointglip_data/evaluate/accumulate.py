@@ -64,8 +64,9 @@ def accumulate(
             st = state[a] if sel is None else state[a][:, sel]
             npig = num_regular_gt[:, a]
             has_gt = npig > 0
-            q, ss, rc = _precision_at_recall_points(st == TRUE_POSITIVE, st == FALSE_POSITIVE, category, score, npig,
-                                                    recall_thresholds, num_cats)
+            q, ss, rc = _precision_at_recall_points(
+                st == TRUE_POSITIVE, st == FALSE_POSITIVE, category, score, npig, recall_thresholds, num_cats
+            )
             precision[:, :, has_gt, a, m] = q[:, :, has_gt]
             scores[:, :, has_gt, a, m] = ss[:, :, has_gt]
             recall[:, has_gt, a, m] = rc[:, has_gt]

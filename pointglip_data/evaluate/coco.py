@@ -114,8 +114,9 @@ def _load_ground_truth(source: Any) -> CocoGroundTruth:
     elif not isinstance(source, Mapping) and isinstance(getattr(source, "dataset", None), Mapping):
         source = source.dataset  # a pycocotools / faster-coco-eval COCO object
     if not isinstance(source, Mapping):
-        raise CocoFormatError(f"{name}: expected a COCO object with images, annotations and categories, "
-                              f"got {type(source).__name__}")
+        raise CocoFormatError(
+            f"{name}: expected a COCO object with images, annotations and categories, got {type(source).__name__}"
+        )
     for key in ("images", "annotations", "categories"):
         if key not in source:
             raise CocoFormatError(f"{name}: not a COCO ground-truth file (no '{key}' list)")
@@ -214,8 +215,10 @@ def _load_detections(source: Any, gt: CocoGroundTruth, *, skip_invalid: bool, al
         source = _read_json(source, "COCO results file")
         if not isinstance(source, list):
             hint = " (a COCO ground-truth file?)" if isinstance(source, dict) and "annotations" in source else ""
-            raise CocoFormatError(f"{name}: expected a COCO results list of {{image_id, category_id, bbox, score}} "
-                                  f"objects, got {kind(source)}{hint}")
+            raise CocoFormatError(
+                f"{name}: expected a COCO results list of {{image_id, category_id, bbox, score}} "
+                f"objects, got {kind(source)}{hint}"
+            )
     if isinstance(source, np.ndarray):
         source = _columns_from_numpy(source, name)
     records: list[Any] | None = None
@@ -248,8 +251,11 @@ def _load_detections(source: Any, gt: CocoGroundTruth, *, skip_invalid: bool, al
         good_columns = {f: pluck([records[i] for i in good], f) for f in _RESULT_FIELDS}
         dets = _detections_from_columns(good_columns, gt, name, skip_invalid=True, positions=np.asarray(good))
     if malformed:
-        dets = replace(dets, num_skipped=dets.num_skipped + len(malformed),
-                       skipped_reasons=tuple((malformed + list(dets.skipped_reasons))[:_MAX_REASONS]))
+        dets = replace(
+            dets,
+            num_skipped=dets.num_skipped + len(malformed),
+            skipped_reasons=tuple((malformed + list(dets.skipped_reasons))[:_MAX_REASONS]),
+        )
     if dets.num_skipped:
         warnings.warn(
             f"{name}: dropped {dets.num_skipped} invalid result entries (first: {name}{dets.skipped_reasons[0]})",
@@ -355,8 +361,10 @@ def _read_json(path: str | os.PathLike[str], what: str) -> Any:
 def _columns_from_numpy(array: np.ndarray, name: str) -> dict[str, Any]:
     """pycocotools' `loadNumpyAnnotations` layout: (N, 7) rows [image_id, x, y, w, h, score, category_id]."""
     if array.ndim != 2 or array.shape[1] != 7:
-        raise CocoFormatError(f"{name}: a numpy results array must be (N, 7) [image_id, x, y, w, h, score, "
-                              f"category_id], got shape {array.shape}")
+        raise CocoFormatError(
+            f"{name}: a numpy results array must be (N, 7) [image_id, x, y, w, h, score, "
+            f"category_id], got shape {array.shape}"
+        )
     return {"image_id": array[:, 0], "category_id": array[:, 6], "bbox": array[:, 1:5], "score": array[:, 5]}
 
 

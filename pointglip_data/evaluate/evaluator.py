@@ -45,9 +45,14 @@ def evaluate(
     ground-truth categories to evaluate (None: all). skip_invalid: drop malformed results (counted in the report)
     instead of raising CocoFormatError; allow_empty: accept no detections (every AP is then 0).
     """
-    settings_args = dict(iou_thresholds=tuple(iou_thresholds), recall_thresholds=tuple(recall_thresholds),
-                         max_dets=tuple(max_dets), area_ranges=tuple(area_ranges), score_threshold=score_threshold,
-                         count_iou=count_iou)
+    settings_args = dict(
+        iou_thresholds=tuple(iou_thresholds),
+        recall_thresholds=tuple(recall_thresholds),
+        max_dets=tuple(max_dets),
+        area_ranges=tuple(area_ranges),
+        score_threshold=score_threshold,
+        count_iou=count_iou,
+    )
     EvalSettings(**settings_args)  # fail on bad settings before reading any file
     started = time.perf_counter()
     truth = load_ground_truth(gt)
@@ -102,8 +107,9 @@ def evaluate_arrays(
 
     det_cat_all = cat_slot[dets.category_index]
     det_sel = np.flatnonzero(det_cat_all >= 0)
-    grouped = group_detections(dets.image_index[det_sel], det_cat_all[det_sel], dets.scores[det_sel], num_images,
-                               settings.max_dets[-1])
+    grouped = group_detections(
+        dets.image_index[det_sel], det_cat_all[det_sel], dets.scores[det_sel], num_images, settings.max_dets[-1]
+    )
     det_idx = det_sel[grouped.det]
     boxes = dets.boxes_xywh[det_idx]
     det_outside = _outside(boxes[:, 2] * boxes[:, 3], settings)  # pycocotools' loadRes: a result's area is w * h
@@ -113,14 +119,27 @@ def evaluate_arrays(
     match_thresholds = iou_thresholds if count_t.size else np.r_[iou_thresholds, settings.count_iou]
     count_t = int(count_t[0]) if count_t.size else iou_thresholds.size
     state = match_detections(
-        grouped, boxes, gt_group, truth.boxes_xywh[gt_order], gt_crowd, gt_regular, truth.ann_ids[gt_order] != 0,
-        det_outside, match_thresholds,
+        grouped,
+        boxes,
+        gt_group,
+        truth.boxes_xywh[gt_order],
+        gt_crowd,
+        gt_regular,
+        truth.ann_ids[gt_order] != 0,
+        det_outside,
+        match_thresholds,
     )
     det_cat = det_cat_all[det_idx]
     det_score = dets.scores[det_idx]
     acc = accumulate(
-        state[:, : iou_thresholds.size], det_cat, dets.image_index[det_idx], grouped.rank, det_score, num_regular,
-        np.asarray(settings.recall_thresholds, np.float64), settings.max_dets,
+        state[:, : iou_thresholds.size],
+        det_cat,
+        dets.image_index[det_idx],
+        grouped.rank,
+        det_score,
+        num_regular,
+        np.asarray(settings.recall_thresholds, np.float64),
+        settings.max_dets,
     )
     area_labels = settings.area_labels
     stats = summary_stats(acc.precision, acc.recall, iou_thresholds, area_labels, settings.max_dets)
@@ -136,8 +155,9 @@ def evaluate_arrays(
     names = [truth.category_names[i] for i in truth.category_index(cat_ids)]
     per_class = []
     for k, (cid, name) in enumerate(zip(cat_ids.tolist(), names)):
-        s = summary_stats(acc.precision[:, :, k : k + 1], acc.recall[:, k : k + 1], iou_thresholds, area_labels,
-                          settings.max_dets)
+        s = summary_stats(
+            acc.precision[:, :, k : k + 1], acc.recall[:, k : k + 1], iou_thresholds, area_labels, settings.max_dets
+        )
         per_class.append(CategoryResult(
             id=cid, name=name, num_ground_truth=int(num_gt[k]), num_detections=int(num_dets[k]),
             ap=float(s[0]), ap50=float(s[1]), ap75=float(s[2]), ar100=float(s[8]),

@@ -53,8 +53,11 @@ def number_problem(value: Any, *, integer: bool) -> str | None:
 def box_problem(value: Any) -> str | None:
     """Why `value` is not a box [x, y, w, h] of four finite numbers with w, h >= 0, or None if it is."""
     if not isinstance(value, (list, tuple, np.ndarray)):
-        return f"{_short(value)} is {kind(value)}, not a list [x, y, w, h]" if value is not None else (
-            "null is not a list [x, y, w, h]")
+        return (
+            f"{_short(value)} is {kind(value)}, not a list [x, y, w, h]"
+            if value is not None
+            else ("null is not a list [x, y, w, h]")
+        )
     if len(value) != 4:
         return f"{len(value)} values, expected 4 [x, y, w, h]"
     for name, v in zip(("x", "y", "w", "h"), value):

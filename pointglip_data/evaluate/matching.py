@@ -73,8 +73,9 @@ def match_detections(
     thresholds = np.minimum(iou_thresholds, 1 - 1e-10)  # as pycocotools: a perfect match still needs IoU >= 1-1e-10
     unmatched = np.where(det_outside_area, IGNORED, FALSE_POSITIVE)
     state = np.repeat(unmatched[:, None, :], len(thresholds), axis=1)
-    pair_det, pair_gt, pair_iou = _candidate_pairs(dets, det_boxes_xywh, gt_group, gt_boxes_xywh, gt_iscrowd,
-                                                   float(thresholds.min()))
+    pair_det, pair_gt, pair_iou = _candidate_pairs(
+        dets, det_boxes_xywh, gt_group, gt_boxes_xywh, gt_iscrowd, float(thresholds.min())
+    )
     if pair_det.size == 0:
         return state
     # Process rank by rank; inside a detection's run of pairs, order by (IoU, file position) so that the run's last

@@ -37,7 +37,7 @@ def _pr_curves_figure(report: EvalReport):  # noqa: ANN202 - matplotlib Figure
     rows = math.ceil(k / cols)
     fig = Figure(figsize=(3.2 * cols, 2.8 * rows), dpi=100, layout="constrained")
     axes = fig.subplots(rows, cols, squeeze=False)
-    for ax in axes.ravel()[len(report.categories):]:
+    for ax in axes.ravel()[len(report.categories) :]:
         ax.set_visible(False)
     for ax, cat, pr in zip(axes.ravel(), report.categories, curves):
         ax.set_xlim(0, 1)
@@ -57,7 +57,7 @@ def _pr_curves_figure(report: EvalReport):  # noqa: ANN202 - matplotlib Figure
         # A category with ground truth has defined precision at every threshold, so the plain mean is its AP curve.
         ax.plot(recall, pr.mean(axis=0), ":", lw=1.6, color="black", label=f"mean IoU {ious[0]:.2f}:{ious[-1]:.2f}")
         ax.legend(fontsize=6, loc="lower left")
-    fig.suptitle("Precision-recall (area all, max dets %d)" % report.settings.max_dets[-1], fontsize=11)
+    fig.suptitle(f"Precision-recall (area all, max dets {report.settings.max_dets[-1]})", fontsize=11)
     return fig
 
 

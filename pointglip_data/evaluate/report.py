@@ -20,10 +20,20 @@ def stat_labels(settings: EvalSettings) -> tuple[str, ...]:
     t = settings.iou_thresholds
     span = f"{t[0]:0.2f}:{t[-1]:0.2f}"
     m0, m1, m2 = settings.max_dets[:3]
-    rows = [("AP", span, "all", 100), ("AP", "0.50", "all", m2), ("AP", "0.75", "all", m2),
-            ("AP", span, "small", m2), ("AP", span, "medium", m2), ("AP", span, "large", m2),
-            ("AR", span, "all", m0), ("AR", span, "all", m1), ("AR", span, "all", m2),
-            ("AR", span, "small", m2), ("AR", span, "medium", m2), ("AR", span, "large", m2)]
+    rows = [
+        ("AP", span, "all", 100),
+        ("AP", "0.50", "all", m2),
+        ("AP", "0.75", "all", m2),
+        ("AP", span, "small", m2),
+        ("AP", span, "medium", m2),
+        ("AP", span, "large", m2),
+        ("AR", span, "all", m0),
+        ("AR", span, "all", m1),
+        ("AR", span, "all", m2),
+        ("AR", span, "small", m2),
+        ("AR", span, "medium", m2),
+        ("AR", span, "large", m2),
+    ]
     return tuple(f"{kind} @[IoU={iou} | area={area} | maxDets={m}]" for kind, iou, area, m in rows)
 
 
@@ -49,8 +59,14 @@ class Counts:
         return cls(tp=tp, fp=fp, fn=fn, precision=precision, recall=recall, f1=f1)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"tp": self.tp, "fp": self.fp, "fn": self.fn, "precision": self.precision, "recall": self.recall,
-                "f1": self.f1}
+        return {
+            "tp": self.tp,
+            "fp": self.fp,
+            "fn": self.fn,
+            "precision": self.precision,
+            "recall": self.recall,
+            "f1": self.f1,
+        }
 
 
 @dataclass(frozen=True)
@@ -69,9 +85,17 @@ class CategoryResult:
     counts: Counts
 
     def to_dict(self) -> dict[str, Any]:
-        return {"id": self.id, "name": self.name, "num_ground_truth": self.num_ground_truth,
-                "num_detections": self.num_detections, "AP": self.ap, "AP50": self.ap50, "AP75": self.ap75,
-                "AR100": self.ar100, **self.counts.to_dict()}
+        return {
+            "id": self.id,
+            "name": self.name,
+            "num_ground_truth": self.num_ground_truth,
+            "num_detections": self.num_detections,
+            "AP": self.ap,
+            "AP50": self.ap50,
+            "AP75": self.ap75,
+            "AR100": self.ar100,
+            **self.counts.to_dict(),
+        }
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,8 +169,11 @@ class EvalReport:
             },
             "settings": self.settings.to_dict(),
             "summary": self.summary,
-            "counts": {"iou": self.settings.count_iou, "score_threshold": self.settings.score_threshold,
-                       **self.counts.to_dict()},
+            "counts": {
+                "iou": self.settings.count_iou,
+                "score_threshold": self.settings.score_threshold,
+                **self.counts.to_dict(),
+            },
             "categories": [c.to_dict() for c in self.categories],
         }
         if curves:
@@ -156,8 +183,9 @@ class EvalReport:
                 "max_dets": self.settings.max_dets[-1],
                 "iou_thresholds": list(self.settings.iou_thresholds),
                 "recall_thresholds": list(self.settings.recall_thresholds),
-                "precision": [{"category_id": c.id, "precision": curves_khr[k].tolist()}
-                              for k, c in enumerate(self.categories)],
+                "precision": [
+                    {"category_id": c.id, "precision": curves_khr[k].tolist()} for k, c in enumerate(self.categories)
+                ],
             }
         return out
 
@@ -171,7 +199,8 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
         f"- Ground truth: `{report.ground_truth}` ({report.num_images:,} images, "
         f"{report.num_ground_truth:,} boxes in the evaluated categories)",
         f"- Results: `{report.results}` ({report.num_detections:,} detections in the evaluated categories"
-        + (f"; {report.num_skipped:,} invalid entries skipped" if report.num_skipped else "") + ")",
+        + (f"; {report.num_skipped:,} invalid entries skipped" if report.num_skipped else "")
+        + ")",
         f"- Evaluated with pointglip-data {__version__}: identical to pycocotools COCOeval (iouType bbox).",
         "",
         "## Summary",

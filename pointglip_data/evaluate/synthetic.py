@@ -41,8 +41,7 @@ def make_case(spec: SyntheticSpec, rng: np.random.Generator) -> tuple[dict[str, 
     width, height = spec.image_size
     image_ids = np.arange(spec.first_image_id, spec.first_image_id + spec.num_images)
     images = [{"id": int(i), "file_name": f"{i:08d}.jpg", "width": width, "height": height} for i in image_ids]
-    categories = [{"id": k + 1, "name": f"class_{k + 1}", "supercategory": "thing"}
-                  for k in range(spec.num_categories)]
+    categories = [{"id": k + 1, "name": f"class_{k + 1}", "supercategory": "thing"} for k in range(spec.num_categories)]
 
     n_gt = rng.poisson(spec.gt_per_image, spec.num_images)
     gt_image = np.repeat(image_ids, n_gt)
@@ -78,8 +77,12 @@ def make_case(spec: SyntheticSpec, rng: np.random.Generator) -> tuple[dict[str, 
         {"image_id": int(img), "category_id": int(c), "bbox": b, "score": float(s)}
         for img, c, b, s in zip(det_image, det_cat, det_boxes.tolist(), det_score)
     ]
-    gt = {"info": {"description": "pointglip-data synthetic evaluation case"}, "images": images,
-          "annotations": annotations, "categories": categories}
+    gt = {
+        "info": {"description": "pointglip-data synthetic evaluation case"},
+        "images": images,
+        "annotations": annotations,
+        "categories": categories,
+    }
     return gt, results
 
 

@@ -30,7 +30,9 @@ class ReportFiles:
     plots: tuple[Path, ...]
 
 
-def write_report(report: EvalReport, out_dir: str | Path, *, plots: bool = True, overwrite: bool = False) -> ReportFiles:
+def write_report(
+    report: EvalReport, out_dir: str | Path, *, plots: bool = True, overwrite: bool = False
+) -> ReportFiles:
     """Write report.json, report.md and (if `plots`) plots/pr_curves.png and plots/ap_per_class.png into `out_dir`.
 
     An `out_dir` that already holds a report.json raises OutputError unless `overwrite`.
@@ -46,8 +48,9 @@ def write_report(report: EvalReport, out_dir: str | Path, *, plots: bool = True,
         plot_files = {title: f"{PLOTS_DIR}/{name}" for title, name in write_plots(report, out / PLOTS_DIR).items()}
     atomic_write_text(out / REPORT_MD, render_markdown(report, plot_files))
     write_json(out / REPORT_JSON, data)
-    return ReportFiles(json=out / REPORT_JSON, markdown=out / REPORT_MD,
-                       plots=tuple(out / p for p in plot_files.values()))
+    return ReportFiles(
+        json=out / REPORT_JSON, markdown=out / REPORT_MD, plots=tuple(out / p for p in plot_files.values())
+    )
 
 
 def check_report_folder(out_dir: str | Path, *, overwrite: bool) -> None:

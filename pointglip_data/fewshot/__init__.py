@@ -1,8 +1,8 @@
 """Few-shot and percentage training splits from a COCO file, by the field's protocols (TFA, DeFRCN, GLIP).
 
-    from pointglip_data.fewshot import FewshotConfig, make_splits, write_splits
-    result = make_splits("coco_train.json", FewshotConfig(protocol="instances", shots=(10,), seeds=(0,)))
-    result["instances_10shot_seed0"].coco      # the COCO dict; write_splits(result, "splits/") writes the files
+from pointglip_data.fewshot import FewshotConfig, make_splits, write_splits
+result = make_splits("coco_train.json", FewshotConfig(protocol="instances", shots=(10,), seeds=(0,)))
+result["instances_10shot_seed0"].coco      # the COCO dict; write_splits(result, "splits/") writes the files
 """
 
 from pointglip_data.fewshot.coco import CocoSource, load_coco

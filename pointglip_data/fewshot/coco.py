@@ -68,7 +68,9 @@ class CocoSource:
 _MISSING = object()
 
 
-def load_coco(source: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, *, name: str | None = None) -> CocoSource:
+def load_coco(
+    source: str | os.PathLike[str] | Mapping[str, Any] | CocoSource, *, name: str | None = None
+) -> CocoSource:
     """Read and validate a COCO detection file (a path, an already parsed dict, or a CocoSource, returned as is).
 
     Raises CocoFormatError naming the file, the record and the field for anything that is not COCO.
@@ -201,7 +203,11 @@ def _lookup(sorted_ids: np.ndarray, wanted: np.ndarray, field: str, table: str, 
     """Index of each wanted id in `sorted_ids`; an id that is not there names the first annotation holding it."""
     pos = np.searchsorted(sorted_ids, wanted)
     pos_clipped = np.minimum(pos, max(len(sorted_ids) - 1, 0))
-    ok = (pos < len(sorted_ids)) & (sorted_ids[pos_clipped] == wanted) if len(sorted_ids) else np.zeros(len(wanted), bool)
+    ok = (
+        (pos < len(sorted_ids)) & (sorted_ids[pos_clipped] == wanted)
+        if len(sorted_ids)
+        else np.zeros(len(wanted), bool)
+    )
     if not np.all(ok):
         i = int(np.flatnonzero(~ok)[0])
         raise CocoFormatError(f"{name}: annotations[{i}].{field}: {int(wanted[i])} is not in '{table}'")

@@ -53,7 +53,9 @@ def make_holdout(src: CocoSource, config: FewshotConfig) -> Holdout:
 def _sampled_holdout(src: CocoSource, config: FewshotConfig, field: str | None) -> Holdout:
     n = int(config.val_images)
     if n >= src.num_images:
-        raise UsageError(f"--val-images {n}: {src.where} has only {src.num_images} images, none would be left to train on")
+        raise UsageError(
+            f"--val-images {n}: {src.where} has only {src.num_images} images, none would be left to train on"
+        )
     unit_of_image, unit_keys = group_images(src, field)
     num_units = len(unit_keys)
     images_per_unit = np.bincount(unit_of_image, minlength=num_units)

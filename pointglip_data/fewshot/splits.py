@@ -18,7 +18,6 @@ import numpy as np
 from pointglip_data import __version__
 from pointglip_data.errors import PointglipWarning, UsageError
 from pointglip_data.fewshot.coco import CocoSource, box_counts, group_images, load_coco
-from pointglip_data.io.gc import gc_paused
 from pointglip_data.fewshot.config import SAMPLER_VERSION, FewshotConfig, format_percent
 from pointglip_data.fewshot.holdout import Holdout, make_holdout, overlap
 from pointglip_data.fewshot.protocols import (
@@ -31,6 +30,7 @@ from pointglip_data.fewshot.protocols import (
     take_percent,
     unit_order,
 )
+from pointglip_data.io.gc import gc_paused
 
 MANIFEST_FORMAT = "pointglip-splits"
 MANIFEST_VERSION = 1
@@ -121,7 +121,9 @@ def _make_splits(src: CocoSource, config: FewshotConfig) -> SplitsResult:
     record = {**holdout.record, "excluded_images": int((~pool[unit_of_image]).sum())} if holdout.record else {}
     notes: list[str] = []
     targets = _target_classes(src, config, counts[pool], bool(record), notes)
-    ctx = _Context(src, config, unit_of_image, unit_keys, counts, targets, holdout, pool, record, *_annotation_index(src))
+    ctx = _Context(
+        src, config, unit_of_image, unit_keys, counts, targets, holdout, pool, record, *_annotation_index(src)
+    )
 
     splits: list[Split] = []
     for seed in config.seeds:
@@ -187,7 +189,9 @@ def _annotation_index(src: CocoSource) -> tuple[np.ndarray, np.ndarray]:
     return order.astype(np.int64), starts.astype(np.int64)
 
 
-def _target_classes(src: CocoSource, config: FewshotConfig, pool_counts: np.ndarray, held: bool, notes: list[str]) -> np.ndarray:
+def _target_classes(
+    src: CocoSource, config: FewshotConfig, pool_counts: np.ndarray, held: bool, notes: list[str]
+) -> np.ndarray:
     """Category indices to sample, from `--classes` (names or ids) or all; empty ones fail or are skipped."""
     if config.classes is None:
         targets = np.arange(src.num_classes, dtype=np.int64)
@@ -317,8 +321,9 @@ def _assemble(
     else:
         unlabeled_weight = (~ann_crowd & ~ann_labeled).astype(np.int64)
 
-    classes = _class_entries(ctx, protocol, value, unit_taken, ann_image[boxes], ann_cat[boxes], ann_cat[crowd],
-                             ann_cat, unlabeled_weight)
+    classes = _class_entries(
+        ctx, protocol, value, unit_taken, ann_image[boxes], ann_cat[boxes], ann_cat[crowd], ann_cat, unlabeled_weight
+    )
     short_names = [c["name"] for c in classes if c["short"]]
 
     num_entries = int(labels_of_image.sum()) if target_only else len(images)
@@ -417,7 +422,9 @@ def _target_only_records(
     image_records = []
     for new_id, i, c in zip(range(1, len(row) + 1), images[row].tolist(), cat_idx.tolist()):
         rec = src.image_records[i]
-        image_records.append({**rec, "id": new_id, "source_image_id": rec["id"], "target_category_id": int(src.cat_ids[c])})
+        image_records.append(
+            {**rec, "id": new_id, "source_image_id": rec["id"], "target_category_id": int(src.cat_ids[c])}
+        )
     row_of_image = np.zeros(src.num_images, dtype=np.int64)
     row_of_image[images] = np.arange(len(images))
     new_image_ids = entry_id[row_of_image[src.ann_image[kept]], src.ann_cat[kept]].tolist()

@@ -27,9 +27,7 @@ def box_corners(center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray) 
     return np.einsum("mij,mkj->mki", rot, local) + center[:, None, :]
 
 
-def points_in_boxes(
-    points: np.ndarray, center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray
-) -> np.ndarray:
+def points_in_boxes(points: np.ndarray, center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """Boolean mask (M, N): which points (N, 3) lie inside (or on) each box, with the devkit's corner-vector test.
 
     The devkit's `points_in_box` projects p - corner0 on the three box edges from corner 0; doing the same here

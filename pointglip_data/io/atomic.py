@@ -33,7 +33,9 @@ def atomic_path(path: str | os.PathLike[str], *, fsync: bool = True) -> Iterator
     target = Path(path)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(prefix=TMP_PREFIX + target.name + ".", suffix=_suffix(target), dir=target.parent)
+        fd, tmp_name = tempfile.mkstemp(
+            prefix=TMP_PREFIX + target.name + ".", suffix=_suffix(target), dir=target.parent
+        )
     except OSError as exc:
         raise OutputError(f"{target.parent}: cannot write output here ({exc.strerror or exc})") from exc
     os.close(fd)

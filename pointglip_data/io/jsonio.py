@@ -36,7 +36,9 @@ def write_json(path: str | os.PathLike[str], obj: Any, *, indent: bool = True) -
     atomic_write_bytes(path, dumps_json(obj, indent=indent))
 
 
-def read_bytes(path: str | os.PathLike[str], *, error: type[PointglipError] = PointglipError, what: str = "file") -> bytes:
+def read_bytes(
+    path: str | os.PathLike[str], *, error: type[PointglipError] = PointglipError, what: str = "file"
+) -> bytes:
     """Read a whole file; a missing, folder or unreadable path raises `error` with a one-line message naming it."""
     p = Path(path)
     try:
@@ -57,6 +59,8 @@ def parse_json(raw: bytes, where: str | os.PathLike[str], *, error: type[Pointgl
         raise error(f"{where}: malformed JSON ({exc})") from None
 
 
-def read_json(path: str | os.PathLike[str], *, error: type[PointglipError] = PointglipError, what: str = "JSON file") -> Any:
+def read_json(
+    path: str | os.PathLike[str], *, error: type[PointglipError] = PointglipError, what: str = "JSON file"
+) -> Any:
     """Read a JSON file; a missing or malformed file raises `error` with a one-line message naming the file."""
     return parse_json(read_bytes(path, error=error, what=what), Path(path), error=error)

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import functools
 import json
-from operator import itemgetter
 from collections.abc import Iterator
 from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -109,7 +109,12 @@ TABLES: dict[str, tuple[Field, ...]] = {
         _f("num_lidar_pts", "int"),
         _f("num_radar_pts", "int"),
     ),
-    "map": (_f("token", "token"), _f("log_tokens", "refs", "log", dangling_ok=True), _f("category", "str"), _f("filename", "str")),
+    "map": (
+        _f("token", "token"),
+        _f("log_tokens", "refs", "log", dangling_ok=True),
+        _f("category", "str"),
+        _f("filename", "str"),
+    ),
 }
 
 TABLE_NAMES: tuple[str, ...] = tuple(TABLES)
@@ -140,6 +145,8 @@ class TokenLists:
         values = np.concatenate([p.values for p in parts]) if parts else np.zeros(0, "S32")
         sizes = np.concatenate([np.diff(p.offsets) for p in parts]) if parts else np.zeros(0, np.int64)
         return TokenLists(values, np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))
+
+
 _WHITESPACE = b" \t\r\n"
 
 
@@ -174,7 +181,11 @@ class Table:
             sorted_keys = None
         sorted_tokens = tokens[order]
         if len(sorted_tokens) > 1:
-            same = (sorted_keys[1:] == sorted_keys[:-1]) if sorted_keys is not None else (sorted_tokens[1:] == sorted_tokens[:-1])
+            same = (
+                (sorted_keys[1:] == sorted_keys[:-1])
+                if sorted_keys is not None
+                else (sorted_tokens[1:] == sorted_tokens[:-1])
+            )
             dup = np.flatnonzero(same)
             if len(dup):
                 if sorted_keys is not None and not (sorted_tokens[dup] == sorted_tokens[dup + 1]).all():
@@ -320,7 +331,9 @@ def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) 
             if kind == "str":
                 return np.array(values, dtype=object)
             i = next(i for i, v in enumerate(values) if not v.isascii())
-            raise DatasetFormatError(f"{path}: {_where(table, records, i, offset)} field '{f.name}' is not an ASCII token") from None
+            raise DatasetFormatError(
+                f"{path}: {_where(table, records, i, offset)} field '{f.name}' is not an ASCII token"
+            ) from None
     if kind == "text":
         if set(map(type, values)) - {str}:
             bad((str,), "a string")
@@ -357,7 +370,8 @@ def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) 
             )
         sizes = np.fromiter(map(len, values), dtype=np.int64, count=len(values))
         return TokenLists(
-            np.array(flat, dtype="S") if flat else np.zeros(0, "S32"), np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+            np.array(flat, dtype="S") if flat else np.zeros(0, "S32"),
+            np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
         )
     if kind == "intrinsic":
         out = np.full((len(values), 3, 3), np.nan)
@@ -426,7 +440,9 @@ def iter_record_chunks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[l
             if lo > 0:
                 between = bytes(buf[1 if first else 0 : lo]).strip(_WHITESPACE)
                 if between not in (b"", b","):
-                    raise DatasetFormatError(f"{path}: malformed JSON at line {_line_of(path, consumed)} (unexpected {between[:20]!r})")
+                    raise DatasetFormatError(
+                        f"{path}: malformed JSON at line {_line_of(path, consumed)} (unexpected {between[:20]!r})"
+                    )
                 cut = _fast_cut(buf, lo, eof)
                 records = _parse_chunk(buf, lo, cut) if cut > lo else None
                 if records is None:

@@ -109,7 +109,12 @@ def check_geometry(tables: dict[str, Table]) -> list[Problem]:
                 finite |= np.isnan(values).all(axis=1, keepdims=True)  # [] (no intrinsic) is stored as NaN
             bad = np.flatnonzero(~finite.all(axis=1))
             if bad.size:
-                problems += _first("error", table, bad, lambda i, f=f, col=col: f"field '{f.name}' has a non-finite value ({col[i].tolist()})")
+                problems += _first(
+                    "error",
+                    table,
+                    bad,
+                    lambda i, f=f, col=col: f"field '{f.name}' has a non-finite value ({col[i].tolist()})",
+                )
                 continue
             if f.name == "rotation":
                 problems += _check_quaternions(table, col)

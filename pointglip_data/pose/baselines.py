@@ -23,14 +23,21 @@ def _cloud(points: np.ndarray, normals: np.ndarray | None = None):
 
 
 def icp_point_to_plane(
-    segment: Segment, template: Template, T_cam_from_obj_init: np.ndarray, distance_m: float = 0.02, iterations: int = 50
+    segment: Segment,
+    template: Template,
+    T_cam_from_obj_init: np.ndarray,
+    distance_m: float = 0.02,
+    iterations: int = 50,
 ) -> np.ndarray:
     """Open3D point-to-plane ICP of the segment onto the template from an initial pose; returns T_cam_from_obj."""
     o3d = require("open3d", "pose")
     reg = o3d.pipelines.registration
     result = reg.registration_icp(
-        _cloud(segment.points_cam), _cloud(template.points_obj, template.normals_obj), distance_m,
-        invert_transform(T_cam_from_obj_init), reg.TransformationEstimationPointToPlane(),
+        _cloud(segment.points_cam),
+        _cloud(template.points_obj, template.normals_obj),
+        distance_m,
+        invert_transform(T_cam_from_obj_init),
+        reg.TransformationEstimationPointToPlane(),
         reg.ICPConvergenceCriteria(max_iteration=iterations),
     )
     return invert_transform(np.asarray(result.transformation))
@@ -68,8 +75,14 @@ def ransac_fpfh(segment: Segment, target: FpfhTemplate, seed: int, max_iteration
     source, source_feats = fpfh_features(segment.points_cam, segment.normals_cam, target.voxel_size)
     dist = 1.5 * target.voxel_size
     result = reg.registration_ransac_based_on_feature_matching(
-        source, target.cloud, source_feats, target.features, False, dist,
-        reg.TransformationEstimationPointToPoint(False), 3,
+        source,
+        target.cloud,
+        source_feats,
+        target.features,
+        False,
+        dist,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
         reg.RANSACConvergenceCriteria(max_iterations, 0.999),
     )

@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pointglip_data.errors import PoseInputError
 from pointglip_data.geometry.transforms import make_transform
 from pointglip_data.pose.baselines import FpfhTemplate, icp_point_to_plane, prepare_fpfh, ransac_fpfh
 from pointglip_data.pose.config import PoseConfig, TemplateSettings
 from pointglip_data.pose.likelihood import TemplateField, build_field
 from pointglip_data.pose.metrics import PoseErrors, pose_errors
 from pointglip_data.pose.particle_filter import PoseFilter, visible_centroid_translations
-from pointglip_data.errors import PoseInputError
 from pointglip_data.pose.records import RGBDFrame, Segment, Template
 from pointglip_data.pose.rotations import random_rotations
 from pointglip_data.pose.scenes import OBJECT_NAMES, RenderedFrame, SceneSettings, make_object, render_benchmark_frame
@@ -92,8 +92,13 @@ class TemplateBank:
         if name not in self.templates:
             mesh = make_object(name)
             self.templates[name], _ = template_from_mesh(
-                mesh.vertices, mesh.triangles, mesh.face_colors, self.settings, np.random.default_rng(self.seed),
-                symmetry=mesh.symmetry, name=name,
+                mesh.vertices,
+                mesh.triangles,
+                mesh.face_colors,
+                self.settings,
+                np.random.default_rng(self.seed),
+                symmetry=mesh.symmetry,
+                name=name,
             )
         return self.templates[name]
 
@@ -145,9 +150,7 @@ def initial_guess(template: Template, bf: BenchFrame, segment: Segment) -> np.nd
     return make_transform(R, t)
 
 
-def run_method(
-    method: str, config: PoseConfig, bank: TemplateBank, bf: BenchFrame, seed: int
-) -> FrameResult:
+def run_method(method: str, config: PoseConfig, bank: TemplateBank, bf: BenchFrame, seed: int) -> FrameResult:
     """Run one method ("pf" or a baseline name) on one frame. The segment comes from the same seeded generator
     for every method, so all see the same points."""
     rng = np.random.default_rng((seed, bf.index, 1))
@@ -159,7 +162,12 @@ def run_method(
     try:
         with _Clock() as pre:
             segment = segment_object(
-                bf.frame, bf.box_xyxy if use_box else None, config.segment, rng, f"frame {bf.index}", pose_filter.color_match
+                bf.frame,
+                bf.box_xyxy if use_box else None,
+                config.segment,
+                rng,
+                f"frame {bf.index}",
+                pose_filter.color_match,
             )
     except PoseInputError as exc:
         return FrameResult(method, bf.index, bf.object_name, None, pre.cpu, 0.0, pre.cpu, pre.wall, str(exc))
@@ -177,7 +185,9 @@ def run_method(
         else:
             raise ValueError(f"unknown method {method!r}")
     errors = pose_errors(T, bf.rendered.T_cam_from_object, template.points_obj, template.symmetry, template.diameter)
-    return FrameResult(method, bf.index, bf.object_name, errors, pre.cpu, run.cpu, pre.cpu + run.cpu, pre.wall + run.wall)
+    return FrameResult(
+        method, bf.index, bf.object_name, errors, pre.cpu, run.cpu, pre.cpu + run.cpu, pre.wall + run.wall
+    )
 
 
 def run_rows(
@@ -203,8 +213,10 @@ def summarise(results: list[FrameResult]) -> dict[str, float]:
     n = len(results)
     pos = np.array([r.errors.position_m * 1000 for r in ok]) if ok else np.array([np.nan])
     rot = np.array([r.errors.rotation_rad for r in ok]) if ok else np.array([np.nan])
+
     def pct(values: list[float], q: float) -> float:
         return float(np.percentile(values, q)) if values else float("nan")
+
     pre = [r.preprocess_ms for r in ok]
     flt = [r.filter_ms for r in ok]
     tot = [r.total_ms for r in ok]
@@ -238,5 +250,9 @@ def ablation_specs(config: PoseConfig, particles: int = 3000) -> list[tuple[str,
 
 
 def baseline_specs(config: PoseConfig) -> list[tuple[str, str, PoseConfig]]:
-    names = {"icp": "Open3D ICP point-to-plane", "ransac_fpfh": "Open3D RANSAC+FPFH", "ransac_fpfh_icp": "Open3D RANSAC+FPFH+ICP"}
+    names = {
+        "icp": "Open3D ICP point-to-plane",
+        "ransac_fpfh": "Open3D RANSAC+FPFH",
+        "ransac_fpfh_icp": "Open3D RANSAC+FPFH+ICP",
+    }
     return [(names[m], m, config.with_changes(use_box=True)) for m in BASELINES]

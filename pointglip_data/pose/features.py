@@ -9,9 +9,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
-def voxel_filter(
-    points: np.ndarray, voxel_size: float, *extra: np.ndarray
-) -> tuple[np.ndarray, ...]:
+def voxel_filter(points: np.ndarray, voxel_size: float, *extra: np.ndarray) -> tuple[np.ndarray, ...]:
     """Average points (N, 3) and any per-point arrays (N, ...) within cubic voxels of `voxel_size` metres.
 
     Returns the averaged points (M, 3) followed by the averaged extras, in the order of first occurrence of each
@@ -35,7 +33,9 @@ def voxel_filter(
     for arr in (points, *extra):
         arr = np.asarray(arr, dtype=np.float64)
         flat = arr.reshape(len(arr), -1)
-        sums = np.stack([np.bincount(inverse, weights=flat[:, j], minlength=len(order)) for j in range(flat.shape[1])], 1)
+        sums = np.stack(
+            [np.bincount(inverse, weights=flat[:, j], minlength=len(order)) for j in range(flat.shape[1])], 1
+        )
         out.append((sums / counts[:, None]).reshape((len(order),) + arr.shape[1:]))
     return tuple(out)
 

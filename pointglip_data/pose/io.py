@@ -59,7 +59,9 @@ def load_depth(path: str | os.PathLike[str], depth_scale: float = 1000.0) -> np.
         except (ValueError, OSError) as exc:
             raise PoseInputError(f"{p}: cannot read the depth array ({exc})") from None
         if depth.ndim != 2 or not np.issubdtype(depth.dtype, np.number):
-            raise PoseInputError(f"{p}: depth .npy must be a 2-D numeric array in metres, got {depth.dtype} {depth.shape}")
+            raise PoseInputError(
+                f"{p}: depth .npy must be a 2-D numeric array in metres, got {depth.dtype} {depth.shape}"
+            )
         depth = depth.astype(np.float32)
     else:
         raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
@@ -157,7 +159,11 @@ def load_mesh(path: str | os.PathLike[str], symmetry: str = "none") -> ColoredMe
     if mesh.has_vertex_colors():
         face_colors = np.asarray(mesh.vertex_colors, dtype=np.float64)[triangles].mean(axis=1)
     else:
-        warnings.warn(f"{p}: mesh has no vertex colours; using grey (the HSV criterion cannot help)", PointglipWarning, stacklevel=2)
+        warnings.warn(
+            f"{p}: mesh has no vertex colours; using grey (the HSV criterion cannot help)",
+            PointglipWarning,
+            stacklevel=2,
+        )
         face_colors = np.full((len(triangles), 3), 0.5)
     return ColoredMesh(p.stem, vertices, triangles, face_colors, symmetry)
 
@@ -209,8 +215,11 @@ def save_template(template: Template, path: str | os.PathLike[str], meta: dict[s
     }
     with atomic_path(npz) as tmp:
         with open(tmp, "wb") as fh:
-            np.savez(fh, header=np.frombuffer(dumps_json(header, indent=False), dtype=np.uint8),
-                     **{name: getattr(template, name) for name in _TEMPLATE_ARRAYS})
+            np.savez(
+                fh,
+                header=np.frombuffer(dumps_json(header, indent=False), dtype=np.uint8),
+                **{name: getattr(template, name) for name in _TEMPLATE_ARRAYS},
+            )
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template.points_obj))
     cloud.colors = o3d.utility.Vector3dVector(template.colors)
     cloud.normals = o3d.utility.Vector3dVector(template.normals_obj)
@@ -260,8 +269,14 @@ def load_template(path: str | os.PathLike[str]) -> Template:
     if symmetry not in SYMMETRIES:
         raise PoseInputError(f"{p}: header field 'symmetry' is {symmetry!r}")
     return Template(
-        values["points_obj"], values["colors"], values["normals_obj"], values["curvature"], kp,
-        float(header.get("voxel_size", 0.004)), float(header.get("feature_radius", 0.012)), symmetry,
+        values["points_obj"],
+        values["colors"],
+        values["normals_obj"],
+        values["curvature"],
+        kp,
+        float(header.get("voxel_size", 0.004)),
+        float(header.get("feature_radius", 0.012)),
+        symmetry,
         str(header.get("name", p.stem)),
     )
 

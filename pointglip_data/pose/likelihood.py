@@ -120,9 +120,17 @@ def build_field(template: Template, settings: LikelihoodSettings) -> TemplateFie
     gate = dist < settings.max_distance_m
     kernel = 1.0 / (1.0 + (dist / settings.distance_sigma_m) ** 2) if settings.use_distance else 1.0
     return TemplateField(
-        lo.astype(np.float32), float(res), shape, dist.astype(np.float32), (gate * kernel).astype(np.float32),
-        codes[idx], idx.astype(np.int32), codebook, features,
-        template.keypoints_obj[: settings.free_space_keypoints], template.normals_obj[template.keypoints[: settings.free_space_keypoints]],
+        lo.astype(np.float32),
+        float(res),
+        shape,
+        dist.astype(np.float32),
+        (gate * kernel).astype(np.float32),
+        codes[idx],
+        idx.astype(np.int32),
+        codebook,
+        features,
+        template.keypoints_obj[: settings.free_space_keypoints],
+        template.normals_obj[template.keypoints[: settings.free_space_keypoints]],
     )
 
 
@@ -165,8 +173,12 @@ class Observation:
         take = rng.choice(n, size=min(max_points, n), replace=False)
         view = None
         if segment.depth_crop_m is not None and segment.intrinsic is not None:
-            view = DepthView(nearest_depth(segment.depth_crop_m), int(segment.box_xyxy[0]), int(segment.box_xyxy[1]),
-                             segment.intrinsic)
+            view = DepthView(
+                nearest_depth(segment.depth_crop_m),
+                int(segment.box_xyxy[0]),
+                int(segment.box_xyxy[1]),
+                segment.intrinsic,
+            )
         return cls(
             segment.points_cam[take].astype(np.float32),
             segment.curvature[take].astype(np.float32),
@@ -194,8 +206,12 @@ def feature_coherence(obs_features: np.ndarray, tpl_features: np.ndarray, settin
         out /= 1.0 + dc * dc / np.float32(settings.curvature_sigma**2)
     if settings.use_hsv:
         out *= hsv_coherence(
-            obs_features[..., :3], tpl_features[..., :3], settings.hsv_sigma, settings.hue_weight,
-            settings.saturation_weight, settings.value_weight,
+            obs_features[..., :3],
+            tpl_features[..., :3],
+            settings.hsv_sigma,
+            settings.hue_weight,
+            settings.saturation_weight,
+            settings.value_weight,
         )
     return out
 

@@ -51,5 +51,9 @@ def pose_errors(
     rot = rotation_error(T_est[:3, :3], T_gt[:3, :3], symmetry)
     adds = add_s(model_points_obj, T_est, T_gt)
     return PoseErrors(
-        pos, rot, adds, adds < ADDS_DIAMETER_FRACTION * diameter_m, pos < SUCCESS_POSITION_M and rot < SUCCESS_ROTATION_RAD
+        pos,
+        rot,
+        adds,
+        adds < ADDS_DIAMETER_FRACTION * diameter_m,
+        pos < SUCCESS_POSITION_M and rot < SUCCESS_ROTATION_RAD,
     )

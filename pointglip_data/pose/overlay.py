@@ -35,7 +35,9 @@ def save_overlay(
     import matplotlib.pyplot as plt
 
     rng = np.random.default_rng(0)
-    take = np.sort(rng.choice(len(template.points_obj), min(max_template_points, len(template.points_obj)), replace=False))
+    take = np.sort(
+        rng.choice(len(template.points_obj), min(max_template_points, len(template.points_obj)), replace=False)
+    )
     tpl_cam = template.points_obj[take] @ T_cam_from_obj[:3, :3].T + T_cam_from_obj[:3, 3]
     tpl_colors = template.colors[take]
     K = frame.intrinsic
@@ -52,7 +54,15 @@ def save_overlay(
     normals_cam = template.normals_obj[take] @ T_cam_from_obj[:3, :3].T
     facing = np.einsum("nd,nd->n", normals_cam, tpl_cam) < 0  # only the side the camera sees
     tpl_uv = project(tpl_cam[facing], K)
-    ax.scatter(tpl_uv[:, 0], tpl_uv[:, 1], s=6, c=tpl_colors[facing], edgecolors="black", linewidths=0.3, label="template at estimate")
+    ax.scatter(
+        tpl_uv[:, 0],
+        tpl_uv[:, 1],
+        s=6,
+        c=tpl_colors[facing],
+        edgecolors="black",
+        linewidths=0.3,
+        label="template at estimate",
+    )
     ax.scatter(seg_uv[:, 0], seg_uv[:, 1], s=1.5, c="white", alpha=0.8, label="segment")
     ax.add_patch(plt.Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, color="lime", lw=1.2))
     ax.set_xlim(cu0, cu1)
@@ -64,11 +74,15 @@ def save_overlay(
 
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
     seg = segment.points_cam
-    ax3.scatter(tpl_cam[:, 0], tpl_cam[:, 2], -tpl_cam[:, 1], s=2, c=tpl_colors, alpha=0.45, label="template at estimate")
+    ax3.scatter(
+        tpl_cam[:, 0], tpl_cam[:, 2], -tpl_cam[:, 1], s=2, c=tpl_colors, alpha=0.45, label="template at estimate"
+    )
     ax3.scatter(seg[:, 0], seg[:, 2], -seg[:, 1], s=1, c="black", label="segment")
     if T_true is not None:
         true_cam = template.points_obj[take] @ T_true[:3, :3].T + T_true[:3, 3]
-        ax3.scatter(true_cam[:, 0], true_cam[:, 2], -true_cam[:, 1], s=0.3, c="grey", alpha=0.3, label="template at truth")
+        ax3.scatter(
+            true_cam[:, 0], true_cam[:, 2], -true_cam[:, 1], s=0.3, c="grey", alpha=0.3, label="template at truth"
+        )
     allp = np.concatenate([seg, tpl_cam])
     centre = 0.5 * (allp.min(axis=0) + allp.max(axis=0))
     half = 0.5 * float((allp.max(axis=0) - allp.min(axis=0)).max())

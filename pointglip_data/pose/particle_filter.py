@@ -82,7 +82,9 @@ def initial_particles(
     """
     anchors_cam = np.asarray(anchors_cam, dtype=np.float64).reshape(-1, 3)
     rots = random_rotations(n, rng)
-    anchor = anchors_cam[rng.integers(len(anchors_cam), size=n)] if len(anchors_cam) > 1 else np.repeat(anchors_cam, n, 0)
+    anchor = (
+        anchors_cam[rng.integers(len(anchors_cam), size=n)] if len(anchors_cam) > 1 else np.repeat(anchors_cam, n, 0)
+    )
     t = visible_centroid_translations(template, rots, anchor)
     t += rng.normal(0.0, sigma_translation_m, t.shape)
     return Particles(rots, t, np.full(n, 1.0 / n))
@@ -149,7 +151,11 @@ def refine_icp(segment: Segment, template: Template, T_cam_from_obj: np.ndarray,
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template.points_obj))
     target.normals = o3d.utility.Vector3dVector(template.normals_obj)
     result = reg.registration_icp(
-        source, target, distance_m, invert_transform(T_cam_from_obj), reg.TransformationEstimationPointToPlane(),
+        source,
+        target,
+        distance_m,
+        invert_transform(T_cam_from_obj),
+        reg.TransformationEstimationPointToPlane(),
         reg.ICPConvergenceCriteria(max_iteration=30),
     )
     return invert_transform(np.asarray(result.transformation))
@@ -177,8 +183,14 @@ class PoseFilter:
         lik = self.likelihood
         if not lik.use_hsv:
             return None
-        coh = hsv_coherence(rgb_to_hsv(colors)[:, None, :], self.field.codebook[None, :, :3], lik.hsv_sigma,
-                            lik.hue_weight, lik.saturation_weight, lik.value_weight)
+        coh = hsv_coherence(
+            rgb_to_hsv(colors)[:, None, :],
+            self.field.codebook[None, :, :3],
+            lik.hsv_sigma,
+            lik.hue_weight,
+            lik.saturation_weight,
+            lik.value_weight,
+        )
         return coh.max(axis=1)
 
     def observation(self, segment: Segment, rng: np.random.Generator, scene: bool = False) -> Observation:

@@ -307,14 +307,19 @@ def _table_mesh(rng: np.random.Generator, size: float = 1.2, tiles: int = 12) ->
     x0, y0 = np.meshgrid(edge[:-1], edge[:-1], indexing="ij")
     x0, y0 = x0.ravel(), y0.ravel()
     step = size / tiles
-    corners = np.stack([np.column_stack([x0 + dx, y0 + dy, np.zeros_like(x0)]) for dx, dy in ((0, 0), (step, 0), (step, step), (0, step))], 1)
+    corners = np.stack(
+        [
+            np.column_stack([x0 + dx, y0 + dy, np.zeros_like(x0)])
+            for dx, dy in ((0, 0), (step, 0), (step, step), (0, step))
+        ],
+        1,
+    )
     verts = corners.reshape(-1, 3)
     base = 4 * np.arange(len(x0))[:, None]
     tris = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
     shade = rng.uniform(0.9, 1.1, size=len(x0))[:, None] * np.array([0.72, 0.58, 0.42])
     colors = np.clip(np.concatenate([shade, shade]), 0, 1)
     return ColoredMesh("table", verts, tris, colors)
-
 
 
 def make_scene(object_name: str, rng: np.random.Generator, settings: SceneSettings = SceneSettings()) -> Scene:
@@ -427,7 +432,9 @@ def render(scene: Scene, rng: np.random.Generator, noise: SensorNoise = SensorNo
         box = np.array([us.min(), vs.min(), us.max() + 1, vs.max() + 1], dtype=np.float64)
     else:
         box = np.zeros(4)
-    return RenderedFrame(color, depth, scene.intrinsic.copy(), T_cam_from_object, box, mask, visible, scene.objects[0].mesh)
+    return RenderedFrame(
+        color, depth, scene.intrinsic.copy(), T_cam_from_object, box, mask, visible, scene.objects[0].mesh
+    )
 
 
 def _noisy_depth(
@@ -438,7 +445,9 @@ def _noisy_depth(
     z = np.where(valid, z, 0.0)
     if noise.lateral_px > 0:  # lateral jitter: each pixel reports a depth from a slightly shifted pixel
         du = np.clip(np.rint(rng.normal(0, noise.lateral_px, (h, w))).astype(np.int64) + np.arange(w), 0, w - 1)
-        dv = np.clip(np.rint(rng.normal(0, noise.lateral_px, (h, w))).astype(np.int64) + np.arange(h)[:, None], 0, h - 1)
+        dv = np.clip(
+            np.rint(rng.normal(0, noise.lateral_px, (h, w))).astype(np.int64) + np.arange(h)[:, None], 0, h - 1
+        )
         z = z[dv, du]
         cos_incidence = cos_incidence[dv, du]
         valid = valid[dv, du]

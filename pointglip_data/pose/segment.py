@@ -34,12 +34,14 @@ def box_to_pixels(box_xyxy: np.ndarray, width: int, height: int, where: str = "b
         raise PoseInputError(f"{where}: box [{x1:g}, {y1:g}, {x2:g}, {y2:g}] has no area (need x2 > x1 and y2 > y1)")
     u0, v0, u1, v1 = int(np.floor(x1)), int(np.floor(y1)), int(np.ceil(x2)), int(np.ceil(y2))
     if u1 <= 0 or v1 <= 0 or u0 >= width or v0 >= height:
-        raise PoseInputError(
-            f"{where}: box [{x1:g}, {y1:g}, {x2:g}, {y2:g}] lies outside the {width}x{height} image"
-        )
+        raise PoseInputError(f"{where}: box [{x1:g}, {y1:g}, {x2:g}, {y2:g}] lies outside the {width}x{height} image")
     clipped = (max(u0, 0), max(v0, 0), min(u1, width), min(v1, height))
     if clipped != (u0, v0, u1, v1):
-        warnings.warn(f"{where}: box [{x1:g}, {y1:g}, {x2:g}, {y2:g}] clipped to the {width}x{height} image", PointglipWarning, stacklevel=2)
+        warnings.warn(
+            f"{where}: box [{x1:g}, {y1:g}, {x2:g}, {y2:g}] clipped to the {width}x{height} image",
+            PointglipWarning,
+            stacklevel=2,
+        )
     return clipped
 
 
@@ -194,13 +196,18 @@ def segment_object(
             # The box covers (nearly) the whole image: what surrounds the object is its own border ring.
             u0, v0, u1, v1 = pixels
             ring = max(3.0, 0.08 * min(u1 - u0, v1 - v0))
-            border = (uv_mean[:, 0] < u0 + ring) | (uv_mean[:, 0] >= u1 - ring) | (uv_mean[:, 1] < v0 + ring) | (
-                uv_mean[:, 1] >= v1 - ring
+            border = (
+                (uv_mean[:, 0] < u0 + ring)
+                | (uv_mean[:, 0] >= u1 - ring)
+                | (uv_mean[:, 1] < v0 + ring)
+                | (uv_mean[:, 1] >= v1 - ring)
             )
             support_points = points[border]
         support = False
         if len(support_points) >= 3:
-            normal, d, ring_inliers = fit_plane_ransac(support_points, settings.plane_threshold_m, settings.plane_iterations, rng)
+            normal, d, ring_inliers = fit_plane_ransac(
+                support_points, settings.plane_threshold_m, settings.plane_iterations, rng
+            )
             inliers = np.abs(points @ normal + d) < settings.plane_threshold_m
             support = ring_inliers.mean() >= settings.plane_support_fraction and (~inliers).sum() >= settings.min_points
             if support:
@@ -208,7 +215,9 @@ def segment_object(
         stats["plane_removed"] = bool(support)
         stats["plane_points"] = int((~keep).sum())
     pts, cols, uv_kept = points[keep], colors[keep], uv_mean[keep]
-    labels = dbscan_labels(pts, settings.dbscan_eps_m, settings.dbscan_min_points) if len(pts) else np.zeros(0, np.int64)
+    labels = (
+        dbscan_labels(pts, settings.dbscan_eps_m, settings.dbscan_min_points) if len(pts) else np.zeros(0, np.int64)
+    )
     stats["clusters"] = int(labels.max()) + 1 if len(labels) else 0
     if box_xyxy is None:
         chosen = labels >= 0
@@ -227,6 +236,12 @@ def segment_object(
     stats["time_ms"] = 1000 * (time.perf_counter() - t0)
     u0, v0, u1, v1 = pixels
     return Segment(
-        pts, cols, normals, curvature, np.asarray(pixels, dtype=np.float64), stats,
-        frame.depth_m[v0:v1, u0:u1], frame.intrinsic,
+        pts,
+        cols,
+        normals,
+        curvature,
+        np.asarray(pixels, dtype=np.float64),
+        stats,
+        frame.depth_m[v0:v1, u0:u1],
+        frame.intrinsic,
     )

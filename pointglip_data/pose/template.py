@@ -28,7 +28,9 @@ def check_mesh(vertices: np.ndarray, triangles: np.ndarray, where: str = "mesh")
     area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum()
     extent = vertices[triangles.reshape(-1)].max(axis=0) - vertices[triangles.reshape(-1)].min(axis=0)
     if area <= 1e-12 or np.sort(extent)[1] <= 1e-9:
-        raise PoseInputError(f"{where}: mesh is degenerate (total area {area:.3g} m^2, extent {np.round(extent, 6).tolist()} m)")
+        raise PoseInputError(
+            f"{where}: mesh is degenerate (total area {area:.3g} m^2, extent {np.round(extent, 6).tolist()} m)"
+        )
     return vertices, triangles
 
 
@@ -56,7 +58,11 @@ def sample_mesh(
 
 
 def align_scan_icp(
-    scan_points: np.ndarray, reference_points: np.ndarray, reference_normals: np.ndarray, T_init: np.ndarray, distance: float
+    scan_points: np.ndarray,
+    reference_points: np.ndarray,
+    reference_normals: np.ndarray,
+    T_init: np.ndarray,
+    distance: float,
 ) -> tuple[np.ndarray, float]:
     """Point-to-plane ICP (Open3D) of a partial scan onto the reference cloud from `T_init` (4x4,
     T_ref_from_scan). Returns the refined T_ref_from_scan and the ICP fitness (share of scan points matched)."""
@@ -66,7 +72,11 @@ def align_scan_icp(
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(reference_points))
     target.normals = o3d.utility.Vector3dVector(reference_normals)
     result = reg.registration_icp(
-        source, target, distance, np.asarray(T_init, dtype=np.float64), reg.TransformationEstimationPointToPlane(),
+        source,
+        target,
+        distance,
+        np.asarray(T_init, dtype=np.float64),
+        reg.TransformationEstimationPointToPlane(),
         reg.ICPConvergenceCriteria(max_iteration=50),
     )
     return np.asarray(result.transformation), float(result.fitness)
@@ -104,8 +114,15 @@ def build_template(
         )
     keypoints = farthest_point_sampling(points, settings.keypoints, rng)
     return Template(
-        points, np.clip(colors, 0, 1), normals, curvature, keypoints, settings.voxel_size, settings.feature_radius,
-        symmetry, name,
+        points,
+        np.clip(colors, 0, 1),
+        normals,
+        curvature,
+        keypoints,
+        settings.voxel_size,
+        settings.feature_radius,
+        symmetry,
+        name,
     )
 
 
@@ -141,7 +158,13 @@ def template_from_mesh(
         all_colors.append(np.asarray(scan_colors, dtype=np.float64))
         all_normals.append(normals[nearest])
     template = build_template(
-        np.concatenate(all_points), np.concatenate(all_colors), np.concatenate(all_normals), settings, rng,
-        symmetry=symmetry, name=name, where=where,
+        np.concatenate(all_points),
+        np.concatenate(all_colors),
+        np.concatenate(all_normals),
+        settings,
+        rng,
+        symmetry=symmetry,
+        name=name,
+        where=where,
     )
     return template, fitness

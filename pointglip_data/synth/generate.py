@@ -41,7 +41,14 @@ from pointglip_data.nuscenes.pcd import encode_pcd_bin
 from pointglip_data.synth import rig
 from pointglip_data.synth.categories import ATTRIBUTES, CATEGORIES, VISIBILITY_LEVELS
 from pointglip_data.synth.layout import SceneLayout, actor_shapes, make_scene, merge_shapes
-from pointglip_data.synth.sensors import World, camera_ray_grid, cast_camera, render_camera, simulate_sweep, visible_fraction
+from pointglip_data.synth.sensors import (
+    World,
+    camera_ray_grid,
+    cast_camera,
+    render_camera,
+    simulate_sweep,
+    visible_fraction,
+)
 
 DEFAULT_VERSION = "v1.0-synth"
 SCENE_START_US = 1_600_000_000_000_000
@@ -163,7 +170,11 @@ def clear_line_of_sight(layout: SceneLayout, times: np.ndarray, rounds: int = 3)
         drop: set[int] = set()
         for world, T_cam, K, hit, i in views:
             if i in hidden:
-                drop |= {o for o in _occluders_of(world, T_cam, K, i, hit) if o < len(layout.actors) and not layout.actors[o].coverage}
+                drop |= {
+                    o
+                    for o in _occluders_of(world, T_cam, K, i, hit)
+                    if o < len(layout.actors) and not layout.actors[o].coverage
+                }
         if not drop:
             return layout
         keep = [a for a in layout.actors if a.index not in drop]
@@ -241,7 +252,20 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
     scene_token = token(seed, "scene", index)
     map_token = token(seed, "map", index)
     start_us = SCENE_START_US + index * 1_000_000_000
-    rows: dict[str, list[dict[str, Any]]] = {k: [] for k in ("calibrated_sensor", "ego_pose", "sample", "sample_data", "sample_annotation", "instance", "log", "scene", "map")}
+    rows: dict[str, list[dict[str, Any]]] = {
+        k: []
+        for k in (
+            "calibrated_sensor",
+            "ego_pose",
+            "sample",
+            "sample_data",
+            "sample_annotation",
+            "instance",
+            "log",
+            "scene",
+            "map",
+        )
+    }
     cs_tokens = {}
     for spec in (rig.LIDAR_SPEC, *rig.CAMERA_SPECS):
         cs_tokens[spec.channel] = token(seed, "calibrated_sensor", index, spec.channel)
@@ -272,7 +296,12 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
 
     def add_ego_pose(tok: str, ts: int, T: np.ndarray) -> None:
         rows["ego_pose"].append(
-            {"token": tok, "timestamp": ts, "rotation": matrix_to_quaternion(T[:3, :3]).tolist(), "translation": T[:3, 3].tolist()}
+            {
+                "token": tok,
+                "timestamp": ts,
+                "rotation": matrix_to_quaternion(T[:3, :3]).tolist(),
+                "translation": T[:3, 3].tolist(),
+            }
         )
 
     for j in range(n_sweeps):
@@ -310,7 +339,28 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
         if not is_key:
             continue
         sample_ts.append(ts)
-        _keyframe(config, layout, index, k, ts, start_us, points, T_global_from_lidar, T_global_from_ego, world, roads, sample_tokens[k], logfile, cs_tokens, rows, ann_by_actor, vis_rows, add_ego_pose, jitter_rng, out)
+        _keyframe(
+            config,
+            layout,
+            index,
+            k,
+            ts,
+            start_us,
+            points,
+            T_global_from_lidar,
+            T_global_from_ego,
+            world,
+            roads,
+            sample_tokens[k],
+            logfile,
+            cs_tokens,
+            rows,
+            ann_by_actor,
+            vis_rows,
+            add_ego_pose,
+            jitter_rng,
+            out,
+        )
     _link(lidar_sd)
     rows["sample_data"] = lidar_sd + rows["sample_data"]
     for k, tok in enumerate(sample_tokens):
@@ -338,7 +388,15 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
                 "last_annotation_token": anns[-1]["token"],
             }
         )
-    rows["log"].append({"token": log_token, "logfile": logfile, "vehicle": "synth", "date_captured": "2020-09-13", "location": "synth-city"})
+    rows["log"].append(
+        {
+            "token": log_token,
+            "logfile": logfile,
+            "vehicle": "synth",
+            "date_captured": "2020-09-13",
+            "location": "synth-city",
+        }
+    )
     rows["scene"].append(
         {
             "token": scene_token,
@@ -352,11 +410,34 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
     )
     map_file = f"maps/{map_token}.png"
     atomic_write_bytes(out / map_file, _map_png(layout), fsync=False)
-    rows["map"].append({"token": map_token, "log_tokens": [log_token], "category": "semantic_prior", "filename": map_file})
+    rows["map"].append(
+        {"token": map_token, "log_tokens": [log_token], "category": "semantic_prior", "filename": map_file}
+    )
     return SceneRows(rows, vis_rows)
 
 
-def _keyframe(config, layout, index, k, ts, start_us, points, T_global_from_lidar, T_global_from_ego, world, roads, sample_token, logfile, cs_tokens, rows, ann_by_actor, vis_rows, add_ego_pose, jitter_rng, out) -> None:  # noqa: ANN001, PLR0913
+def _keyframe(
+    config,
+    layout,
+    index,
+    k,
+    ts,
+    start_us,
+    points,
+    T_global_from_lidar,
+    T_global_from_ego,
+    world,
+    roads,
+    sample_token,
+    logfile,
+    cs_tokens,
+    rows,
+    ann_by_actor,
+    vis_rows,
+    add_ego_pose,
+    jitter_rng,
+    out,
+) -> None:  # noqa: ANN001, PLR0913
     """Cameras, visibility and annotations of keyframe k (lidar already simulated at `ts`)."""
     seed = config.seed
     ego_xy = T_global_from_ego[:2, 3]
@@ -364,7 +445,7 @@ def _keyframe(config, layout, index, k, ts, start_us, points, T_global_from_lida
     visible = np.zeros(len(actors), dtype=np.int64)
     unoccluded = np.zeros(len(actors), dtype=np.int64)
     per_camera: list[tuple[str, np.ndarray, np.ndarray]] = []
-    for c_i, spec in enumerate(rig.CAMERA_SPECS):
+    for spec in rig.CAMERA_SPECS:
         cam_ts = ts + spec.time_offset_us + int(jitter_rng.integers(-800, 801))
         t_cam = (cam_ts - start_us) * 1e-6
         T_ego_cam = ego_transform(layout, t_cam)
@@ -396,7 +477,9 @@ def _keyframe(config, layout, index, k, ts, start_us, points, T_global_from_lida
                 "width": rig.IMAGE_WIDTH,
                 "filename": filename,
                 "prev": token(seed, "sample_data", index, spec.channel, k - 1) if k > 0 else "",
-                "next": token(seed, "sample_data", index, spec.channel, k + 1) if k + 1 < config.samples_per_scene else "",
+                "next": token(seed, "sample_data", index, spec.channel, k + 1)
+                if k + 1 < config.samples_per_scene
+                else "",
             }
         )
     # annotations at the lidar (sample) timestamp
@@ -408,7 +491,11 @@ def _keyframe(config, layout, index, k, ts, start_us, points, T_global_from_lida
     rot_global = yaw_to_quaternion(yaws).reshape(-1, 4)
     T_lidar_from_global = invert_transform(T_global_from_lidar)
     centers_l = apply_transform(T_lidar_from_global, centers) if len(actors) else centers
-    rot_l = matrix_to_quaternion(T_lidar_from_global[:3, :3][None] @ quaternion_to_matrix(rot_global)) if len(actors) else rot_global
+    rot_l = (
+        matrix_to_quaternion(T_lidar_from_global[:3, :3][None] @ quaternion_to_matrix(rot_global))
+        if len(actors)
+        else rot_global
+    )
     counts = points_in_boxes(points[:, :3], centers_l, sizes, rot_l).sum(axis=1) if len(actors) else np.zeros(0, int)
     near = np.linalg.norm(centers[:, :2] - ego_xy, axis=1) <= ANNOTATION_RANGE if len(actors) else np.zeros(0, bool)
     attr_tokens = {name: token(seed, "attribute", name) for name, _ in ATTRIBUTES}
@@ -477,7 +564,8 @@ def static_tables(config: SynthConfig) -> dict[str, list[dict[str, Any]]]:
         "attribute": [{"token": token(seed, "attribute", n), "name": n, "description": d} for n, d in ATTRIBUTES],
         "visibility": [{"description": d, "token": t, "level": lvl} for t, lvl, d, _ in VISIBILITY_LEVELS],
         "sensor": [
-            {"token": s.token, "channel": s.channel, "modality": s.modality} for s in (rig.LIDAR_SPEC, *rig.CAMERA_SPECS)
+            {"token": s.token, "channel": s.channel, "modality": s.modality}
+            for s in (rig.LIDAR_SPEC, *rig.CAMERA_SPECS)
         ],
     }
 
@@ -516,15 +604,30 @@ def generate(
             if on_scene:
                 on_scene(i)
     tables = static_tables(config)
-    for name in ("calibrated_sensor", "ego_pose", "log", "scene", "sample", "sample_data", "sample_annotation", "instance", "map"):
+    for name in (
+        "calibrated_sensor",
+        "ego_pose",
+        "log",
+        "scene",
+        "sample",
+        "sample_data",
+        "sample_annotation",
+        "instance",
+        "map",
+    ):
         tables[name] = [r for res in results for r in res.tables[name]]
     for name, records in tables.items():
         atomic_write_bytes(table_root / f"{name}.json", dumps_json(records), fsync=False)
     _write_visibility(root / "synthetic" / "visibility.parquet", [r for res in results for r in res.visibility])
     n_val = config.num_val_scenes
     names = [scene_name(i) for i in range(config.scenes)]
-    write_json(root / "synthetic" / "splits.json", {"train": names[: len(names) - n_val], "val": names[len(names) - n_val :]})
-    write_json(root / "synthetic" / "config.json", {"generator": "pointglip-data synth", "toolkit_version": __version__, "config": asdict(config)})
+    write_json(
+        root / "synthetic" / "splits.json", {"train": names[: len(names) - n_val], "val": names[len(names) - n_val :]}
+    )
+    write_json(
+        root / "synthetic" / "config.json",
+        {"generator": "pointglip-data synth", "toolkit_version": __version__, "config": asdict(config)},
+    )
     per_cat: dict[str, int] = {}
     cat_name = {c.token: c.name for c in CATEGORIES}
     inst_cat = {r["token"]: cat_name[r["category_token"]] for r in tables["instance"]}
@@ -536,7 +639,9 @@ def generate(
         "scenes": config.scenes,
         "keyframes": len(tables["sample"]),
         "lidar_sweeps": sum(1 for r in tables["sample_data"] if r["fileformat"] == "pcd"),
-        "camera_images": sum(1 for r in tables["sample_data"] if r["fileformat"] == "jpg") if config.camera_images else 0,
+        "camera_images": sum(1 for r in tables["sample_data"] if r["fileformat"] == "jpg")
+        if config.camera_images
+        else 0,
         "annotations": len(tables["sample_annotation"]),
         "instances": len(tables["instance"]),
         "categories": dict(sorted(per_cat.items())),
@@ -547,7 +652,14 @@ def _write_visibility(path: Path, rows: list[dict[str, Any]]) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    columns = ["sample_token", "camera", "sample_annotation_token", "visible_rays", "unoccluded_rays", "visible_fraction"]
+    columns = [
+        "sample_token",
+        "camera",
+        "sample_annotation_token",
+        "visible_rays",
+        "unoccluded_rays",
+        "visible_fraction",
+    ]
     types = [pa.string(), pa.string(), pa.string(), pa.int64(), pa.int64(), pa.float64()]
     table = pa.table({c: pa.array([r[c] for r in rows], type=t) for c, t in zip(columns, types)})
     sink = pa.BufferOutputStream()

@@ -64,7 +64,9 @@ def lidar_ray_grid() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return dirs, elevation, azimuth
 
 
-def lidar_windows(center: np.ndarray, radius: np.ndarray, elevation: np.ndarray) -> list[list[tuple[int, int, int, int]]]:
+def lidar_windows(
+    center: np.ndarray, radius: np.ndarray, elevation: np.ndarray
+) -> list[list[tuple[int, int, int, int]]]:
     """Grid windows (ring0, ring1, col0, col1) covering bounding spheres (O, 3) centre and (O,) radius, lidar frame."""
     n_rings, n_cols = len(elevation), rig.LIDAR_COLUMNS
     step = 2 * np.pi / n_cols
@@ -237,7 +239,13 @@ def render_camera(
             _fill(img, q, K, (int(c[0]), int(c[1]), int(c[2])))
     corners = box_corners(world.bounds_center, world.bounds_size, world.bounds_rotation)
     bounds = projected_bounds(corners @ R.T + t, K)
-    in_view = np.isfinite(bounds[:, 0]) & (bounds[:, 2] >= 0) & (bounds[:, 3] >= 0) & (bounds[:, 0] < width) & (bounds[:, 1] < height)
+    in_view = (
+        np.isfinite(bounds[:, 0])
+        & (bounds[:, 2] >= 0)
+        & (bounds[:, 3] >= 0)
+        & (bounds[:, 0] < width)
+        & (bounds[:, 1] < height)
+    )
     dist = np.linalg.norm(world.bounds_center - cam_pos, axis=1)
     shapes = world.shapes
     for obj in np.flatnonzero(in_view)[np.argsort(-dist[in_view], kind="stable")]:

@@ -35,7 +35,7 @@ def test_densify_inserts_k_points_on_smooth_ring_but_not_across_range_jumps():
     r = np.where(np.arange(len(az)) < 30, 10.0, 25.0)  # an object edge: 10 m then 25 m
     pts = ring(np.stack([r * np.cos(az), r * np.sin(az), np.zeros_like(az)], axis=1))
     dense = densify_rings(pts, np.zeros(len(pts), int), 5, max_gap=1.0)
-    new = dense[len(pts):]
+    new = dense[len(pts) :]
     assert len(new) == 5 * (len(pts) - 2)  # every gap but the jump (and the open wrap-around) is filled
     rng_new = np.linalg.norm(new[:, :3], axis=1)
     assert np.all((np.abs(rng_new - 10) < 0.05) | (np.abs(rng_new - 25) < 0.05))  # nothing bridges 10 m -> 25 m
@@ -45,7 +45,7 @@ def test_densify_never_bridges_missing_returns():
     az = np.radians(np.concatenate([np.arange(0, 10, 0.33), np.arange(20, 30, 0.33)]))
     pts = ring(np.stack([10 * np.cos(az), 10 * np.sin(az), np.zeros_like(az)], axis=1))
     dense = densify_rings(pts, np.zeros(len(pts), int), 3, max_gap=1.0)
-    new_az = np.degrees(np.arctan2(dense[len(pts):, 1], dense[len(pts):, 0]))
+    new_az = np.degrees(np.arctan2(dense[len(pts) :, 1], dense[len(pts) :, 0]))
     assert not np.any((new_az > 10.1) & (new_az < 19.9))
 
 
@@ -107,8 +107,13 @@ def test_occlusion_culling_against_synthetic_truth(tmp_path):
     from pointglip_data.synth import SynthConfig, generate
 
     root = tmp_path / "d"
-    generate(SynthConfig(scenes=1, samples_per_scene=3, sweeps=False, camera_images=False, objects_per_scene=60, seed=3), root)
-    manifest = convert_dataset(root, "v1.0-synth", tmp_path / "o", ConvertConfig(scale=0.25, format="sparse"), splits=["all"])
+    generate(
+        SynthConfig(scenes=1, samples_per_scene=3, sweeps=False, camera_images=False, objects_per_scene=60, seed=3),
+        root,
+    )
+    manifest = convert_dataset(
+        root, "v1.0-synth", tmp_path / "o", ConvertConfig(scale=0.25, format="sparse"), splits=["all"]
+    )
     score = manifest["culling"]["score"]
     assert score["boxes_in_view"] > 80
     assert score["precision"] >= 0.9 and score["recall"] >= 0.85, score

@@ -67,7 +67,19 @@ def test_box_tensors_round_trip_and_ghosts_never_reach_coco(converted):
     assert (t.boxes3d[t.mask3d][:, 10] >= 1).all() and (t.boxes2d[t.mask2d][:, 4] >= 1).all()
     # every real 2D box is a COCO annotation and vice versa; no ghost row became one
     assert t.num_boxes2d.sum() == len(data["annotations"])
-    coco_boxes = sorted(tuple(round(v, 6) for v in (a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3], a["category_id"])) for a in data["annotations"])
+    coco_boxes = sorted(
+        tuple(
+            round(v, 6)
+            for v in (
+                a["bbox"][0],
+                a["bbox"][1],
+                a["bbox"][0] + a["bbox"][2],
+                a["bbox"][1] + a["bbox"][3],
+                a["category_id"],
+            )
+        )
+        for a in data["annotations"]
+    )
     tensor_boxes = sorted(tuple(round(float(v), 6) for v in row) for row in t.boxes2d[t.mask2d])
     assert coco_boxes == tensor_boxes
     assert not any(a["category_id"] == 0 or a["area"] <= 0 for a in data["annotations"])

@@ -20,7 +20,11 @@ ARGS = ["-v", "v1.0-synth", "--split", "all", "--scale", "0.25", "--format", "bo
 
 
 def digest_tree(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -54,11 +58,41 @@ def test_rerun_skips_finished_keyframes_and_settings_must_match(eight_keyframes,
     convert_dataset(eight_keyframes, "v1.0-synth", out, cfg, splits=["all"])
     before = digest_tree(out)
     seen = []
-    convert_dataset(eight_keyframes, "v1.0-synth", out, cfg, splits=["all"], on_start=lambda total, done: seen.append((total, done)))
+    convert_dataset(
+        eight_keyframes, "v1.0-synth", out, cfg, splits=["all"], on_start=lambda total, done: seen.append((total, done))
+    )
     assert seen == [(8, 8)] and digest_tree(out) == before
-    r = cli("convert", eight_keyframes, "-v", "v1.0-synth", "--split", "all", "--scale", "0.5", "--format", "sparse", "--out", out)
+    r = cli(
+        "convert",
+        eight_keyframes,
+        "-v",
+        "v1.0-synth",
+        "--split",
+        "all",
+        "--scale",
+        "0.5",
+        "--format",
+        "sparse",
+        "--out",
+        out,
+    )
     assert r.code == 5 and "other settings (scale)" in r.err and "--overwrite" in r.err
-    r = cli("convert", eight_keyframes, "-v", "v1.0-synth", "--split", "all", "--scale", "0.5", "--format", "sparse", "--out", out, "--overwrite", "--quiet")
+    r = cli(
+        "convert",
+        eight_keyframes,
+        "-v",
+        "v1.0-synth",
+        "--split",
+        "all",
+        "--scale",
+        "0.5",
+        "--format",
+        "sparse",
+        "--out",
+        out,
+        "--overwrite",
+        "--quiet",
+    )
     assert r.code == 0, r.err
 
 
@@ -100,7 +134,12 @@ def test_empty_sweep(synth_copy, tmp_path, cli):
 
 
 def test_missing_camera_image_with_camera_images(synth_copy, tmp_path, cli):
-    one_line(cli("convert", synth_copy, *ARGS, "--camera-images", "--out", tmp_path / "o"), 3, "camera image is missing", "sample ")
+    one_line(
+        cli("convert", synth_copy, *ARGS, "--camera-images", "--out", tmp_path / "o"),
+        3,
+        "camera image is missing",
+        "sample ",
+    )
 
 
 def test_box_with_nan_and_camera_without_calibration(synth_copy, tmp_path, cli):
@@ -116,7 +155,9 @@ def test_box_with_nan_and_camera_without_calibration(synth_copy, tmp_path, cli):
     cam = next(c for c in cs if c["camera_intrinsic"])
     cam["camera_intrinsic"] = []
     path.write_text(json.dumps(cs))
-    one_line(cli("convert", synth_copy, *ARGS, "--out", tmp_path / "o2"), 3, cam["token"], "camera with no camera_intrinsic")
+    one_line(
+        cli("convert", synth_copy, *ARGS, "--out", tmp_path / "o2"), 3, cam["token"], "camera with no camera_intrinsic"
+    )
 
 
 def test_unwritable_output(tiny_synth, tmp_path, cli):
@@ -131,20 +172,33 @@ def test_unwritable_output(tiny_synth, tmp_path, cli):
 
 def test_class_mapping_file(tiny_synth, tmp_path, cli):
     good = tmp_path / "map.json"
-    good.write_text(json.dumps({"vehicle.car": "vehicle", "vehicle.truck": "vehicle", "human.pedestrian.adult": "person", "animal": None}))
+    good.write_text(
+        json.dumps(
+            {"vehicle.car": "vehicle", "vehicle.truck": "vehicle", "human.pedestrian.adult": "person", "animal": None}
+        )
+    )
     r = cli("convert", tiny_synth, *ARGS, "--classes", good, "--out", tmp_path / "o", "--quiet")
     assert r.code == 0, r.err
     coco = json.loads((tmp_path / "o" / "coco_all.json").read_text())
     assert [c["name"] for c in coco["categories"]] == ["vehicle", "person"]
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"vehicle.spaceship": "ufo"}))
-    one_line(cli("convert", tiny_synth, *ARGS, "--classes", bad, "--out", tmp_path / "o2"), 2, "bad.json", "vehicle.spaceship")
+    one_line(
+        cli("convert", tiny_synth, *ARGS, "--classes", bad, "--out", tmp_path / "o2"),
+        2,
+        "bad.json",
+        "vehicle.spaceship",
+    )
     assert not (tmp_path / "o2").exists()
 
 
 def test_bad_options(tiny_synth, tmp_path, cli):
     one_line(cli("convert", tiny_synth, "-v", "v1.0-synth", "--scale", "2", "--out", tmp_path / "o"), 2, "--scale")
-    one_line(cli("convert", tiny_synth, "-v", "v1.0-synth", "--split", "nope", "--out", tmp_path / "o"), 2, "unknown split 'nope'")
+    one_line(
+        cli("convert", tiny_synth, "-v", "v1.0-synth", "--split", "nope", "--out", tmp_path / "o"),
+        2,
+        "unknown split 'nope'",
+    )
 
 
 def test_preview_and_help(converted, tmp_path, cli):

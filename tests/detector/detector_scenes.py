@@ -80,7 +80,7 @@ def render_scene(rng: np.random.Generator, width: int, height: int, n_objects: i
     objects.sort(key=lambda o: -o[0])  # far first; nearer ones overwrite (z-buffer)
     owner = np.full((height, width), -1, dtype=np.int64)
     full_masks = []
-    for i, (z, name, kind, x, w_m, h_m) in enumerate(objects):
+    for i, (z, _name, kind, x, w_m, h_m) in enumerate(objects):
         u0, u1 = cx + f * (x - w_m / 2) / z, cx + f * (x + w_m / 2) / z
         v1 = cy + f * CAM_HEIGHT / z
         v0 = cy + f * (CAM_HEIGHT - h_m) / z
@@ -90,7 +90,7 @@ def render_scene(rng: np.random.Generator, width: int, height: int, n_objects: i
         depth[mask] = surface[mask]
         owner[mask] = i
     annotations = []
-    for i, (z, name, *_rest) in enumerate(objects):
+    for i, (_z, name, *_rest) in enumerate(objects):
         full = full_masks[i].sum()
         visible = owner == i
         if full == 0 or visible.sum() < 0.3 * full or visible.sum() < 12:
@@ -106,7 +106,13 @@ def render_scene(rng: np.random.Generator, width: int, height: int, n_objects: i
 
 
 def make_depth_dataset(
-    root: Path, *, n_train: int = 40, n_val: int = 30, seed: int = 0, width: int = 320, height: int = 180,
+    root: Path,
+    *,
+    n_train: int = 40,
+    n_val: int = 30,
+    seed: int = 0,
+    width: int = 320,
+    height: int = 180,
     objects: tuple[int, int] = (2, 6),
 ) -> tuple[Path, Path]:
     """Write `root/coco_train.json`, `root/coco_val.json` and their images; returns the two paths."""
@@ -125,12 +131,30 @@ def make_depth_dataset(
             for r, pixels in ((rel, inverse_depth_grey(depth)), (rel_depth, np.round(depth * 256).astype(np.uint16))):
                 (root / r).parent.mkdir(parents=True, exist_ok=True)
                 cv2.imwrite(str(root / r), pixels)
-            images.append({"id": image_id, "file_name": rel, "width": width, "height": height,
-                           "sample_token": token, "camera": "CAM_FRONT", "depth_file": rel_depth,
-                           "cam_intrinsic": [[0.8 * width, 0, width / 2], [0, 0.8 * width, height * 0.48], [0, 0, 1]]})
+            images.append(
+                {
+                    "id": image_id,
+                    "file_name": rel,
+                    "width": width,
+                    "height": height,
+                    "sample_token": token,
+                    "camera": "CAM_FRONT",
+                    "depth_file": rel_depth,
+                    "cam_intrinsic": [[0.8 * width, 0, width / 2], [0, 0.8 * width, height * 0.48], [0, 0, 1]],
+                }
+            )
             for name, bbox, vis in anns:
-                annotations.append({"id": ann_id, "image_id": image_id, "category_id": cat_id[name], "bbox": bbox,
-                                    "area": bbox[2] * bbox[3], "iscrowd": 0, "visibility": vis})
+                annotations.append(
+                    {
+                        "id": ann_id,
+                        "image_id": image_id,
+                        "category_id": cat_id[name],
+                        "bbox": bbox,
+                        "area": bbox[2] * bbox[3],
+                        "iscrowd": 0,
+                        "visibility": vis,
+                    }
+                )
                 ann_id += 1
             image_id += 1
         path = root / f"coco_{split}.json"

@@ -32,21 +32,49 @@ def no_network(monkeypatch):
 
 @pytest.fixture(scope="module")
 def grounding_dino_dir(tmp_path_factory):
-    from transformers import (BertConfig, BertTokenizer, GroundingDinoConfig, GroundingDinoForObjectDetection,
-                              GroundingDinoProcessor, SwinConfig)
+    from transformers import (
+        BertConfig,
+        BertTokenizer,
+        GroundingDinoConfig,
+        GroundingDinoForObjectDetection,
+        GroundingDinoProcessor,
+        SwinConfig,
+    )
     from transformers.models.grounding_dino.image_processing_pil_grounding_dino import GroundingDinoImageProcessorPil
 
     torch.manual_seed(0)
     vocab = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", ","] + WORDS
     tokenizer = BertTokenizer(vocab={w: i for i, w in enumerate(vocab)})
     cfg = GroundingDinoConfig(
-        backbone_config=SwinConfig(image_size=64, embed_dim=8, depths=[1, 1, 1, 1], num_heads=[1, 1, 1, 1],
-                                   window_size=4, out_features=["stage2", "stage3", "stage4"]),
-        text_config=BertConfig(vocab_size=len(vocab), hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
-                               intermediate_size=37, max_position_embeddings=64),
-        d_model=32, encoder_layers=1, decoder_layers=2, encoder_attention_heads=2, decoder_attention_heads=2,
-        encoder_ffn_dim=32, decoder_ffn_dim=32, num_queries=20, num_feature_levels=3, max_text_len=32,
-        encoder_n_points=2, decoder_n_points=2, use_timm_backbone=False,
+        backbone_config=SwinConfig(
+            image_size=64,
+            embed_dim=8,
+            depths=[1, 1, 1, 1],
+            num_heads=[1, 1, 1, 1],
+            window_size=4,
+            out_features=["stage2", "stage3", "stage4"],
+        ),
+        text_config=BertConfig(
+            vocab_size=len(vocab),
+            hidden_size=32,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            intermediate_size=37,
+            max_position_embeddings=64,
+        ),
+        d_model=32,
+        encoder_layers=1,
+        decoder_layers=2,
+        encoder_attention_heads=2,
+        decoder_attention_heads=2,
+        encoder_ffn_dim=32,
+        decoder_ffn_dim=32,
+        num_queries=20,
+        num_feature_levels=3,
+        max_text_len=32,
+        encoder_n_points=2,
+        decoder_n_points=2,
+        use_timm_backbone=False,
     )
     folder = tmp_path_factory.mktemp("grounding_dino")
     GroundingDinoForObjectDetection(cfg).save_pretrained(folder)
@@ -77,17 +105,32 @@ def owlv2_dir(tmp_path_factory):
     bos, eos = vocab.setdefault("<|startoftext|>", len(vocab)), vocab.setdefault("<|endoftext|>", len(vocab))
     tokenizer = CLIPTokenizer(vocab=vocab, merges=merges)
     cfg = Owlv2Config(
-        text_config=dict(vocab_size=len(vocab), hidden_size=32, intermediate_size=37, num_hidden_layers=1,
-                         num_attention_heads=2, max_position_embeddings=16, bos_token_id=bos, eos_token_id=eos,
-                         pad_token_id=eos),
-        vision_config=dict(hidden_size=32, intermediate_size=37, num_hidden_layers=1, num_attention_heads=2,
-                           image_size=64, patch_size=16),
+        text_config=dict(
+            vocab_size=len(vocab),
+            hidden_size=32,
+            intermediate_size=37,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            max_position_embeddings=16,
+            bos_token_id=bos,
+            eos_token_id=eos,
+            pad_token_id=eos,
+        ),
+        vision_config=dict(
+            hidden_size=32,
+            intermediate_size=37,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            image_size=64,
+            patch_size=16,
+        ),
         projection_dim=32,
     )
     folder = tmp_path_factory.mktemp("owlv2")
     Owlv2ForObjectDetection(cfg).save_pretrained(folder)
-    Owlv2Processor(image_processor=Owlv2ImageProcessorPil(size={"height": 64, "width": 64}),
-                   tokenizer=tokenizer).save_pretrained(folder)
+    Owlv2Processor(
+        image_processor=Owlv2ImageProcessorPil(size={"height": 64, "width": 64}), tokenizer=tokenizer
+    ).save_pretrained(folder)
     return folder
 
 
@@ -95,9 +138,26 @@ def owlv2_dir(tmp_path_factory):
 def test_detect_end_to_end_offline(cli, toy_data, tmp_path, no_network, request, backend, fixture):
     weights = request.getfixturevalue(fixture)
     out = tmp_path / "dets.json"
-    res = cli("detect", "--backend", backend, "--weights", weights, "--images", toy_data.val, "--out", out,
-              "--prompt", "car. traffic cone. bendy bus", "--score-thr", "0", "--max-dets", "30", "--json",
-              "--threads", "1")
+    res = cli(
+        "detect",
+        "--backend",
+        backend,
+        "--weights",
+        weights,
+        "--images",
+        toy_data.val,
+        "--out",
+        out,
+        "--prompt",
+        "car. traffic cone. bendy bus",
+        "--score-thr",
+        "0",
+        "--max-dets",
+        "30",
+        "--json",
+        "--threads",
+        "1",
+    )
     assert res.code == 0, res.err
     results = json.loads(out.read_text())
     validate(results, "detections")
@@ -111,8 +171,17 @@ def test_detect_end_to_end_offline(cli, toy_data, tmp_path, no_network, request,
     assert max(r["score"] for r in results) > 0.01
     # "bendy bus" is not a category of the file: it gets a new id, named in the results.
     assert {r["category_name"] for r in results if r["category_id"] == 6} <= {"bendy bus"}
-    res = cli("evaluate", "--gt", toy_data.val, "--results", out, "--categories", "car,traffic cone", "--json",
-              "--skip-invalid")
+    res = cli(
+        "evaluate",
+        "--gt",
+        toy_data.val,
+        "--results",
+        out,
+        "--categories",
+        "car,traffic cone",
+        "--json",
+        "--skip-invalid",
+    )
     assert res.code == 0, res.err
 
 
@@ -128,7 +197,8 @@ def test_grounding_dino_boxes_match_transformers_post_processing(toy_data, groun
     with torch.no_grad():
         out = backend.model(**inputs)
     ref = backend.processor.post_process_grounded_object_detection(
-        out, inputs["input_ids"], threshold=0.0, text_threshold=0.0, target_sizes=[rgb.shape[:2]])[0]
+        out, inputs["input_ids"], threshold=0.0, text_threshold=0.0, target_sizes=[rgb.shape[:2]]
+    )[0]
     ours = det.boxes_xyxy[det.labels == 0]  # one row per query for class 0
     np.testing.assert_allclose(ours, ref["boxes"].double().numpy(), atol=1e-3)
     # The class score is the mean probability over the class's tokens (GLIP's rule).
@@ -146,21 +216,33 @@ def test_owlv2_boxes_match_transformers_post_processing(toy_data, owlv2_dir, no_
     image = load_coco(toy_data.val).images[0]
     det = backend.predict([image], ["car", "barrier"])[0]
     rgb = read_image_rgb(image.path)
-    inputs = backend.processor(text=[["car", "barrier"]], images=rgb, return_tensors="pt", padding="max_length",
-                               max_length=16)
+    inputs = backend.processor(
+        text=[["car", "barrier"]], images=rgb, return_tensors="pt", padding="max_length", max_length=16
+    )
     with torch.no_grad():
         out = backend.model(**inputs)
     side = max(rgb.shape[:2])
-    ref = backend.processor.image_processor.post_process_object_detection(out, threshold=0.0,
-                                                                           target_sizes=[(side, side)])[0]
+    ref = backend.processor.image_processor.post_process_object_detection(
+        out, threshold=0.0, target_sizes=[(side, side)]
+    )[0]
     ours = det.boxes_xyxy[det.labels == 0]
     np.testing.assert_allclose(ours, ref["boxes"].double().numpy(), atol=1e-3)
 
 
 def test_weights_folder_of_another_model(cli, toy_data, tmp_path, owlv2_dir, no_network):
-    res = cli("detect", "--backend", "hf-grounding-dino", "--weights", owlv2_dir, "--images", toy_data.val,
-              "--out", tmp_path / "d.json")
+    res = cli(
+        "detect",
+        "--backend",
+        "hf-grounding-dino",
+        "--weights",
+        owlv2_dir,
+        "--images",
+        toy_data.val,
+        "--out",
+        tmp_path / "d.json",
+    )
     assert res.code == 6 and "holds a 'owlv2' model, but this backend needs 'grounding-dino'" in res.err
-    res = cli("detect", "--backend", "builtin", "--weights", owlv2_dir, "--images", toy_data.val,
-              "--out", tmp_path / "d.json")
+    res = cli(
+        "detect", "--backend", "builtin", "--weights", owlv2_dir, "--images", toy_data.val, "--out", tmp_path / "d.json"
+    )
     assert res.code == 2 and "--weights is for the hf-* backends" in res.err

@@ -97,8 +97,18 @@ def test_random_boxes_are_seeded_per_image_and_follow_the_size_prior(toy_data):
 def test_baselines_through_detect(cli, toy_data, tmp_path):
     for backend in ("depth-blob", "random-boxes"):
         out = tmp_path / f"{backend}.json"
-        res = cli("detect", "--backend", backend, "--images", toy_data.val, "--out", out, "--size-prior",
-                  toy_data.train, "--quiet")
+        res = cli(
+            "detect",
+            "--backend",
+            backend,
+            "--images",
+            toy_data.val,
+            "--out",
+            out,
+            "--size-prior",
+            toy_data.train,
+            "--quiet",
+        )
         assert res.code == 0, res.err
         results = json.loads(out.read_text())
         validate(results, "detections")

@@ -106,10 +106,11 @@ def test_nms_empty():
 
 
 def test_finalize_clips_thresholds_suppresses_per_class_and_caps():
-    from pointglip_data.detector.infer import DetectSettings, Detections, finalize
+    from pointglip_data.detector.infer import Detections, DetectSettings, finalize
 
-    boxes = np.array([[-5.0, 10, 50, 60], [0, 10, 50, 60], [0, 10, 50, 60], [60, 60, 90, 95], [10, 10, 10, 20],
-                      [1, 1, 5, 5]])
+    boxes = np.array(
+        [[-5.0, 10, 50, 60], [0, 10, 50, 60], [0, 10, 50, 60], [60, 60, 90, 95], [10, 10, 10, 20], [1, 1, 5, 5]]
+    )
     scores = np.array([0.9, 0.8, 0.7, 0.6, 0.95, 0.01])
     labels = np.array([0, 0, 1, 0, 0, 1])
     out = finalize(Detections(boxes, scores, labels), 80, 90, DetectSettings(score_thr=0.05, nms_iou=0.5))

@@ -29,8 +29,21 @@ def detect_args(toy_data, out, *extra):
 
 def test_train_then_detect_then_evaluate(cli, toy_data, tmp_path):
     run = tmp_path / "run"
-    res = cli("train", "--train", toy_data.train, "--val", toy_data.val, "--images", toy_data.root, "--out", run,
-              "--epochs", "1", *TINY_TRAIN, "--json")
+    res = cli(
+        "train",
+        "--train",
+        toy_data.train,
+        "--val",
+        toy_data.val,
+        "--images",
+        toy_data.root,
+        "--out",
+        run,
+        "--epochs",
+        "1",
+        *TINY_TRAIN,
+        "--json",
+    )
     assert res.code == 0, res.err
     summary = json.loads(res.out)
     assert summary["epochs_run"] == 1 and summary["best_epoch"] == 1
@@ -58,8 +71,20 @@ def test_detect_prints_a_table_and_refuses_to_overwrite(cli, toy_data, toy_run, 
 
 def test_prompt_with_a_class_absent_from_the_coco_file(cli, toy_data, toy_run, tmp_path):
     out = tmp_path / "d.json"
-    res = cli(*detect_args(toy_data, out, "--checkpoint", toy_run, "--prompt", "car, bendy bus", "--score-thr", "0",
-                          "--max-dets", "500"))
+    res = cli(
+        *detect_args(
+            toy_data,
+            out,
+            "--checkpoint",
+            toy_run,
+            "--prompt",
+            "car, bendy bus",
+            "--score-thr",
+            "0",
+            "--max-dets",
+            "500",
+        )
+    )
     assert res.code == 0, res.err
     assert "absent from the COCO file" in res.err and "bendy bus -> 6" in res.err
     results = json.loads(out.read_text())
@@ -81,8 +106,13 @@ def closed_set_run(toy_data, tmp_path_factory):
     from pointglip_data.detector.train import train
 
     out = tmp_path_factory.mktemp("closed")
-    train(tiny_config(epochs=1, model=ModelConfig(image_max_side=128, text_encoder="class-embedding")),
-          toy_data.train, toy_data.val, toy_data.root, out)
+    train(
+        tiny_config(epochs=1, model=ModelConfig(image_max_side=128, text_encoder="class-embedding")),
+        toy_data.train,
+        toy_data.val,
+        toy_data.root,
+        out,
+    )
     return out
 
 
@@ -99,11 +129,14 @@ def _rewrite_checkpoint(src, dst, **changes):
     torch.save(data, dst)
 
 
-@pytest.mark.parametrize("changes,match", [
-    ({"format_version": 99}, "format version 99"),
-    ({"backend": "hf-owlv2"}, "checkpoint of backend 'hf-owlv2'"),
-    ({"format": "something-else"}, "not a pointglip detector checkpoint"),
-])
+@pytest.mark.parametrize(
+    "changes,match",
+    [
+        ({"format_version": 99}, "format version 99"),
+        ({"backend": "hf-owlv2"}, "checkpoint of backend 'hf-owlv2'"),
+        ({"format": "something-else"}, "not a pointglip detector checkpoint"),
+    ],
+)
 def test_checkpoint_from_another_version_or_backend(cli, toy_data, toy_run, tmp_path, changes, match):
     bad = tmp_path / "bad.pt"
     _rewrite_checkpoint(toy_run / "best.pt", bad, **changes)
@@ -113,12 +146,19 @@ def test_checkpoint_from_another_version_or_backend(cli, toy_data, toy_run, tmp_
 def test_files_that_are_not_checkpoints(cli, toy_data, tmp_path):
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"\x00" * 64)
-    one_line_error(cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", junk)), ModelError.exit_code,
-                   "not a torch file")
-    one_line_error(cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", tmp_path / "none.pt")),
-                   ModelError.exit_code, "checkpoint not found")
-    one_line_error(cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", tmp_path)), ModelError.exit_code,
-                   "holds no checkpoint")
+    one_line_error(
+        cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", junk)), ModelError.exit_code, "not a torch file"
+    )
+    one_line_error(
+        cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", tmp_path / "none.pt")),
+        ModelError.exit_code,
+        "checkpoint not found",
+    )
+    one_line_error(
+        cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", tmp_path)),
+        ModelError.exit_code,
+        "holds no checkpoint",
+    )
 
 
 def test_builtin_checkpoint_given_to_another_backend(cli, toy_data, toy_run, tmp_path):
@@ -149,12 +189,23 @@ def _coco_with_missing_images(toy_data, tmp_path):
 
 def test_images_missing_on_disk(cli, toy_data, toy_run, tmp_path):
     coco = _coco_with_missing_images(toy_data, tmp_path)
-    res = cli("detect", "--images", coco, "--image-root", toy_data.root, "--out", tmp_path / "d.json",
-              "--checkpoint", toy_run)
+    res = cli(
+        "detect", "--images", coco, "--image-root", toy_data.root, "--out", tmp_path / "d.json", "--checkpoint", toy_run
+    )
     one_line_error(res, UsageError.exit_code, "1 of 6 images are missing on disk")
     assert "gone.png" in res.err and not (tmp_path / "d.json").exists()
-    res = cli("train", "--train", toy_data.train, "--val", coco, "--images", toy_data.root, "--out", tmp_path / "r",
-              *TINY_TRAIN)
+    res = cli(
+        "train",
+        "--train",
+        toy_data.train,
+        "--val",
+        coco,
+        "--images",
+        toy_data.root,
+        "--out",
+        tmp_path / "r",
+        *TINY_TRAIN,
+    )
     one_line_error(res, UsageError.exit_code, "missing on disk")
     assert not (tmp_path / "r").exists()
     # Without --images, file names resolve against the split's own folder.
@@ -166,30 +217,66 @@ def test_training_input_errors(cli, toy_data, tmp_path):
     data = json.loads(toy_data.train.read_text())
     no_boxes = tmp_path / "no_boxes.json"
     no_boxes.write_text(json.dumps({**data, "annotations": []}))
-    res = cli("train", "--train", no_boxes, "--val", toy_data.val, "--images", toy_data.root, "--out", tmp_path / "r",
-              *TINY_TRAIN)
+    res = cli(
+        "train",
+        "--train",
+        no_boxes,
+        "--val",
+        toy_data.val,
+        "--images",
+        toy_data.root,
+        "--out",
+        tmp_path / "r",
+        *TINY_TRAIN,
+    )
     one_line_error(res, UsageError.exit_code, "no annotations")
     other = tmp_path / "other_val.json"
     val = json.loads(toy_data.val.read_text())
     other.write_text(json.dumps({**val, "categories": [{"id": 1, "name": "tram"}], "annotations": []}))
-    res = cli("train", "--train", toy_data.train, "--val", other, "--images", toy_data.root, "--out", tmp_path / "r",
-              *TINY_TRAIN)
+    res = cli(
+        "train",
+        "--train",
+        toy_data.train,
+        "--val",
+        other,
+        "--images",
+        toy_data.root,
+        "--out",
+        tmp_path / "r",
+        *TINY_TRAIN,
+    )
     one_line_error(res, UsageError.exit_code, "no categories named")
     broken = tmp_path / "broken.json"
     broken.write_text(json.dumps({**data, "annotations": [{"image_id": 1, "category_id": 1}]}))
-    res = cli("train", "--train", broken, "--val", toy_data.val, "--images", toy_data.root, "--out", tmp_path / "r",
-              *TINY_TRAIN)
+    res = cli(
+        "train",
+        "--train",
+        broken,
+        "--val",
+        toy_data.val,
+        "--images",
+        toy_data.root,
+        "--out",
+        tmp_path / "r",
+        *TINY_TRAIN,
+    )
     one_line_error(res, 4, "annotations[0] has no 'bbox' field")
-    res = cli("train", "--train", toy_data.train, "--val", toy_data.val, "--out", tmp_path / "r", "--resume",
-              "--overwrite")
+    res = cli(
+        "train", "--train", toy_data.train, "--val", toy_data.val, "--out", tmp_path / "r", "--resume", "--overwrite"
+    )
     one_line_error(res, UsageError.exit_code, "exclude each other")
     res = cli("train", "--train", toy_data.train, "--val", toy_data.val, "--out", tmp_path / "r", "--text-encoder", "x")
     one_line_error(res, UsageError.exit_code, "text encoder 'x'")
 
 
-@pytest.mark.parametrize("args,match", [
-    (("--score-thr", "1.5"), "--score-thr"), (("--nms-iou", "0"), "--nms-iou"), (("--max-dets", "0"), "--max-dets"),
-])
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (("--score-thr", "1.5"), "--score-thr"),
+        (("--nms-iou", "0"), "--nms-iou"),
+        (("--max-dets", "0"), "--max-dets"),
+    ],
+)
 def test_bad_detect_settings(cli, toy_data, toy_run, tmp_path, args, match):
     res = cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", toy_run, *args))
     one_line_error(res, UsageError.exit_code, match)

@@ -17,7 +17,11 @@ print("exit", code)
 
 
 def test_detector_commands_without_torch(toy_data, tmp_path):
-    out = subprocess.run([sys.executable, "-c", SCRIPT, str(toy_data.val), str(tmp_path / "d.json")],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(toy_data.val), str(tmp_path / "d.json")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert "exit 8" in out.stdout, out.stderr
     assert "install the 'detector' extra" in out.stderr and "Traceback" not in out.stderr

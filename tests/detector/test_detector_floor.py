@@ -34,13 +34,16 @@ def test_learned_detector_clearly_beats_both_baselines_at_10_shots(converted, tm
     from pointglip_data.fewshot import FewshotConfig, make_splits
     from pointglip_data.io.jsonio import write_json
 
-    split = make_splits(converted / "coco_train.json",
-                        FewshotConfig(protocol="instances", shots=(10,), seeds=(0,), skip_empty_classes=True)).splits[0]
+    split = make_splits(
+        converted / "coco_train.json",
+        FewshotConfig(protocol="instances", shots=(10,), seeds=(0,), skip_empty_classes=True),
+    ).splits[0]
     split_path = tmp_path / split.file_name
     write_json(split_path, split.coco)
     val_path = converted / "coco_val.json"
-    result = train(TrainConfig(epochs=12, val_max_images=0, threads=1), split_path, val_path, converted,
-                   tmp_path / "run")
+    result = train(
+        TrainConfig(epochs=12, val_max_images=0, threads=1), split_path, val_path, converted, tmp_path / "run"
+    )
     assert result.epochs_run == 12
     val = load_coco(val_path, converted)
     model = open_backend("builtin", checkpoint=str(tmp_path / "run" / "best.pt"))
@@ -48,10 +51,14 @@ def test_learned_detector_clearly_beats_both_baselines_at_10_shots(converted, tm
     names = model.class_names
     ids = [val.category_id_by_name()[n] for n in names]
     scores = {}
-    for name, backend in (("learned", model), ("depth-blob", open_backend("depth-blob")),
-                          ("random", open_backend("random-boxes", train_json=str(split_path)))):
-        report = evaluate(val_path, detect(backend, val.images, names, ids, DetectSettings()), allow_empty=True,
-                          categories=ids)
+    for name, backend in (
+        ("learned", model),
+        ("depth-blob", open_backend("depth-blob")),
+        ("random", open_backend("random-boxes", train_json=str(split_path))),
+    ):
+        report = evaluate(
+            val_path, detect(backend, val.images, names, ids, DetectSettings()), allow_empty=True, categories=ids
+        )
         scores[name] = {"AP": report.stats[0], "AP50": report.stats[1]}
     learned, blob, random = scores["learned"], scores["depth-blob"], scores["random"]
     assert random["AP50"] < 0.01, scores

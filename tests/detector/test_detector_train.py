@@ -67,22 +67,25 @@ def test_another_seed_gives_other_weights(toy_data, tmp_path, toy_run):
 
 def test_early_stopping_after_patience_epochs(toy_data, tmp_path, monkeypatch):
     values = iter([0.3, 0.5, 0.4, 0.45, 0.2, 0.9, 0.9])
-    monkeypatch.setattr(train_module, "score_detections",
-                        lambda gt, res: (lambda v: Scores(v / 2, v, v / 3))(next(values)))
+    monkeypatch.setattr(
+        train_module, "score_detections", lambda gt, res: (lambda v: Scores(v / 2, v, v / 3))(next(values))
+    )
     result = train(tiny_config(epochs=7, patience=3), toy_data.train, toy_data.val, toy_data.root, tmp_path / "p")
     assert result.stopped == "patience" and result.epochs_run == 5
     assert result.best_epoch == 2 and result.best_ap50 == 0.5
     assert load_checkpoint(tmp_path / "p" / "best.pt")["epoch"] == 1
     # A finished run resumes to nothing.
-    again = train(tiny_config(epochs=7, patience=3), toy_data.train, toy_data.val, toy_data.root, tmp_path / "p",
-                  resume=True)
+    again = train(
+        tiny_config(epochs=7, patience=3), toy_data.train, toy_data.val, toy_data.root, tmp_path / "p", resume=True
+    )
     assert again.epochs_run == 5 and again.stopped == "patience"
 
 
 def test_min_epochs_delays_early_stopping(toy_data, tmp_path, monkeypatch):
     monkeypatch.setattr(train_module, "score_detections", lambda gt, res: Scores(0.1, 0.2, 0.05))
-    result = train(tiny_config(epochs=4, patience=1, min_epochs=3), toy_data.train, toy_data.val, toy_data.root,
-                   tmp_path / "m")
+    result = train(
+        tiny_config(epochs=4, patience=1, min_epochs=3), toy_data.train, toy_data.val, toy_data.root, tmp_path / "m"
+    )
     assert result.epochs_run == 3 and result.stopped == "patience"
 
 
@@ -95,10 +98,15 @@ def test_run_folder_guards(toy_data, toy_run, tmp_path):
         train(tiny_config(), toy_data.train, toy_data.val, toy_data.root, tmp_path / "empty", resume=True)
 
 
-@pytest.mark.parametrize("field,value,match", [
-    ("epochs", 0, "--epochs"), ("patience", 0, "--patience"), ("lr", -1.0, "--lr"),
-    ("image_field", "rgb", "--image-field"),
-])
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("epochs", 0, "--epochs"),
+        ("patience", 0, "--patience"),
+        ("lr", -1.0, "--lr"),
+        ("image_field", "rgb", "--image-field"),
+    ],
+)
 def test_bad_settings(field, value, match):
     with pytest.raises(UsageError, match=match):
         replace(TrainConfig(), **{field: value}).validate()
@@ -126,8 +134,13 @@ def test_auto_input_encoding_follows_the_depth_files(toy_data, toy_run, tmp_path
     train(tiny_config(epochs=1), bare, toy_data.val, toy_data.root, tmp_path / "r")
     assert load_checkpoint(tmp_path / "r" / "last.pt")["config"]["model"]["input_encoding"] == "rendering"
     with pytest.raises(UsageError, match="needs 'depth_file'"):
-        train(tiny_config(epochs=1, model=ModelConfig(image_max_side=128, input_encoding="hha")), bare,
-              toy_data.val, toy_data.root, tmp_path / "h")
+        train(
+            tiny_config(epochs=1, model=ModelConfig(image_max_side=128, input_encoding="hha")),
+            bare,
+            toy_data.val,
+            toy_data.root,
+            tmp_path / "h",
+        )
     assert not (tmp_path / "h").exists()
 
 
@@ -145,8 +158,9 @@ def test_training_on_camera_images_validates_on_depth(toy_data, tmp_path):
         im["file_name"] = "images/CAM_FRONT/not-used.png"  # training must not read the depth rendering
     split = toy_data.root / "camera_split.json"
     split.write_text(json.dumps(data))
-    result = train(tiny_config(epochs=1, image_field="camera_file_name"), split, toy_data.val, toy_data.root,
-                   tmp_path / "cam")
+    result = train(
+        tiny_config(epochs=1, image_field="camera_file_name"), split, toy_data.val, toy_data.root, tmp_path / "cam"
+    )
     assert result.epochs_run == 1
     cfg = load_checkpoint(tmp_path / "cam" / "last.pt")["config"]
     assert cfg["image_field"] == "camera_file_name" and cfg["model"]["input_encoding"] == "rendering"

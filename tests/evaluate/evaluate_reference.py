@@ -70,13 +70,18 @@ def pycocotools_eval(
 def _empty_results(coco_gt: COCO) -> COCO:
     # loadRes indexes results[0]; an empty result set is built directly, as loadRes would have built it.
     res = COCO()
-    res.dataset = {"images": list(coco_gt.dataset["images"]), "categories": copy.deepcopy(coco_gt.dataset["categories"]),
-                   "annotations": []}
+    res.dataset = {
+        "images": list(coco_gt.dataset["images"]),
+        "categories": copy.deepcopy(coco_gt.dataset["categories"]),
+        "annotations": [],
+    }
     res.createIndex()
     return res
 
 
-def per_class_ap(precision: np.ndarray, k: int, t: slice | int = slice(None), area: int = 0, max_det: int = -1) -> float:
+def per_class_ap(
+    precision: np.ndarray, k: int, t: slice | int = slice(None), area: int = 0, max_det: int = -1
+) -> float:
     """The usual per-class AP from pycocotools' precision array: mean of the defined values of category k."""
     s = precision[t, :, k, area, max_det]
     defined = s[s > -1]
@@ -154,8 +159,14 @@ def random_case(rng: np.random.Generator) -> tuple[dict[str, Any], list[dict[str
 def check_against_pycocotools(gt: dict[str, Any], results: list[dict[str, Any]], **kwargs: Any) -> EvalReport:
     """evaluate() and pycocotools on the same inputs and settings; assert identical; return our report."""
     report = evaluate(gt, results, allow_empty=True, **kwargs)
-    ref = pycocotools_eval(gt, results, iou_thresholds=kwargs.get("iou_thresholds"),
-                           max_dets=kwargs.get("max_dets"), categories=kwargs.get("categories"),
-                           area_ranges=kwargs.get("area_ranges"), recall_thresholds=kwargs.get("recall_thresholds"))
+    ref = pycocotools_eval(
+        gt,
+        results,
+        iou_thresholds=kwargs.get("iou_thresholds"),
+        max_dets=kwargs.get("max_dets"),
+        categories=kwargs.get("categories"),
+        area_ranges=kwargs.get("area_ranges"),
+        recall_thresholds=kwargs.get("recall_thresholds"),
+    )
     assert_identical(report, ref)
     return report

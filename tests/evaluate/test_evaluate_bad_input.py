@@ -70,8 +70,11 @@ RESULT_CASES = {
     "fractional image id": (_results(1, image_id=1.5), "[1].image_id: 1.5 is not an integer"),
     "entry not an object": (GOOD[:1] + [[2, 2, [31, 30, 20, 20], 0.8]], "[1]: the entry is a list, not an object"),
     "empty list": ([], ": the results are empty (no detections to evaluate)"),
-    "an object, not a list": ({"annotations": GOOD}, ": expected a COCO results list of {image_id, category_id, bbox, "
-                                                     "score} objects, got an object (a COCO ground-truth file?)"),
+    "an object, not a list": (
+        {"annotations": GOOD},
+        ": expected a COCO results list of {image_id, category_id, bbox, "
+        "score} objects, got an object (a COCO ground-truth file?)",
+    ),
 }
 
 
@@ -97,27 +100,50 @@ def test_evaluate_bad_results_python_api_names_the_entry(case: str) -> None:
 GT_CASES = {
     "a list, not an object": ([GT], "expected a COCO object with images, annotations and categories, got list"),
     "images not a list": (_gt(images=None), "'images' is NoneType, expected a list"),
-    "missing images": ({k: v for k, v in GT.items() if k != "images"}, "not a COCO ground-truth file (no 'images' list)"),
-    "missing categories": ({k: v for k, v in GT.items() if k != "categories"},
-                           "not a COCO ground-truth file (no 'categories' list)"),
-    "annotation without area": (_gt(annotations=[GT["annotations"][0], {k: v for k, v in GT["annotations"][1].items()
-                                                                         if k != "area"}]),
-                                "annotations[1].area: missing"),
-    "annotation on an unknown image": (_gt(annotations=[GT["annotations"][0], {**GT["annotations"][1], "image_id": 7}]),
-                                       "annotations[1].image_id: 7 is not the id of any entry in 'images'"),
+    "missing images": (
+        {k: v for k, v in GT.items() if k != "images"},
+        "not a COCO ground-truth file (no 'images' list)",
+    ),
+    "missing categories": (
+        {k: v for k, v in GT.items() if k != "categories"},
+        "not a COCO ground-truth file (no 'categories' list)",
+    ),
+    "annotation without area": (
+        _gt(annotations=[GT["annotations"][0], {k: v for k, v in GT["annotations"][1].items() if k != "area"}]),
+        "annotations[1].area: missing",
+    ),
+    "annotation on an unknown image": (
+        _gt(annotations=[GT["annotations"][0], {**GT["annotations"][1], "image_id": 7}]),
+        "annotations[1].image_id: 7 is not the id of any entry in 'images'",
+    ),
     "annotation of an unknown category": (
         _gt(annotations=[{**GT["annotations"][0], "category_id": 5}, GT["annotations"][1]]),
-        "annotations[0].category_id: 5 is not the id of any entry in 'categories'"),
-    "duplicate annotation id": (_gt(annotations=[GT["annotations"][0], {**GT["annotations"][1], "id": 1}]),
-                                "annotations[1].id: duplicate id 1 (also annotations[0])"),
-    "duplicate image id": (_gt(images=[{"id": 1}, {"id": 2}, {"id": 1}]), "images[2].id: duplicate id 1 (also images[0])"),
-    "negative box size": (_gt(annotations=[GT["annotations"][0], {**GT["annotations"][1], "bbox": [0, 0, -1, 3]}]),
-                          "annotations[1].bbox: negative width or height (w=-1, h=3)"),
-    "NaN area": (_gt(annotations=[{**GT["annotations"][0], "area": math.nan}, GT["annotations"][1]]),
-                 "annotations[0].area: NaN is not a finite number"),
-    "iscrowd 2": (_gt(annotations=[GT["annotations"][0], {**GT["annotations"][1], "iscrowd": 2}]),
-                  "annotations[1].iscrowd: 2 is not 0 or 1"),
-    "category id a string": (_gt(categories=[{"id": "1", "name": "car"}]), "categories[0].id: '1' is a string, not a number"),
+        "annotations[0].category_id: 5 is not the id of any entry in 'categories'",
+    ),
+    "duplicate annotation id": (
+        _gt(annotations=[GT["annotations"][0], {**GT["annotations"][1], "id": 1}]),
+        "annotations[1].id: duplicate id 1 (also annotations[0])",
+    ),
+    "duplicate image id": (
+        _gt(images=[{"id": 1}, {"id": 2}, {"id": 1}]),
+        "images[2].id: duplicate id 1 (also images[0])",
+    ),
+    "negative box size": (
+        _gt(annotations=[GT["annotations"][0], {**GT["annotations"][1], "bbox": [0, 0, -1, 3]}]),
+        "annotations[1].bbox: negative width or height (w=-1, h=3)",
+    ),
+    "NaN area": (
+        _gt(annotations=[{**GT["annotations"][0], "area": math.nan}, GT["annotations"][1]]),
+        "annotations[0].area: NaN is not a finite number",
+    ),
+    "iscrowd 2": (
+        _gt(annotations=[GT["annotations"][0], {**GT["annotations"][1], "iscrowd": 2}]),
+        "annotations[1].iscrowd: 2 is not 0 or 1",
+    ),
+    "category id a string": (
+        _gt(categories=[{"id": "1", "name": "car"}]),
+        "categories[0].id: '1' is a string, not a number",
+    ),
 }
 
 
@@ -151,14 +177,20 @@ def test_evaluate_skip_invalid_drops_bad_entries_with_a_count(cli, tmp_path) -> 
     gt_path, res_path = _write(tmp_path, "gt.json", GT), _write(tmp_path, "dets.json", bad)
     r = cli("evaluate", "--gt", gt_path, "--results", res_path, "--skip-invalid", "--json")
     assert r.code == 0
-    assert r.err == (f"warning: {res_path}: dropped 4 invalid result entries "
-                     f"(first: {res_path}[4].score: missing)\n")
+    assert r.err == (f"warning: {res_path}: dropped 4 invalid result entries (first: {res_path}[4].score: missing)\n")
     report = json.loads(r.out)
     assert report["inputs"]["num_skipped_invalid"] == 4
     assert report["inputs"]["num_detections"] == 3
-    assert report["inputs"]["skipped_examples"][:2] == ["[4].score: missing", "[5].bbox: negative width or height (w=-1, h=1)"]
-    assert report["summary"] == json.loads(cli("evaluate", "--gt", gt_path, "--results",
-                                                _write(tmp_path, "good.json", GOOD), "--json").out)["summary"]
+    assert report["inputs"]["skipped_examples"][:2] == [
+        "[4].score: missing",
+        "[5].bbox: negative width or height (w=-1, h=1)",
+    ]
+    assert (
+        report["summary"]
+        == json.loads(cli("evaluate", "--gt", gt_path, "--results", _write(tmp_path, "good.json", GOOD), "--json").out)[
+            "summary"
+        ]
+    )
     r = cli("evaluate", "--gt", gt_path, "--results", _write(tmp_path, "all_bad.json", bad[3:]), "--skip-invalid")
     assert r.code == 4 and "no valid detections left after dropping 4 invalid entries" in r.err
 
@@ -169,8 +201,12 @@ def test_evaluate_skip_invalid_in_python_keeps_the_rest() -> None:
         dets = load_detections(_results(1, image_id=42), truth, skip_invalid=True)
     assert dets.num_detections == 2 and dets.num_skipped == 1
     assert dets.skipped_reasons[0].startswith("[1].image_id: 42 is not an image")
-    arrays = {"image_id": np.array([1, 2]), "category_id": np.array([1, 2]),
-              "bbox": np.array([[10, 10, 20, 20], [30, 30, 20, 20]], float), "score": np.array([0.9, np.nan])}
+    arrays = {
+        "image_id": np.array([1, 2]),
+        "category_id": np.array([1, 2]),
+        "bbox": np.array([[10, 10, 20, 20], [30, 30, 20, 20]], float),
+        "score": np.array([0.9, np.nan]),
+    }
     with pytest.raises(CocoFormatError, match=r"results\[1\]\.score: NaN is not a finite number"):
         load_detections(arrays, truth)
 
@@ -203,7 +239,9 @@ def test_evaluate_existing_report_needs_overwrite(cli, tmp_path) -> None:
     assert r.code == OutputError.exit_code
     assert r.err == f"error: {out}: already holds a report (report.json); pass --overwrite to replace it\n"
     assert (out / "report.json").read_bytes() == before
-    r = cli("evaluate", "--gt", gt_path, "--results", res_path, "--out", out, "--categories", "car", "--overwrite", "-q")
+    r = cli(
+        "evaluate", "--gt", gt_path, "--results", res_path, "--out", out, "--categories", "car", "--overwrite", "-q"
+    )
     assert r.code == 0 and r.out == ""
     assert json.loads((out / "report.json").read_text())["settings"]["category_ids"] == [1]
     (tmp_path / "file").write_text("x")
@@ -274,10 +312,18 @@ def test_pycocotools_nan_box_counts_as_a_match() -> None:
 
 @pytest.mark.parametrize(
     ("case", "outcome"),
-    [("annotation without area", "KeyError"), ("annotation on an unknown image", "accepted"),
-     ("annotation of an unknown category", "accepted"), ("duplicate annotation id", "accepted"),
-     ("duplicate image id", "accepted"), ("negative box size", "accepted"), ("NaN area", "accepted"),
-     ("iscrowd 2", "accepted"), ("missing categories", "KeyError"), ("missing images", "KeyError")],
+    [
+        ("annotation without area", "KeyError"),
+        ("annotation on an unknown image", "accepted"),
+        ("annotation of an unknown category", "accepted"),
+        ("duplicate annotation id", "accepted"),
+        ("duplicate image id", "accepted"),
+        ("negative box size", "accepted"),
+        ("NaN area", "accepted"),
+        ("iscrowd 2", "accepted"),
+        ("missing categories", "KeyError"),
+        ("missing images", "KeyError"),
+    ],
 )
 def test_pycocotools_behaviour_on_bad_ground_truth_is_as_documented(case: str, outcome: str) -> None:
     gt, _ = GT_CASES[case]

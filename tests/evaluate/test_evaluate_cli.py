@@ -24,26 +24,49 @@ from pointglip_data.evaluate.synthetic import SyntheticSpec, make_case
 from pointglip_data.io.schema import validate
 
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
-CLASSES = (("car", "vehicle.car"), ("pedestrian", "human.pedestrian.adult"), ("traffic cone", "movable_object.trafficcone"))
+CLASSES = (
+    ("car", "vehicle.car"),
+    ("pedestrian", "human.pedestrian.adult"),
+    ("traffic cone", "movable_object.trafficcone"),
+)
 
 
 def convert_style_coco(rng: np.random.Generator, num_keyframes: int = 4) -> tuple[dict, list[dict]]:
     """A COCO file shaped like convert's coco_val.json (extra image and annotation fields) and detections on it."""
-    gt, results = make_case(SyntheticSpec(num_images=num_keyframes * len(CAMERAS), num_categories=len(CLASSES),
-                                          gt_per_image=6, dets_per_image=25, crowd=0.0), rng)
+    gt, results = make_case(
+        SyntheticSpec(
+            num_images=num_keyframes * len(CAMERAS),
+            num_categories=len(CLASSES),
+            gt_per_image=6,
+            dets_per_image=25,
+            crowd=0.0,
+        ),
+        rng,
+    )
     for img in gt["images"]:
         k, cam = divmod(img["id"] - 1, len(CAMERAS))
-        img.update(file_name=f"images/{CAMERAS[cam]}/{k:04d}.jpg", sample_token=f"sample{k:04d}",
-                   sample_data_token=f"sd{img['id']:05d}", camera=CAMERAS[cam], timestamp=1532402927647951 + k,
-                   cam_intrinsic=[[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]])
+        img.update(
+            file_name=f"images/{CAMERAS[cam]}/{k:04d}.jpg",
+            sample_token=f"sample{k:04d}",
+            sample_data_token=f"sd{img['id']:05d}",
+            camera=CAMERAS[cam],
+            timestamp=1532402927647951 + k,
+            cam_intrinsic=[[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]],
+        )
     for ann in gt["annotations"]:
         ann["area"] = ann["bbox"][2] * ann["bbox"][3]
-        ann.update(sample_annotation_token=f"ann{ann['id']:05d}", instance_token=f"inst{ann['id'] % 7}",
-                   visibility=int(rng.integers(1, 5)), num_points=int(rng.integers(0, 300)),
-                   depth=float(rng.uniform(2, 60)),
-                   box3d={"center": [1.0, 2.0, 20.0], "size_wlh": [1.9, 4.6, 1.7], "rotation": [1, 0, 0, 0]})
-    gt["categories"] = [{"id": i + 1, "name": name, "raw_name": raw, "supercategory": raw.split(".")[0]}
-                        for i, (name, raw) in enumerate(CLASSES)]
+        ann.update(
+            sample_annotation_token=f"ann{ann['id']:05d}",
+            instance_token=f"inst{ann['id'] % 7}",
+            visibility=int(rng.integers(1, 5)),
+            num_points=int(rng.integers(0, 300)),
+            depth=float(rng.uniform(2, 60)),
+            box3d={"center": [1.0, 2.0, 20.0], "size_wlh": [1.9, 4.6, 1.7], "rotation": [1, 0, 0, 0]},
+        )
+    gt["categories"] = [
+        {"id": i + 1, "name": name, "raw_name": raw, "supercategory": raw.split(".")[0]}
+        for i, (name, raw) in enumerate(CLASSES)
+    ]
     return gt, results
 
 
@@ -52,23 +75,62 @@ def plain_coco_file() -> tuple[dict, list[dict]]:
     gt = {
         "info": {"description": "hand-made", "version": "1.0", "year": 2024},
         "licenses": [{"id": 1, "name": "CC BY 4.0", "url": "https://creativecommons.org/licenses/by/4.0/"}],
-        "images": [{"id": 397133, "width": 640, "height": 427, "file_name": "000000397133.jpg", "license": 1},
-                   {"id": 37777, "width": 352, "height": 230, "file_name": "000000037777.jpg", "license": 1},
-                   {"id": 252219, "width": 640, "height": 428, "file_name": "000000252219.jpg", "license": 1}],
-        "categories": [{"supercategory": "person", "id": 1, "name": "person"},
-                       {"supercategory": "vehicle", "id": 3, "name": "car"},
-                       {"supercategory": "kitchen", "id": 44, "name": "bottle"}],
+        "images": [
+            {"id": 397133, "width": 640, "height": 427, "file_name": "000000397133.jpg", "license": 1},
+            {"id": 37777, "width": 352, "height": 230, "file_name": "000000037777.jpg", "license": 1},
+            {"id": 252219, "width": 640, "height": 428, "file_name": "000000252219.jpg", "license": 1},
+        ],
+        "categories": [
+            {"supercategory": "person", "id": 1, "name": "person"},
+            {"supercategory": "vehicle", "id": 3, "name": "car"},
+            {"supercategory": "kitchen", "id": 44, "name": "bottle"},
+        ],
         "annotations": [
-            {"id": 1768, "image_id": 397133, "category_id": 1, "bbox": [388.66, 69.92, 109.41, 277.62],
-             "area": 17376.91885, "iscrowd": 0, "segmentation": [[390.0, 70.0, 498.0, 70.0, 498.0, 347.0, 390.0, 347.0]]},
-            {"id": 1769, "image_id": 397133, "category_id": 44, "bbox": [217.62, 240.54, 38.99, 57.75],
-             "area": 1481.3806, "iscrowd": 0, "segmentation": [[218.0, 241.0, 256.0, 241.0, 256.0, 298.0]]},
-            {"id": 900100397133, "image_id": 397133, "category_id": 1, "bbox": [0.0, 262.0, 62.0, 137.0],
-             "area": 5000.0, "iscrowd": 1, "segmentation": {"counts": [262, 137, 290], "size": [427, 640]}},
-            {"id": 2001, "image_id": 37777, "category_id": 3, "bbox": [102.49, 118.47, 7.9, 17.31],
-             "area": 120.0, "iscrowd": 0, "segmentation": [[102.0, 118.0, 110.0, 118.0, 110.0, 136.0]]},
-            {"id": 2002, "image_id": 37777, "category_id": 3, "bbox": [180.0, 101.0, 60.0, 40.0],
-             "area": 2300.5, "iscrowd": 0, "segmentation": [[180.0, 101.0, 240.0, 101.0, 240.0, 141.0]]},
+            {
+                "id": 1768,
+                "image_id": 397133,
+                "category_id": 1,
+                "bbox": [388.66, 69.92, 109.41, 277.62],
+                "area": 17376.91885,
+                "iscrowd": 0,
+                "segmentation": [[390.0, 70.0, 498.0, 70.0, 498.0, 347.0, 390.0, 347.0]],
+            },
+            {
+                "id": 1769,
+                "image_id": 397133,
+                "category_id": 44,
+                "bbox": [217.62, 240.54, 38.99, 57.75],
+                "area": 1481.3806,
+                "iscrowd": 0,
+                "segmentation": [[218.0, 241.0, 256.0, 241.0, 256.0, 298.0]],
+            },
+            {
+                "id": 900100397133,
+                "image_id": 397133,
+                "category_id": 1,
+                "bbox": [0.0, 262.0, 62.0, 137.0],
+                "area": 5000.0,
+                "iscrowd": 1,
+                "segmentation": {"counts": [262, 137, 290], "size": [427, 640]},
+            },
+            {
+                "id": 2001,
+                "image_id": 37777,
+                "category_id": 3,
+                "bbox": [102.49, 118.47, 7.9, 17.31],
+                "area": 120.0,
+                "iscrowd": 0,
+                "segmentation": [[102.0, 118.0, 110.0, 118.0, 110.0, 136.0]],
+            },
+            {
+                "id": 2002,
+                "image_id": 37777,
+                "category_id": 3,
+                "bbox": [180.0, 101.0, 60.0, 40.0],
+                "area": 2300.5,
+                "iscrowd": 0,
+                "segmentation": [[180.0, 101.0, 240.0, 101.0, 240.0, 141.0]],
+            },
         ],
     }
     results = [
@@ -145,8 +207,9 @@ def test_evaluate_cli_on_the_coco_file_convert_writes(cli, tiny_synth, tmp_path)
     """The real thing: `convert` on the synthetic dataset, detections jittered from its boxes, then the command."""
     from pointglip_data.convert import ConvertConfig, convert_dataset
 
-    convert_dataset(tiny_synth, "v1.0-synth", tmp_path / "out", ConvertConfig(scale=0.25, format="sparse"),
-                    splits=["all"])
+    convert_dataset(
+        tiny_synth, "v1.0-synth", tmp_path / "out", ConvertConfig(scale=0.25, format="sparse"), splits=["all"]
+    )
     gt_path = tmp_path / "out" / "coco_all.json"
     gt = json.loads(gt_path.read_text())
     assert gt["annotations"] and "box3d" in gt["annotations"][0] and "sample_token" in gt["images"][0]
@@ -157,8 +220,14 @@ def test_evaluate_cli_on_the_coco_file_convert_writes(cli, tiny_synth, tmp_path)
         for _ in range(3):
             j = rng.normal(0, 0.1, 4) * [w, h, w, h]
             cat = ann["category_id"] if rng.random() < 0.8 else int(rng.choice([c["id"] for c in gt["categories"]]))
-            results.append({"image_id": ann["image_id"], "category_id": cat, "score": round(float(rng.random()), 2),
-                            "bbox": [x + j[0], y + j[1], max(w + j[2], 0.0), max(h + j[3], 0.0)]})
+            results.append(
+                {
+                    "image_id": ann["image_id"],
+                    "category_id": cat,
+                    "score": round(float(rng.random()), 2),
+                    "bbox": [x + j[0], y + j[1], max(w + j[2], 0.0), max(h + j[3], 0.0)],
+                }
+            )
     res_path = _write(tmp_path / "dets.json", results)
     r = cli("evaluate", "--gt", gt_path, "--results", res_path, "--out", tmp_path / "report")
     assert r.code == 0, r.err
@@ -228,9 +297,12 @@ def test_evaluate_accepts_paths_dicts_coco_objects_and_arrays(tmp_path) -> None:
     coco.createIndex()
     assert evaluate(coco, results).stats == expected.stats
     truth = load_ground_truth(gt)
-    columns = {"image_id": np.array([d["image_id"] for d in results]),
-               "category_id": np.array([d["category_id"] for d in results]),
-               "bbox": np.array([d["bbox"] for d in results]), "score": np.array([d["score"] for d in results])}
+    columns = {
+        "image_id": np.array([d["image_id"] for d in results]),
+        "category_id": np.array([d["category_id"] for d in results]),
+        "bbox": np.array([d["bbox"] for d in results]),
+        "score": np.array([d["score"] for d in results]),
+    }
     assert evaluate(truth, columns).stats == expected.stats
     rows = np.c_[columns["image_id"], columns["bbox"], columns["score"], columns["category_id"]]  # loadNumpyAnnotations
     assert evaluate(truth, rows).stats == expected.stats
@@ -240,19 +312,23 @@ def test_evaluate_accepts_paths_dicts_coco_objects_and_arrays(tmp_path) -> None:
 
 
 def test_evaluate_counts_on_a_hand_checked_case() -> None:
-    gt = {"images": [{"id": 1}, {"id": 2}], "categories": [{"id": 1, "name": "car"}, {"id": 2, "name": "bus"}],
-          "annotations": [
-              {"id": 1, "image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "area": 100, "iscrowd": 0},
-              {"id": 2, "image_id": 1, "category_id": 1, "bbox": [50, 50, 10, 10], "area": 100, "iscrowd": 0},
-              {"id": 3, "image_id": 2, "category_id": 2, "bbox": [0, 0, 20, 20], "area": 400, "iscrowd": 0},
-              {"id": 4, "image_id": 2, "category_id": 2, "bbox": [100, 100, 50, 50], "area": 2500, "iscrowd": 1}]}
+    gt = {
+        "images": [{"id": 1}, {"id": 2}],
+        "categories": [{"id": 1, "name": "car"}, {"id": 2, "name": "bus"}],
+        "annotations": [
+            {"id": 1, "image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "area": 100, "iscrowd": 0},
+            {"id": 2, "image_id": 1, "category_id": 1, "bbox": [50, 50, 10, 10], "area": 100, "iscrowd": 0},
+            {"id": 3, "image_id": 2, "category_id": 2, "bbox": [0, 0, 20, 20], "area": 400, "iscrowd": 0},
+            {"id": 4, "image_id": 2, "category_id": 2, "bbox": [100, 100, 50, 50], "area": 2500, "iscrowd": 1},
+        ],
+    }
     dets = [
-        {"image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "score": 0.9},    # TP
-        {"image_id": 1, "category_id": 1, "bbox": [1, 1, 10, 10], "score": 0.8},    # FP: duplicate of a matched box
+        {"image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "score": 0.9},  # TP
+        {"image_id": 1, "category_id": 1, "bbox": [1, 1, 10, 10], "score": 0.8},  # FP: duplicate of a matched box
         {"image_id": 1, "category_id": 1, "bbox": [50, 50, 10, 10], "score": 0.4},  # TP, but below score 0.5
-        {"image_id": 2, "category_id": 2, "bbox": [0, 0, 20, 12], "score": 0.7},    # IoU 0.6: TP at 0.5
+        {"image_id": 2, "category_id": 2, "bbox": [0, 0, 20, 12], "score": 0.7},  # IoU 0.6: TP at 0.5
         {"image_id": 2, "category_id": 2, "bbox": [110, 110, 20, 20], "score": 0.95},  # inside the crowd: ignored
-        {"image_id": 2, "category_id": 1, "bbox": [0, 0, 20, 20], "score": 0.6},    # wrong class: FP for car
+        {"image_id": 2, "category_id": 1, "bbox": [0, 0, 20, 20], "score": 0.6},  # wrong class: FP for car
     ]
     report = evaluate(gt, dets)
     car, bus = report.category("car"), report.category("bus")

@@ -50,15 +50,27 @@ def test_evaluate_counts_match_pycocotools_eval_imgs() -> None:
 
 # --- hand-built edge cases ------------------------------------------------------------------------------------
 
+
 def _gt(annotations, images=(1, 2, 3), categories=(1, 2, 3)):
     anns = []
     for i, a in enumerate(annotations):
         img, cat, box = a[:3]
         extra = a[3] if len(a) > 3 else {}
-        anns.append({"id": i + 1, "image_id": img, "category_id": cat, "bbox": list(box),
-                     "area": extra.get("area", box[2] * box[3]), "iscrowd": extra.get("iscrowd", 0)})
-    return {"images": [{"id": i} for i in images], "annotations": anns,
-            "categories": [{"id": c, "name": f"c{c}"} for c in categories]}
+        anns.append(
+            {
+                "id": i + 1,
+                "image_id": img,
+                "category_id": cat,
+                "bbox": list(box),
+                "area": extra.get("area", box[2] * box[3]),
+                "iscrowd": extra.get("iscrowd", 0),
+            }
+        )
+    return {
+        "images": [{"id": i} for i in images],
+        "annotations": anns,
+        "categories": [{"id": c, "name": f"c{c}"} for c in categories],
+    }
 
 
 def _dets(rows):
@@ -66,15 +78,24 @@ def _dets(rows):
 
 
 BASE_GT = [
-    (1, 1, (10, 10, 50, 50)), (1, 1, (100, 100, 20, 20)), (1, 2, (200, 50, 120, 80)),
-    (2, 1, (5, 5, 30, 30)), (2, 2, (40, 40, 200, 150)),
+    (1, 1, (10, 10, 50, 50)),
+    (1, 1, (100, 100, 20, 20)),
+    (1, 2, (200, 50, 120, 80)),
+    (2, 1, (5, 5, 30, 30)),
+    (2, 2, (40, 40, 200, 150)),
 ]
 
 
 def test_evaluate_images_without_ground_truth_or_detections() -> None:
     gt = _gt(BASE_GT, images=(1, 2, 3, 4))  # images 3 and 4 have no ground truth
-    dets = _dets([(1, 1, (11, 11, 50, 50), 0.9), (3, 1, (0, 0, 40, 40), 0.95), (3, 2, (5, 5, 5, 5), 0.3),
-                  (2, 2, (45, 40, 200, 150), 0.8)])  # image 4 has no detection, image 2 lacks a class-1 one
+    dets = _dets(
+        [
+            (1, 1, (11, 11, 50, 50), 0.9),
+            (3, 1, (0, 0, 40, 40), 0.95),
+            (3, 2, (5, 5, 5, 5), 0.3),
+            (2, 2, (45, 40, 200, 150), 0.8),
+        ]
+    )  # image 4 has no detection, image 2 lacks a class-1 one
     report = check_against_pycocotools(gt, dets)
     assert report.num_images == 4
 
@@ -91,13 +112,15 @@ def test_evaluate_category_without_ground_truth_or_detections() -> None:
 def test_evaluate_crowd_regions() -> None:
     crowd = {"iscrowd": 1, "area": 300 * 200}
     gt = _gt(BASE_GT + [(1, 1, (300, 300, 300, 200), crowd), (2, 2, (0, 0, 30, 30), crowd)])
-    dets = _dets([
-        (1, 1, (310, 310, 40, 40), 0.99),  # inside the crowd: IoU = its own area share = 1, ignored
-        (1, 1, (320, 320, 40, 40), 0.98),  # a crowd region absorbs any number of detections
-        (1, 1, (580, 480, 60, 60), 0.5),   # a quarter inside the crowd: IoU 0.25, a false positive
-        (1, 1, (10, 10, 50, 50), 0.4),
-        (2, 2, (2, 2, 25, 25), 0.9),       # only a crowd box overlaps: ignored
-    ])
+    dets = _dets(
+        [
+            (1, 1, (310, 310, 40, 40), 0.99),  # inside the crowd: IoU = its own area share = 1, ignored
+            (1, 1, (320, 320, 40, 40), 0.98),  # a crowd region absorbs any number of detections
+            (1, 1, (580, 480, 60, 60), 0.5),  # a quarter inside the crowd: IoU 0.25, a false positive
+            (1, 1, (10, 10, 50, 50), 0.4),
+            (2, 2, (2, 2, 25, 25), 0.9),  # only a crowd box overlaps: ignored
+        ]
+    )
     report = check_against_pycocotools(gt, dets)
     assert report.counts.fp == 1  # only the one at score 0.5 (the rest are ignored or below 0.5)
 
@@ -113,10 +136,17 @@ def test_evaluate_tied_scores_keep_input_order() -> None:
     # Two detections of one ground truth with equal scores: the first in the input takes it (pycocotools' stable
     # sort). Ties across images are broken by image id; within an image by input order.
     gt = _gt([(1, 1, (0, 0, 10, 10)), (2, 1, (0, 0, 10, 10)), (3, 1, (0, 0, 10, 10))])
-    rows = [(1, 1, (0, 0, 10, 12), 0.5), (1, 1, (0, 0, 10, 10), 0.5), (3, 1, (5, 5, 10, 10), 0.5),
-            (2, 1, (0, 0, 10, 10), 0.5), (2, 1, (1, 0, 10, 10), 0.5), (3, 1, (0, 0, 11, 10), 0.5)]
-    check_against_pycocotools(_gt([(1, 1, (0, 0, 10, 10)), (2, 1, (0, 0, 10, 10)), (3, 1, (0, 0, 10, 10))]),
-                              _dets(rows))
+    rows = [
+        (1, 1, (0, 0, 10, 12), 0.5),
+        (1, 1, (0, 0, 10, 10), 0.5),
+        (3, 1, (5, 5, 10, 10), 0.5),
+        (2, 1, (0, 0, 10, 10), 0.5),
+        (2, 1, (1, 0, 10, 10), 0.5),
+        (3, 1, (0, 0, 11, 10), 0.5),
+    ]
+    check_against_pycocotools(
+        _gt([(1, 1, (0, 0, 10, 10)), (2, 1, (0, 0, 10, 10)), (3, 1, (0, 0, 10, 10))]), _dets(rows)
+    )
     check_against_pycocotools(gt, _dets(rows[::-1]))
     rng = np.random.default_rng(3)
     many = [(int(rng.integers(1, 4)), 1, tuple(rng.uniform(0, 10, 2).tolist() + [10, 10]), 0.5) for _ in range(60)]
@@ -127,8 +157,11 @@ def test_evaluate_more_than_100_detections_per_image() -> None:
     rng = np.random.default_rng(5)
     boxes = [(float(x), float(y), 20.0, 20.0) for x, y in rng.uniform(0, 200, (40, 2))]
     gt = _gt([(1, 1, b) for b in boxes] + [(2, 2, b) for b in boxes[:5]])
-    rows = [(1, 1, (b[0] + rng.normal(0, 3), b[1] + rng.normal(0, 3), 20, 20), float(rng.random()))
-            for b in boxes for _ in range(6)]  # 240 detections on image 1
+    rows = [
+        (1, 1, (b[0] + rng.normal(0, 3), b[1] + rng.normal(0, 3), 20, 20), float(rng.random()))
+        for b in boxes
+        for _ in range(6)
+    ]  # 240 detections on image 1
     rows += [(2, 2, (float(x), float(y), 20, 20), float(s)) for x, y, s in rng.uniform(0, 1, (150, 3)) * 200]
     report = check_against_pycocotools(gt, _dets(rows))
     assert report.num_detections == 390
@@ -136,10 +169,25 @@ def test_evaluate_more_than_100_detections_per_image() -> None:
 
 
 def test_evaluate_zero_area_and_subpixel_boxes() -> None:
-    gt = _gt([(1, 1, (10, 10, 0, 20)), (1, 1, (30, 30, 0.4, 0.6)), (1, 2, (50, 50, 0.3, 0.3)), (2, 1, (0, 0, 0, 0)),
-              (2, 2, (5, 5, 10, 10))])
-    dets = _dets([(1, 1, (10, 10, 0, 20), 0.9), (1, 1, (30.05, 30.1, 0.4, 0.5), 0.8), (1, 2, (50, 50, 0.3, 0.3), 0.7),
-                  (2, 1, (0, 0, 0, 0), 0.6), (2, 2, (5, 5, 10, 0), 0.5), (2, 2, (5, 5, 0.5, 0.5), 0.4)])
+    gt = _gt(
+        [
+            (1, 1, (10, 10, 0, 20)),
+            (1, 1, (30, 30, 0.4, 0.6)),
+            (1, 2, (50, 50, 0.3, 0.3)),
+            (2, 1, (0, 0, 0, 0)),
+            (2, 2, (5, 5, 10, 10)),
+        ]
+    )
+    dets = _dets(
+        [
+            (1, 1, (10, 10, 0, 20), 0.9),
+            (1, 1, (30.05, 30.1, 0.4, 0.5), 0.8),
+            (1, 2, (50, 50, 0.3, 0.3), 0.7),
+            (2, 1, (0, 0, 0, 0), 0.6),
+            (2, 2, (5, 5, 10, 0), 0.5),
+            (2, 2, (5, 5, 0.5, 0.5), 0.4),
+        ]
+    )
     check_against_pycocotools(gt, dets)
 
 
@@ -147,8 +195,14 @@ def test_evaluate_iou_exactly_at_threshold() -> None:
     gt = _gt([(1, 1, (0, 0, 10, 10)), (2, 1, (0, 0, 10, 10)), (3, 1, (0, 0, 16, 10)), (3, 2, (0, 0, 10, 10))])
     # IoU 100/200 = 0.5 exactly, 75/100 = 0.75 exactly, 1.0 exactly, and 1 - 5e-11: pycocotools caps every
     # threshold at 1 - 1e-10, so at threshold 1.0 the last one still matches.
-    dets = _dets([(1, 1, (0, 0, 10, 20), 0.9), (2, 1, (0, 0, 7.5, 10), 0.8), (3, 1, (0, 0, 16, 10), 0.7),
-                  (3, 2, (0, 0, 10, 10 * (1 - 5e-11)), 0.6)])
+    dets = _dets(
+        [
+            (1, 1, (0, 0, 10, 20), 0.9),
+            (2, 1, (0, 0, 7.5, 10), 0.8),
+            (3, 1, (0, 0, 16, 10), 0.7),
+            (3, 2, (0, 0, 10, 10 * (1 - 5e-11)), 0.6),
+        ]
+    )
     check_against_pycocotools(gt, dets)
     report = check_against_pycocotools(gt, dets, iou_thresholds=[0.5, 0.75, 1.0])
     assert report.category(1).ap50 == pytest.approx(1.0)
@@ -195,10 +249,20 @@ def test_evaluate_category_subset() -> None:
 
 
 def test_evaluate_unusual_ids_and_order() -> None:
-    gt = _gt([(30, 7, (0, 0, 10, 10)), (0, 3, (5, 5, 10, 10)), (12, 11, (1, 1, 5, 5)), (0, 7, (20, 20, 9, 9))],
-             images=(30, 0, 12), categories=(11, 3, 7))
-    dets = _dets([(12, 11, (1, 1, 5, 6), 0.4), (0, 7, (20, 20, 9, 9), 0.6), (0, 3, (5, 5, 10, 10), 0.9),
-                  (30, 7, (0, 1, 10, 10), 0.5), (30, 3, (0, 0, 10, 10), 0.8)])
+    gt = _gt(
+        [(30, 7, (0, 0, 10, 10)), (0, 3, (5, 5, 10, 10)), (12, 11, (1, 1, 5, 5)), (0, 7, (20, 20, 9, 9))],
+        images=(30, 0, 12),
+        categories=(11, 3, 7),
+    )
+    dets = _dets(
+        [
+            (12, 11, (1, 1, 5, 6), 0.4),
+            (0, 7, (20, 20, 9, 9), 0.6),
+            (0, 3, (5, 5, 10, 10), 0.9),
+            (30, 7, (0, 1, 10, 10), 0.5),
+            (30, 3, (0, 0, 10, 10), 0.8),
+        ]
+    )
     report = check_against_pycocotools(gt, dets)
     assert [c.id for c in report.categories] == [3, 7, 11]
 
@@ -235,12 +299,21 @@ _box = st.tuples(_coord, _coord, _size, _size)
 
 @settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(
-    gts=st.lists(st.tuples(st.integers(1, 3), st.integers(1, 2), _box, st.booleans(), st.sampled_from([1.0, 50.0, 2000.0, 20000.0])), max_size=10),
-    dets=st.lists(st.tuples(st.integers(1, 3), st.integers(1, 2), _box, st.sampled_from([0.1, 0.5, 0.5, 0.9, 1.0])), max_size=25),
+    gts=st.lists(
+        st.tuples(
+            st.integers(1, 3), st.integers(1, 2), _box, st.booleans(), st.sampled_from([1.0, 50.0, 2000.0, 20000.0])
+        ),
+        max_size=10,
+    ),
+    dets=st.lists(
+        st.tuples(st.integers(1, 3), st.integers(1, 2), _box, st.sampled_from([0.1, 0.5, 0.5, 0.9, 1.0])), max_size=25
+    ),
 )
 def test_evaluate_property_tiny_adversarial_cases(gts, dets) -> None:
-    gt = _gt([(img, cat, box, {"iscrowd": int(crowd), "area": area}) for img, cat, box, crowd, area in gts],
-             categories=(1, 2))
+    gt = _gt(
+        [(img, cat, box, {"iscrowd": int(crowd), "area": area}) for img, cat, box, crowd, area in gts],
+        categories=(1, 2),
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PointglipWarning)
         check_against_pycocotools(gt, _dets(dets))

@@ -20,7 +20,9 @@ CLASSES = (
 )
 
 
-def convert_like_coco(num_keyframes: int = 24, seed: int = 0, crowd_rate: float = 0.0, boxes_per_image: float = 2.5) -> dict:
+def convert_like_coco(
+    num_keyframes: int = 24, seed: int = 0, crowd_rate: float = 0.0, boxes_per_image: float = 2.5
+) -> dict:
     """A COCO dict shaped like `convert`'s coco_train.json: six images per keyframe (one per camera) with the extra
     image fields, annotations with the extra box fields, categories 1..N with a prompt name and the raw name."""
     rng = np.random.default_rng(seed)

@@ -16,7 +16,9 @@ def small_coco():
     for i in range(1, 9):
         anns.append({"id": 10 * i, "image_id": i, "category_id": 1, "bbox": [0, 0, 4, 4], "area": 16, "iscrowd": 0})
         if i % 2:
-            anns.append({"id": 10 * i + 1, "image_id": i, "category_id": 2, "bbox": [4, 4, 2, 2], "area": 4, "iscrowd": 0})
+            anns.append(
+                {"id": 10 * i + 1, "image_id": i, "category_id": 2, "bbox": [4, 4, 2, 2], "area": 4, "iscrowd": 0}
+            )
     anns.append({"id": 999, "image_id": 3, "category_id": 1, "bbox": [9, 9, 9, 9], "area": 81, "iscrowd": 1})
     cats = [{"id": 1, "name": "car"}, {"id": 2, "name": "traffic cone", "raw_name": "movable_object.trafficcone"}]
     return {"images": images, "annotations": anns, "categories": cats}
@@ -32,14 +34,34 @@ BAD_FILES = [
     ("not-json", b"{images: [", 4, "malformed JSON"),
     ("list", b"[1, 2]", 4, "not a COCO file (top level is list"),
     ("no-annotations", mutate(lambda d: d.pop("annotations")), 4, "no 'annotations' list"),
-    ("bbox-short", mutate(lambda d: d["annotations"][2].update(bbox=[1, 2, 3])), 4, "annotations[2].bbox: expected [x, y, w, h]"),
+    (
+        "bbox-short",
+        mutate(lambda d: d["annotations"][2].update(bbox=[1, 2, 3])),
+        4,
+        "annotations[2].bbox: expected [x, y, w, h]",
+    ),
     ("bbox-negative", mutate(lambda d: d["annotations"][0].update(bbox=[1, 2, -3, 4])), 4, "annotations[0].bbox"),
     ("bbox-nan-string", mutate(lambda d: d["annotations"][1].update(bbox=[1, 2, "w", 4])), 4, "annotations[1].bbox"),
-    ("unknown-image", mutate(lambda d: d["annotations"][0].update(image_id=77)), 4, "annotations[0].image_id: 77 is not in 'images'"),
-    ("unknown-category", mutate(lambda d: d["annotations"][4].update(category_id=5)), 4, "annotations[4].category_id: 5 is not in 'categories'"),
+    (
+        "unknown-image",
+        mutate(lambda d: d["annotations"][0].update(image_id=77)),
+        4,
+        "annotations[0].image_id: 77 is not in 'images'",
+    ),
+    (
+        "unknown-category",
+        mutate(lambda d: d["annotations"][4].update(category_id=5)),
+        4,
+        "annotations[4].category_id: 5 is not in 'categories'",
+    ),
     ("duplicate-image", mutate(lambda d: d["images"][5].update(id=2)), 4, "images[5].id: 2 repeats images[1].id"),
     ("string-id", mutate(lambda d: d["images"][0].update(id="a")), 4, "images[0].id: expected an integer, got 'a'"),
-    ("bad-crowd", mutate(lambda d: d["annotations"][0].update(iscrowd=2)), 4, "annotations[0].iscrowd: expected 0 or 1"),
+    (
+        "bad-crowd",
+        mutate(lambda d: d["annotations"][0].update(iscrowd=2)),
+        4,
+        "annotations[0].iscrowd: expected 0 or 1",
+    ),
     ("unnamed-category", mutate(lambda d: d["categories"][1].update(name="")), 4, "categories[1].name"),
 ]
 
@@ -73,7 +95,11 @@ BAD_ARGS = [
     (["--multi-class", "both"], 2, "unknown --multi-class 'both'"),
     (["--stratify"], 2, "--stratify applies to --percent splits only"),
     (["--count", "images", "--multi-class", "target-only"], 2, "--multi-class applies to --count instances only"),
-    (["--shots", "5", "--strict"], 2, "instances_5shot_seed0: 1 class(es) short of K=5 instances: traffic cone 4/5; drop --strict"),
+    (
+        ["--shots", "5", "--strict"],
+        2,
+        "instances_5shot_seed0: 1 class(es) short of K=5 instances: traffic cone 4/5; drop --strict",
+    ),
     (["--group-by", "sample_token"], 4, "coco.json: image id 1 has no field 'sample_token'"),  # names the path
 ]
 
@@ -167,15 +193,32 @@ def test_refuses_to_overwrite_then_overwrites_and_drops_stale_splits(cli, tmp_pa
     assert r.code == 0, r.err
     # The old manifest's splits that this run does not make are removed; files it never listed stay.
     assert {p.name for p in out.iterdir()} == {
-        "instances_1shot_seed4.json", "instances_3shot_seed4.json", "splits_manifest.json", "notes.txt"
+        "instances_1shot_seed4.json",
+        "instances_3shot_seed4.json",
+        "splits_manifest.json",
+        "notes.txt",
     }
 
 
 def test_same_arguments_give_byte_identical_files(cli, tmp_path, write_coco):
     src = write_coco(small_coco(), "coco.json")
     for out in ("a", "b"):
-        assert cli("fewshot", src, "--shots", "1,3", "--seeds", "0-2", "--val-images", "2", "--out", tmp_path / out,
-                   "--quiet").code == 0
+        assert (
+            cli(
+                "fewshot",
+                src,
+                "--shots",
+                "1,3",
+                "--seeds",
+                "0-2",
+                "--val-images",
+                "2",
+                "--out",
+                tmp_path / out,
+                "--quiet",
+            ).code
+            == 0
+        )
     a = {p.name: p.read_bytes() for p in (tmp_path / "a").iterdir()}
     b = {p.name: p.read_bytes() for p in (tmp_path / "b").iterdir()}
     assert a == b and "val.json" in a

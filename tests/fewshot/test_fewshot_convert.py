@@ -25,9 +25,13 @@ def check_split_against_source(source: dict, split: dict, entry: dict, recount) 
     validate(split, "fewshot_coco")
     direct = recount(source, split)
     assert entry["unlabeled_objects"] == sum(direct.values())
-    assert {c["id"]: c["unlabeled"] for c in entry["classes"]} == {c["id"]: direct.get(c["id"], 0) for c in source["categories"]}
+    assert {c["id"]: c["unlabeled"] for c in entry["classes"]} == {
+        c["id"]: direct.get(c["id"], 0) for c in source["categories"]
+    }
     boxes = Counter(a["category_id"] for a in split["annotations"] if not a["iscrowd"])
-    assert {c["id"]: c["boxes"] for c in entry["classes"]} == {c["id"]: boxes.get(c["id"], 0) for c in source["categories"]}
+    assert {c["id"]: c["boxes"] for c in entry["classes"]} == {
+        c["id"]: boxes.get(c["id"], 0) for c in source["categories"]
+    }
     src_images = {im["id"]: im for im in source["images"]}
     src_anns = {a["id"]: a for a in source["annotations"]}
     for im in split["images"]:
@@ -36,7 +40,9 @@ def check_split_against_source(source: dict, split: dict, entry: dict, recount) 
             k: v for k, v in original.items() if k != "id"
         }
     for a in split["annotations"]:
-        assert {k: v for k, v in a.items() if k != "image_id"} == {k: v for k, v in src_anns[a["id"]].items() if k != "image_id"}
+        assert {k: v for k, v in a.items() if k != "image_id"} == {
+            k: v for k, v in src_anns[a["id"]].items() if k != "image_id"
+        }
     assert split["categories"] == source["categories"]
     assert split["licenses"] == source.get("licenses", split["licenses"])
 
@@ -56,7 +62,12 @@ def test_ten_shot_on_convert_shaped_file(tmp_path, convert_coco, write_coco, rec
         check_split_against_source(source, split, entry, recount)
         info = split["info"]
         assert info["source_sha256"] == hashlib.sha256(path.read_bytes()).hexdigest() == manifest["source"]["sha256"]
-        assert (info["protocol"], info["k"], info["seed"], info["multi_class"]) == ("instances", entry["k"], entry["seed"], mode)
+        assert (info["protocol"], info["k"], info["seed"], info["multi_class"]) == (
+            "instances",
+            entry["k"],
+            entry["seed"],
+            mode,
+        )
         assert info["source_info"] == source["info"] and info["sampler_version"] == manifest["sampler_version"]
         if mode == "target-only":
             assert all(im["target_category_id"] for im in split["images"])
@@ -89,8 +100,15 @@ def test_group_by_sample_token_keeps_keyframes_whole(tmp_path, convert_coco, wri
     path = write_coco(source)
     cameras_per_sample = Counter(im["sample_token"] for im in source["images"])
     for protocol in ("instances", "images", "percent"):
-        cfg = FewshotConfig(protocol=protocol, shots=(1, 5), percents=(10, 25), seeds=(0, 3), group_by="sample_token",
-                            val_images=30, stratify=protocol == "percent")
+        cfg = FewshotConfig(
+            protocol=protocol,
+            shots=(1, 5),
+            percents=(10, 25),
+            seeds=(0, 3),
+            group_by="sample_token",
+            val_images=30,
+            stratify=protocol == "percent",
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             result = make_splits(path, cfg)
@@ -110,8 +128,21 @@ def test_group_by_sample_token_keeps_keyframes_whole(tmp_path, convert_coco, wri
 def test_keyframe_hold_out_with_per_image_splits(tmp_path, convert_coco, write_coco, cli, recount):
     source = convert_coco(num_keyframes=30, seed=4)
     path = write_coco(source)
-    r = cli("fewshot", path, "--shots", "1,5", "--seeds", "0-1", "--val-images", "20", "--val-group-by", "sample_token",
-            "--out", tmp_path / "s", "--json")
+    r = cli(
+        "fewshot",
+        path,
+        "--shots",
+        "1,5",
+        "--seeds",
+        "0-1",
+        "--val-images",
+        "20",
+        "--val-group-by",
+        "sample_token",
+        "--out",
+        tmp_path / "s",
+        "--json",
+    )
     assert r.code == 0, r.err
     manifest = orjson.loads(r.out)
     assert manifest["validation"]["group_by"] == "sample_token" and manifest["validation"]["images"] == 24
@@ -131,11 +162,26 @@ def test_val_split_file_keeps_its_keyframes_out(tmp_path, convert_coco, write_co
     source = convert_coco(num_keyframes=20, seed=3)
     # A validation file sharing three keyframes with the source, but listing only two of each one's cameras.
     shared = {"sample0002", "sample0007", "sample0011"}
-    val_images = [im for im in source["images"] if im["sample_token"] in shared and im["camera"] in ("CAM_FRONT", "CAM_BACK")]
+    val_images = [
+        im for im in source["images"] if im["sample_token"] in shared and im["camera"] in ("CAM_FRONT", "CAM_BACK")
+    ]
     val = {"images": val_images, "annotations": [], "categories": source["categories"]}
     src_path, val_path = write_coco(source), write_coco(val, "coco_val.json")
-    r = cli("fewshot", src_path, "--count", "images", "--shots", "2,4", "--val-split", val_path, "--group-by", "sample_token",
-            "--out", tmp_path / "s", "--json")
+    r = cli(
+        "fewshot",
+        src_path,
+        "--count",
+        "images",
+        "--shots",
+        "2,4",
+        "--val-split",
+        val_path,
+        "--group-by",
+        "sample_token",
+        "--out",
+        tmp_path / "s",
+        "--json",
+    )
     assert r.code == 0, r.err
     manifest = orjson.loads(r.out)
     assert manifest["validation"]["matched_images"] == 6 and manifest["validation"]["excluded_images"] == 18
@@ -143,7 +189,19 @@ def test_val_split_file_keeps_its_keyframes_out(tmp_path, convert_coco, write_co
         split = load(tmp_path / "s" / entry["file"])
         assert not {im["sample_token"] for im in split["images"]} & shared
     # Without grouping only the listed images are kept out (matched by file_name); their sibling cameras may be used.
-    r = cli("fewshot", src_path, "--count", "images", "--shots", "30", "--val-split", val_path, "--out", tmp_path / "u", "--json")
+    r = cli(
+        "fewshot",
+        src_path,
+        "--count",
+        "images",
+        "--shots",
+        "30",
+        "--val-split",
+        val_path,
+        "--out",
+        tmp_path / "u",
+        "--json",
+    )
     assert r.code == 0, r.err
     manifest = orjson.loads(r.out)
     assert manifest["validation"]["excluded_images"] == 6
@@ -157,7 +215,9 @@ def test_python_api_for_the_demo(convert_coco):
     result = make_splits(source, FewshotConfig(protocol="instances", shots=(10,), seeds=(0,)))
     split = result["instances_10shot_seed0"]
     assert split.file_name == "instances_10shot_seed0.json" and split.stats["classes_short"] == []
-    assert Counter(a["category_id"] for a in split.coco["annotations"] if not a["iscrowd"]) == {c["id"]: 10 for c in source["categories"]}
+    assert Counter(a["category_id"] for a in split.coco["annotations"] if not a["iscrowd"]) == {
+        c["id"]: 10 for c in source["categories"]
+    }
 
 
 def _run_convert(tmp_path):
@@ -181,9 +241,26 @@ def test_on_real_convert_output(tmp_path, cli, recount):
     val = load(conv / "coco_val.json")
     for mode in ("union", "target-only"):
         out = tmp_path / f"splits-{mode}"
-        r = cli("fewshot", conv / "coco_train.json", "--shots", "1,3", "--seeds", "0-1", "--multi-class", mode,
-                "--val-split", conv / "coco_val.json", "--val-key", "sample_data_token", "--val-group-by", "sample_token",
-                "--skip-empty-classes", "--out", out, "--json")
+        r = cli(
+            "fewshot",
+            conv / "coco_train.json",
+            "--shots",
+            "1,3",
+            "--seeds",
+            "0-1",
+            "--multi-class",
+            mode,
+            "--val-split",
+            conv / "coco_val.json",
+            "--val-key",
+            "sample_data_token",
+            "--val-group-by",
+            "sample_token",
+            "--skip-empty-classes",
+            "--out",
+            out,
+            "--json",
+        )
         assert r.code == 0, r.err
         manifest = orjson.loads(r.out)
         validate(manifest, "splits_manifest")
@@ -194,8 +271,21 @@ def test_on_real_convert_output(tmp_path, cli, recount):
             check_split_against_source(source, split, entry, recount)
             assert not {im["sample_data_token"] for im in split["images"]} & val_tokens
     # A hold-out of whole scenes from the training file itself, and stratified percentage splits.
-    r = cli("fewshot", conv / "coco_train.json", "--percent", "10,50", "--stratify", "--skip-empty-classes",
-            "--val-images", "6", "--val-group-by", "scene_name", "--out", tmp_path / "pct", "--json")
+    r = cli(
+        "fewshot",
+        conv / "coco_train.json",
+        "--percent",
+        "10,50",
+        "--stratify",
+        "--skip-empty-classes",
+        "--val-images",
+        "6",
+        "--val-group-by",
+        "scene_name",
+        "--out",
+        tmp_path / "pct",
+        "--json",
+    )
     assert r.code == 0, r.err
     manifest = orjson.loads(r.out)
     held_scenes = {im["scene_name"] for im in load(tmp_path / "pct" / "val.json")["images"]}

@@ -29,20 +29,34 @@ def coco_files(draw, max_images: int = 16, max_classes: int = 4):
     img_ids = draw(st.lists(st.integers(1, 10_000), min_size=n_img, max_size=n_img, unique=True))
     n_groups = draw(st.integers(1, n_img))
     images = [
-        {"id": i, "file_name": f"img{i}.png", "width": 64, "height": 48, "sample_token": f"s{draw(st.integers(0, n_groups - 1))}"}
+        {
+            "id": i,
+            "file_name": f"img{i}.png",
+            "width": 64,
+            "height": 48,
+            "sample_token": f"s{draw(st.integers(0, n_groups - 1))}",
+        }
         for i in img_ids
     ]
     anns = []
     for i in img_ids:
-        for cat, crowd in draw(st.lists(st.tuples(st.sampled_from(cat_ids), st.sampled_from([0, 0, 0, 0, 1])), max_size=5)):
+        for cat, crowd in draw(
+            st.lists(st.tuples(st.sampled_from(cat_ids), st.sampled_from([0, 0, 0, 0, 1])), max_size=5)
+        ):
             anns.append((i, cat, crowd))
     for cat in cat_ids:  # no empty category
         anns.append((draw(st.sampled_from(img_ids)), cat, 0))
     order = draw(st.permutations(range(len(anns))))
     ann_ids = draw(st.lists(st.integers(1, 100_000), min_size=len(anns), max_size=len(anns), unique=True))
     annotations = [
-        {"id": ann_ids[j], "image_id": anns[j][0], "category_id": anns[j][1], "bbox": [1.0, 2.0, 3.5, 4.0], "area": 14.0,
-         "iscrowd": anns[j][2]}
+        {
+            "id": ann_ids[j],
+            "image_id": anns[j][0],
+            "category_id": anns[j][1],
+            "bbox": [1.0, 2.0, 3.5, 4.0],
+            "area": 14.0,
+            "iscrowd": anns[j][2],
+        }
         for j in order
     ]
     categories = [{"id": c, "name": f"class{c}"} for c in cat_ids]
@@ -56,7 +70,13 @@ def run(coco, **kw):
 
 
 # What a hold-out may leave behind in a tiny random file: the run refuses cleanly, and the example is discarded.
-HOLDOUT_REFUSALS = ("leaves no", "none would be left", "every image", "every sampled category is empty", "has no non-crowd boxes")
+HOLDOUT_REFUSALS = (
+    "leaves no",
+    "none would be left",
+    "every image",
+    "every sampled category is empty",
+    "has no non-crowd boxes",
+)
 
 
 def run_with_holdout(coco, **kw):
@@ -92,12 +112,18 @@ def subset_sums(values):
 
 
 @PROPS
-@given(coco=coco_files(), nested=st.booleans(), mode=st.sampled_from(["union", "target-only"]),
-       val=st.sampled_from([None, 2]), seed=st.integers(0, 50))
+@given(
+    coco=coco_files(),
+    nested=st.booleans(),
+    mode=st.sampled_from(["union", "target-only"]),
+    val=st.sampled_from([None, 2]),
+    seed=st.integers(0, 50),
+)
 def test_instances_exactly_k_when_possible_never_more(coco, nested, mode, val, seed):
     shots = (1, 2, 3, 5)
-    res = run_with_holdout(coco, protocol="instances", shots=shots, seeds=(seed,), nested=nested, multi_class=mode,
-                           val_images=val)
+    res = run_with_holdout(
+        coco, protocol="instances", shots=shots, seeds=(seed,), nested=nested, multi_class=mode, val_images=val
+    )
     counts, _ = source_index(coco)
     held = {im["id"] for im in res.validation["images"]} if res.validation else set()
     for cat in (c["id"] for c in coco["categories"]):
@@ -124,11 +150,22 @@ def test_instances_exactly_k_when_possible_never_more(coco, nested, mode, val, s
 
 
 @PROPS
-@given(coco=coco_files(), protocol=st.sampled_from(["instances", "images", "percent"]), grouped=st.booleans(),
-       seed=st.integers(0, 50))
+@given(
+    coco=coco_files(),
+    protocol=st.sampled_from(["instances", "images", "percent"]),
+    grouped=st.booleans(),
+    seed=st.integers(0, 50),
+)
 def test_nested_splits_lie_inside_larger_ones(coco, protocol, grouped, seed):
-    res = run(coco, protocol=protocol, shots=(1, 2, 4), percents=(10, 30, 60), seeds=(seed, seed + 1), nested=True,
-              group_by="sample_token" if grouped else None)
+    res = run(
+        coco,
+        protocol=protocol,
+        shots=(1, 2, 4),
+        percents=(10, 30, 60),
+        seeds=(seed, seed + 1),
+        nested=True,
+        group_by="sample_token" if grouped else None,
+    )
     for s in (seed, seed + 1):
         chain = [sp for sp in res.splits if sp.seed == s]
         assert [sp.value for sp in chain] == sorted(sp.value for sp in chain)
@@ -138,14 +175,25 @@ def test_nested_splits_lie_inside_larger_ones(coco, protocol, grouped, seed):
 
 
 @PROPS
-@given(coco=coco_files(), protocol=st.sampled_from(["instances", "images", "percent"]),
-       grouping=st.sampled_from(["none", "both", "hold-out only"]), data=st.data())
+@given(
+    coco=coco_files(),
+    protocol=st.sampled_from(["instances", "images", "percent"]),
+    grouping=st.sampled_from(["none", "both", "hold-out only"]),
+    data=st.data(),
+)
 def test_no_split_touches_the_validation_set(coco, protocol, grouping, data):
     n_val = data.draw(st.integers(1, len(coco["images"]) - 1))
     grouped = grouping != "none"
-    kw = dict(protocol=protocol, shots=(1, 3), percents=(50, 100), seeds=(0, 1), val_images=n_val,
-              val_seed=data.draw(st.integers(0, 9)), group_by="sample_token" if grouping == "both" else None,
-              val_group_by="sample_token" if grouping == "hold-out only" else None)
+    kw = dict(
+        protocol=protocol,
+        shots=(1, 3),
+        percents=(50, 100),
+        seeds=(0, 1),
+        val_images=n_val,
+        val_seed=data.draw(st.integers(0, 9)),
+        group_by="sample_token" if grouping == "both" else None,
+        val_group_by="sample_token" if grouping == "hold-out only" else None,
+    )
     res = run_with_holdout(coco, **kw)
     _, group_of = source_index(coco)
     val_ids = {im["id"] for im in res.validation["images"]}
@@ -179,8 +227,12 @@ def test_crowd_boxes_never_count_and_stay_in_kept_images(coco, protocol, seed):
 
 
 @PROPS
-@given(coco=coco_files(), protocol=st.sampled_from(["instances", "images", "percent"]), seed=st.integers(0, 1000),
-       data=st.data())
+@given(
+    coco=coco_files(),
+    protocol=st.sampled_from(["instances", "images", "percent"]),
+    seed=st.integers(0, 1000),
+    data=st.data(),
+)
 def test_same_seed_same_bytes_whatever_the_record_order(coco, protocol, seed, data):
     kw = dict(protocol=protocol, shots=(1, 3), percents=(25,), seeds=(seed,), val_images=1)
     first = run_with_holdout(coco, **kw)
@@ -188,8 +240,11 @@ def test_same_seed_same_bytes_whatever_the_record_order(coco, protocol, seed, da
     for a, b in zip(first.splits, again.splits):
         assert dumps_json(a.coco) == dumps_json(b.coco)
     assert dumps_json(first.manifest()) == dumps_json(again.manifest())
-    shuffled = dict(coco, images=data.draw(st.permutations(coco["images"])),
-                    annotations=data.draw(st.permutations(coco["annotations"])))
+    shuffled = dict(
+        coco,
+        images=data.draw(st.permutations(coco["images"])),
+        annotations=data.draw(st.permutations(coco["annotations"])),
+    )
     other = run_with_holdout(shuffled, **kw)
     for a, b in zip(first.splits, other.splits):  # sorted before sampling: record order does not matter
         assert dumps_json({**a.coco, "info": None}) == dumps_json({**b.coco, "info": None})

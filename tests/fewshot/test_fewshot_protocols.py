@@ -82,7 +82,9 @@ def test_instances_matches_tfa_whenever_tfa_reaches_k(counts, k, seed):
 
 
 @FAST
-@given(counts=counts_lists, ks=st.lists(st.integers(1, 12), min_size=2, max_size=4, unique=True), seed=st.integers(0, 99))
+@given(
+    counts=counts_lists, ks=st.lists(st.integers(1, 12), min_size=2, max_size=4, unique=True), seed=st.integers(0, 99)
+)
 def test_instances_nested_levels_grow_and_stay_exact(counts, ks, seed):
     counts = np.array(counts, dtype=np.int64)
     order = unit_order(seed, (1,), np.flatnonzero(counts > 0))

@@ -86,7 +86,9 @@ def test_project_points():
 
 def test_clip_box_edges_near_bounds_straddling_box():
     # a box from z = -2 to z = 4 straddles the near plane; its clipped outline stays at z >= near
-    corners = box_corners([0, 0, 1.0], [2.0, 2.0, 6.0], quaternion_multiply([np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0], [1, 0, 0, 0]))
+    corners = box_corners(
+        [0, 0, 1.0], [2.0, 2.0, 6.0], quaternion_multiply([np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0], [1, 0, 0, 0])
+    )
     pts, valid = clip_box_edges_near(corners, 0.5)
     assert valid.any() and not valid[0, :8].all()
     assert (pts[valid][:, 2] >= 0.5 - 1e-12).all()

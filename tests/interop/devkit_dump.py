@@ -73,7 +73,9 @@ def main() -> None:
                 entry.setdefault("no_image", []).append(cam)
             entry.setdefault("image_size", {})[cam] = [cam_sd["width"], cam_sd["height"]]
         if args.sweeps:
-            multi, times = LidarPointCloud.from_file_multisweep(nusc, sample, "LIDAR_TOP", "LIDAR_TOP", nsweeps=args.sweeps)
+            multi, times = LidarPointCloud.from_file_multisweep(
+                nusc, sample, "LIDAR_TOP", "LIDAR_TOP", nsweeps=args.sweeps
+            )
             arrays[f"sweeps_{s_i}"] = multi.points.T
             arrays[f"sweeps_times_{s_i}"] = times[0]
         meta["samples"][sample["token"]] = {**entry, "index": s_i}

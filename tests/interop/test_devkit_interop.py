@@ -15,7 +15,11 @@ import numpy as np
 import pytest
 
 from pointglip_data.geometry.boxes3d import points_in_boxes
-from pointglip_data.geometry.transforms import apply_transform, invert_transform, make_transform, quaternion_to_matrix, matrix_to_quaternion
+from pointglip_data.geometry.transforms import (
+    apply_transform,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+)
 from pointglip_data.nuscenes import CAMERAS, open_dataset
 from pointglip_data.synth import SynthConfig, generate
 
@@ -114,8 +118,8 @@ nusc = NuScenes(version="v1.0-synth", dataroot={str(synthetic_root)!r}, verbose=
 s = nusc.sample[1]
 path, boxes, K = nusc.get_sample_data(s["data"]["CAM_FRONT"], box_vis_level=BoxVisibility.ANY)
 assert all(box_in_image(b, K, (1600, 900), vis_level=BoxVisibility.ANY) for b in boxes)
-nusc.render_sample_data(s["data"]["LIDAR_TOP"], out_path={str(tmp_path / 'lidar.png')!r}, verbose=False)
-nusc.render_sample_data(s["data"]["CAM_FRONT"], out_path={str(tmp_path / 'cam.png')!r}, verbose=False)
+nusc.render_sample_data(s["data"]["LIDAR_TOP"], out_path={str(tmp_path / "lidar.png")!r}, verbose=False)
+nusc.render_sample_data(s["data"]["CAM_FRONT"], out_path={str(tmp_path / "cam.png")!r}, verbose=False)
 print(len(boxes))
 """
     proc = subprocess.run([devkit_python(), "-c", script], capture_output=True, text=True, timeout=300)
@@ -152,7 +156,13 @@ def test_projection_matches_map_pointcloud_to_image(real_fixture, tmp_path):
             )  # fmt: skip
             for uv, depth in ((uv_np, depth_np), (uv_k, depth_k)):
                 # map_pointcloud_to_image keeps depth > min_dist and a 1-pixel margin inside the image
-                keep = (depth > 1.0) & (uv[:, 0] > 1) & (uv[:, 0] < data.width - 1) & (uv[:, 1] > 1) & (uv[:, 1] < data.height - 1)
+                keep = (
+                    (depth > 1.0)
+                    & (uv[:, 0] > 1)
+                    & (uv[:, 0] < data.width - 1)
+                    & (uv[:, 1] > 1)
+                    & (uv[:, 1] < data.height - 1)
+                )
                 assert keep.sum() == len(theirs_depth)
                 np.testing.assert_allclose(uv[keep], theirs_uv, rtol=0, atol=0.05)
                 np.testing.assert_allclose(depth[keep], theirs_depth, rtol=0, atol=1e-4)

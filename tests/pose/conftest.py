@@ -30,5 +30,8 @@ def demo_files(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("pose_demo")
     assert main(["pose", "render", "--object", "l_block", "--out", str(root / "frame"), "--seed", "5", "-q"]) == 0
-    assert main(["pose", "template", "--mesh", str(root / "frame" / "mesh.ply"), "--out", str(root / "tpl.npz"), "-q"]) == 0
+    assert (
+        main(["pose", "template", "--mesh", str(root / "frame" / "mesh.ply"), "--out", str(root / "tpl.npz"), "-q"])
+        == 0
+    )
     return root

@@ -20,7 +20,9 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope="module")
 def small_run(pose_bank, pose_frames):
     config = PoseConfig(seed=11)
-    specs = bench.particle_specs(config, [3000], True) + bench.baseline_specs(config)[:1] + bench.ablation_specs(config)[1:]
+    specs = (
+        bench.particle_specs(config, [3000], True) + bench.baseline_specs(config)[:1] + bench.ablation_specs(config)[1:]
+    )
     return bench.run_rows(specs, pose_frames, pose_bank, seed=11)
 
 
@@ -51,15 +53,37 @@ def test_each_criterion_changes_the_result(small_run):
 
 def test_bench_tool_runs_and_writes_tables(tmp_path):
     out_json, out_md = tmp_path / "bench.json", tmp_path / "bench.md"
-    cmd = [sys.executable, str(ROOT / "tools" / "bench_pose.py"), "--frames", "3", "--counts", "300",
-           "--no-box-counts", "300", "--backend-counts", "300", "--skip-ablation", "--core", "-1", "--quiet",
-           "--json", str(out_json), "--markdown", str(out_md)]
+    cmd = [
+        sys.executable,
+        str(ROOT / "tools" / "bench_pose.py"),
+        "--frames",
+        "3",
+        "--counts",
+        "300",
+        "--no-box-counts",
+        "300",
+        "--backend-counts",
+        "300",
+        "--skip-ablation",
+        "--core",
+        "-1",
+        "--quiet",
+        "--json",
+        str(out_json),
+        "--markdown",
+        str(out_md),
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=240, cwd=ROOT)
     assert done.returncode == 0, done.stderr[-2000:]
     for title in ("Table 1", "Table 2", "Baselines", "Scoring one iteration"):
         assert title in done.stdout
     data = json.loads(out_json.read_text())
-    assert set(data["summaries"]) >= {"PF 300 (box)", "PF 300 (no box)", "Open3D ICP point-to-plane",
-                                      "Open3D RANSAC+FPFH", "Open3D RANSAC+FPFH+ICP"}
+    assert set(data["summaries"]) >= {
+        "PF 300 (box)",
+        "PF 300 (no box)",
+        "Open3D ICP point-to-plane",
+        "Open3D RANSAC+FPFH",
+        "Open3D RANSAC+FPFH+ICP",
+    }
     assert len(data["results"]["PF 300 (box)"]) == 3
     assert "| PF 300 (box) | 3 |" in out_md.read_text()

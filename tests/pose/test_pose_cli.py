@@ -14,8 +14,11 @@ from pointglip_data.pose.rotations import rotation_angle
 def estimate_args(root, **override):
     frame = root / "frame"
     args = {
-        "--color": frame / "color.png", "--depth": frame / "depth.png", "--intrinsics": frame / "intrinsics.json",
-        "--box": frame / "box.json", "--template": root / "tpl.npz",
+        "--color": frame / "color.png",
+        "--depth": frame / "depth.png",
+        "--intrinsics": frame / "intrinsics.json",
+        "--box": frame / "box.json",
+        "--template": root / "tpl.npz",
     }
     args.update(override)
     out = ["pose", "estimate"]
@@ -62,8 +65,12 @@ def test_json_output_detections_list_and_npy_depth(cli, demo_files, tmp_path):
     (tmp_path / "dets.json").write_text(json.dumps(dets))
     depth = cv2.imread(str(frame / "depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float64) / 1000.0
     np.save(tmp_path / "depth.npy", depth)
-    res = cli(*estimate_args(demo_files, **{"--box": tmp_path / "dets.json", "--depth": tmp_path / "depth.npy"}),
-              "--category", 3, "--json")
+    res = cli(
+        *estimate_args(demo_files, **{"--box": tmp_path / "dets.json", "--depth": tmp_path / "depth.npy"}),
+        "--category",
+        3,
+        "--json",
+    )
     assert res.code == 0, res.err
     record = json.loads(res.out)
     assert record["box_source"] == {"source": "detections", "index": 0, "category_id": 3, "score": 0.9}
@@ -93,8 +100,23 @@ def test_prior_tracking_and_no_box(cli, demo_files, tmp_path):
 def test_help_texts(cli):
     for args, words in [
         (("pose", "--help"), ("template", "estimate", "render")),
-        (("pose", "estimate", "--help"), ("--color", "--depth", "millimetres", "--intrinsics", "--box", "--category",
-                                          "--particles", "--no-box", "--refine-icp", "--prior", "--seed", "--json")),
+        (
+            ("pose", "estimate", "--help"),
+            (
+                "--color",
+                "--depth",
+                "millimetres",
+                "--intrinsics",
+                "--box",
+                "--category",
+                "--particles",
+                "--no-box",
+                "--refine-icp",
+                "--prior",
+                "--seed",
+                "--json",
+            ),
+        ),
         (("pose", "template", "--help"), ("--mesh", "--scan", "--keypoints", "farthest point")),
         (("pose", "render", "--help"), ("--object", "gt_pose.json")),
     ]:
@@ -123,7 +145,13 @@ def test_bad_frame_inputs(cli, demo_files, tmp_path):
     small = tmp_path / "small_depth.png"
     cv2.imwrite(str(small), cv2.imread(str(frame / "depth.png"), cv2.IMREAD_UNCHANGED)[:-10])
     out = tmp_path / "never.json"
-    _bad(cli, estimate_args(demo_files, **{"--depth": small}) + ["--out", out], 7, "small_depth.png", "differs from colour size")
+    _bad(
+        cli,
+        estimate_args(demo_files, **{"--depth": small}) + ["--out", out],
+        7,
+        "small_depth.png",
+        "differs from colour size",
+    )
     not3 = _write(tmp_path / "k23.json", "[[525, 0, 319.5], [0, 525, 239.5]]")
     _bad(cli, estimate_args(demo_files, **{"--intrinsics": not3}), 7, "k23.json", "3x3")
     negative = _write(tmp_path / "kneg.json", "[[-525, 0, 319.5], [0, 525, 239.5], [0, 0, 1]]")
@@ -151,11 +179,18 @@ PLY_HEADER = "ply\nformat ascii 1.0\nelement vertex {nv}\nproperty float x\nprop
 def test_bad_meshes_and_templates(cli, demo_files, tmp_path):
     empty = _write(tmp_path / "empty.ply", PLY_HEADER.format(nv=3, nf=0) + "0 0 0\n0.1 0 0\n0 0.1 0\n")
     _bad(cli, ["pose", "template", "--mesh", empty, "--out", tmp_path / "t.npz"], 7, "empty.ply", "empty")
-    line = _write(tmp_path / "line.ply", PLY_HEADER.format(nv=3, nf=1) + "0 0 0\n0.05 0.05 0.05\n0.1 0.1 0.1\n3 0 1 2\n")
+    line = _write(
+        tmp_path / "line.ply", PLY_HEADER.format(nv=3, nf=1) + "0 0 0\n0.05 0.05 0.05\n0.1 0.1 0.1\n3 0 1 2\n"
+    )
     _bad(cli, ["pose", "template", "--mesh", line, "--out", tmp_path / "t.npz"], 7, "line.ply", "degenerate")
     mesh = demo_files / "frame" / "mesh.ply"
-    _bad(cli, ["pose", "template", "--mesh", mesh, "--out", tmp_path / "t.npz", "--keypoints", 100000], 7,
-         "mesh.ply", "fewer than the 100000 keypoints")
+    _bad(
+        cli,
+        ["pose", "template", "--mesh", mesh, "--out", tmp_path / "t.npz", "--keypoints", 100000],
+        7,
+        "mesh.ply",
+        "fewer than the 100000 keypoints",
+    )
     _bad(cli, ["pose", "template", "--mesh", mesh, "--out", tmp_path / "t.txt"], 2, ".npz")
     assert not (tmp_path / "t.npz").exists()
     _bad(cli, estimate_args(demo_files, **{"--template": tmp_path / "absent.npz"}), 7, "absent.npz", "not found")
@@ -173,8 +208,17 @@ def test_template_with_a_scan(cli, demo_files, tmp_path):
     scan = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[keep] + [0.002, -0.001, 0.0]))
     scan.colors = o3d.utility.Vector3dVector(np.asarray(cloud.colors)[keep])
     o3d.io.write_point_cloud(str(tmp_path / "scan.ply"), scan)
-    res = cli("pose", "template", "--mesh", demo_files / "frame" / "mesh.ply", "--scan", tmp_path / "scan.ply",
-              "--out", tmp_path / "merged.npz", "--json")
+    res = cli(
+        "pose",
+        "template",
+        "--mesh",
+        demo_files / "frame" / "mesh.ply",
+        "--scan",
+        tmp_path / "scan.ply",
+        "--out",
+        tmp_path / "merged.npz",
+        "--json",
+    )
     assert res.code == 0, res.err
     summary = json.loads(res.out)
     assert len(summary["scan_icp_fitness"]) == 1 and summary["scan_icp_fitness"][0] > 0.9

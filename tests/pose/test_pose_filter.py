@@ -26,7 +26,9 @@ def test_known_pose_recovery_on_rendered_scenes(pose_bank, pose_frames):
     config = PoseConfig()
     pos, rot = [], []
     for bf in pose_frames:
-        est, segment = estimate_pose(bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(bf.index))
+        est, segment = estimate_pose(
+            bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(bf.index)
+        )
         err = errors_of(pose_bank, bf, est.T_cam_from_obj)
         assert err.success, (bf.index, bf.object_name, err)
         pos.append(err.position_m)
@@ -47,7 +49,9 @@ def test_same_seed_same_estimate(pose_bank, pose_frames):
 def test_icp_refinement_keeps_a_good_estimate_good(pose_bank, pose_frames):
     bf = pose_frames[2]
     config = PoseConfig().with_changes(**{"filter.refine_icp": True})
-    est, _ = estimate_pose(bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(0))
+    est, _ = estimate_pose(
+        bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(0)
+    )
     assert "refine" in est.timings_ms
     assert errors_of(pose_bank, bf, est.T_cam_from_obj).success
 
@@ -64,8 +68,13 @@ def test_tracking_reuses_the_posterior(pose_bank):
         T = scene.objects[0].T_world_from_object.copy()
         T[:3, :3] = rotvec_to_matrix(np.array([0.0, 0.0, 0.05 * step])) @ T[:3, :3]
         T[:3, 3] += [0.005 * step, 0.0, 0.0]
-        moved = type(scene)((type(scene.objects[0])(scene.objects[0].mesh, T),) + scene.objects[1:],
-                            scene.T_world_from_cam, scene.intrinsic, scene.width, scene.height)
+        moved = type(scene)(
+            (type(scene.objects[0])(scene.objects[0].mesh, T),) + scene.objects[1:],
+            scene.T_world_from_cam,
+            scene.intrinsic,
+            scene.width,
+            scene.height,
+        )
         frame = render(moved, rng, settings.noise)
         rgbd = RGBDFrame.checked(frame.color, frame.depth_m, frame.intrinsic)
         x1, y1, x2, y2 = frame.box_xyxy
@@ -89,6 +98,13 @@ def test_backends_agree_end_to_end(pose_bank, pose_frames, backend):
         pytest.importorskip("torch")
     bf = pose_frames[3]
     config = PoseConfig().with_changes(**{"filter.particles": 1000, "filter.backend": backend})
-    est, _ = estimate_pose(bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(0))
-    ref, _ = estimate_pose(bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config.with_changes(**{"filter.backend": "numpy"})), np.random.default_rng(0))
+    est, _ = estimate_pose(
+        bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(0)
+    )
+    ref, _ = estimate_pose(
+        bf.frame,
+        bf.box_xyxy,
+        pose_bank.pose_filter(bf.object_name, config.with_changes(**{"filter.backend": "numpy"})),
+        np.random.default_rng(0),
+    )
     np.testing.assert_allclose(est.T_cam_from_obj, ref.T_cam_from_obj, atol=1e-5)

@@ -38,7 +38,8 @@ def patch_scores(template, observed_obj, settings, offsets):
     """Scores of poses T_cam_from_obj = (I, [0, 0, 0.5] - offset) for an observation of `observed_obj` at
     z = 0.5 m; offset (3,) moves the template under the observation."""
     obs = Observation(
-        (observed_obj + [0, 0, 0.5]).astype(np.float32), np.zeros(len(observed_obj), np.float32),
+        (observed_obj + [0, 0, 0.5]).astype(np.float32),
+        np.zeros(len(observed_obj), np.float32),
         np.tile(np.float32([0.0, 1.0, 1.0]), (len(observed_obj), 1)),  # red
     )
     field = build_field(template, settings)
@@ -137,8 +138,15 @@ def test_free_space_flags_a_template_the_camera_sees_through():
     from pointglip_data.pose.likelihood import DepthView, free_space_violation, nearest_depth
 
     template, _ = two_patches()
-    template = Template(template.points_obj, template.colors, -template.normals_obj, template.curvature,
-                        np.arange(len(template.points_obj)), 0.002, 0.012)  # normals face the camera (-z)
+    template = Template(
+        template.points_obj,
+        template.colors,
+        -template.normals_obj,
+        template.curvature,
+        np.arange(len(template.points_obj)),
+        0.002,
+        0.012,
+    )  # normals face the camera (-z)
     field = build_field(template, LikelihoodSettings(free_space_keypoints=64))
     K = np.array([[500.0, 0, 50], [0, 500.0, 50], [0, 0, 1]])
     view = DepthView(nearest_depth(np.full((100, 100), 0.6, np.float32)), 0, 0, K)

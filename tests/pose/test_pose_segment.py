@@ -107,4 +107,6 @@ def test_box_without_depth_is_reported(clean_frame):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(PoseInputError, match="no valid depth"):
-            segment_object(frame, np.array([110, 110, 190, 190]), SegmentSettings(), np.random.default_rng(0), "box.json")
+            segment_object(
+                frame, np.array([110, 110, 190, 190]), SegmentSettings(), np.random.default_rng(0), "box.json"
+            )

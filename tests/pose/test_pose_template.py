@@ -15,7 +15,9 @@ from pointglip_data.pose.template import check_mesh, sample_mesh, template_from_
 
 def test_mesh_samples_lie_on_faces_with_outward_normals_and_face_colours():
     mesh = make_object("box")  # 6 x 4 x 10 cm, centred
-    points, colors, normals = sample_mesh(mesh.vertices, mesh.triangles, mesh.face_colors, 5000, np.random.default_rng(0))
+    points, colors, normals = sample_mesh(
+        mesh.vertices, mesh.triangles, mesh.face_colors, 5000, np.random.default_rng(0)
+    )
     half = np.array([0.03, 0.02, 0.05])
     # Every sample is on the surface: one coordinate at +-half, the others inside.
     on_face = np.isclose(np.abs(points), half, atol=1e-9)
@@ -30,7 +32,9 @@ def test_mesh_samples_lie_on_faces_with_outward_normals_and_face_colours():
 def test_template_keypoints_normals_and_curvature():
     mesh = make_object("l_block")
     settings = TemplateSettings(samples=8000, keypoints=128)
-    template, fitness = template_from_mesh(mesh.vertices, mesh.triangles, mesh.face_colors, settings, np.random.default_rng(1))
+    template, fitness = template_from_mesh(
+        mesh.vertices, mesh.triangles, mesh.face_colors, settings, np.random.default_rng(1)
+    )
     assert fitness == []
     assert len(template.keypoints) == 128 and len(set(template.keypoints.tolist())) == 128
     np.testing.assert_allclose(np.linalg.norm(template.normals_obj, axis=1), 1.0, atol=1e-9)
@@ -52,7 +56,11 @@ def test_partial_scans_are_aligned_by_icp_and_merged():
     scan_points = (points[visible] - T_true[:3, 3]) @ T_true[:3, :3]  # the scan's frame: T_obj_from_scan = T_true
     settings = TemplateSettings(samples=8000, keypoints=64)
     merged, fitness = template_from_mesh(
-        mesh.vertices, mesh.triangles, mesh.face_colors, settings, rng,
+        mesh.vertices,
+        mesh.triangles,
+        mesh.face_colors,
+        settings,
+        rng,
         scans=[(scan_points, np.full_like(scan_points, 0.25), np.eye(4))],
     )
     alone, _ = template_from_mesh(mesh.vertices, mesh.triangles, mesh.face_colors, settings, np.random.default_rng(2))
@@ -81,14 +89,27 @@ def test_mesh_checks():
 def test_fewer_points_than_keypoints_is_an_error():
     mesh = make_object("cylinder")
     with pytest.raises(PoseInputError, match="fewer than the 100000 keypoints"):
-        template_from_mesh(mesh.vertices, mesh.triangles, mesh.face_colors, TemplateSettings(keypoints=100000),
-                           np.random.default_rng(0), where="cyl.ply")
+        template_from_mesh(
+            mesh.vertices,
+            mesh.triangles,
+            mesh.face_colors,
+            TemplateSettings(keypoints=100000),
+            np.random.default_rng(0),
+            where="cyl.ply",
+        )
 
 
 def test_template_round_trip_and_bad_files(tmp_path):
     mesh = make_object("cylinder")
-    template, _ = template_from_mesh(mesh.vertices, mesh.triangles, mesh.face_colors, TemplateSettings(samples=5000, keypoints=32),
-                                     np.random.default_rng(3), symmetry="axis_z_flip", name="cyl")
+    template, _ = template_from_mesh(
+        mesh.vertices,
+        mesh.triangles,
+        mesh.face_colors,
+        TemplateSettings(samples=5000, keypoints=32),
+        np.random.default_rng(3),
+        symmetry="axis_z_flip",
+        name="cyl",
+    )
     ply = save_template(template, tmp_path / "cyl.npz")
     assert ply.exists()
     back = load_template(tmp_path / "cyl.ply")  # the .ply path finds the .npz beside it

@@ -72,7 +72,9 @@ def test_annotations_and_visibility_side_file(tiny_synth):
 
 def test_cli_synth_and_errors(cli, tmp_path):
     out = tmp_path / "d"
-    r = cli("synth", "--out", out, "--scenes", 1, "--samples-per-scene", 1, "--no-sweeps", "--no-camera-images", "--json")
+    r = cli(
+        "synth", "--out", out, "--scenes", 1, "--samples-per-scene", 1, "--no-sweeps", "--no-camera-images", "--json"
+    )
     assert r.code == 0, r.err
     assert json.loads(r.out)["keyframes"] == 1
     r = cli("synth", "--out", out, "--scenes", 1, "--samples-per-scene", 1)

@@ -8,7 +8,12 @@ from typing import Any
 from pointglip_data.errors import ModelError, require
 from pointglip_data.io.jsonio import read_json
 
-WEIGHT_FILES = ("model.safetensors", "model.safetensors.index.json", "pytorch_model.bin", "pytorch_model.bin.index.json")
+WEIGHT_FILES = (
+    "model.safetensors",
+    "model.safetensors.index.json",
+    "pytorch_model.bin",
+    "pytorch_model.bin.index.json",
+)
 
 
 def load_hf_folder(weights: str | Path, model_type: str, model_class: str, device: str | None) -> tuple[Any, Any, Any]:
@@ -25,8 +30,10 @@ def load_hf_folder(weights: str | Path, model_type: str, model_class: str, devic
     if not folder.is_dir():
         raise ModelError(f"{folder}: --weights must be a folder holding a saved model")
     if not (folder / "config.json").is_file() or not any((folder / f).is_file() for f in WEIGHT_FILES):
-        raise ModelError(f"{folder}: no model in this folder (needs config.json and model.safetensors "
-                         "or pytorch_model.bin, as save_pretrained writes)")
+        raise ModelError(
+            f"{folder}: no model in this folder (needs config.json and model.safetensors "
+            "or pytorch_model.bin, as save_pretrained writes)"
+        )
     config = read_json(folder / "config.json", error=ModelError, what="model config")
     found = config.get("model_type") if isinstance(config, dict) else None
     if found != model_type:
@@ -36,8 +43,10 @@ def load_hf_folder(weights: str | Path, model_type: str, model_class: str, devic
         model = getattr(transformers, model_class).from_pretrained(str(folder), local_files_only=True)
         processor = transformers.AutoProcessor.from_pretrained(str(folder), local_files_only=True)
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ModelError(f"{folder}: cannot load the {model_type} model or its processor offline "
-                         f"({type(exc).__name__}: {str(exc).splitlines()[0][:160]})") from None
+        raise ModelError(
+            f"{folder}: cannot load the {model_type} model or its processor offline "
+            f"({type(exc).__name__}: {str(exc).splitlines()[0][:160]})"
+        ) from None
     return model.to(dev).eval(), processor, dev
 
 
@@ -51,5 +60,6 @@ def query_candidates(boxes_xyxy: Any, scores: Any) -> Any:
     q, c = scores.shape
     boxes = boxes_xyxy[:, None, :].expand(q, c, 4).reshape(-1, 4)
     labels = torch.arange(c, device=scores.device).repeat(q)
-    return Detections(boxes.double().cpu().numpy(), scores.reshape(-1).double().cpu().numpy(),
-                      labels.cpu().numpy().astype(np.int64))
+    return Detections(
+        boxes.double().cpu().numpy(), scores.reshape(-1).double().cpu().numpy(), labels.cpu().numpy().astype(np.int64)
+    )

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pointglip_data.detector.data import CocoImage, read_image_rgb
 from pointglip_data.detector.backends.hf_common import query_candidates
+from pointglip_data.detector.data import CocoImage, read_image_rgb
 from pointglip_data.detector.infer import Detections
 from pointglip_data.detector.prompt import build_caption
 from pointglip_data.errors import require
@@ -26,7 +26,8 @@ class GroundingDinoBackend:
         from pointglip_data.detector.backends.hf_common import load_hf_folder
 
         self.model, self.processor, self.device = load_hf_folder(
-            weights, "grounding-dino", "GroundingDinoForObjectDetection", device)
+            weights, "grounding-dino", "GroundingDinoForObjectDetection", device
+        )
 
     def known_names(self, names: list[str]) -> list[str]:
         return list(names)

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pointglip_data.detector.data import CocoImage, read_image_rgb
 from pointglip_data.detector.backends.hf_common import query_candidates
+from pointglip_data.detector.data import CocoImage, read_image_rgb
 from pointglip_data.detector.infer import Detections
 from pointglip_data.errors import require
 
@@ -32,8 +32,9 @@ class Owlv2Backend:
         torch = require("torch", "detector")
         # Queries are padded to the text model's fixed length (OWL-ViT's 16 tokens), as the model was trained.
         max_len = self.model.config.text_config.max_position_embeddings
-        text = self.processor.tokenizer(list(names), padding="max_length", truncation=True, max_length=max_len,
-                                        return_tensors="pt")
+        text = self.processor.tokenizer(
+            list(names), padding="max_length", truncation=True, max_length=max_len, return_tensors="pt"
+        )
         dets = []
         for image in images:
             rgb = read_image_rgb(image.path)
