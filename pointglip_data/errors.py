@@ -55,6 +55,12 @@ class MissingDependencyError(PointglipError):
     exit_code = 8
 
 
+class ResultsFormatError(PointglipError):
+    """A nuScenes detection results file (3D boxes, `boxes3d.json`) that is malformed or does not fit the split."""
+
+    exit_code = 9
+
+
 def require(module: str, extra: str):
     """Import an optional dependency, or raise MissingDependencyError naming the extra that provides it."""
     import importlib

@@ -1,0 +1,29 @@
+"""nuScenes 3D detection evaluation (the devkit's DetectionEval, detection_cvpr_2019, vectorised) and its results file.
+
+Results files: `load_results(path, sample_tokens=...)` / `validate_results(obj, source, sample_tokens=...)` ->
+`DetectionResults` (arrays), raising `pointglip_data.errors.ResultsFormatError` (exit 9) with one line naming the
+file and entry. Extensions the devkit ignores: top-level `open_vocabulary_results` (`EXTENSION_RESULTS`) for
+classes outside the 10 detection classes, and a per-box `pointglip` object (`EXTENSION_BOX`).
+"""
+
+from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, CVPR_2019, DETECTION_NAMES, TP_METRICS, DetectionConfig
+from pointglip_data.evaluate3d.results import (
+    EXTENSION_BOX,
+    EXTENSION_RESULTS,
+    DetectionResults,
+    load_results,
+    validate_results,
+)
+
+__all__ = [
+    "ATTRIBUTE_NAMES",
+    "CVPR_2019",
+    "DETECTION_NAMES",
+    "EXTENSION_BOX",
+    "EXTENSION_RESULTS",
+    "TP_METRICS",
+    "DetectionConfig",
+    "DetectionResults",
+    "load_results",
+    "validate_results",
+]

@@ -1,0 +1,329 @@
+"""The nuScenes detection results file (`boxes3d.json`): load it, validate it, hold it as arrays.
+
+Format (the official one, which the devkit's `load_prediction` reads unchanged)::
+
+    {"meta": {"use_camera": bool, "use_lidar": bool, "use_radar": bool, "use_map": bool, "use_external": bool},
+     "results": {sample_token: [{"sample_token", "translation" [x, y, z] global m, "size" [w, l, h] m,
+                                 "rotation" [w, x, y, z] global, "velocity" [vx, vy] global m/s,
+                                 "detection_name" (one of the 10 classes), "detection_score",
+                                 "attribute_name" (one of the 8 attributes or "")}, ...]},
+     "open_vocabulary_results": {sample_token: [same box entries, any other detection_name]}}   # optional
+
+Extensions (the devkit reads only `meta` and `results`, and only the fields above of each box, so it ignores them):
+
+* ``open_vocabulary_results`` (top level, optional): boxes of classes outside the 10 nuScenes detection classes (an
+  open-vocabulary prompt such as "stroller"), keyed by sample token like `results`; their `detection_name` is the
+  free-text class name and `attribute_name` is "". They are validated but not scored.
+* ``pointglip`` (per box, optional): an object with toolkit-specific values, e.g. `pointglip lift`'s
+  ``{"score_2d": ..., "quality": ...}``. Free-form.
+
+`load_results(path, sample_tokens=...)` / `validate_results(obj, source, sample_tokens=...)` raise ResultsFormatError
+with one line naming the file and the entry (`results['<token>'][3].rotation`) on the first problem: a missing or
+malformed field, NaN or infinity, a non-unit quaternion, a size <= 0, an unknown detection or attribute name, a box
+whose sample_token differs from its key, more than 500 boxes in a sample, a sample token outside the split, or
+samples of the split missing from the file (all samples of the split must be present, possibly with an empty list:
+the devkit's rule). The schema is `pointglip_data/schemas/nuscenes_detection_results.schema.json`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+
+from pointglip_data.errors import ResultsFormatError
+from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, CVPR_2019, DETECTION_NAMES
+from pointglip_data.io.jsonio import parse_json, read_bytes
+
+EXTENSION_RESULTS = "open_vocabulary_results"
+EXTENSION_BOX = "pointglip"
+META_FIELDS: tuple[str, ...] = ("use_camera", "use_lidar", "use_radar", "use_map", "use_external")
+BOX_FIELDS: tuple[str, ...] = (
+    "sample_token",
+    "translation",
+    "size",
+    "rotation",
+    "velocity",
+    "detection_name",
+    "detection_score",
+    "attribute_name",
+)
+UNIT_TOLERANCE = 1e-6  # |norm(q) - 1| allowed for a rotation quaternion
+_VECTORS = (("translation", 3), ("size", 3), ("rotation", 4), ("velocity", 2))
+
+
+@dataclass(frozen=True, eq=False)
+class DetectionResults:
+    """A validated results file as arrays; boxes are grouped by sample, in file order (N boxes, S samples)."""
+
+    source: str
+    meta: dict[str, Any]
+    sample_tokens: tuple[str, ...]  # (S,) the keys of `results`, in file order
+    box_sample: np.ndarray  # (N,) int64, index into sample_tokens
+    translation: np.ndarray  # (N, 3) float64, global frame, box centre, metres
+    size: np.ndarray  # (N, 3) float64, (width, length, height), metres, > 0
+    rotation: np.ndarray  # (N, 4) float64, (w, x, y, z), global frame, unit
+    velocity: np.ndarray  # (N, 2) float64, global frame, m/s
+    score: np.ndarray  # (N,) float64
+    label: np.ndarray  # (N,) int64, index into DETECTION_NAMES
+    attribute: np.ndarray  # (N,) int64, index into ATTRIBUTE_NAMES, -1 for ""
+    num_pts: np.ndarray  # (N,) int64, -1 unless an entry carries `num_pts` (the devkit reads it, and drops 0)
+    open_vocabulary: dict[str, int]  # class name -> number of boxes under `open_vocabulary_results`
+
+    def __len__(self) -> int:
+        return len(self.score)
+
+    @property
+    def boxes_per_sample(self) -> np.ndarray:
+        """(S,) int64 number of boxes of each sample."""
+        return np.bincount(self.box_sample, minlength=len(self.sample_tokens))
+
+
+def load_results(
+    path: str | os.PathLike[str],
+    *,
+    sample_tokens: Sequence[str] | None = None,
+    max_boxes_per_sample: int = CVPR_2019.max_boxes_per_sample,
+) -> DetectionResults:
+    """Read and validate a results file; `sample_tokens` (the split's samples) enables the split checks."""
+    p = Path(path)
+    raw = read_bytes(p, error=ResultsFormatError, what="results file")
+    try:
+        obj = orjson.loads(raw)
+    except orjson.JSONDecodeError:
+        # Python's json (what the devkit uses) also reads NaN / Infinity literals: parse them to name the entry
+        try:
+            obj = json.loads(raw)
+        except ValueError:
+            obj = parse_json(raw, p, error=ResultsFormatError)  # raises with orjson's one-line message
+    return validate_results(obj, str(p), sample_tokens=sample_tokens, max_boxes_per_sample=max_boxes_per_sample)
+
+
+def validate_results(
+    obj: Any,
+    source: str = "results",
+    *,
+    sample_tokens: Sequence[str] | None = None,
+    max_boxes_per_sample: int = CVPR_2019.max_boxes_per_sample,
+) -> DetectionResults:
+    """Validate a parsed results object (what `json.load` gives); `source` names it in messages (a path)."""
+
+    def fail(msg: str) -> None:
+        raise ResultsFormatError(f"{source}: {msg}")
+
+    if not isinstance(obj, dict):
+        fail(f"expected an object with 'meta' and 'results', found {_kind(obj)}")
+    for key in ("meta", "results"):
+        if key not in obj:
+            fail(f"missing field '{key}'")
+    meta = obj["meta"]
+    if not isinstance(meta, dict):
+        fail(f"meta: expected an object, found {_kind(meta)}")
+    for key in META_FIELDS:
+        if key not in meta:
+            fail(f"meta: missing field '{key}'")
+        if not isinstance(meta[key], bool):
+            fail(f"meta.{key}: expected true or false, found {_kind(meta[key])}")
+    boxes = _parse_boxes(obj["results"], "results", fail, max_boxes_per_sample, open_vocabulary=False)
+    tokens, counts, columns = boxes
+    open_vocab: dict[str, int] = {}
+    if EXTENSION_RESULTS in obj:
+        ext_tokens, _, ext = _parse_boxes(obj[EXTENSION_RESULTS], EXTENSION_RESULTS, fail, None, open_vocabulary=True)
+        names, n = np.unique(np.asarray(ext["detection_name"], dtype=object).astype(str), return_counts=True)
+        open_vocab = {str(a): int(b) for a, b in zip(names, n)}
+        if sample_tokens is not None:
+            outside = set(ext_tokens) - set(sample_tokens)
+            if outside:
+                fail(f"{EXTENSION_RESULTS}[{sorted(outside)[0]!r}]: sample token is not in the split")
+    if sample_tokens is not None:
+        _check_split(tokens, sample_tokens, fail)
+    return DetectionResults(
+        source=source,
+        meta=dict(meta),
+        sample_tokens=tuple(tokens),
+        box_sample=np.repeat(np.arange(len(tokens), dtype=np.int64), counts),
+        translation=columns["translation"],
+        size=columns["size"],
+        rotation=columns["rotation"],
+        velocity=columns["velocity"],
+        score=columns["detection_score"],
+        label=columns["label"],
+        attribute=columns["attribute"],
+        num_pts=columns["num_pts"],
+        open_vocabulary=open_vocab,
+    )
+
+
+def _check_split(tokens: list[str], split: Sequence[str], fail) -> None:
+    have, want = set(tokens), set(split)
+    outside = [t for t in tokens if t not in want]
+    if outside:
+        more = f" (and {len(outside) - 1} more)" if len(outside) > 1 else ""
+        fail(f"results[{outside[0]!r}]: sample token is not in the split being evaluated{more}")
+    missing = [t for t in split if t not in have]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        fail(
+            f"results: sample {missing[0]!r} of the split is missing{more}; every sample of the split must be present "
+            "(an empty list where there are no boxes), as the devkit requires"
+        )
+
+
+def _parse_boxes(
+    results: Any, where: str, fail, max_boxes: int | None, *, open_vocabulary: bool
+) -> tuple[list[str], np.ndarray, dict[str, np.ndarray]]:
+    """Turn `{token: [box, ...]}` into column arrays, checking every rule; `fail(msg)` raises."""
+    if not isinstance(results, dict):
+        fail(f"{where}: expected an object keyed by sample token, found {_kind(results)}")
+    tokens = list(results)
+    lists = list(results.values())
+    for token, lst in zip(tokens, lists):
+        if not isinstance(lst, list):
+            fail(f"{where}[{token!r}]: expected a list of boxes, found {_kind(lst)}")
+    counts = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
+    if max_boxes is not None and len(counts) and counts.max() > max_boxes:
+        k = int(np.argmax(counts > max_boxes))
+        fail(f"{where}[{tokens[k]!r}]: {counts[k]} boxes, more than the {max_boxes} allowed per sample")
+    boxes = list(itertools.chain.from_iterable(lists))
+    n = len(boxes)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+
+    def entry(flat: int) -> str:
+        k = int(np.searchsorted(starts, flat, side="right") - 1)
+        return f"{where}[{tokens[k]!r}][{flat - starts[k]}]"
+
+    if not all(type(b) is dict for b in boxes):
+        flat = next(i for i, b in enumerate(boxes) if type(b) is not dict)
+        fail(f"{entry(flat)}: expected an object, found {_kind(boxes[flat])}")
+    columns: dict[str, np.ndarray] = {}
+    for name in BOX_FIELDS:
+        if not all(name in b for b in boxes):
+            flat = next(i for i, b in enumerate(boxes) if name not in b)
+            fail(f"{entry(flat)}: missing field '{name}'")
+    # sample_token equals its key (the devkit matches a box against the GT of its own sample_token field)
+    box_tokens = [b["sample_token"] for b in boxes]
+    expected = np.repeat(np.arange(len(tokens)), counts)
+    bad = [i for i, (t, k) in enumerate(zip(box_tokens, expected.tolist())) if t != tokens[k]] if n else []
+    if bad:
+        fail(f"{entry(bad[0])}.sample_token: {box_tokens[bad[0]]!r} differs from the sample it is listed under")
+    for name, width in _VECTORS:
+        columns[name] = _vectors([b[name] for b in boxes], width, lambda i, msg, f=name: fail(f"{entry(i)}.{f}: {msg}"))
+    columns["detection_score"] = _vectors(
+        [b["detection_score"] for b in boxes],
+        0,
+        lambda i, msg: fail(f"{entry(i)}.detection_score: {msg}"),
+    )
+    size = columns["size"]
+    bad_size = np.flatnonzero(~(size > 0).all(axis=1))
+    if len(bad_size):
+        i = int(bad_size[0])
+        fail(f"{entry(i)}.size: sizes must be > 0, found {size[i].tolist()}")
+    norm = np.linalg.norm(columns["rotation"], axis=1)
+    bad_q = np.flatnonzero(np.abs(norm - 1.0) > UNIT_TOLERANCE)
+    if len(bad_q):
+        i = int(bad_q[0])
+        fail(f"{entry(i)}.rotation: not a unit quaternion (norm {norm[i]:.9g}, tolerance {UNIT_TOLERANCE:g})")
+    names = [b["detection_name"] for b in boxes]
+    attrs = [b["attribute_name"] for b in boxes]
+    for field_name, values in (("detection_name", names), ("attribute_name", attrs)):
+        if not all(type(v) is str for v in values):
+            i = next(i for i, v in enumerate(values) if type(v) is not str)
+            fail(f"{entry(i)}.{field_name}: expected a string, found {_kind(values[i])}")
+    if open_vocabulary:
+        known = set(DETECTION_NAMES)
+        for i, v in enumerate(names):
+            if v in known or not v.strip():
+                why = "a nuScenes detection class belongs in 'results'" if v else "an empty class name"
+                fail(f"{entry(i)}.detection_name: {v!r} is {why}")
+        for i, v in enumerate(attrs):
+            if v:
+                fail(f"{entry(i)}.attribute_name: {v!r}; open-vocabulary boxes have no attribute (use '')")
+        columns["label"] = np.full(n, -1, dtype=np.int64)
+        columns["attribute"] = np.full(n, -1, dtype=np.int64)
+    else:
+        columns["label"] = _lookup(names, DETECTION_NAMES, lambda i, v: fail(_unknown(entry(i), "detection_name", v)))
+        columns["attribute"] = (
+            _lookup(attrs, ("", *ATTRIBUTE_NAMES), lambda i, v: fail(_unknown(entry(i), "attribute_name", v))) - 1
+        )
+    num_pts = [b.get("num_pts", -1) for b in boxes]
+    if not all(type(v) is int for v in num_pts):
+        i = next(i for i, v in enumerate(num_pts) if type(v) is not int)
+        fail(f"{entry(i)}.num_pts: expected an integer, found {_kind(num_pts[i])}")
+    columns["num_pts"] = np.asarray(num_pts, dtype=np.int64).reshape(n)
+    ext = [b.get(EXTENSION_BOX) for b in boxes]
+    for i, v in enumerate(ext):
+        if v is not None and type(v) is not dict:
+            fail(f"{entry(i)}.{EXTENSION_BOX}: expected an object, found {_kind(v)}")
+    if open_vocabulary:
+        columns["detection_name"] = np.asarray(names, dtype=object)
+    return tokens, counts, columns
+
+
+def _vectors(values: list, width: int, fail) -> np.ndarray:
+    """(N, width) float64 from a list of number lists (width 0: (N,) from numbers); finite, right length."""
+    n = len(values)
+    try:
+        if width:
+            if not all(type(v) is list and len(v) == width for v in values):
+                raise TypeError
+            flat = itertools.chain.from_iterable(values)
+            out = np.fromiter(flat, dtype=np.float64, count=n * width).reshape(n, width)
+            elems = itertools.chain.from_iterable(values)
+        else:
+            out = np.fromiter(values, dtype=np.float64, count=n)
+            elems = iter(values)
+        if not all(type(x) in (int, float) for x in elems):
+            raise TypeError
+    except (TypeError, ValueError):
+        for i, v in enumerate(values):
+            items = v if width else [v]
+            if width and (type(v) is not list or len(v) != width):
+                fail(i, f"expected a list of {width} numbers, found {_kind(v)}")
+            for x in items:
+                if type(x) not in (int, float):
+                    fail(i, f"expected {'numbers' if width else 'a number'}, found {_kind(x)}")
+        raise AssertionError("unreachable: a malformed value was not found") from None  # pragma: no cover
+    bad = np.flatnonzero(~np.isfinite(out).reshape(n, -1).all(axis=1))
+    if len(bad):
+        i = int(bad[0])
+        fail(i, f"NaN or infinity in {values[i]}")
+    return out
+
+
+def _lookup(values: list[str], names: Sequence[str], fail) -> np.ndarray:
+    """Index of each value in `names`; `fail(i, value)` for the first unknown one."""
+    index = {name: k for k, name in enumerate(names)}
+    out = np.fromiter((index.get(v, -1) for v in values), dtype=np.int64, count=len(values))
+    bad = np.flatnonzero(out < 0)
+    if len(bad):
+        fail(int(bad[0]), values[int(bad[0])])
+    return out
+
+
+def _unknown(where: str, field_name: str, value: str) -> str:
+    allowed = DETECTION_NAMES if field_name == "detection_name" else ("", *ATTRIBUTE_NAMES)
+    return f"{where}.{field_name}: unknown name {value!r} (expected one of {', '.join(map(repr, allowed))})"
+
+
+def _kind(v: Any) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "a boolean"
+    if isinstance(v, (int, float)):
+        return f"the number {v}" if not (isinstance(v, float) and math.isnan(v)) else "NaN"
+    if isinstance(v, str):
+        return f"the string {v[:40]!r}"
+    if isinstance(v, list):
+        return f"a list of {len(v)}"
+    if isinstance(v, dict):
+        return "an object"
+    return type(v).__name__
