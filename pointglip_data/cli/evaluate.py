@@ -21,9 +21,14 @@ HELP = """Score COCO detections against COCO ground truth: the 12 COCO numbers, 
   --out       a report folder: report.json (schemas/report.schema.json), report.md,
               plots/pr_curves.png and plots/ap_per_class.png
 
+The mean AP averages over every evaluated ground-truth class, so results prompted for only some classes score 0 on
+the rest (as pycocotools does). `pointglip detect` writes what it was asked for beside its results
+(dets.json.meta.json); --prompted-only evaluates just those classes, --categories any list. Without either,
+results covering only some classes get a warning.
+
 Bad result entries (unknown image or category, NaN or infinite values, negative sizes, missing fields) stop the
 run with the entry's index and field; --skip-invalid drops them and reports how many.
-Example: pointglip evaluate --gt out/coco_val.json --results dets.json --out report --categories car,truck
+Example: pointglip evaluate --gt out/coco_val.json --results dets.json --out report --prompted-only
 """
 
 
@@ -46,6 +51,11 @@ def evaluate_command(
         help="Evaluate only these categories: names or ids, comma list (e.g. car,truck or 1,3).",
         show_default=False,
     ),
+    prompted_only: bool = typer.Option(
+        False,
+        "--prompted-only",
+        help="Evaluate only the classes detect was prompted for (read from the results' .meta.json record).",
+    ),
     iou_thresholds: str | None = typer.Option(
         None,
         "--iou-thresholds",
@@ -56,7 +66,9 @@ def evaluate_command(
         "1,10,100", "--max-dets", help="Detection caps per image and category (three or more)."
     ),
     score_threshold: float = typer.Option(
-        0.5, "--score-threshold", help="Score from which detections are counted as TP/FP."
+        0.5,
+        "--score-threshold",
+        help="Score from which detections are counted as TP/FP (the F1-maximising score is reported too).",
     ),
     count_iou: float = typer.Option(0.5, "--count-iou", help="IoU at which TP/FP/FN are counted."),
     skip_invalid: bool = typer.Option(
@@ -69,8 +81,12 @@ def evaluate_command(
 ) -> None:
     from pointglip_data.evaluate import EvalSettings, evaluate_arrays, load_detections, load_ground_truth
     from pointglip_data.evaluate.evaluator import resolve_categories
+    from pointglip_data.evaluate.provenance import inputs_provenance
     from pointglip_data.evaluate.settings import COCO_IOU_THRESHOLDS
     from pointglip_data.evaluate.writer import check_report_folder, write_report
+
+    if prompted_only and categories is not None:
+        raise UsageError("--prompted-only and --categories exclude each other")
 
     ious = COCO_IOU_THRESHOLDS if iou_thresholds is None else _floats(iou_thresholds, "--iou-thresholds")
     settings = EvalSettings(
@@ -89,11 +105,20 @@ def evaluate_command(
         truth = load_ground_truth(gt)
         progress.update(task, advance=1, description="evaluate: results")
         dets = load_detections(results, truth, skip_invalid=skip_invalid)
-        if categories is not None:
-            names = [c.strip() for c in categories.split(",") if c.strip()]
+        provenance, notes = inputs_provenance(gt, results)
+        for note in notes:
+            warn(note)
+        if prompted_only:
+            names = _prompted_names(provenance["detect"], results, truth, notes)
+        else:
+            names = None if categories is None else [c.strip() for c in categories.split(",") if c.strip()]
+        if names is not None:
             settings = dataclasses.replace(settings, category_ids=resolve_categories(truth, names))
         progress.update(task, advance=1, description="evaluate: matching")
-        report = evaluate_arrays(truth, dets, settings, started=started)
+        report = dataclasses.replace(evaluate_arrays(truth, dets, settings, started=started), provenance=provenance)
+        coverage = report.coverage_warning()
+        if coverage:
+            warn(coverage)
         progress.update(task, advance=1, description="evaluate: writing report")
         files = write_report(report, out, plots=plots, overwrite=overwrite) if out is not None else None
         progress.update(task, advance=1 if out is not None else 0, description="evaluate: done")
@@ -101,6 +126,32 @@ def evaluate_command(
         print_json(report.to_dict())
     elif not quiet:
         _print_tables(report, files.json.parent if files else None)
+
+
+def _prompted_names(record: dict | None, results: Path, truth, notes: list[str]) -> list[str]:  # noqa: ANN001
+    """The prompted classes that the ground truth has (by name), for --prompted-only."""
+    from pointglip_data.evaluate.provenance import prompted_names, sidecar_path
+
+    if record is None:
+        why = notes[0] if notes else f"{sidecar_path(results)}: not found"
+        raise UsageError(
+            f"--prompted-only needs the record `pointglip detect` writes beside its results ({why}); "
+            "name the classes with --categories instead"
+        )
+    known = set(truth.category_names)
+    names = prompted_names(record)
+    absent = [n for n in names if n not in known]
+    if absent:
+        warn(f"prompted classes absent from {truth.source} are not evaluated: {', '.join(absent)}")
+    kept = [n for n in names if n in known]
+    if not kept:
+        raise UsageError(f"none of the prompted classes ({', '.join(names)}) is a category of {truth.source}")
+    return kept
+
+
+def warn(message: str) -> None:
+    """One `warning:` line on stderr (also under --quiet / --json: warnings are never silenced)."""
+    sys.stderr.write(f"warning: {message}\n")
 
 
 def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalReport
@@ -149,13 +200,35 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
     )
     console.print(
         make_table(
-            f"per class (TP/FP/FN at IoU >= {s.count_iou:g}, score >= {s.score_threshold:g})",
+            f"per class (TP/FP/FN: detections with score >= {s.score_threshold:g} [--score-threshold] "
+            f"matching a box at IoU >= {s.count_iou:g} [--count-iou])",
             ["class", "gt", "dets", "AP", "AP50", "AP75", "AR100", "TP", "FP", "FN"],
             body,
         )
     )
+    rows = [[f"{s.score_threshold:g} (fixed)", *_count_cells(report.counts)]]
+    if report.best_f1 is not None:
+        thr = report.best_f1.score_threshold
+        rows.append([f"{'none' if thr is None else f'{thr:.4g}'} (maximises F1)", *_count_cells(report.best_f1.counts)])
+    console.print(
+        make_table(
+            f"all classes at IoU >= {s.count_iou:g}: the fixed score threshold and the best single one",
+            ["score threshold", "TP", "FP", "FN", "precision", "recall", "F1"],
+            rows,
+        )
+    )
+    record = report.detect_record
+    if record is not None:
+        from pointglip_data.evaluate.provenance import describe
+
+        console.print(f"results from: {describe(record)}")
     if out is not None:
         console.print(f"report: {out / 'report.json'}, {out / 'report.md'}")
+        console.print(f"next: open {out / 'report.md'} (plots in {out / 'plots'})")
+
+
+def _count_cells(c) -> list:  # noqa: ANN001 - Counts
+    return [c.tp, c.fp, c.fn, *("-" if v is None else f"{v:.4f}" for v in (c.precision, c.recall, c.f1))]
 
 
 def _metric(v: float) -> str:

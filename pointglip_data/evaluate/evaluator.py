@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import time
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from pointglip_data.errors import UsageError
+from pointglip_data.errors import PointglipWarning, UsageError
 from pointglip_data.evaluate.accumulate import accumulate
 from pointglip_data.evaluate.coco import CocoDetections, CocoGroundTruth, load_detections, load_ground_truth
 from pointglip_data.evaluate.matching import FALSE_POSITIVE, TRUE_POSITIVE, group_detections, match_detections
+from pointglip_data.evaluate.operating import best_f1_points
+from pointglip_data.evaluate.provenance import inputs_provenance
 from pointglip_data.evaluate.report import CategoryResult, Counts, EvalReport
 from pointglip_data.evaluate.settings import (
     COCO_AREA_RANGES,
@@ -59,7 +64,14 @@ def evaluate(
     dets = load_detections(detections, truth, skip_invalid=skip_invalid, allow_empty=allow_empty)
     category_ids = None if categories is None else resolve_categories(truth, categories)
     settings = EvalSettings(**settings_args, category_ids=category_ids)
-    return evaluate_arrays(truth, dets, settings, started=started)
+    report = evaluate_arrays(truth, dets, settings, started=started)
+    gt_file, results_file = (x if isinstance(x, (str, os.PathLike)) else None for x in (gt, detections))
+    if gt_file is None and results_file is None:
+        return report
+    provenance, notes = inputs_provenance(gt_file, results_file)
+    for note in notes:
+        warnings.warn(note, PointglipWarning, stacklevel=2)
+    return dataclasses.replace(report, provenance=provenance)
 
 
 def resolve_categories(truth: CocoGroundTruth, categories: Sequence[int | str]) -> tuple[int, ...]:
@@ -150,6 +162,9 @@ def evaluate_arrays(
     tp = np.bincount(det_cat[counted & (count_state == TRUE_POSITIVE)], minlength=cat_ids.size)
     fp = np.bincount(det_cat[counted & (count_state == FALSE_POSITIVE)], minlength=cat_ids.size)
     fn = num_regular[:, 0] - tp
+    best_all, best_per_class = best_f1_points(
+        det_score, count_state == TRUE_POSITIVE, count_state == FALSE_POSITIVE, det_cat, num_regular[:, 0]
+    )
     num_dets = np.bincount(det_cat_all[det_sel], minlength=cat_ids.size)
     num_gt = np.bincount(gt_cat[gt_sel], minlength=cat_ids.size)
     names = [truth.category_names[i] for i in truth.category_index(cat_ids)]
@@ -161,7 +176,7 @@ def evaluate_arrays(
         per_class.append(CategoryResult(
             id=cid, name=name, num_ground_truth=int(num_gt[k]), num_detections=int(num_dets[k]),
             ap=float(s[0]), ap50=float(s[1]), ap75=float(s[2]), ar100=float(s[8]),
-            counts=Counts.of(int(tp[k]), int(fp[k]), int(fn[k])),
+            counts=Counts.of(int(tp[k]), int(fp[k]), int(fn[k])), best_f1=best_per_class[k],
         ))  # fmt: skip
     return EvalReport(
         settings=settings,
@@ -179,6 +194,7 @@ def evaluate_arrays(
         num_skipped=dets.num_skipped,
         skipped_examples=dets.skipped_reasons,
         seconds=time.perf_counter() - started,
+        best_f1=best_all,
     )
 
 

@@ -70,6 +70,20 @@ class Counts:
 
 
 @dataclass(frozen=True)
+class OperatingPoint:
+    """Counts at the score threshold that maximises F1 (IoU settings.count_iou): the detector's best single cut.
+
+    score_threshold None: no cut gives a true positive, so the best is to count nothing (TP 0, FP 0, FN all).
+    """
+
+    score_threshold: float | None
+    counts: Counts
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"score_threshold": self.score_threshold, **self.counts.to_dict()}
+
+
+@dataclass(frozen=True)
 class CategoryResult:
     """One category: AP (IoU 0.50:0.95), AP50, AP75 and AR100 as pycocotools' summary would give them for this
     category alone (-1 when it has no counted ground truth), plus counts at the report's operating point."""
@@ -83,9 +97,10 @@ class CategoryResult:
     ap75: float
     ar100: float
     counts: Counts
+    best_f1: OperatingPoint | None = None  # this category's own F1-maximising score
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "id": self.id,
             "name": self.name,
             "num_ground_truth": self.num_ground_truth,
@@ -96,6 +111,9 @@ class CategoryResult:
             "AR100": self.ar100,
             **self.counts.to_dict(),
         }
+        if self.best_f1 is not None:
+            out["best_f1"] = self.best_f1.to_dict()
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,7 +122,9 @@ class EvalReport:
 
     stats: the 12 COCO numbers in pycocotools' order (STAT_NAMES). precision / scores: (T, R, K, A, M) and recall:
     (T, K, A, M) float64, pycocotools' `eval` arrays over settings.iou_thresholds, recall_thresholds, the evaluated
-    categories (in `categories` order), area ranges and max_dets. counts: TP/FP/FN summed over categories.
+    categories (in `categories` order), area ranges and max_dets. counts: TP/FP/FN summed over categories at
+    settings.score_threshold; best_f1: the same at the one score threshold that maximises F1 over all categories.
+    provenance: what produced the inputs (`inputs_provenance`: file hashes and detect's sidecar), when known.
     """
 
     settings: EvalSettings
@@ -122,6 +142,8 @@ class EvalReport:
     num_skipped: int
     skipped_examples: tuple[str, ...]
     seconds: float  # wall time of the evaluation (not written to report.json, whose bytes depend only on inputs)
+    best_f1: OperatingPoint | None = None
+    provenance: dict[str, Any] | None = None
 
     @property
     def summary(self) -> dict[str, float]:
@@ -146,6 +168,50 @@ class EvalReport:
             if c.id == key or c.name == key:
                 return c
         raise KeyError(key)
+
+    @property
+    def detect_record(self) -> dict[str, Any] | None:
+        """detect's sidecar of the results (backend, checkpoint, prompt, prompted classes), when it was found."""
+        return (self.provenance or {}).get("detect")
+
+    def without_detections(self) -> tuple[str, ...]:
+        """Evaluated categories with ground truth but not one detection: each scores AP 0 in the mean."""
+        return tuple(c.name for c in self.categories if c.num_detections == 0 and c.num_ground_truth > 0)
+
+    def unprompted(self) -> tuple[str, ...] | None:
+        """Evaluated categories with ground truth that the detector was never asked for (None: no detect record)."""
+        record = self.detect_record
+        if record is None:
+            return None
+        prompted = {c["name"] for c in record["classes"]}
+        return tuple(c.name for c in self.categories if c.name not in prompted and c.num_ground_truth > 0)
+
+    def coverage_warning(self) -> str | None:
+        """One line when the mean covers classes the results never tried (prompted only some of the ground truth's
+        classes, or, without a detect record, detected only some of them), saying how to restrict; else None."""
+        unprompted = self.unprompted()
+        scored = [c for c in self.categories if c.num_ground_truth > 0]
+        if unprompted is not None:
+            if not unprompted:
+                return None
+            kept = [c.name for c in scored if c.name not in unprompted]
+            what = f"was prompted for {len(kept)} of the {len(scored)} evaluated ground-truth classes"
+            missing, fix, tail = unprompted, "--prompted-only", "the classes it was asked for"
+        else:
+            missing = self.without_detections()
+            if not missing or len(missing) == len(scored):
+                return None
+            kept = [c.name for c in scored if c.name not in missing]
+            what = f"has detections for only {len(kept)} of the {len(scored)} evaluated ground-truth classes"
+            fix, tail = None, "the classes it detected"
+        arg = ",".join(kept)
+        arg = f'"{arg}"' if " " in arg else arg
+        restrict = f"{fix} or --categories {arg}" if fix else f"--categories {arg}"
+        shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
+        return (
+            f"{self.results} {what}: the {len(missing)} others ({shown}) score AP 0 and pull the mean down; "
+            f"{restrict} scores only {tail}"
+        )
 
     def pr_curves(self, area: int = 0, max_det: int = -1) -> np.ndarray:
         """(K, T, R) precision at each recall threshold, per category and IoU threshold (area range and max_dets
@@ -174,7 +240,9 @@ class EvalReport:
                 "score_threshold": self.settings.score_threshold,
                 **self.counts.to_dict(),
             },
+            "best_f1": None if self.best_f1 is None else {"iou": self.settings.count_iou, **self.best_f1.to_dict()},
             "categories": [c.to_dict() for c in self.categories],
+            "provenance": self.provenance,
         }
         if curves:
             curves_khr = self.pr_curves()
@@ -191,7 +259,7 @@ class EvalReport:
 
 
 def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> str:
-    """report.md: the summary, the counts, a per-category table, the plots and the settings."""
+    """report.md: the summary, the counts, a per-category table, the plots, the settings and the inputs' provenance."""
     s = report.settings
     lines = [
         "# Detection evaluation report",
@@ -202,6 +270,11 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
         + (f"; {report.num_skipped:,} invalid entries skipped" if report.num_skipped else "")
         + ")",
         f"- Evaluated with pointglip-data {__version__}: identical to pycocotools COCOeval (iouType bbox).",
+    ]
+    warning = report.coverage_warning()
+    if warning:
+        lines.append(f"- **Warning**: {warning}.")
+    lines += [
         "",
         "## Summary",
         "",
@@ -212,29 +285,47 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
         f"| {name} | {label.replace('|', chr(92) + '|')} | {_num(v)} |"  # a bare | would split the table cell
         for name, label, v in zip(STAT_NAMES, stat_labels(s), report.stats)
     ]
-    c = report.counts
+    c, b = report.counts, report.best_f1
     lines += [
         "",
-        f"## Counts at IoU >= {s.count_iou:g} and score >= {s.score_threshold:g}",
+        f"## Counts at IoU >= {s.count_iou:g}",
         "",
-        "| TP | FP | FN | Precision | Recall | F1 |",
-        "|---:|---:|---:|---:|---:|---:|",
-        f"| {c.tp:,} | {c.fp:,} | {c.fn:,} | {_num(c.precision)} | {_num(c.recall)} | {_num(c.f1)} |",
+        f"A detection is a true positive when its IoU with a still unmatched ground-truth box is >= {s.count_iou:g}"
+        " (pycocotools' greedy matching, highest score first), and it is counted only when its score is at least the"
+        f" threshold. The fixed threshold {s.score_threshold:g} (`--score-threshold`) suits calibrated scores; the"
+        " F1-maximising threshold is the best that any single threshold does on these results.",
+        "",
+        "| Score threshold | TP | FP | FN | Precision | Recall | F1 |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+        _counts_row(f"{s.score_threshold:g} (fixed)", c),
+    ]
+    if b is not None:
+        lines.append(_counts_row(f"{_threshold(b.score_threshold)} (maximises F1)", b.counts))
+    lines += [
         "",
         "## Per category",
         "",
-        "| Category | id | GT | Dets | AP | AP50 | AP75 | AR100 | TP | FP | FN |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"TP / FP / FN at score >= {s.score_threshold:g}; best F1: the category's F1 at its own best threshold.",
+        "",
+        "| Category | id | GT | Dets | AP | AP50 | AP75 | AR100 | TP | FP | FN | best F1 | at score |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in report.categories:
+        bf = r.best_f1
+        at = "-" if bf is None or bf.score_threshold is None else f"{bf.score_threshold:.4g}"
+        best = f"{_num(bf.counts.f1) if bf is not None else '-'} | {at}"
         lines.append(
             f"| {r.name} | {r.id} | {r.num_ground_truth:,} | {r.num_detections:,} | {_num(r.ap)} | {_num(r.ap50)} "
-            f"| {_num(r.ap75)} | {_num(r.ar100)} | {r.counts.tp:,} | {r.counts.fp:,} | {r.counts.fn:,} |"
+            f"| {_num(r.ap75)} | {_num(r.ar100)} | {r.counts.tp:,} | {r.counts.fp:,} | {r.counts.fn:,} | {best} |"
         )
     lines += ["", "A value of `-` means undefined: the category has no counted ground truth (pycocotools: -1)."]
+    missing = report.without_detections()
+    if missing:
+        lines.append(f"Categories without a single detection (AP 0): {', '.join(missing)}.")
     if plots:
         lines += ["", "## Plots", ""]
         lines += [f"![{title}]({path})" for title, path in plots.items()]
+    names = {r.id: r.name for r in report.categories}
     lines += [
         "",
         "## Settings",
@@ -244,10 +335,52 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
         f"- Max detections per image and category: {', '.join(str(m) for m in s.max_dets)}",
         "- Area ranges (ground-truth `area`): "
         + ", ".join(f"{label} [{lo:g}, {hi:g}]" for label, lo, hi in s.area_ranges),
-        f"- Categories: {'all' if s.category_ids is None else ', '.join(str(i) for i in s.category_ids)}",
+        "- Categories: "
+        + (
+            f"all {len(report.categories)} of the ground truth"
+            if s.category_ids is None
+            else ", ".join(f"{names.get(i, i)} ({i})" for i in s.category_ids)
+        ),
         "",
     ]
+    lines += _provenance_lines(report)
     return "\n".join(lines)
+
+
+def _provenance_lines(report: EvalReport) -> list[str]:
+    prov = report.provenance or {}
+    lines = ["## Inputs and provenance", ""]
+    gt_sha, res_sha = prov.get("ground_truth_sha256"), prov.get("results_sha256")
+    lines.append(f"- Ground truth: `{report.ground_truth}`" + (f", SHA-256 `{gt_sha}`" if gt_sha else ""))
+    lines.append(f"- Results: `{report.results}`" + (f", SHA-256 `{res_sha}`" if res_sha else ""))
+    record = report.detect_record
+    if record is None:
+        lines.append(
+            "- Produced by: unknown (no `pointglip detect` record `<results>.meta.json` beside the results file)"
+        )
+    else:
+        produced = f"- Produced by: `pointglip detect` (pointglip-data {record['toolkit_version']}), backend `{record['backend']}`"
+        if record.get("checkpoint"):
+            produced += f", checkpoint `{record['checkpoint']}`"
+        if record.get("weights"):
+            produced += f", weights `{record['weights']}`"
+        lines.append(produced)
+        if record.get("images"):
+            lines.append(f"- Run on the images of: `{record['images']}` ({record.get('num_images') or 0:,} images)")
+        lines.append(f"- Prompt: `{record['prompt']}`" if record.get("prompt") else "- Prompt: the default classes")
+        lines.append("- Prompted classes: " + ", ".join(f"{c['name']} ({c['category_id']})" for c in record["classes"]))
+        if record.get("settings"):
+            lines.append("- Detect settings: " + ", ".join(f"{k} {v}" for k, v in record["settings"].items()))
+    lines.append("")
+    return lines
+
+
+def _counts_row(label: str, c: Counts) -> str:
+    return f"| {label} | {c.tp:,} | {c.fp:,} | {c.fn:,} | {_num(c.precision)} | {_num(c.recall)} | {_num(c.f1)} |"
+
+
+def _threshold(score: float | None) -> str:
+    return "none (no true positive)" if score is None else f"{score:.4g}"
 
 
 def _num(v: float | None) -> str:
