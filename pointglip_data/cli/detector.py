@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import typer
 
+from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, progress_bar, stderr, stdout
-from pointglip_data.errors import OutputError, UsageError
+from pointglip_data.errors import UsageError
 
 TRAIN_HELP = """Train the built-in grounding detector on a COCO split (e.g. a fewshot split of convert's output).
 
@@ -42,14 +42,6 @@ def register(app: typer.Typer) -> None:
     app.command("demo", help=DEMO_HELP)(demo)
 
 
-def set_threads(threads: int) -> None:
-    """Torch's intra-op threads for this process (0: all cores)."""
-    from pointglip_data.detector.config import machine_cores
-    from pointglip_data.errors import require
-
-    require("torch", "detector").set_num_threads(threads or machine_cores())
-
-
 def _show_progress(quiet: bool, json_out: bool) -> bool:
     return not (quiet or json_out) and sys.stderr.isatty()
 
@@ -71,7 +63,7 @@ def train(
     patience: int = typer.Option(8, "--patience", help="Stop after this many epochs without a better val AP50."),
     batch: int = typer.Option(8, "--batch", help="Images per step."),
     lr: float = typer.Option(2e-3, "--lr", help="AdamW learning rate (warmup, then cosine decay)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of weights, data order and augmentation."),
+    seed: int = options.seed("Seed of weights, data order and augmentation."),
     image_size: int = typer.Option(320, "--image-size", help="Long side of the network input in pixels."),
     image_field: str = typer.Option(
         "file_name",
@@ -106,9 +98,9 @@ def train(
         0, "--threads", help="Torch threads; 0 = all cores (1 is faster when other processes share the cores)."
     ),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from last.pt."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a run already in --out."),
-    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
+    overwrite: bool = options.overwrite("Replace a run already in --out."),
+    json_out: bool = options.json_out("Print the result as JSON on stdout."),
+    quiet: bool = options.quiet(),
 ) -> None:
     from pointglip_data.detector.config import ModelConfig, TrainConfig
 
@@ -174,31 +166,11 @@ def run_training(
     quiet=False,
     val_images_root=None,
 ):  # noqa: ANN001
-    """`detector.train.train` with a progress bar (loss, validation AP50, ETA) and a line per epoch."""
+    """The library's `detector.train.train`, with a progress bar (loss, validation AP50, ETA) or a line per epoch."""
     from pointglip_data.detector.train import train as train_detector
 
     with progress_bar(show_progress) as progress:
-        task = progress.add_task("training", total=None)
-        state = {"best": None}
-
-        def on_step(info: dict) -> None:
-            progress.update(
-                task,
-                total=cfg.epochs * info["steps"],
-                advance=1,
-                description=f"epoch {info['epoch']}/{cfg.epochs} loss {info['loss']:.3f}"
-                + (f" best AP50 {state['best']:.3f}" if state["best"] is not None else ""),
-            )
-
-        def on_epoch(rec: dict) -> None:
-            if rec["best"]:
-                state["best"] = rec["val_ap50"]
-            if not quiet and not show_progress:
-                stderr().print(
-                    f"epoch {rec['epoch']}: loss {rec['loss']:.3f} val AP50 {rec['val_ap50']:.3f}"
-                    f"{' (best)' if rec['best'] else ''} [{rec['train_seconds'] + rec['val_seconds']:.1f}s]"
-                )
-
+        on_step, on_epoch = training_callbacks(progress, cfg.epochs, show_progress=show_progress, quiet=quiet)
         return train_detector(
             cfg,
             train_json,
@@ -212,6 +184,33 @@ def run_training(
             on_step=on_step,
             on_epoch=on_epoch,
         )
+
+
+def training_callbacks(progress, epochs: int, *, show_progress: bool, quiet: bool):  # noqa: ANN001, ANN201
+    """`(on_step, on_epoch)` for `detector.train.train` that drive `progress` (a rich Progress) or, without a bar,
+    print one line per epoch on stderr (nothing when `quiet`)."""
+    task = progress.add_task("training", total=None)
+    state: dict = {"best": None}
+
+    def on_step(info: dict) -> None:
+        progress.update(
+            task,
+            total=epochs * info["steps"],
+            advance=1,
+            description=f"epoch {info['epoch']}/{epochs} loss {info['loss']:.3f}"
+            + (f" best AP50 {state['best']:.3f}" if state["best"] is not None else ""),
+        )
+
+    def on_epoch(rec: dict) -> None:
+        if rec["best"]:
+            state["best"] = rec["val_ap50"]
+        if not quiet and not show_progress:
+            stderr().print(
+                f"epoch {rec['epoch']}: loss {rec['loss']:.3f} val AP50 {rec['val_ap50']:.3f}"
+                f"{' (best)' if rec['best'] else ''} [{rec['train_seconds'] + rec['val_seconds']:.1f}s]"
+            )
+
+    return on_step, on_epoch
 
 
 def detect(
@@ -236,7 +235,8 @@ def detect(
         show_default=False,
     ),
     image_field: str = typer.Option("file_name", "--image-field", help="file_name (depth) or camera_file_name."),
-    score_thr: float = typer.Option(0.05, "--score-thr", help="Drop detections scoring below this."),
+    score_threshold: float = options.score_threshold("Drop detections scoring below this.", 0.05),
+    score_thr: float | None = options.hidden_alias("--score-thr"),
     nms_iou: float = typer.Option(0.6, "--nms-iou", help="Per-class NMS IoU threshold."),
     max_dets: int = typer.Option(100, "--max-dets", help="Keep at most this many detections per image."),
     batch: int = typer.Option(4, "--batch", help="Images per forward pass."),
@@ -244,7 +244,7 @@ def detect(
         None, "--device", help="cpu or cuda (default: cuda when present).", show_default=False
     ),
     threads: int = typer.Option(0, "--threads", help="Torch threads on CPU; 0 = all cores."),
-    seed: int = typer.Option(0, "--seed", help="random-boxes: seed of the boxes."),
+    seed: int = options.seed("random-boxes: seed of the boxes."),
     size_prior: Path | None = typer.Option(
         None,
         "--size-prior",
@@ -252,72 +252,45 @@ def detect(
         show_default=False,
     ),
     with_names: bool = typer.Option(False, "--with-names", help="Add category_name to every result."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out file."),
-    json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
+    overwrite: bool = options.overwrite("Replace an existing --out file."),
+    json_out: bool = options.json_out("Print the summary as JSON on stdout."),
+    quiet: bool = options.quiet(),
 ) -> None:
-    from pointglip_data.detector.data import load_coco
-    from pointglip_data.detector.infer import DetectSettings, checked_names, open_backend, resolve_categories
-    from pointglip_data.detector.infer import detect as run_detect
-    from pointglip_data.detector.prompt import parse_prompt
-    from pointglip_data.io.jsonio import write_json
-    from pointglip_data.io.schema import validate
+    from pointglip_data.detector.infer import DetectSettings
+    from pointglip_data.workflows.detect import detect_to_file
 
-    settings = DetectSettings(score_thr=score_thr, nms_iou=nms_iou, max_dets=max_dets, batch_size=batch).validate()
-    if threads < 0:
-        raise UsageError(f"--threads must be 0 (all cores) or more, got {threads}")
-    if out.exists() and not overwrite:
-        raise OutputError(f"{out}: exists (pass --overwrite to replace it)")
-    names = parse_prompt(prompt) if prompt is not None else None
-    coco = load_coco(images, image_root, image_field=image_field)
-    model = open_backend(
-        backend,
-        checkpoint=str(checkpoint) if checkpoint else None,
-        weights=str(weights) if weights else None,
-        device=device,
-        seed=seed,
-        train_json=str(size_prior) if size_prior else None,
+    settings = DetectSettings(
+        score_thr=options.pick(score_threshold, score_thr), nms_iou=nms_iou, max_dets=max_dets, batch_size=batch
     )
-    if names is None:
-        names = list(getattr(model, "class_names", None) or coco.categories.values())
-    names = checked_names(model, names)
-    category_ids = resolve_categories(names, coco.categories)
-    absent = any(cid not in coco.categories for cid in category_ids)
-    t0 = time.perf_counter()
-    set_threads(threads)
     with progress_bar(_show_progress(quiet, json_out)) as progress:
-        task = progress.add_task(f"detect ({backend})", total=len(coco.images))
-        results = run_detect(
-            model,
-            coco.images,
-            names,
-            category_ids,
-            settings,
+        task = progress.add_task(f"detect ({backend})", total=None)
+        summary = detect_to_file(
+            images,
+            out,
+            backend=backend,
+            checkpoint=checkpoint,
+            weights=weights,
+            prompt=prompt,
+            image_root=image_root,
+            image_field=image_field,
+            settings=settings,
+            device=device,
+            threads=threads,
+            seed=seed,
+            size_prior=size_prior,
+            with_names=with_names,
+            overwrite=overwrite,
+            on_start=lambda n: progress.update(task, total=n),
             on_batch=lambda n: progress.advance(task, n),
-            with_names=with_names or absent,
         )
-    validate(results, "detections")
-    write_json(out, results, indent=False)
-    seconds = time.perf_counter() - t0
-    counts = {n: 0 for n in names}
-    for r in results:
-        counts[names[category_ids.index(r["category_id"])]] += 1
-    summary = {
-        "out": str(out),
-        "backend": backend,
-        "images": len(coco.images),
-        "detections": len(results),
-        "per_class": counts,
-        "seconds": round(seconds, 2),
-    }
     if json_out:
-        print_json(summary)
+        print_json(summary.to_dict())
     elif not quiet:
-        rows = [[n, cid, counts[n]] for n, cid in zip(names, category_ids)]
+        rows = [[n, cid, summary.per_class[n]] for n, cid in zip(summary.names, summary.category_ids)]
         stdout().print(
             make_table(
-                f"detect ({backend}): {len(results)} detections on {len(coco.images)} images "
-                f"in {seconds:.1f}s -> {out}",
+                f"detect ({backend}): {summary.detections} detections on {summary.images} images "
+                f"in {summary.seconds:.1f}s -> {out}",
                 ["class", "category id", "detections"],
                 rows,
             )
@@ -328,25 +301,59 @@ def demo(
     out: Path = typer.Option(Path("demo"), "--out", help="Folder for every stage's output."),
     tiny: bool = typer.Option(False, "--tiny", help="A minimal run (CI): fewer scenes, epochs and images."),
     shots: int = typer.Option(10, "--shots", help="K of the instances few-shot split."),
-    seed: int = typer.Option(0, "--seed", help="Seed of every stage."),
+    seed: int = options.seed("Seed of every stage."),
     epochs: int | None = typer.Option(None, "--epochs", help="Override the maximum epochs.", show_default=False),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Start over in an existing --out."),
-    json_out: bool = typer.Option(False, "--json", help="Print the evaluation summary as JSON on stdout."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the final evaluation table."),
+    overwrite: bool = options.overwrite("Start over in an existing --out."),
+    json_out: bool = options.json_out("Print the evaluation summary as JSON on stdout."),
+    quiet: bool = options.quiet("Print only the final evaluation table."),
 ) -> None:
-    from pointglip_data.detector.demo import DemoConfig, run_demo
+    from pointglip_data.workflows.demo import DemoConfig, run_demo
 
     cfg = DemoConfig.tiny(seed=seed, shots=shots) if tiny else DemoConfig(seed=seed, shots=shots)
     if epochs is not None:
         cfg = cfg.with_epochs(epochs)
-    outcome = run_demo(
-        cfg,
-        out,
-        overwrite=overwrite,
-        log=None if (quiet or json_out) else stderr().print,
-        show_progress=_show_progress(quiet, json_out),
-    )
+    talk = not (quiet or json_out)
+    show_progress = _show_progress(quiet, json_out)
+    with progress_bar(show_progress) as progress:
+        on_step, on_epoch = training_callbacks(progress, cfg.train.epochs, show_progress=show_progress, quiet=not talk)
+        result = run_demo(
+            cfg,
+            out,
+            overwrite=overwrite,
+            on_stage=(lambda name: stderr().print(f"demo: {name}")) if talk else None,
+            on_step=on_step,
+            on_epoch=on_epoch,
+        )
     if json_out:
-        print_json(outcome.summary)
+        print_json(result.to_dict())
         return
-    stdout().print(outcome.table)
+    stdout().print(demo_table(result))
+
+
+def demo_table(result):  # noqa: ANN001, ANN201
+    """The demo's result as rich renderables: AP, AP50, AP75 of the detector and both baselines, then the
+    detector's AP per class, the report's path, and a note when the run was too short to mean anything."""
+    from rich.console import Group
+
+    def metric(v: float) -> str:
+        return "-" if v < 0 else f"{v:.4f}"
+
+    cfg = result.config
+    head = make_table(
+        f"demo: {cfg.shots}-shot split ({result.train_images} images), {result.val_images} val images, "
+        f"best epoch {result.best_epoch} of {result.epochs_run}",
+        ["model", "AP", "AP50", "AP75", "detections"],
+        [[s.model, metric(s.ap), metric(s.ap50), metric(s.ap75), s.detections] for s in result.scores],
+    )
+    per_class = make_table(
+        "detector per class (val)",
+        ["class", "gt", "AP", "AP50", "AP75"],
+        [[c.name, c.gt, metric(c.ap), metric(c.ap50), metric(c.ap75)] for c in result.per_class],
+    )
+    lines = [head, per_class, f"report: {result.report}"]
+    if result.short_run:
+        lines.append(
+            f"note: {cfg.train.epochs} epochs check the chain, they do not train a useful detector "
+            "(the full demo and docs/benchmarks.md do)"
+        )
+    return Group(*lines)

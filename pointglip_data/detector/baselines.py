@@ -12,9 +12,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from pointglip_data.detector.data import CocoImage
 from pointglip_data.detector.depthgeom import lift, read_depth
-from pointglip_data.detector.infer import Detections
+from pointglip_data.detector.records import CocoImage, Detections
 
 RANDOM_BOXES_PER_CLASS = 20
 

@@ -14,25 +14,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from pointglip_data.detector.depthgeom import hha_image
 from pointglip_data.detector.prompt import normalize_name
+from pointglip_data.detector.records import CocoImage, read_image_rgb  # re-exported: the leaf module holds them
 from pointglip_data.errors import CocoFormatError, UsageError
 from pointglip_data.io.jsonio import read_json
 
 MIN_BOX_SIDE = 2.0  # input pixels; smaller remnants of cropped boxes are dropped
 MIN_KEPT_FRACTION = 0.3  # a box cut by a crop is kept while at least this share of it stays inside
-
-
-@dataclass(frozen=True)
-class CocoImage:
-    """One image of a COCO file: its id, path on disk (resolved), size in pixels, and where the record has them
-    (convert writes both) its 16-bit depth map (`depth_file`) and camera intrinsic (`cam_intrinsic`, 3x3)."""
-
-    id: int
-    path: Path
-    width: int
-    height: int
-    depth_path: Path | None = None
-    intrinsic: tuple[tuple[float, ...], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -156,14 +145,6 @@ def _ceil32(x: float) -> int:
     return int(math.ceil(round(x) / 32.0) * 32)
 
 
-def read_image_rgb(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB; a grey or 16-bit file is converted; an unreadable one raises UsageError."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise UsageError(f"{path}: cannot read image")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
 class ImageCache:
     """Decoded images resized to the model's scale: `get(image) -> ((h, w, 3) uint8, scale)`; kept in memory unless
     `keep` is False (one pass over a large set). `encoding`: "rendering" (the 8-bit image file) or "hha" (see
@@ -179,8 +160,6 @@ class ImageCache:
         hit = self._store.get(image.path)
         if hit is None:
             if self.encoding == "hha":
-                from pointglip_data.detector.depthgeom import hha_image
-
                 rgb = hha_image(image)
             else:
                 rgb = read_image_rgb(image.path)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pointglip_data.detector.data import CocoImage, read_image_rgb
+from pointglip_data.detector.records import CocoImage, read_image_rgb
 from pointglip_data.errors import UsageError
 
 ROAD_ROWS = 0.2  # the lowest fifth of the image is taken to show the road

@@ -1,6 +1,6 @@
 """Inference: any backend's candidates -> thresholds, per-class NMS, top-k -> standard COCO results.
 
-`detect(backend, coco, names, ...)` is the one path every backend goes through, so `--score-thr`, `--nms-iou` and
+`detect(backend, coco, names, ...)` is the one path every backend goes through, so `--score-threshold`, `--nms-iou` and
 `--max-dets` mean the same thing for the built-in model, the Hugging Face adapters and the baselines.
 """
 
@@ -16,19 +16,10 @@ import numpy as np
 
 from pointglip_data.detector.data import CocoImage, ImageBoxes, ImageCache, canvas_size, make_sample
 from pointglip_data.detector.prompt import build_caption, normalize_name
+from pointglip_data.detector.records import Detections  # re-exported: the leaf module holds it
 from pointglip_data.errors import ModelError, PointglipWarning, UsageError, require
 
 PRE_NMS_TOPK = 1000
-
-
-@dataclass(frozen=True)
-class Detections:
-    """Candidate boxes of one image: `boxes_xyxy` (N, 4) float64 original-image pixels, `scores` (N,) in [0, 1],
-    `labels` (N,) int64 index into the prompt's names."""
-
-    boxes_xyxy: np.ndarray
-    scores: np.ndarray
-    labels: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -42,7 +33,7 @@ class DetectSettings:
 
     def validate(self) -> DetectSettings:
         if not 0.0 <= self.score_thr < 1.0:
-            raise UsageError(f"--score-thr {self.score_thr} is outside [0, 1)")
+            raise UsageError(f"--score-threshold {self.score_thr} is outside [0, 1)")
         if not 0.0 < self.nms_iou <= 1.0:
             raise UsageError(f"--nms-iou {self.nms_iou} is outside (0, 1]")
         if self.max_dets < 1 or self.batch_size < 1:

@@ -59,7 +59,7 @@ def test_train_then_detect_then_evaluate(cli, toy_data, tmp_path):
     assert max(per_image.values()) <= 100
     res = cli("evaluate", "--gt", toy_data.val, "--results", dets, "--json")
     assert res.code == 0, res.err
-    assert "stats" in json.loads(res.out) or "summary" in json.loads(res.out)
+    validate(json.loads(res.out), "report")
 
 
 def test_detect_prints_a_table_and_refuses_to_overwrite(cli, toy_data, toy_run, tmp_path):

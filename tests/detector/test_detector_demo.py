@@ -27,7 +27,8 @@ def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path, ci_repor
     assert summary["epochs_run"] == 2 and (out / "run" / "best.pt").is_file()
     validate(json.loads((out / "dets.json").read_text()), "detections")
     report = json.loads((out / "report" / "report.json").read_text())
-    assert report["stats"] if "stats" in report else report
+    validate(report, "report")
+    assert report["summary"]["AP"] == summary["scores"]["detector"]["AP"]
     assert (out / "report" / "report.md").is_file()
     # Splits came from fewshot, boxes from convert, images on disk from convert too.
     assert (out / "splits" / "instances_10shot_seed0.json").is_file()

@@ -5,6 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from pointglip_data.detector.records import Detections
 from pointglip_data.errors import ModelError, require
 from pointglip_data.io.jsonio import read_json
 
@@ -52,10 +55,6 @@ def load_hf_folder(weights: str | Path, model_type: str, model_class: str, devic
 
 def query_candidates(boxes_xyxy: Any, scores: Any) -> Any:
     """(Q, 4) query boxes in image pixels and (Q, C) class scores -> `Detections` of every (query, class) pair."""
-    import numpy as np
-
-    from pointglip_data.detector.infer import Detections
-
     torch = require("torch", "detector")
     q, c = scores.shape
     boxes = boxes_xyxy[:, None, :].expand(q, c, 4).reshape(-1, 4)

@@ -9,8 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pointglip_data.detector.backends.hf_common import query_candidates
-from pointglip_data.detector.data import CocoImage, read_image_rgb
-from pointglip_data.detector.infer import Detections
+from pointglip_data.detector.records import CocoImage, Detections, read_image_rgb
 from pointglip_data.errors import require
 
 

@@ -1,0 +1,47 @@
+"""Leaf records shared by the detector's modules (data, depthgeom, infer, baselines, backends).
+
+This module imports nothing from the rest of the detector, so every other module can import it at top level
+without a cycle: `CocoImage` (one image of a COCO file), `Detections` (one image's candidate boxes) and
+`read_image_rgb` (the one image decoder).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pointglip_data.errors import UsageError
+
+
+@dataclass(frozen=True)
+class CocoImage:
+    """One image of a COCO file: its id, path on disk (resolved), size in pixels, and where the record has them
+    (convert writes both) its 16-bit depth map (`depth_file`) and camera intrinsic (`cam_intrinsic`, 3x3)."""
+
+    id: int
+    path: Path
+    width: int
+    height: int
+    depth_path: Path | None = None
+    intrinsic: tuple[tuple[float, ...], ...] | None = None
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Candidate boxes of one image: `boxes_xyxy` (N, 4) float64 original-image pixels, `scores` (N,) in [0, 1],
+    `labels` (N,) int64 index into the prompt's names."""
+
+    boxes_xyxy: np.ndarray
+    scores: np.ndarray
+    labels: np.ndarray
+
+
+def read_image_rgb(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB; a grey or 16-bit file is converted; an unreadable one raises UsageError."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise UsageError(f"{path}: cannot read image")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
