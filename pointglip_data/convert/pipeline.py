@@ -5,7 +5,7 @@ OUT/
   depth/CAM/<sample>.png    16-bit depth, metres x 256 (COCO `depth_file`)
   sparse/<sample>.npz       projected points per camera (--format sparse|both)
   camera/CAM/<sample>.jpg   the camera image at the output resolution (--camera-images)
-  coco_<split>.json, boxes.parquet, manifest.json
+  coco_<split>.json, boxes.parquet, boxes2d.parquet, manifest.json
   .work/                    settings and one record per finished keyframe: what makes a rerun resume
 
 Each keyframe job writes its files atomically and its record last; the COCO files, tensors and manifest are
@@ -31,7 +31,7 @@ from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.encode import encode_depth_png, encode_png, render_depth
 from pointglip_data.convert.keyframe import CULL_REASONS, DepthBuffers, KeyframeResult, process_keyframe
 from pointglip_data.convert.sparse import encode_sparse
-from pointglip_data.convert.tensors import BoxTensors, pad_boxes, write_box_tensors
+from pointglip_data.convert.tensors import BoxTensors, pad_boxes, write_box_tensors, write_boxes2d_table
 from pointglip_data.errors import DatasetFormatError, OutputError, PointglipError, UsageError
 from pointglip_data.io.atomic import atomic_write_bytes, remove_stale_temporaries
 from pointglip_data.io.jsonio import dumps_json, read_json, write_json
@@ -330,7 +330,7 @@ def prepare_output(out: Path, settings: dict[str, Any], overwrite: bool) -> None
     if overwrite:
         for name in OUTPUT_FOLDERS:
             shutil.rmtree(out / name, ignore_errors=True)
-        for pattern in ("coco_*.json", "boxes.parquet", "manifest.json"):
+        for pattern in ("coco_*.json", "boxes.parquet", "boxes2d.parquet", "manifest.json"):
             for p in out.glob(pattern):
                 p.unlink()
     elif settings_path.exists():
@@ -435,7 +435,7 @@ def assemble(
             "per_class": per_class,
         }
     converted = [t for t in all_tokens if t in done]
-    tensor_info = write_tensors(out, converted, done, config.max_boxes)
+    tensor_info = write_tensors(out, converted, done, config.max_boxes, classes.names)
     score = culling_score(done.values(), config.min_visibility)
     manifest = {
         "format": "pointglip-convert-manifest/1",
@@ -450,6 +450,7 @@ def assemble(
         "files": {
             "coco": {split: f"coco_{split}.json" for split in split_tokens},
             "box_tensors": "boxes.parquet",
+            "boxes2d_table": "boxes2d.parquet",
             "depth_png": "depth/CAM/<sample_token>.png" if config.writes_png else None,
             "rendering_png": "images/CAM/<sample_token>.png" if config.writes_png else None,
             "sparse": "sparse/<sample_token>.npz" if config.writes_sparse else None,
@@ -484,7 +485,9 @@ def _image_fields(img: dict[str, Any]) -> dict[str, Any]:
     return {k: img[k] for k in keys if k in img}
 
 
-def write_tensors(out: Path, tokens: list[str], done: dict[str, dict[str, Any]], max_boxes: int) -> dict[str, Any]:
+def write_tensors(
+    out: Path, tokens: list[str], done: dict[str, dict[str, Any]], max_boxes: int, class_names: list[str]
+) -> dict[str, Any]:
     largest = max((len(done[t]["boxes3d"]) for t in tokens), default=0)
     m = max_boxes or largest
     b3, n3 = pad_boxes([np.array(done[t]["boxes3d"]).reshape(-1, 11) for t in tokens], 11, m)
@@ -492,7 +495,8 @@ def write_tensors(out: Path, tokens: list[str], done: dict[str, dict[str, Any]],
     n2 = np.zeros((len(tokens), len(CAMERAS)), dtype=np.int32)
     for i, t in enumerate(tokens):
         b2[i], n2[i] = pad_boxes([np.array(done[t]["boxes2d"][c]).reshape(-1, 5) for c in CAMERAS], 5, m)
-    write_box_tensors(out / "boxes.parquet", BoxTensors(tokens, b3, n3, b2, n2))
+    write_box_tensors(out / "boxes.parquet", BoxTensors(tokens, b3, n3, b2, n2, class_names=tuple(class_names)))
+    write_boxes2d_table(out / "boxes2d.parquet", (done[t] for t in tokens), class_names)
     truncated = sum(1 for t in tokens if len(done[t]["boxes3d"]) > m)
     return {"file": "boxes.parquet", "max_boxes": m, "largest_count": largest, "truncated_keyframes": truncated}
 
