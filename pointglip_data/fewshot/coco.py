@@ -1,4 +1,5 @@
-"""The source COCO file: read, validated at the boundary, and indexed as compact arrays for the samplers.
+"""The source COCO file: read and validated by the shared COCO layer (`pointglip_data.coco`), indexed as compact
+arrays for the samplers.
 
 The original image, annotation and category records are kept verbatim so splits carry every extra field over.
 Array order: images ascending by id, annotations ascending by id, categories as listed in the file.
@@ -6,19 +7,16 @@ Array order: images ascending by id, annotations ascending by id, categories as 
 
 from __future__ import annotations
 
-import hashlib
-import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pointglip_data.coco import CocoDataset, load_dataset
 from pointglip_data.errors import CocoFormatError
 from pointglip_data.io.gc import gc_paused
-from pointglip_data.io.jsonio import dumps_json, parse_json, read_bytes
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,178 +82,35 @@ def load_coco(
 def _load(source: str | os.PathLike[str] | Mapping[str, Any], name: str | None) -> CocoSource:
     if isinstance(source, Mapping):
         label = name or "<memory>"
-        digest = hashlib.sha256(dumps_json(dict(source), indent=False)).hexdigest()
-        return _index(source, label, label, digest)
-    path = Path(source)
-    raw = read_bytes(path, error=CocoFormatError, what="COCO file")
-    data = parse_json(raw, path, error=CocoFormatError)
-    return _index(data, str(path), name or path.name, hashlib.sha256(raw).hexdigest())
+        return _index(load_dataset(source, keep_records=True, name=label), label)
+    data = load_dataset(source, keep_records=True)
+    return _index(data, name or data.name)
 
 
-def _index(data: Any, where: str, label: str, sha256: str) -> CocoSource:
-    """Validate and index; errors name the file as given (`where`), the record keeps only its name (`label`)."""
-    name = where
-    if not isinstance(data, Mapping):
-        raise CocoFormatError(f"{name}: not a COCO file (top level is {type(data).__name__}, expected an object)")
-    for key in ("images", "annotations", "categories"):
-        if key not in data:
-            raise CocoFormatError(f"{name}: not a COCO file (no '{key}' list)")
-        if not isinstance(data[key], list):
-            raise CocoFormatError(f"{name}: '{key}' must be a list, got {type(data[key]).__name__}")
-    images, anns, cats = data["images"], data["annotations"], data["categories"]
-    _require_objects(images, "images", name)
-    _require_objects(anns, "annotations", name)
-    _require_objects(cats, "categories", name)
-
-    image_ids_raw = _int_field(images, "images", "id", name)
-    _require_unique(image_ids_raw, "images", "id", name)
-    image_order = np.argsort(image_ids_raw, kind="stable")
-    image_ids = image_ids_raw[image_order]
-
-    cat_ids = _int_field(cats, "categories", "id", name)
-    _require_unique(cat_ids, "categories", "id", name)
-    cat_names = []
-    for i, cat in enumerate(cats):
-        nm = cat.get("name")
-        if not isinstance(nm, str) or not nm.strip():
-            raise CocoFormatError(f"{name}: categories[{i}].name: expected a non-empty string, got {nm!r}")
-        cat_names.append(nm)
-    dup = _first_duplicate(cat_names)
-    if dup is not None:
-        raise CocoFormatError(f"{name}: categories: name '{dup}' is used by two categories")
-
-    ann_ids_raw = _int_field(anns, "annotations", "id", name)
-    _require_unique(ann_ids_raw, "annotations", "id", name)
-    ann_image_ids = _int_field(anns, "annotations", "image_id", name)
-    ann_cat_ids = _int_field(anns, "annotations", "category_id", name)
-    ann_image = _lookup(image_ids, ann_image_ids, "image_id", "images", name)
-    cat_sort = np.argsort(cat_ids, kind="stable")
-    ann_cat = cat_sort[_lookup(cat_ids[cat_sort], ann_cat_ids, "category_id", "categories", name)]
-    _check_bboxes(anns, name)
-    ann_crowd = _crowd_flags(anns, name)
-
-    ann_order = np.argsort(ann_ids_raw, kind="stable")
+def _index(data: CocoDataset, label: str) -> CocoSource:
+    """The id-ordered view the samplers use, over the validated dataset (`where`: the path as given, for errors;
+    `name`: the name recorded in outputs). Categories stay as listed in the file (class order of the draws)."""
+    raw = data.raw
+    images, anns, cats = raw["images"], raw["annotations"], raw["categories"]
+    # category k of the file is data.category_ids[listed[k]]; annotation j's class is listed_of[ann_category_index]
+    listed = np.argsort(data.category_file_index, kind="stable")
+    ann_order = np.argsort(data.ann_ids, kind="stable")
     return CocoSource(
         name=label,
-        where=where,
-        sha256=sha256,
-        dataset=data,
-        image_ids=image_ids,
-        image_records=tuple(images[i] for i in image_order),
-        cat_ids=cat_ids,
-        cat_names=tuple(cat_names),
+        where=data.source,
+        sha256=data.sha256,
+        dataset=raw,
+        image_ids=data.image_ids,
+        image_records=tuple(images[i] for i in data.image_file_index.tolist()),
+        cat_ids=data.category_ids[listed],
+        cat_names=tuple(data.category_names[i] for i in listed.tolist()),
         cat_records=tuple(cats),
-        ann_ids=ann_ids_raw[ann_order],
-        ann_records=tuple(anns[i] for i in ann_order),
-        ann_image=ann_image[ann_order],
-        ann_cat=ann_cat[ann_order].astype(np.int64),
-        ann_crowd=ann_crowd[ann_order],
+        ann_ids=data.ann_ids[ann_order],
+        ann_records=tuple(anns[i] for i in ann_order.tolist()),
+        ann_image=data.ann_image_index[ann_order],
+        ann_cat=data.category_file_index[data.ann_category_index[ann_order]],
+        ann_crowd=data.iscrowd[ann_order],
     )
-
-
-def _require_objects(records: list, key: str, name: str) -> None:
-    for i, rec in enumerate(records):
-        if not isinstance(rec, dict):
-            raise CocoFormatError(f"{name}: {key}[{i}]: expected an object, got {type(rec).__name__}")
-
-
-def _int_field(records: Sequence[dict], key: str, field: str, name: str) -> np.ndarray:
-    """The integer `field` of every record as (n,) int64; a missing or non-integer value names its index."""
-    values = [rec.get(field) for rec in records]
-    try:
-        # One C-level pass: a list of plain ints becomes an integer array; None, floats and strings do not.
-        arr = np.array(values)
-        if arr.dtype.kind == "i" and arr.shape == (len(values),):
-            return arr.astype(np.int64, copy=False)
-    except (OverflowError, ValueError):
-        pass
-    if not values:
-        return np.zeros(0, dtype=np.int64)
-    for i, v in enumerate(values):
-        if type(v) is not int:
-            got = "nothing" if v is None else repr(v)
-            raise CocoFormatError(f"{name}: {key}[{i}].{field}: expected an integer, got {got}")
-        if not -(2**63) <= v < 2**63:
-            raise CocoFormatError(f"{name}: {key}[{i}].{field}: integer {v} does not fit in 64 bits")
-    raise AssertionError("unreachable")  # pragma: no cover
-
-
-def _require_unique(values: np.ndarray, key: str, field: str, name: str) -> None:
-    if len(values) < 2:
-        return
-    order = np.argsort(values, kind="stable")
-    same = np.flatnonzero(values[order][1:] == values[order][:-1])
-    if len(same):
-        i, j = sorted((int(order[same[0]]), int(order[same[0] + 1])))
-        raise CocoFormatError(f"{name}: {key}[{j}].{field}: {int(values[j])} repeats {key}[{i}].{field}")
-
-
-def _first_duplicate(items: Sequence[str]) -> str | None:
-    seen: set[str] = set()
-    for item in items:
-        if item in seen:
-            return item
-        seen.add(item)
-    return None
-
-
-def _lookup(sorted_ids: np.ndarray, wanted: np.ndarray, field: str, table: str, name: str) -> np.ndarray:
-    """Index of each wanted id in `sorted_ids`; an id that is not there names the first annotation holding it."""
-    pos = np.searchsorted(sorted_ids, wanted)
-    pos_clipped = np.minimum(pos, max(len(sorted_ids) - 1, 0))
-    ok = (
-        (pos < len(sorted_ids)) & (sorted_ids[pos_clipped] == wanted)
-        if len(sorted_ids)
-        else np.zeros(len(wanted), bool)
-    )
-    if not np.all(ok):
-        i = int(np.flatnonzero(~ok)[0])
-        raise CocoFormatError(f"{name}: annotations[{i}].{field}: {int(wanted[i])} is not in '{table}'")
-    return pos.astype(np.int64)
-
-
-def _check_bboxes(anns: Sequence[dict], name: str) -> None:
-    boxes = [a.get("bbox") for a in anns]
-    try:
-        arr = np.array(boxes)
-        good = arr.dtype.kind in "iuf" and arr.shape == (len(boxes), 4)
-    except (ValueError, TypeError, OverflowError):
-        good = False
-    if not boxes:
-        return
-    if good:
-        arr = arr.astype(np.float64, copy=False)
-        bad = ~np.isfinite(arr).all(axis=1) | (arr[:, 2] < 0) | (arr[:, 3] < 0)
-        if not bad.any():
-            return
-        i = int(np.flatnonzero(bad)[0])
-        raise CocoFormatError(
-            f"{name}: annotations[{i}].bbox: {boxes[i]} must be 4 finite numbers [x, y, w, h] with w, h >= 0"
-        )
-    for i, b in enumerate(boxes):
-        if not isinstance(b, list) or len(b) != 4:
-            got = "nothing" if b is None else repr(b)
-            raise CocoFormatError(f"{name}: annotations[{i}].bbox: expected [x, y, w, h], got {got}")
-        for v in b:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise CocoFormatError(f"{name}: annotations[{i}].bbox: {b} holds a value that is not a finite number")
-        if b[2] < 0 or b[3] < 0:
-            raise CocoFormatError(f"{name}: annotations[{i}].bbox: {b} has a negative width or height")
-    raise AssertionError("unreachable")  # pragma: no cover
-
-
-def _crowd_flags(anns: Sequence[dict], name: str) -> np.ndarray:
-    flags = [a.get("iscrowd", 0) for a in anns]
-    try:
-        arr = np.array(flags)
-        if arr.dtype.kind in "ib" and arr.shape == (len(flags),) and ((arr == 0) | (arr == 1)).all():
-            return arr.astype(bool)
-    except (ValueError, TypeError, OverflowError):
-        pass
-    for i, f in enumerate(flags):
-        if f not in (0, 1) or isinstance(f, float):
-            raise CocoFormatError(f"{name}: annotations[{i}].iscrowd: expected 0 or 1, got {f!r}")
-    return np.asarray(flags, dtype=bool).reshape(len(flags))
 
 
 def group_images(src: CocoSource, field: str | None) -> tuple[np.ndarray, list[Any]]:

@@ -32,13 +32,13 @@ def mutate(fn):
 
 BAD_FILES = [
     ("not-json", b"{images: [", 4, "malformed JSON"),
-    ("list", b"[1, 2]", 4, "not a COCO file (top level is list"),
+    ("list", b"[1, 2]", 4, "expected a COCO object with images, annotations and categories, got list"),
     ("no-annotations", mutate(lambda d: d.pop("annotations")), 4, "no 'annotations' list"),
     (
         "bbox-short",
         mutate(lambda d: d["annotations"][2].update(bbox=[1, 2, 3])),
         4,
-        "annotations[2].bbox: expected [x, y, w, h]",
+        "annotations[2].bbox: 3 values, expected 4 [x, y, w, h]",
     ),
     ("bbox-negative", mutate(lambda d: d["annotations"][0].update(bbox=[1, 2, -3, 4])), 4, "annotations[0].bbox"),
     ("bbox-nan-string", mutate(lambda d: d["annotations"][1].update(bbox=[1, 2, "w", 4])), 4, "annotations[1].bbox"),
@@ -46,21 +46,26 @@ BAD_FILES = [
         "unknown-image",
         mutate(lambda d: d["annotations"][0].update(image_id=77)),
         4,
-        "annotations[0].image_id: 77 is not in 'images'",
+        "annotations[0].image_id: 77 is not the id of any entry in 'images'",
     ),
     (
         "unknown-category",
         mutate(lambda d: d["annotations"][4].update(category_id=5)),
         4,
-        "annotations[4].category_id: 5 is not in 'categories'",
+        "annotations[4].category_id: 5 is not the id of any entry in 'categories'",
     ),
-    ("duplicate-image", mutate(lambda d: d["images"][5].update(id=2)), 4, "images[5].id: 2 repeats images[1].id"),
-    ("string-id", mutate(lambda d: d["images"][0].update(id="a")), 4, "images[0].id: expected an integer, got 'a'"),
+    (
+        "duplicate-image",
+        mutate(lambda d: d["images"][5].update(id=2)),
+        4,
+        "images[5].id: duplicate id 2 (also images[1])",
+    ),
+    ("string-id", mutate(lambda d: d["images"][0].update(id="a")), 4, "images[0].id: 'a' is a string, not a number"),
     (
         "bad-crowd",
         mutate(lambda d: d["annotations"][0].update(iscrowd=2)),
         4,
-        "annotations[0].iscrowd: expected 0 or 1",
+        "annotations[0].iscrowd: 2 is not 0 or 1",
     ),
     ("unnamed-category", mutate(lambda d: d["categories"][1].update(name="")), 4, "categories[1].name"),
 ]
