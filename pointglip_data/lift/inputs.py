@@ -1,0 +1,226 @@
+"""The inputs of a lift, checked at the boundary: convert's output folder (manifest + COCO files) and detections.
+
+`load_convert(folder)` -> `ConvertFolder` (which image is which keyframe and camera, the convert settings);
+`check_convert(folder, reader)` raises when the folder was made from another dataroot or version;
+`load_detections(path, folder)` -> `Detections` (columns), CocoFormatError naming the file and entry otherwise.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pointglip_data.convert.config import ConvertConfig
+from pointglip_data.convert.keyframe import output_camera
+from pointglip_data.errors import CocoFormatError, DatasetFormatError, UsageError
+from pointglip_data.io.jsonio import read_json
+from pointglip_data.lift.priors import detection_name
+from pointglip_data.nuscenes.reader import NuScenesReader
+from pointglip_data.nuscenes.records import CAMERAS, Keyframe
+
+
+@dataclass(frozen=True, eq=False)
+class ConvertFolder:
+    """What lift needs from a convert output folder. Image rows are in COCO file order, all splits together."""
+
+    path: Path
+    manifest: dict[str, Any]
+    config: ConvertConfig
+    version: str
+    dataroot: str
+    splits: dict[str, list[str]]  # split -> sample tokens, in COCO order
+    coco_files: dict[str, Path]
+    image_ids: np.ndarray  # (I,) int64, sorted
+    image_sample: list[str]  # (I,) sample token of each image (same order as image_ids)
+    image_camera: np.ndarray  # (I,) int64 index into CAMERAS
+    image_split: list[str]
+    image_size: np.ndarray  # (I, 2) width, height
+    image_intrinsic: np.ndarray  # (I, 3, 3)
+    image_sample_data: list[str]
+    categories: dict[int, tuple[str, str]]  # COCO id -> (category name, class name lift writes)
+
+    def rows_of(self, ids: np.ndarray) -> np.ndarray:
+        """Row of each image id (D,), -1 where the id is not an image of this folder."""
+        at = np.minimum(np.searchsorted(self.image_ids, ids), max(len(self.image_ids) - 1, 0))
+        found = len(self.image_ids) > 0
+        return np.where(found & (self.image_ids[at] == ids), at, -1) if found else np.full(len(ids), -1)
+
+
+def load_convert(folder: str | os.PathLike[str]) -> ConvertFolder:
+    """Read manifest.json and every coco_<split>.json it lists."""
+    root = Path(folder)
+    mpath = root / "manifest.json"
+    manifest = read_json(mpath, error=UsageError, what="convert manifest (is --convert a convert output folder?)")
+    try:
+        settings = manifest["settings"]
+        known = set(ConvertConfig.__dataclass_fields__)
+        config = ConvertConfig(**{k: v for k, v in settings.items() if k in known})
+        version = manifest["input"]["version"]
+        dataroot = manifest["input"]["dataroot"]
+        coco_files = {s: root / f for s, f in manifest["files"]["coco"].items()}
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise UsageError(f"{mpath}: not a convert manifest (missing {exc})") from None
+    ids, samples, cams, splits_of, sizes, intr, sds = [], [], [], [], [], [], []
+    splits: dict[str, list[str]] = {}
+    categories: dict[int, tuple[str, str]] = {}
+    for split, path in coco_files.items():
+        coco = read_json(path, error=CocoFormatError, what="COCO file")
+        if not isinstance(coco, dict) or not isinstance(coco.get("images"), list):
+            raise CocoFormatError(f"{path}: not a COCO file (no 'images' list)")
+        tokens: dict[str, None] = {}
+        for i, im in enumerate(coco["images"]):
+            try:
+                ids.append(int(im["id"]))
+                samples.append(str(im["sample_token"]))
+                cams.append(CAMERAS.index(im["camera"]))
+                sizes.append((int(im["width"]), int(im["height"])))
+                intr.append(np.asarray(im["cam_intrinsic"], dtype=np.float64).reshape(3, 3))
+                sds.append(str(im["sample_data_token"]))
+            except (KeyError, ValueError, TypeError) as exc:
+                raise CocoFormatError(
+                    f"{path}: images[{i}]: not an image written by convert ({type(exc).__name__}: {exc})"
+                ) from None
+            splits_of.append(split)
+            tokens[samples[-1]] = None
+        splits[split] = list(tokens)
+        for c in coco.get("categories", []):
+            categories[int(c["id"])] = (str(c["name"]), detection_name(str(c["name"]), c.get("nuscenes_name")))
+    order = np.argsort(np.array(ids, dtype=np.int64), kind="stable")
+    image_ids = np.array(ids, dtype=np.int64)[order]
+    if len(image_ids) > 1 and (np.diff(image_ids) == 0).any():
+        dup = int(image_ids[np.flatnonzero(np.diff(image_ids) == 0)[0]])
+        raise CocoFormatError(f"{root}: image id {dup} appears twice in the COCO files")
+    pick = lambda seq: [seq[i] for i in order]  # noqa: E731
+    return ConvertFolder(
+        path=root,
+        manifest=manifest,
+        config=config,
+        version=str(version),
+        dataroot=str(dataroot),
+        splits=splits,
+        coco_files=coco_files,
+        image_ids=image_ids,
+        image_sample=pick(samples),
+        image_camera=np.array(cams, dtype=np.int64)[order],
+        image_split=pick(splits_of),
+        image_size=np.array(sizes, dtype=np.int64).reshape(-1, 2)[order],
+        image_intrinsic=np.array(intr).reshape(-1, 3, 3)[order],
+        image_sample_data=pick(sds),
+        categories=categories,
+    )
+
+
+def check_convert(folder: ConvertFolder, reader: NuScenesReader) -> None:
+    """Raise DatasetFormatError when `folder` was not made from this dataroot and version (the version, or a
+    sample token the dataroot lacks). `check_images` checks each keyframe's cameras as its job is built."""
+    mpath = folder.path / "manifest.json"
+    if folder.version != reader.version:
+        raise DatasetFormatError(
+            f"{mpath}: input.version: the convert folder was made from version '{folder.version}', "
+            f"not '{reader.version}' (dataroot {reader.dataroot})"
+        )
+    tokens = sorted(set(folder.image_sample))
+    rows = reader.tables["sample"].rows(np.array([t.encode("ascii", "replace") for t in tokens]))
+    missing = [t for t, r in zip(tokens, rows) if r < 0]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise DatasetFormatError(
+            f"{mpath}: sample {missing[0]} of the convert folder is not in {reader.dataroot}/{reader.version}{more} "
+            f"(the folder was made from {folder.dataroot})"
+        )
+
+
+def check_images(folder: ConvertFolder, rows: np.ndarray, keyframe: Keyframe) -> None:
+    """The images `rows` of one keyframe: their camera's sample_data token, size and intrinsic at convert's
+    --scale must be the dataroot's; otherwise the folder was made from another dataroot (DatasetFormatError)."""
+    for j in rows:
+        cam = CAMERAS[folder.image_camera[j]]
+        data = keyframe.cameras[cam]
+        where = f"{folder.coco_files[folder.image_split[j]]}: image {int(folder.image_ids[j])}"
+        if data.token != folder.image_sample_data[j]:
+            raise DatasetFormatError(
+                f"{where}: sample_data_token {folder.image_sample_data[j]} is not sample {keyframe.token}'s {cam} "
+                f"({data.token}) in {keyframe.dataroot}"
+            )
+        w, h, K = output_camera(data, folder.config.scale)
+        if (w, h) != tuple(int(v) for v in folder.image_size[j]) or not np.allclose(
+            K, folder.image_intrinsic[j], rtol=0, atol=1e-6
+        ):
+            raise DatasetFormatError(
+                f"{where}: size or cam_intrinsic differ from {keyframe.dataroot}'s calibration of {cam} at the "
+                f"manifest's scale {folder.config.scale:g} (settings differ)"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    """D detections as columns; boxes are xyxy pixels at the convert folder's resolution."""
+
+    image_row: np.ndarray  # (D,) int64 row in ConvertFolder's image arrays
+    xyxy: np.ndarray  # (D, 4) float64
+    score: np.ndarray  # (D,) float64
+    name: list[str]  # (D,) class name written (a detection name or an open-vocabulary name)
+
+    def __len__(self) -> int:
+        return len(self.score)
+
+
+def load_detections(path: str | os.PathLike[str], folder: ConvertFolder) -> Detections:
+    """A COCO results list `[{image_id, category_id, bbox [x, y, w, h], score, category_name?}]` for images of
+    `folder`; the first bad entry raises CocoFormatError naming the file, the entry index and the field."""
+    p = Path(path)
+    dets = read_json(p, error=CocoFormatError, what="detections file")
+    if not isinstance(dets, list):
+        raise CocoFormatError(f"{p}: expected a JSON list of detections, found {type(dets).__name__}")
+    n = len(dets)
+    ids = np.zeros(n, dtype=np.int64)
+    boxes = np.zeros((n, 4))
+    scores = np.zeros(n)
+    names: list[str] = []
+    for i, d in enumerate(dets):
+        if not isinstance(d, dict):
+            raise CocoFormatError(f"{p}: [{i}]: the entry is a {type(d).__name__}, not an object")
+        for key in ("image_id", "category_id", "bbox", "score"):
+            if key not in d:
+                raise CocoFormatError(f"{p}: [{i}]: missing field '{key}'")
+        if not isinstance(d["image_id"], int) or isinstance(d["image_id"], bool):
+            raise CocoFormatError(f"{p}: [{i}].image_id: expected an integer, found {d['image_id']!r}")
+        b = d["bbox"]
+        if not (isinstance(b, list) and len(b) == 4 and all(_number(v) for v in b)):
+            raise CocoFormatError(f"{p}: [{i}].bbox: expected [x, y, width, height], four finite numbers")
+        if b[2] < 0 or b[3] < 0:
+            raise CocoFormatError(f"{p}: [{i}].bbox: negative width or height {b!r}")
+        if not _number(d["score"]):
+            raise CocoFormatError(f"{p}: [{i}].score: expected a finite number, found {d['score']!r}")
+        cat = d["category_id"]
+        if cat in folder.categories:
+            names.append(folder.categories[cat][1])
+        elif isinstance(d.get("category_name"), str) and d["category_name"].strip():
+            names.append(detection_name(d["category_name"]))
+        else:
+            raise CocoFormatError(
+                f"{p}: [{i}].category_id: {cat!r} is not a category of {folder.path}'s COCO files "
+                "(and the entry has no category_name)"
+            )
+        ids[i] = d["image_id"]
+        boxes[i] = b
+        scores[i] = d["score"]
+    rows = folder.rows_of(ids)
+    bad = np.flatnonzero(rows < 0)
+    if len(bad):
+        i = int(bad[0])
+        raise CocoFormatError(
+            f"{p}: [{i}].image_id: {int(ids[i])} is not an image of the convert folder {folder.path} "
+            f"(its COCO files: {', '.join(f.name for f in folder.coco_files.values())})"
+        )
+    xyxy = boxes.copy()
+    xyxy[:, 2:] += xyxy[:, :2]
+    return Detections(rows, xyxy, scores, names)
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
