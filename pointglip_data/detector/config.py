@@ -115,6 +115,16 @@ def machine_cores() -> int:
         return os.cpu_count() or 1
 
 
+def default_train_threads(processes: int = 1) -> int:
+    """Torch threads per training process when `--threads 0`: the cores this process may use, shared among the
+    run's processes, and 1 on machines with at most 2 cores (measured in docs/detector.md: there one thread per
+    process beats two, which wait on each other whenever another program takes a core)."""
+    cores = machine_cores()
+    if cores <= 2:
+        return 1
+    return max(1, cores // max(1, processes))
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
     """A config as plain JSON-ready values (tuples become lists)."""
     return dataclasses.asdict(cfg)
