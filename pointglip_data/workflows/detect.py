@@ -6,6 +6,7 @@ it as a table or as JSON).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -79,6 +80,7 @@ def detect_to_file(
     from pointglip_data.detector.infer import DetectSettings, checked_names, open_backend, resolve_categories
     from pointglip_data.detector.infer import detect as run_detect
     from pointglip_data.detector.prompt import parse_prompt
+    from pointglip_data.evaluate.provenance import write_provenance
     from pointglip_data.io.jsonio import write_json
     from pointglip_data.io.schema import validate
 
@@ -115,6 +117,19 @@ def detect_to_file(
     # A results list that breaks its own schema is a bug: fail before writing anything.
     validate(results, "detections")
     write_json(out, results, indent=False)
+    # What produced the results goes beside them (the results stay a plain pycocotools list); evaluate reads it.
+    write_provenance(
+        out,
+        backend=backend,
+        classes=list(zip(names, category_ids)),
+        num_detections=len(results),
+        images=images,
+        num_images=len(coco.images),
+        checkpoint=checkpoint,
+        weights=weights,
+        prompt=prompt,
+        settings={**dataclasses.asdict(settings), "image_field": image_field, "seed": seed},
+    )
     counts = {n: 0 for n in names}
     index = {cid: n for n, cid in zip(names, category_ids)}
     for r in results:
