@@ -14,11 +14,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from pointglip_data.coco import CocoDataset, load_dataset
+from pointglip_data.coco.fields import FieldProblem, pluck, string_column
 from pointglip_data.detector.depthgeom import hha_image
 from pointglip_data.detector.prompt import normalize_name
 from pointglip_data.detector.records import CocoImage, read_image_rgb  # re-exported: the leaf module holds them
 from pointglip_data.errors import CocoFormatError, UsageError
-from pointglip_data.io.jsonio import read_json
 
 MIN_BOX_SIDE = 2.0  # input pixels; smaller remnants of cropped boxes are dropped
 MIN_KEPT_FRACTION = 0.3  # a box cut by a crop is kept while at least this share of it stays inside
@@ -36,7 +37,8 @@ class ImageBoxes:
 
 @dataclass(frozen=True)
 class CocoSet:
-    """A COCO file read and checked: images (in file order), categories {id: name}, boxes per image id."""
+    """A COCO file read and checked by the shared COCO layer: images (in file order), categories {id: name} (file
+    order), boxes per image id (file order)."""
 
     source: Path
     images: tuple[CocoImage, ...]
@@ -48,73 +50,39 @@ class CocoSet:
         return {normalize_name(n): cid for cid, n in self.categories.items()}
 
 
-def _field(obj: dict, key: str, kind: type | tuple[type, ...], where: str, path: Path):
-    if not isinstance(obj, dict) or key not in obj:
-        raise CocoFormatError(f"{path}: {where} has no '{key}' field")
-    value = obj[key]
-    if not isinstance(value, kind) or isinstance(value, bool):
-        raise CocoFormatError(f"{path}: {where} field '{key}' is {type(value).__name__}, expected {kind}")
-    return value
-
-
 def load_coco(
     path: str | Path, images_root: str | Path | None = None, *, image_field: str = "file_name", check_files: bool = True
 ) -> CocoSet:
-    """Read a COCO file; image paths resolve against `images_root` (default: the file's folder).
+    """Read a COCO file through the shared COCO layer; image paths resolve against `images_root` (default: the
+    file's folder). Every image also needs `image_field` (a file name), `width` and `height`.
 
     Raises CocoFormatError naming the entry and field of a malformed file, and UsageError when images are missing.
     """
     path = Path(path)
-    data = read_json(path, error=CocoFormatError, what="COCO file")
-    if not isinstance(data, dict):
-        raise CocoFormatError(f"{path}: a COCO file is a JSON object, found {type(data).__name__}")
+    data = load_dataset(path, keep_records=True)
+    raw = data.raw
     root = Path(images_root) if images_root is not None else path.parent
-    for key in ("images", "categories"):
-        if not isinstance(data.get(key), list):
-            raise CocoFormatError(f"{path}: no '{key}' list")
-    categories: dict[int, str] = {}
-    for i, cat in enumerate(data["categories"]):
-        cid = _field(cat, "id", int, f"categories[{i}]", path)
-        categories[cid] = _field(cat, "name", str, f"categories[{i}]", path)
-    images = []
-    for i, img in enumerate(data["images"]):
-        where = f"images[{i}]"
-        name = img.get(image_field) if isinstance(img, dict) else None
-        if not isinstance(name, str):
-            raise CocoFormatError(f"{path}: {where} has no '{image_field}' field (a file name)")
-        depth = img.get("depth_file")
-        images.append(
-            CocoImage(
-                _field(img, "id", int, where, path),
-                root / name,
-                _field(img, "width", int, where, path),
-                _field(img, "height", int, where, path),
-                root / depth if isinstance(depth, str) else None,
-                _intrinsic(img.get("cam_intrinsic")),
-            )
+    records = raw["images"]
+    try:
+        names = string_column(pluck(records, image_field), image_field)
+        for f in ("width", "height"):
+            pluck(records, f)  # present (their values were checked by load_dataset)
+    except FieldProblem as problem:
+        raise CocoFormatError(f"{path}: images{problem}") from None
+    images = tuple(
+        CocoImage(
+            int(img["id"]),
+            root / name,
+            int(img["width"]),
+            int(img["height"]),
+            root / img["depth_file"] if isinstance(img.get("depth_file"), str) else None,
+            _intrinsic(img.get("cam_intrinsic")),
         )
-    image_ids = {im.id for im in images}
-    per_image: dict[int, list] = {im.id: [] for im in images}
-    for i, ann in enumerate(data.get("annotations", [])):
-        where = f"annotations[{i}]"
-        image_id = _field(ann, "image_id", int, where, path)
-        cid = _field(ann, "category_id", int, where, path)
-        bbox = _field(ann, "bbox", list, where, path)
-        if image_id not in image_ids:
-            raise CocoFormatError(f"{path}: {where} names image {image_id}, which is not in 'images'")
-        if cid not in categories:
-            raise CocoFormatError(f"{path}: {where} names category {cid}, which is not in 'categories'")
-        if len(bbox) != 4 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in bbox):
-            raise CocoFormatError(f"{path}: {where} field 'bbox' is not 4 finite numbers")
-        per_image[image_id].append((bbox, cid, bool(ann.get("iscrowd", 0))))
-    boxes = {
-        iid: ImageBoxes(
-            np.array([r[0] for r in rows], dtype=np.float64).reshape(-1, 4),
-            np.array([r[1] for r in rows], dtype=np.int64),
-            np.array([r[2] for r in rows], dtype=bool),
-        )
-        for iid, rows in per_image.items()
-    }
+        for img, name in zip(records, names)
+    )
+    cats = raw["categories"]
+    categories = {int(c["id"]): c["name"] for c in cats}
+    boxes = _boxes_by_image(data)
     if check_files:
         missing = [im for im in images if not im.path.is_file()]
         if missing:
@@ -122,7 +90,19 @@ def load_coco(
                 f"{path}: {len(missing)} of {len(images)} images are missing on disk, first: image {missing[0].id} "
                 f"at {missing[0].path} (check --images, the folder '{image_field}' is relative to)"
             )
-    return CocoSet(path, tuple(images), categories, boxes, data)
+    return CocoSet(path, images, categories, boxes, raw)
+
+
+def _boxes_by_image(data: CocoDataset) -> dict[int, ImageBoxes]:
+    """{image id: its annotations in file order}, grouped with one stable sort."""
+    order = np.argsort(data.ann_image_index, kind="stable")
+    starts = np.searchsorted(data.ann_image_index[order], np.arange(data.num_images + 1))
+    cat_ids = data.category_ids[data.ann_category_index]
+    out = {}
+    for k, image_id in enumerate(data.image_ids.tolist()):
+        rows = order[starts[k] : starts[k + 1]]
+        out[image_id] = ImageBoxes(data.boxes_xywh[rows], cat_ids[rows], data.iscrowd[rows])
+    return out
 
 
 def _intrinsic(value) -> tuple[tuple[float, ...], ...] | None:  # noqa: ANN001

@@ -260,7 +260,7 @@ def test_training_input_errors(cli, toy_data, tmp_path):
         tmp_path / "r",
         *TINY_TRAIN,
     )
-    one_line_error(res, 4, "annotations[0] has no 'bbox' field")
+    one_line_error(res, 4, "annotations[0].id: missing")
     res = cli(
         "train", "--train", toy_data.train, "--val", toy_data.val, "--out", tmp_path / "r", "--resume", "--overwrite"
     )
