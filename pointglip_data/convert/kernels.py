@@ -14,47 +14,163 @@ WEIGHTED, ZBUFFER = 0, 1
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _splat_point(acc_w, acc_d, u, v, d, width, height, sx, sy, mode):  # noqa: ANN001, ANN202
+def _splat_point(acc, touched, nt, wx, u, v, d, width, height, sx, sy, mode):  # noqa: ANN001, ANN202
+    """Add one point to the interleaved accumulator `acc` (2 * H * W float32: weight, weighted depth per pixel).
+
+    A pixel whose weight leaves 0 is appended to `touched` (its first touch: weights are > 0), so finishing and
+    clearing visit only the ~10 % of pixels a sparse map covers. `wx` (>= sx float64) is scratch for the
+    column weights, computed once per point rather than once per pixel (divisions dominated the splat).
+    Returns the new count of touched pixels.
+    """
     x0 = int(np.floor(u - sx / 2.0 + 0.5))
     y0 = int(np.floor(v - sy / 2.0 + 0.5))
     rx = sx / 2.0 + 0.5
     ry = sy / 2.0 + 0.5
     df = np.float32(d)
+    ja = max(0, -x0)
+    jb = min(sx, width - x0)
+    if mode == WEIGHTED:
+        for jx in range(ja, jb):
+            wx[jx] = 1.0 - abs(x0 + jx + 0.5 - u) / rx
     for jy in range(sy):
         y = y0 + jy
         if y < 0 or y >= height:
             continue
         wy = 1.0 - abs(y + 0.5 - v) / ry
-        for jx in range(sx):
-            x = x0 + jx
-            if x < 0 or x >= width:
-                continue
-            k = y * width + x
+        row = y * width + x0
+        for jx in range(ja, jb):
+            k = row + jx
+            k2 = 2 * k
             if mode == WEIGHTED:
-                w = np.float32(wy * (1.0 - abs(x + 0.5 - u) / rx))
-                acc_w[k] += w
-                acc_d[k] += w * df
-            elif acc_w[k] == 0.0 or df < acc_d[k]:
-                acc_w[k] = 1.0
-                acc_d[k] = df
+                w = np.float32(wy * wx[jx])
+                if acc[k2] == 0.0 and w > 0.0:
+                    touched[nt] = k
+                    nt += 1
+                acc[k2] += w
+                acc[k2 + 1] += w * df
+            elif acc[k2] == 0.0:
+                touched[nt] = k
+                nt += 1
+                acc[k2] = 1.0
+                acc[k2 + 1] = df
+            elif df < acc[k2 + 1]:
+                acc[k2 + 1] = df
+    return nt
 
 
 @njit(cache=True, nogil=True)
-def _finish(acc_w, acc_d, width, height, mode):  # noqa: ANN001, ANN202
-    if mode == WEIGHTED:
-        for k in range(width * height):
-            if acc_w[k] > 0.0:
-                acc_d[k] = acc_d[k] / acc_w[k]
+def _finish(acc, touched, nt, out, mode):  # noqa: ANN001, ANN202
+    """Touched pixels into `out` (the weighted mean, or the nearest depth); clears them in `acc` for the next map."""
+    for t in range(nt):
+        k = touched[t]
+        w = acc[2 * k]
+        if mode == WEIGHTED:
+            if w > 0.0:
+                out[k] = acc[2 * k + 1] / w
+        else:
+            out[k] = acc[2 * k + 1]
+        acc[2 * k] = 0.0
+        acc[2 * k + 1] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def clear_pixels(out, touched):  # noqa: ANN001, ANN201
+    """Zero out[touched]: a reused map is cleared where it was written instead of over all its pixels."""
+    for t in range(touched.shape[0]):
+        out[touched[t]] = 0.0
+
+
+GRID = 32  # uv on the converter's 1/32 px grid: the splat's weights take 32 x 32 values, looked up from a table
+_TABLE_MAX = 64  # windows of at most this many pixels use the table (32 * 32 * 64 float32 = 256 KiB)
+
+
+@njit(cache=True, nogil=True)
+def _weight_table(sx, sy):  # noqa: ANN001, ANN202
+    """(GRID, GRID, sy, sx) float32 tent weights of a point whose window origin offsets are (fy, fx) / GRID px.
+
+    On the grid, x0 + jx + 0.5 - u is exact in float64 and depends only on that offset, so each entry is
+    bit-for-bit the weight the per-pixel formula gives."""
+    rx = sx / 2.0 + 0.5
+    ry = sy / 2.0 + 0.5
+    table = np.empty((GRID, GRID, sy, sx), dtype=np.float32)
+    wx = np.empty(sx, dtype=np.float64)
+    for fy in range(GRID):
+        v = fy / GRID + sy / 2.0 - 0.5  # a point whose window starts at row 0 with this offset
+        for fx in range(GRID):
+            u = fx / GRID + sx / 2.0 - 0.5
+            for jx in range(sx):
+                wx[jx] = 1.0 - abs(jx + 0.5 - u) / rx
+            for jy in range(sy):
+                wy = 1.0 - abs(jy + 0.5 - v) / ry
+                for jx in range(sx):
+                    table[fy, fx, jy, jx] = np.float32(wy * wx[jx])
+    return table
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _splat_table(acc, touched, nt, table, u, v, d, width, height, sx, sy):  # noqa: ANN001, ANN202
+    """`_splat_point` (weighted) for a point on the grid; returns the new touched count, or -1 if off the grid."""
+    gx = u - sx / 2.0 + 0.5
+    gy = v - sy / 2.0 + 0.5
+    x0 = np.floor(gx)
+    y0 = np.floor(gy)
+    fx = (gx - x0) * GRID
+    fy = (gy - y0) * GRID
+    ix = int(fx)
+    iy = int(fy)
+    if ix != fx or iy != fy:
+        return -1
+    xi = int(x0)
+    yi = int(y0)
+    df = np.float32(d)
+    ja = max(0, -xi)
+    jb = min(sx, width - xi)
+    for jy in range(sy):
+        y = yi + jy
+        if y < 0 or y >= height:
+            continue
+        row = y * width + xi
+        for jx in range(ja, jb):
+            w = table[iy, ix, jy, jx]
+            k = row + jx
+            k2 = 2 * k
+            if acc[k2] == 0.0 and w > 0.0:
+                touched[nt] = k
+                nt += 1
+            acc[k2] += w
+            acc[k2 + 1] += w * df
+    return nt
+
+
+@njit(cache=True, nogil=True)
+def splat_into(u, v, depth, width, height, sx, sy, mode, acc, touched, out):  # noqa: ANN001, ANN201
+    """Splat points u, v (pixels), depth (metres) into `out` (H * W float32, zeros: the map, 0 = empty).
+
+    `acc` (2 * H * W float32 zeros, left zero) accumulates; `touched` (H * W int32) receives the written pixels.
+    Returns how many pixels were written (touched[:n])."""
+    nt = 0
+    wx = np.empty(sx, dtype=np.float64)
+    use_table = mode == WEIGHTED and sx * sy <= _TABLE_MAX and u.shape[0] > 4 * GRID * GRID
+    table = _weight_table(sx, sy) if use_table else np.zeros((1, 1, 1, 1), dtype=np.float32)
+    for i in range(u.shape[0]):
+        if use_table:
+            r = _splat_table(acc, touched, nt, table, u[i], v[i], depth[i], width, height, sx, sy)
+            if r >= 0:
+                nt = r
+                continue
+        nt = _splat_point(acc, touched, nt, wx, u[i], v[i], depth[i], width, height, sx, sy, mode)
+    _finish(acc, touched, nt, out, mode)
+    return nt
 
 
 @njit(cache=True, nogil=True)
 def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa: ANN001, ANN201
-    """Splat points u, v (pixels), depth (metres) into `out` (H * W float32, zeros: the map, 0 = empty), with
-    `acc_w` (H * W float32 zeros) as the weight accumulator. Buffers come from numpy, which maps large arrays on
-    huge pages: fresh per-call allocations in here cost ~1 ms of page faults per 1.44M-pixel map."""
-    for i in range(u.shape[0]):
-        _splat_point(acc_w, out, u[i], v[i], depth[i], width, height, sx, sy, mode)
-    _finish(acc_w, out, width, height, mode)
+    """Splat points u, v (pixels), depth (metres) into `out` (H * W float32 zeros: the map, 0 = empty); `acc_w`
+    (H * W float32) is unused scratch kept for the signature (see `splat_into`, which reuses its accumulator)."""
+    n = width * height
+    acc = np.zeros(2 * n, dtype=np.float32)
+    touched = np.empty(n, dtype=np.int32)
+    splat_into(u, v, depth, width, height, sx, sy, mode, acc, touched, out)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -68,19 +184,14 @@ def _emit(
     height,
     margin_x,
     margin_y,
-    sx,
-    sy,
-    mode,
     uv_q,
     depth_q,
-    acc_w,
-    acc_d,
     out_uv,
     out_d,
     out_i,
     m,
 ):  # noqa: ANN001, ANN202, PLR0913
-    """Project one camera-frame point; if it is in view, quantise, record and splat it. Returns the new count."""
+    """Project one camera-frame point; if it is in view, quantise and record it. Returns the new count."""
     w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
     uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
     # frustum test before dividing (w > 0 here): most points in front of a camera are outside its image
@@ -103,8 +214,123 @@ def _emit(
     out_uv[m, 1] = v
     out_d[m] = d
     out_i[m] = q
-    _splat_point(acc_w, acc_d, u, v, d, width, height, sx, sy, mode)
     return m + 1
+
+
+@njit(cache=True, nogil=True)
+def project_densify(
+    points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, uv_q, depth_q, max_depth
+):  # noqa: ANN001, ANN201, PLR0913
+    """One camera: lidar-frame points (N, 3) and the Catmull-Rom points between ring pairs (i0..i3, weights
+    W (k, 4)) -> camera (R, t) -> pixels (K) -> quantised. Returns uv (n, 2), depth (n,), row index (n,).
+
+    Keeps points with camera depth in [min_depth, max_depth) whose pixel lies within the image plus the margins;
+    uv are rounded to 1/uv_q px and depths to 1/depth_q m (0: exact). The projection is the devkit's arithmetic:
+    K @ p, then divide by the third coordinate.
+
+    Catmull-Rom points are affine combinations of their control points, so they are made in the camera frame from
+    the transformed control points: each camera transforms the N original points once instead of all N + k * pairs
+    densified ones. Output order: kept original points (row order), then kept new points (pair order, k per pair);
+    new points get row index N + pair * k + j.
+    """
+    n = points.shape[0]
+    pc = np.empty((n, 3), dtype=np.float64)
+    # Per point, the five half-space margins of the view (depth >= min_depth, u >= -mx, u < W + mx, v >= -my,
+    # v < H + my), each linear in the point's camera coordinates.
+    lim = np.empty((n, 5), dtype=np.float64)
+    for i in range(n):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        xc = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+        yc = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+        zc = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+        pc[i, 0] = xc
+        pc[i, 1] = yc
+        pc[i, 2] = zc
+        w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
+        uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
+        vw = K[1, 0] * xc + K[1, 1] * yc + K[1, 2] * zc
+        lim[i, 0] = zc - min_depth
+        lim[i, 1] = uw + margin_x * w
+        lim[i, 2] = (width + margin_x) * w - uw
+        lim[i, 3] = vw + margin_y * w
+        lim[i, 4] = (height + margin_y) * w - vw
+    k = W.shape[0]
+    cap = n + k * i1.shape[0]
+    out_uv = np.empty((cap, 2), dtype=np.float64)
+    out_d = np.empty(cap, dtype=np.float64)
+    out_i = np.empty(cap, dtype=np.int64)
+    m = 0
+    for q in range(n):
+        zc = pc[q, 2]
+        if min_depth <= zc < max_depth:
+            m = _emit(
+                pc[q, 0], pc[q, 1], zc, q, K, width, height, margin_x, margin_y, uv_q, depth_q, out_uv, out_d,
+                out_i, m,
+            )  # fmt: skip
+    # A Catmull-Rom point's margin is the same combination of its control points' margins; with weights summing
+    # to 1 and negative weights summing to at most 1/8 (t (1 - t) / 2), it is at most 1.125 max - 0.125 min of
+    # them. Pairs failing that bound for any half-space have no point in view and are skipped without
+    # interpolating.
+    for p in range(i1.shape[0]):
+        a0, a1, a2, a3 = i0[p], i1[p], i2[p], i3[p]
+        skip = False
+        for c in range(5):
+            l0, l1, l2, l3 = lim[a0, c], lim[a1, c], lim[a2, c], lim[a3, c]
+            hi = max(max(l0, l1), max(l2, l3))
+            lo = min(min(l0, l1), min(l2, l3))
+            if 1.125 * hi - 0.125 * lo < 0.0:
+                skip = True
+                break
+        if skip:
+            continue
+        z0, z1, z2, z3 = pc[a0, 2], pc[a1, 2], pc[a2, 2], pc[a3, 2]
+        for j in range(k):
+            zc = W[j, 0] * z0 + W[j, 1] * z1 + W[j, 2] * z2 + W[j, 3] * z3
+            if zc < min_depth or zc >= max_depth:
+                continue
+            xc = W[j, 0] * pc[a0, 0] + W[j, 1] * pc[a1, 0] + W[j, 2] * pc[a2, 0] + W[j, 3] * pc[a3, 0]
+            yc = W[j, 0] * pc[a0, 1] + W[j, 1] * pc[a1, 1] + W[j, 2] * pc[a2, 1] + W[j, 3] * pc[a3, 1]
+            m = _emit(
+                xc, yc, zc, n + p * k + j, K, width, height, margin_x, margin_y, uv_q, depth_q, out_uv, out_d,
+                out_i, m,
+            )  # fmt: skip
+    return out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
+
+
+@njit(cache=True, nogil=True)
+def project_densify_splat_into(
+    points,
+    i0,
+    i1,
+    i2,
+    i3,
+    W,
+    R,
+    t,
+    K,
+    min_depth,
+    width,
+    height,
+    margin_x,
+    margin_y,
+    sx,
+    sy,
+    mode,
+    uv_q,
+    depth_q,
+    max_depth,
+    acc,
+    touched,
+    out,
+):  # noqa: ANN001, ANN201, PLR0913
+    """`project_densify`, then `splat_into` the map `out` (H * W float32 zeros) with the accumulator `acc`
+    (2 * H * W float32 zeros, left zero) and `touched` (H * W int32). Returns uv, depth, row index (as
+    `project_densify`) and the number of pixels written (touched[:n])."""
+    uv, d, idx = project_densify(
+        points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, uv_q, depth_q, max_depth
+    )
+    nt = splat_into(uv[:, 0], uv[:, 1], d, width, height, sx, sy, mode, acc, touched, out)
+    return uv, d, idx, nt
 
 
 @njit(cache=True, nogil=True)
@@ -132,118 +358,37 @@ def project_densify_splat(
     acc_w,
     out,
 ):  # noqa: ANN001, ANN201, PLR0913
-    """One pass per camera: lidar-frame points (N, 3) and the Catmull-Rom points between ring pairs (i0..i3,
-    weights W (k, 4)) -> camera (R, t) -> pixels (K) -> quantised -> splatted.
-
-    Keeps points with camera depth in [min_depth, max_depth) whose pixel lies within the image plus the margins;
-    uv are rounded to 1/uv_q px and depths to 1/depth_q m before splatting (0: exact). The projection is the
-    devkit's arithmetic: K @ p, then divide by the third coordinate. The map is splatted into `out` (H * W float32
-    zeros) with `acc_w` (H * W float32 zeros) for the weights, as in `splat_points`. Returns uv (n, 2), depth (n,)
-    and row index (n,) of the kept points.
-
-    Catmull-Rom points are affine combinations of their control points, so they are made in the camera frame from
-    the transformed control points: each camera transforms the N original points once instead of all N + k * pairs
-    densified ones. Output order: kept original points (row order), then kept new points (pair order, k per pair);
-    new points get row index N + pair * k + j.
-    """
-    n = points.shape[0]
-    pc = np.empty((n, 3), dtype=np.float64)
-    for i in range(n):
-        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        pc[i, 0] = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
-        pc[i, 1] = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
-        pc[i, 2] = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
-    k = W.shape[0]
-    cap = n + k * i1.shape[0]
-    out_uv = np.empty((cap, 2), dtype=np.float64)
-    out_d = np.empty(cap, dtype=np.float64)
-    out_i = np.empty(cap, dtype=np.int64)
-    acc_d = out
-    m = 0
-    for q in range(n):
-        zc = pc[q, 2]
-        if min_depth <= zc < max_depth:
-            m = _emit(
-                pc[q, 0],
-                pc[q, 1],
-                zc,
-                q,
-                K,
-                width,
-                height,
-                margin_x,
-                margin_y,
-                sx,
-                sy,
-                mode,
-                uv_q,
-                depth_q,
-                acc_w,
-                acc_d,
-                out_uv,
-                out_d,
-                out_i,
-                m,
-            )
-    # Per point, the five half-space margins of the view (depth >= min_depth, u >= -mx, u < W + mx, v >= -my,
-    # v < H + my), each linear in the point's camera coordinates. A Catmull-Rom point's margin is the same
-    # combination of its control points' margins; with weights summing to 1 and negative weights summing to at
-    # most 1/8 (t (1 - t) / 2), it is at most 1.125 max - 0.125 min of them. Pairs failing that bound for any
-    # half-space have no point in view and are skipped without interpolating.
-    lim = np.empty((n, 5), dtype=np.float64)
-    for i in range(n):
-        xc, yc, zc = pc[i, 0], pc[i, 1], pc[i, 2]
-        w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
-        uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
-        vw = K[1, 0] * xc + K[1, 1] * yc + K[1, 2] * zc
-        lim[i, 0] = zc - min_depth
-        lim[i, 1] = uw + margin_x * w
-        lim[i, 2] = (width + margin_x) * w - uw
-        lim[i, 3] = vw + margin_y * w
-        lim[i, 4] = (height + margin_y) * w - vw
-    for p in range(i1.shape[0]):
-        a0, a1, a2, a3 = i0[p], i1[p], i2[p], i3[p]
-        skip = False
-        for c in range(5):
-            l0, l1, l2, l3 = lim[a0, c], lim[a1, c], lim[a2, c], lim[a3, c]
-            hi = max(max(l0, l1), max(l2, l3))
-            lo = min(min(l0, l1), min(l2, l3))
-            if 1.125 * hi - 0.125 * lo < 0.0:
-                skip = True
-                break
-        if skip:
-            continue
-        z0, z1, z2, z3 = pc[a0, 2], pc[a1, 2], pc[a2, 2], pc[a3, 2]
-        for j in range(k):
-            zc = W[j, 0] * z0 + W[j, 1] * z1 + W[j, 2] * z2 + W[j, 3] * z3
-            if zc < min_depth or zc >= max_depth:
-                continue
-            xc = W[j, 0] * pc[a0, 0] + W[j, 1] * pc[a1, 0] + W[j, 2] * pc[a2, 0] + W[j, 3] * pc[a3, 0]
-            yc = W[j, 0] * pc[a0, 1] + W[j, 1] * pc[a1, 1] + W[j, 2] * pc[a2, 1] + W[j, 3] * pc[a3, 1]
-            m = _emit(
-                xc,
-                yc,
-                zc,
-                n + p * k + j,
-                K,
-                width,
-                height,
-                margin_x,
-                margin_y,
-                sx,
-                sy,
-                mode,
-                uv_q,
-                depth_q,
-                acc_w,
-                acc_d,
-                out_uv,
-                out_d,
-                out_i,
-                m,
-            )
-    _finish(acc_w, acc_d, width, height, mode)
-    return out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
+    """`project_densify_splat_into` with fresh accumulators; `acc_w` (H * W float32) is unused, kept for the
+    signature. Returns uv, depth and row index of the kept points."""
+    n = width * height
+    acc = np.zeros(2 * n, dtype=np.float32)
+    touched = np.empty(n, dtype=np.int32)
+    uv, d, idx, _ = project_densify_splat_into(
+        points,
+        i0,
+        i1,
+        i2,
+        i3,
+        W,
+        R,
+        t,
+        K,
+        min_depth,
+        width,
+        height,
+        margin_x,
+        margin_y,
+        sx,
+        sy,
+        mode,
+        uv_q,
+        depth_q,
+        max_depth,
+        acc,
+        touched,
+        out,
+    )
+    return uv, d, idx
 
 
 @njit(cache=True, nogil=True)

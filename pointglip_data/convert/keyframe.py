@@ -21,7 +21,12 @@ from pointglip_data.convert.densify import (
     ring_pair_indices,
     rings_from_elevation,
 )
-from pointglip_data.convert.kernels import count_points_in_boxes, project_densify_splat, visible_fractions
+from pointglip_data.convert.kernels import (
+    clear_pixels,
+    count_points_in_boxes,
+    project_densify_splat_into,
+    visible_fractions,
+)
 from pointglip_data.convert.splat import MODES
 from pointglip_data.errors import DatasetFormatError
 from pointglip_data.geometry.boxes2d import convex_bounds_in_image, project_box_outline
@@ -144,29 +149,38 @@ def project_to_camera(
 class DepthBuffers:
     """Reusable depth-map memory for a sequence of keyframes (one process converting many).
 
-    A fresh 1600x900 map costs about a millisecond of page faults when first written; reusing six maps and one
-    weight accumulator avoids that. The maps of a result made with buffers are only valid until the next call
-    that uses the same buffers.
+    A fresh 1600x900 map costs about a millisecond of page faults when first written, and clearing one costs
+    ~0.7 ms of memory traffic; a map covers ~10 % of its pixels, so each camera's map is reused and cleared only
+    where the previous keyframe wrote it, and one accumulator per size is kept zero by the splat itself. The maps
+    of a result made with buffers are only valid, and must be left unmodified, until the next call that uses the
+    same buffers.
     """
 
     def __init__(self) -> None:
         self._maps: dict[str, np.ndarray] = {}
-        self._scratch: dict[int, np.ndarray] = {}
+        self._written: dict[str, np.ndarray] = {}
+        self._acc: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def depth_map(self, camera: str, height: int, width: int) -> np.ndarray:
+        """(height, width) float32 zeros for `camera`."""
         m = self._maps.get(camera)
         if m is None or m.shape != (height, width):
             m = self._maps[camera] = np.zeros((height, width), dtype=np.float32)
         else:
-            m.fill(0.0)
+            clear_pixels(m.reshape(-1), self._written.pop(camera, np.zeros(0, np.int32)))
+        self._written.pop(camera, None)
         return m
 
-    def scratch(self, size: int) -> np.ndarray:
-        a = self._scratch.get(size)
+    def written(self, camera: str, pixels: np.ndarray) -> None:
+        """Record the flat pixel indices written into `camera`'s map (cleared before its next use)."""
+        self._written[camera] = pixels
+
+    def accumulator(self, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """(2 * size) float32 zeros (weight, weighted depth per pixel; the splat leaves it zero) and (size,) int32
+        scratch for the written pixels."""
+        a = self._acc.get(size)
         if a is None:
-            a = self._scratch[size] = np.zeros(size, dtype=np.float32)
-        else:
-            a.fill(0.0)
+            a = self._acc[size] = (np.zeros(2 * size, dtype=np.float32), np.empty(size, dtype=np.int32))
         return a
 
 
@@ -219,12 +233,13 @@ def process_keyframe(
         width, height, K = output_camera(data, config.scale)
         T = transform_sensor_to_sensor(keyframe.lidar, data)
         depth_map = buffers.depth_map(cam, height, width)
-        scratch = buffers.scratch(depth_map.size)
-        uv, depth, index = project_densify_splat(
+        acc, touched = buffers.accumulator(depth_map.size)
+        uv, depth, index, n_written = project_densify_splat_into(
             xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
             config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, mode,
-            1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, scratch, depth_map.reshape(-1),
+            1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, acc, touched, depth_map.reshape(-1),
         )  # fmt: skip
+        buffers.written(cam, touched[:n_written].copy())
         views.append(CameraView(cam, data, width, height, K, uv, depth, depth_map))
         if len(converted) == 0:
             continue

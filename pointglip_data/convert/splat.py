@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pointglip_data.convert.kernels import WEIGHTED, ZBUFFER, splat_points
+from pointglip_data.convert.kernels import WEIGHTED, ZBUFFER, splat_into
 
 MODES = {"weighted": WEIGHTED, "zbuffer": ZBUFFER}
 
@@ -26,8 +26,7 @@ def splat_depth(
     v = np.ascontiguousarray(uv[:, 1], dtype=np.float64)
     d = np.ascontiguousarray(depth, dtype=np.float64)
     out = np.zeros((int(height), int(width)), dtype=np.float32)
-    acc_w = np.zeros((int(height), int(width)), dtype=np.float32)
-    splat_points(
-        u, v, d, int(width), int(height), int(size_x), int(size_y), MODES[mode], acc_w.reshape(-1), out.reshape(-1)
-    )
+    acc = np.zeros(2 * out.size, dtype=np.float32)
+    touched = np.empty(out.size, dtype=np.int32)
+    splat_into(u, v, d, int(width), int(height), int(size_x), int(size_y), MODES[mode], acc, touched, out.reshape(-1))
     return out
