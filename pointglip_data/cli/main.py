@@ -11,6 +11,7 @@ import click
 import typer
 
 from pointglip_data import __version__
+from pointglip_data.cli.console import tidy_help_types
 from pointglip_data.errors import PointglipError
 
 # One module per command group; each defines `register(app: typer.Typer) -> None`.

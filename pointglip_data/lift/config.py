@@ -31,9 +31,9 @@ class LiftConfig:
     fit_criterion: str = "closeness"  # rectangle fit in bird's-eye view: closeness (L-shape) or area (min-area)
     fit_step_deg: float = 1.0
     max_fit_points: int = 256  # points per cluster used by the rectangle search (evenly strided)
-    prior_weight: float = 0.7  # size = max(measured, w * prior + (1 - w) * measured)
+    prior_weight: float = 1.0  # size = max(measured, w * prior + (1 - w) * measured): lidar sees only part of it
     max_prior_ratio: float = 1.5  # a side longer than this x the prior is cut back (keeping its near edge)
-    merge_distance: float = 1.0  # metres; boxes closer than max(this, half the shorter length) merge
+    merge_distance: float = 1.0  # metres; closer centres (or a centre inside the other footprint) merge
     quality_points: float = 8.0  # quality = (0.5 + 0.5 coverage) x (1 - exp(-points / quality_points))
     prior_quality: float = 0.05  # quality of a box made from the prior alone (no lidar point in the frustum)
     velocity: bool = True  # cluster centroid displacement against an earlier sweep, where one exists

@@ -11,25 +11,27 @@ CYCLES = frozenset({"bicycle", "motorcycle"})
 
 def merge_across_cameras(
     center_xy: np.ndarray,
-    length: np.ndarray,
+    size_wlh: np.ndarray,
+    yaw: np.ndarray,
     names: list[str],
     camera: np.ndarray,
     score: np.ndarray,
     min_distance: float,
 ) -> np.ndarray:
     """Keep mask (B,): greedy by score, a box is dropped when a better-scored box of the same class from another
-    camera has its bird's-eye centre within max(min_distance, half the shorter of the two lengths)."""
+    camera is the same object: their bird's-eye footprints overlap or their centres are within `min_distance`
+    (two cameras that each see part of an object lift it to overlapping boxes)."""
     b = len(score)
     keep = np.ones(b, dtype=bool)
     if b < 2:
         return keep
     cls = np.unique(np.asarray(names, dtype=object), return_inverse=True)[1].reshape(-1)
-    d = np.hypot(*(center_xy[:, None, :] - center_xy[None, :, :]).transpose(2, 0, 1))
-    reach = np.maximum(min_distance, 0.5 * np.minimum(length[:, None], length[None, :]))
-    close = (d < reach) & (cls[:, None] == cls[None, :]) & (camera[:, None] != camera[None, :])
+    near = np.hypot(*(center_xy[None, :, :] - center_xy[:, None, :]).transpose(2, 0, 1)) < min_distance
+    overlap = footprints_overlap(center_xy, size_wlh[:, 1], size_wlh[:, 0], yaw)
+    same = (near | overlap) & (cls[:, None] == cls[None, :]) & (camera[:, None] != camera[None, :])
     for i in np.argsort(-score, kind="stable"):  # one step per box, like torchvision's nms
         if keep[i]:
-            sup = close[i].copy()
+            sup = same[i].copy()
             sup[i] = False
             keep &= ~(sup & (score <= score[i]))
             keep[i] = True
@@ -57,3 +59,21 @@ def attribute_names(names: list[str], velocity_xy: np.ndarray) -> list[str]:
         else:
             out.append("")
     return out
+
+
+def footprints_overlap(center_xy: np.ndarray, length: np.ndarray, width: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(B, B) bool: do the oriented bird's-eye rectangles intersect (separating-axis test on their 4 edge axes)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    axes = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], axis=1)  # (B, 2 axes, 2)
+    half = 0.5 * np.stack([length, width], -1)  # (B, 2) half extents along each box's own axes
+    corners = center_xy[:, None, :] + np.einsum(
+        "kc,bc,bcd->bkd", np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64), half, axes
+    )  # (B, 4, 2)
+    sep = np.zeros((len(yaw), len(yaw)), dtype=bool)
+    for owner in (0, 1):  # axes of box i, then of box j
+        ax = axes[:, None] if owner == 0 else axes[None, :]  # (B, B, 2, 2)
+        ax = np.broadcast_to(ax, (len(yaw), len(yaw), 2, 2))
+        pi = np.einsum("ikd,ijad->ijak", corners, ax)  # corners of i on the axes: (B, B, 2, 4)
+        pj = np.einsum("jkd,ijad->ijak", corners, ax)
+        sep |= ((pi.max(-1) < pj.min(-1)) | (pj.max(-1) < pi.min(-1))).any(-1)
+    return ~sep

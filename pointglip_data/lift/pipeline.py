@@ -127,11 +127,18 @@ def run_job(job: LiftJob) -> dict[str, Any]:
     rotation = matrix_to_quaternion(R[None] @ _yaw_matrices(yaw))
     vel_global = (np.column_stack([velocity, np.zeros(D)]) @ R.T)[:, :2]
     score = job.score * boxes.quality
+    global_yaw = yaw + np.arctan2(R[1, 0], R[0, 0])
     idx = np.flatnonzero(ok)
     if cfg.merge and len(idx) > 1:
         names = [job.names[i] for i in idx]
         keep = merge_across_cameras(
-            translation[idx, :2], boxes.size_wlh[idx, 1], names, job.camera[idx], score[idx], cfg.merge_distance
+            translation[idx, :2],
+            boxes.size_wlh[idx],
+            global_yaw[idx],
+            names,
+            job.camera[idx],
+            score[idx],
+            cfg.merge_distance,
         )
         counts["merged"] = int((~keep).sum())
         idx = idx[keep]

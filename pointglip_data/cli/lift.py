@@ -1,0 +1,117 @@
+"""`pointglip lift`: 2D detections on convert's depth maps -> 3D boxes in the nuScenes detection results format."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import typer
+
+from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
+from pointglip_data.nuscenes.reader import DEFAULT_VERSION
+
+HELP = """Lift 2D detections to oriented 3D boxes with the keyframe's lidar points, and write the official nuScenes
+detection results file (it loads in the devkit's load_prediction unchanged; `pointglip evaluate3d` scores it).
+
+\b
+Per detection: the points (convert's sweeps and point cap) that project inside the box, minus a RANSAC ground
+plane; Euclidean clustering (voxel connected components); the cluster that best covers the box (the nearest on
+ties); an L-shape rectangle in bird's-eye view; sizes blended with the class prior, the centre pushed back from
+the sensor; a cross-camera merge; velocity from an earlier sweep. Score = 2D score x geometric quality.
+\b
+  --convert      the output folder of `pointglip convert` (its manifest says how the depth maps were made)
+  --detections   COCO results on that folder's images: [{image_id, category_id, bbox, score}]
+  --size-priors  JSON {"class": [w, l, h]} (or a COCO file with box3d); default: a training split's box3d sizes
+Example: pointglip lift data --version v1.0-synth --convert conv --detections dets.json --out boxes3d.json
+"""
+
+
+def register(app: typer.Typer) -> None:
+    """Add this stage's commands to `app`."""
+    app.command("lift", help=HELP, no_args_is_help=True)(lift_command)
+
+
+def lift_command(
+    dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot the convert folder was made from."),
+    version: str = typer.Option(DEFAULT_VERSION, "--version", "-v", help="Table folder, e.g. v1.0-mini, v1.0-synth."),
+    convert: Path = typer.Option(..., "--convert", help="Output folder of `pointglip convert`.", show_default=False),
+    detections: Path = typer.Option(
+        ..., "--detections", help="COCO detections on the convert folder's images.", show_default=False
+    ),
+    out: Path = typer.Option(..., "--out", "-o", help="Results file to write (boxes3d.json).", show_default=False),
+    size_priors: Path | None = typer.Option(
+        None, "--size-priors", help="JSON of class -> [w, l, h] metres (or a COCO file with box3d).", show_default=False
+    ),
+    split: str | None = typer.Option(
+        None,
+        "--split",
+        help="Split of the convert folder to cover (default: the detections' split).",
+        show_default=False,
+    ),
+    method: str = typer.Option("cluster", "--method", help="cluster (the method) or baseline (median depth + prior)."),
+    ground: bool = typer.Option(True, "--ground/--no-ground", help="Remove a RANSAC ground plane per keyframe."),
+    cluster: bool = typer.Option(True, "--cluster/--no-cluster", help="Cluster each frustum (off: all its points)."),
+    priors: bool = typer.Option(True, "--priors/--no-priors", help="Blend sizes with the class priors."),
+    merge: bool = typer.Option(True, "--merge/--no-merge", help="Merge one object's boxes from two cameras."),
+    velocity: bool = typer.Option(True, "--velocity/--no-velocity", help="Velocity from an earlier sweep."),
+    fit: str = typer.Option("closeness", "--fit", help="Bird's-eye rectangle fit: closeness (L-shape) or area."),
+    max_boxes: int = typer.Option(500, "--max-boxes", help="Boxes per sample (the devkit allows 500)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the RANSAC triples."),
+    workers: int = typer.Option(1, "--workers", "-j", help="Keyframes lifted in parallel processes."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing results file."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or tables."),
+) -> int:
+    from pointglip_data.lift import LiftConfig, lift_dataset
+
+    config = LiftConfig(
+        method=method,
+        ground_removal=ground,
+        clustering=cluster,
+        size_priors=priors,
+        merge=merge,
+        velocity=velocity,
+        fit_criterion=fit,
+        max_boxes=max_boxes,
+        seed=seed,
+    )
+    show = not (quiet or as_json) and sys.stderr.isatty()
+    with progress_bar(show) as progress:
+        task = progress.add_task("lift", total=None)
+        summary = lift_dataset(
+            dataroot,
+            version,
+            convert,
+            detections,
+            out,
+            config,
+            size_priors=size_priors,
+            split=split,
+            workers=workers,
+            overwrite=overwrite,
+            on_start=lambda n: progress.update(task, total=n),
+            on_keyframe=lambda _t: progress.advance(task),
+        )
+    if as_json:
+        print_json(summary)
+    elif not quiet:
+        _print_summary(summary)
+    return 0
+
+
+def _print_summary(s: dict) -> None:
+    console = stdout()
+    rows = [
+        ["keyframes", s["keyframes"]],
+        ["detections", s["detections"]],
+        ["boxes written (10 classes)", s["boxes"]],
+        ["boxes written (open vocabulary)", s["open_vocabulary_boxes"]],
+        ["from the prior alone (no lidar point)", s["from_prior"]],
+        ["no box (no point, no prior)", s["no_box"]],
+        ["merged across cameras", s["merged"]],
+        ["dropped by the per-sample cap", s["capped"]],
+        ["seconds", round(s["seconds"], 2)],
+    ]
+    console.print(make_table(f"lift: split {', '.join(s['splits'])} -> {s['output']}", ["", "count"], rows))
+    console.print(make_table("boxes per class", ["class", "boxes"], sorted(s["per_class"].items())))
+    console.print(f"size priors: {s['size_priors']['source']}")
