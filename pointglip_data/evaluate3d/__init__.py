@@ -1,5 +1,8 @@
 """nuScenes 3D detection evaluation (the devkit's DetectionEval, detection_cvpr_2019, vectorised) and its results file.
 
+Evaluation: `evaluate3d(dataroot, version, results_path, split)` -> `Evaluation3D` (`.summary()` is the devkit's
+metrics_summary.json); `write_report` (report.py) writes the report folder.
+
 Results files: `load_results(path, sample_tokens=...)` / `validate_results(obj, source, sample_tokens=...)` ->
 `DetectionResults` (arrays), raising `pointglip_data.errors.ResultsFormatError` (exit 9) with one line naming the
 file and entry. Extensions the devkit ignores: top-level `open_vocabulary_results` (`EXTENSION_RESULTS`) for
@@ -7,6 +10,8 @@ classes outside the 10 detection classes, and a per-box `pointglip` object (`EXT
 """
 
 from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, CVPR_2019, DETECTION_NAMES, TP_METRICS, DetectionConfig
+from pointglip_data.evaluate3d.evaluator import Evaluation3D, evaluate3d, evaluate_arrays
+from pointglip_data.evaluate3d.groundtruth import GroundTruth, load_ground_truth
 from pointglip_data.evaluate3d.results import (
     EXTENSION_BOX,
     EXTENSION_RESULTS,
@@ -14,6 +19,7 @@ from pointglip_data.evaluate3d.results import (
     load_results,
     validate_results,
 )
+from pointglip_data.evaluate3d.splits import EvalSplit, resolve_split
 
 __all__ = [
     "ATTRIBUTE_NAMES",
@@ -24,6 +30,13 @@ __all__ = [
     "TP_METRICS",
     "DetectionConfig",
     "DetectionResults",
+    "EvalSplit",
+    "Evaluation3D",
+    "GroundTruth",
+    "evaluate3d",
+    "evaluate_arrays",
+    "load_ground_truth",
     "load_results",
+    "resolve_split",
     "validate_results",
 ]

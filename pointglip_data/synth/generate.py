@@ -3,6 +3,7 @@
 DIR/
   v1.0-synth/*.json          the 13 tables (the official devkit loads them unchanged)
   samples/LIDAR_TOP/*.pcd.bin, sweeps/LIDAR_TOP/*.pcd.bin, samples/CAM_*/*.jpg, maps/*.png
+  v1.0-synth/splits.json     the devkit's custom splits: synth_train / synth_val scene names
   synthetic/config.json      how it was made; synthetic/splits.json: train/val scene names
   synthetic/visibility.parquet  per (sample, camera, annotation): ground-truth visible fraction in that camera
 
@@ -624,6 +625,9 @@ def generate(
     write_json(
         root / "synthetic" / "splits.json", {"train": names[: len(names) - n_val], "val": names[len(names) - n_val :]}
     )
+    # the devkit's custom splits (DATAROOT/VERSION/splits.json), under names it does not predefine, so its
+    # DetectionEval (and `pointglip evaluate3d --split synth_val`) runs on this dataset unchanged
+    write_json(table_root / "splits.json", custom_splits(names, n_val))
     write_json(
         root / "synthetic" / "config.json",
         {"generator": "pointglip-data synth", "toolkit_version": __version__, "config": asdict(config)},
@@ -646,6 +650,15 @@ def generate(
         "instances": len(tables["instance"]),
         "categories": dict(sorted(per_cat.items())),
     }
+
+
+CUSTOM_SPLIT_NAMES = ("synth_train", "synth_val")
+
+
+def custom_splits(scene_names: list[str], n_val: int) -> dict[str, list[str]]:
+    """{"synth_train": [...], "synth_val": [...]}: the last `n_val` scenes are the validation split."""
+    cut = len(scene_names) - n_val
+    return {CUSTOM_SPLIT_NAMES[0]: scene_names[:cut], CUSTOM_SPLIT_NAMES[1]: scene_names[cut:]}
 
 
 def _write_visibility(path: Path, rows: list[dict[str, Any]]) -> None:
