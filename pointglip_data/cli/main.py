@@ -11,7 +11,6 @@ import click
 import typer
 
 from pointglip_data import __version__
-from pointglip_data.cli.console import tidy_help_types
 from pointglip_data.errors import PointglipError
 
 # One module per command group; each defines `register(app: typer.Typer) -> None`.
@@ -21,6 +20,7 @@ COMMAND_MODULES = (
     "pointglip_data.cli.convert",
     "pointglip_data.cli.fewshot",
     "pointglip_data.cli.evaluate",
+    "pointglip_data.cli.lift",
     "pointglip_data.cli.detector",
     "pointglip_data.cli.pose",
 )
