@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from pointglip_data import __version__
+from pointglip_data.coco import load_dataset
 from pointglip_data.convert.classes import ClassMap, class_map
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.encode import encode_depth_png, encode_png, render_depth
@@ -427,6 +428,8 @@ def assemble(
             "annotations": annotations,
             "categories": categories,
         }
+        # The file every later stage reads: held to the shared COCO layer's rules before it is written.
+        load_dataset(coco, name=f"coco_{split}.json")
         atomic_write_bytes(out / f"coco_{split}.json", dumps_json(coco))
         counts[split] = {
             "keyframes": sum(1 for t in tokens if t in done),
