@@ -4,11 +4,16 @@ Run folder: `config.json` (settings and data), `last.pt` (every epoch; resume po
 AP50), `metrics.json` (one record per epoch). Deterministic: weights start from `torch.manual_seed(seed)`; the
 data order and augmentation of epoch e come from `numpy.random.default_rng([seed, e])`, so a resumed run repeats
 an uninterrupted one exactly.
+
+The pieces every training loop shares (the Hugging Face fine-tuning of `detector.finetune.loop` too): `Plan` (what
+a run will do, reported before its first step), `epoch_order`, `steps_per_epoch`, `StopState` (early stopping),
+`check_run_folder` (refuse to mix runs; resume point) and `write_metrics`.
 """
 
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -19,7 +24,7 @@ import numpy as np
 
 from pointglip_data import __version__
 from pointglip_data.detector.checkpoint import load_checkpoint, save_checkpoint
-from pointglip_data.detector.config import TrainConfig, machine_cores, to_dict, train_config_from_dict
+from pointglip_data.detector.config import TrainConfig, default_train_threads, to_dict, train_config_from_dict
 from pointglip_data.detector.data import CocoSet, ImageCache, canvas_size, load_coco, make_sample
 from pointglip_data.detector.infer import BuiltinBackend, DetectSettings, detect
 from pointglip_data.detector.prompt import build_caption, normalize_name
@@ -45,6 +50,75 @@ class TrainResult:
     stopped: str
     seconds: float
     metrics: list[dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a run will do, known before its first step: epochs (at most), optimiser steps per epoch, images per
+    step, the split sizes, processes and where it runs; `start_epoch` > 0 when resumed."""
+
+    epochs: int
+    start_epoch: int
+    steps_per_epoch: int
+    images_per_step: int
+    train_images: int
+    val_images: int
+    processes: int
+    device: str
+    threads: int
+    patience: int
+
+
+@dataclass
+class StopState:
+    """Early stopping on validation AP50: the best epoch so far (1-based), epochs since, and why the run ended
+    ("running", "patience" after `patience` epochs without a better AP50, "max-epochs")."""
+
+    best_ap50: float = -1.0
+    best_epoch: int = -1
+    bad_epochs: int = 0
+    stopped: str = "running"
+
+    def update(self, epoch: int, ap50: float, cfg: Any) -> bool:
+        """Record epoch `epoch` (1-based) scoring `ap50`; True when it is the best so far."""
+        improved = ap50 > self.best_ap50
+        if improved:
+            self.best_ap50, self.best_epoch, self.bad_epochs = ap50, epoch, 0
+        else:
+            self.bad_epochs += 1
+        if epoch >= cfg.min_epochs and self.bad_epochs >= cfg.patience:
+            self.stopped = "patience"
+        elif epoch == cfg.epochs:
+            self.stopped = "max-epochs"
+        else:
+            self.stopped = "running"  # a resumed run with a longer schedule is running again
+        return improved
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "best_ap50": self.best_ap50,
+            "best_epoch": self.best_epoch,
+            "bad_epochs": self.bad_epochs,
+            "stopped": self.stopped,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> StopState:
+        return cls(data["best_ap50"], data["best_epoch"], data["bad_epochs"], data["stopped"])
+
+
+def steps_per_epoch(n_images: int, images_per_step: int, min_steps: int) -> int:
+    """Optimiser steps of an epoch: one pass over the split, and at least `min_steps` (a few-shot split is repeated,
+    fresh order and augmentation each pass, so validation does not dominate the run)."""
+    return max(math.ceil(n_images / images_per_step), min_steps)
+
+
+def epoch_order(seed: int, epoch: int, n_images: int, n_needed: int) -> tuple[np.random.Generator, np.ndarray]:
+    """The epoch's generator (`default_rng([seed, epoch])`, also used for its augmentation) and image order: whole
+    permutations of the split concatenated until `n_needed` indices are there."""
+    rng = np.random.default_rng([seed, epoch])
+    passes = math.ceil(n_needed / n_images)
+    return rng, np.concatenate([rng.permutation(n_images) for _ in range(passes)])
 
 
 @dataclass(frozen=True)
@@ -117,33 +191,55 @@ def lr_at(step: int, total: int, cfg: TrainConfig) -> float:
     return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
 
 
-def _check_run_folder(out: Path, cfg: TrainConfig, data_record: dict, resume: bool, overwrite: bool):
-    """Return the checkpoint to resume from (or None); refuse to mix runs made with other settings."""
-    existing = [name for name in RUN_FILES if (out / name).exists()]
+def check_run_folder(
+    out: Path,
+    entries: tuple[str, ...],
+    *,
+    resume: bool,
+    overwrite: bool,
+    resume_point: str,
+    load_resume_point: Callable[[], dict],
+    config: dict,
+    resumable: set[str],
+    data_record: dict,
+    may_delete: bool = True,
+) -> dict | None:
+    """The saved state to resume from (a dict holding at least "config" and "data"), or None for a fresh run.
+
+    Refuses a folder holding a run unless `resume` (then the settings outside `resumable` and the data must match)
+    or `overwrite` (then `entries` are deleted, by the process with `may_delete`).
+    """
+    existing = [name for name in entries if (out / name).exists()]
     if not existing:
         if resume:
-            raise OutputError(f"{out}: nothing to resume (no last.pt)")
+            raise OutputError(f"{out}: nothing to resume (no {resume_point})")
         return None
     if overwrite:
-        for name in existing:
-            (out / name).unlink()
+        if may_delete:
+            for name in existing:
+                path = out / name
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
         return None
     if not resume:
         raise OutputError(f"{out}: holds a training run ({', '.join(existing)}); pass --resume or --overwrite")
-    if not (out / "last.pt").is_file():
-        raise OutputError(f"{out}: no last.pt to resume from")
-    ck = load_checkpoint(out / "last.pt")
-    old = to_dict(train_config_from_dict(ck["config"]))
-    new = to_dict(cfg)
-    for key in sorted(set(old) | set(new)):
-        if key not in RESUMABLE and old.get(key) != new.get(key):
+    if not (out / resume_point).exists():
+        raise OutputError(f"{out}: no {resume_point} to resume from")
+    state = load_resume_point()
+    old = state["config"]
+    for key in sorted(set(old) | set(config)):
+        if key not in resumable and old.get(key) != config.get(key):
             raise OutputError(
-                f"{out}: the run was made with {key}={old.get(key)!r}, not {new.get(key)!r}; "
+                f"{out}: the run was made with {key}={old.get(key)!r}, not {config.get(key)!r}; "
                 "use the same settings to resume, or --overwrite"
             )
-    if ck.get("data") != data_record:
-        raise OutputError(f"{out}: the run was trained on other files ({ck.get('data')}); use --overwrite")
-    return ck
+    if state.get("data") != data_record:
+        raise OutputError(f"{out}: the run was trained on other files ({state.get('data')}); use --overwrite")
+    return state
+
+
+def _load_builtin_state(path: Path) -> dict:
+    ck = load_checkpoint(path)
+    return {**ck, "config": to_dict(train_config_from_dict(ck["config"]))}
 
 
 def train(
@@ -157,51 +253,51 @@ def train(
     backbone_weights: str | None = None,
     resume: bool = False,
     overwrite: bool = False,
+    on_plan: Callable[[Plan], None] | None = None,
     on_step: Callable[[dict[str, Any]], None] | None = None,
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
 ) -> TrainResult:
-    """Train the built-in detector on a COCO split with early stopping on validation AP50; see the module doc."""
+    """Train the built-in detector on a COCO split with early stopping on validation AP50; see the module doc.
+
+    `on_plan(Plan)` is called once before the first step, `on_step` after every step, `on_epoch(record)` after
+    every epoch's validation (the record metrics.json gets).
+    """
     torch = require("torch", "detector")
     threads = torch.get_num_threads()
     try:
-        return _train(
-            cfg,
-            train_json,
-            val_json,
-            images_root,
-            out_dir,
-            val_images_root=val_images_root,
-            backbone_weights=backbone_weights,
-            resume=resume,
-            overwrite=overwrite,
-            on_step=on_step,
-            on_epoch=on_epoch,
+        cfg.validate()
+        torch.set_num_threads(cfg.threads or default_train_threads())
+        run = _setup(
+            cfg, train_json, val_json, images_root, out_dir, val_images_root, backbone_weights, resume, overwrite
         )
+        return _run_epochs(run, on_plan, on_step, on_epoch)
     finally:
         torch.set_num_threads(threads)  # the thread count is process-wide; leave it as found
 
 
-def _train(
-    cfg,
-    train_json,
-    val_json,
-    images_root,
-    out_dir,
-    *,
-    val_images_root,
-    backbone_weights,
-    resume,
-    overwrite,
-    on_step,
-    on_epoch,
-) -> TrainResult:  # noqa: ANN001
+@dataclass
+class _Run:
+    """A built-in run ready to train: settings, data, model, optimiser, where it resumes, the run folder."""
+
+    cfg: TrainConfig
+    data: TrainData
+    data_record: dict
+    out: Path
+    model: Any
+    opt: Any
+    params: list
+    metrics: list
+    stop: StopState
+    start_epoch: int
+
+
+def _setup(cfg, train_json, val_json, images_root, out_dir, val_images_root, backbone_weights, resume, overwrite):  # noqa: ANN001, ANN202
+    """Check the inputs and the run folder (before anything is written), build the model and optimiser, and
+    restore them from last.pt when resuming."""
     torch = require("torch", "detector")
     from pointglip_data.detector.backbone import load_backbone_weights
-    from pointglip_data.detector.losses import detection_loss
     from pointglip_data.detector.model import GroundingDetector
 
-    cfg.validate()
-    torch.set_num_threads(cfg.threads or machine_cores())
     data = prepare_data(cfg, train_json, val_json, images_root, val_images_root)
     cfg = replace(
         cfg, model=replace(cfg.model, class_names=data.class_names, input_encoding=resolve_encoding(cfg, data))
@@ -216,7 +312,17 @@ def _train(
     model = GroundingDetector(cfg.model)
     if backbone_weights and not resume:  # a resumed run takes its weights from last.pt
         load_backbone_weights(model.backbone, backbone_weights)
-    ck = _check_run_folder(out, cfg, data_record, resume, overwrite)
+    ck = check_run_folder(
+        out,
+        RUN_FILES,
+        resume=resume,
+        overwrite=overwrite,
+        resume_point="last.pt",
+        load_resume_point=lambda: _load_builtin_state(out / "last.pt"),
+        config=to_dict(cfg),
+        resumable=RESUMABLE,
+        data_record=data_record,
+    )
     params = [p for p in model.parameters() if p.requires_grad]
     decay = [p for p in params if p.ndim > 1]
     no_decay = [p for p in params if p.ndim <= 1]
@@ -224,76 +330,55 @@ def _train(
         [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr
     )
     metrics: list[dict[str, Any]] = []
-    best_ap50, best_epoch, bad_epochs, start_epoch = -1.0, -1, 0, 0
+    stop, start_epoch = StopState(), 0
     if ck is not None:
         model.load_trainable_state(ck["model_state"])
         opt.load_state_dict(ck["optimizer"])
         metrics = list(ck["metrics"])
-        best_ap50, best_epoch, bad_epochs = ck["best_ap50"], ck["best_epoch"], ck["bad_epochs"]
+        stop = StopState.from_dict(ck)
         start_epoch = ck["epoch"] + 1
+        if stop.stopped == "patience":
+            start_epoch = cfg.epochs  # that run already ended by early stopping; nothing left to do
     write_json(out / "config.json", {"config": to_dict(cfg), "data": data_record, "toolkit_version": __version__})
+    return _Run(cfg, data, data_record, out, model, opt, params, metrics, stop, start_epoch)
 
+
+def _run_epochs(run: _Run, on_plan, on_step, on_epoch) -> TrainResult:  # noqa: ANN001
+    torch = require("torch", "detector")
+    cfg, data, model = run.cfg, run.data, run.model
     train_images = sorted(data.train.images, key=lambda im: im.id)
     cache = ImageCache(cfg.model.image_max_side, encoding=cfg.model.input_encoding)
     val_cache = ImageCache(cfg.model.image_max_side, encoding=cfg.model.input_encoding)
     canvas = tuple(
         max(c) for c in zip(*[canvas_size(im.width, im.height, cfg.model.image_max_side)[1:] for im in train_images])
     )
-    # A few-shot split is a handful of batches; it is repeated (fresh order and augmentation each pass) so an epoch
-    # has at least `min_steps_per_epoch` steps and validation does not dominate the run.
-    iters = max(math.ceil(len(train_images) / cfg.batch_size), cfg.min_steps_per_epoch)
-    total_steps = cfg.epochs * iters
+    iters = steps_per_epoch(len(train_images), cfg.batch_size, cfg.min_steps_per_epoch)
+    if on_plan is not None:
+        on_plan(
+            Plan(
+                cfg.epochs,
+                run.start_epoch,
+                iters,
+                cfg.batch_size,
+                len(train_images),
+                len(data.val_images),
+                1,
+                "cpu" if not next(model.parameters()).is_cuda else "cuda",
+                torch.get_num_threads(),
+                cfg.patience,
+            )
+        )
     t_run = time.perf_counter()
-    stopped = ck["stopped"] if ck is not None else "running"
-    if stopped == "patience":
-        start_epoch = cfg.epochs  # that run already ended by early stopping; nothing left to do
-    for epoch in range(start_epoch, cfg.epochs):
-        rng = np.random.default_rng([cfg.seed, epoch])
+    for epoch in range(run.start_epoch, cfg.epochs):
+        rng, order = epoch_order(cfg.seed, epoch, len(train_images), iters * cfg.batch_size)
         torch.manual_seed(cfg.seed * 100_003 + epoch)
-        passes = math.ceil(iters * cfg.batch_size / len(train_images))
-        order = np.concatenate([rng.permutation(len(train_images)) for _ in range(passes)])
-        model.train()
         t0 = time.perf_counter()
-        sums = {"total": 0.0, "cls": 0.0, "box": 0.0, "ctr": 0.0}
-        for it in range(iters):
-            step = epoch * iters + it
-            lr = lr_at(step, total_steps, cfg)
-            for group in opt.param_groups:
-                group["lr"] = lr
-            idx = order[it * cfg.batch_size : (it + 1) * cfg.batch_size]
-            images, targets, encoded = _batch(
-                cfg, data, [train_images[i] for i in idx], cache, canvas, rng, model.text_encoder
-            )
-            outputs = model(images, encoded)
-            losses = detection_loss(
-                outputs,
-                targets,
-                encoded.positive_map,
-                encoded.mask,
-                anchor_scale=cfg.model.anchor_scale,
-                topk=cfg.model.atss_topk,
-            )
-            if not torch.isfinite(losses["total"]):
-                raise ModelError(
-                    f"training diverged at epoch {epoch + 1}, step {it + 1} (loss {float(losses['total'])}); lower --lr"
-                )
-            opt.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            opt.step()
-            for k in sums:
-                sums[k] += float(losses[k].detach())
-            if on_step is not None:
-                on_step({"epoch": epoch + 1, "step": it + 1, "steps": iters, "loss": float(losses["total"].detach())})
+        sums, lr = _train_epoch(run, epoch, iters, order, rng, train_images, cache, canvas, on_step)
         train_seconds = time.perf_counter() - t0
         t1 = time.perf_counter()
         scores, n_results = _validate(model, cfg, data, val_cache)
         val_seconds = time.perf_counter() - t1
-        improved = scores.ap50 > best_ap50
-        if improved:
-            best_ap50, best_epoch, bad_epochs = scores.ap50, epoch + 1, 0
-        else:
-            bad_epochs += 1
+        improved = run.stop.update(epoch + 1, scores.ap50, cfg)
         record = {
             "epoch": epoch + 1,
             "lr": lr,
@@ -309,33 +394,78 @@ def _train(
             "val_seconds": round(val_seconds, 3),
             "best": improved,
         }
-        metrics.append(record)
-        if epoch + 1 >= cfg.min_epochs and bad_epochs >= cfg.patience:
-            stopped = "patience"
-        elif epoch + 1 == cfg.epochs:
-            stopped = "max-epochs"
+        run.metrics.append(record)
         payload = {
             "config": to_dict(cfg),
-            "data": data_record,
+            "data": run.data_record,
             "model_state": model.trainable_state(),
-            "optimizer": opt.state_dict(),
+            "optimizer": run.opt.state_dict(),
             "epoch": epoch,
-            "best_ap50": best_ap50,
-            "best_epoch": best_epoch,
-            "bad_epochs": bad_epochs,
-            "metrics": metrics,
-            "stopped": stopped,
+            **run.stop.to_dict(),
+            "metrics": run.metrics,
         }
         if improved:
-            save_checkpoint(out / "best.pt", payload)
-        save_checkpoint(out / "last.pt", payload)
-        _write_metrics(out, cfg, data, data_record, metrics, best_epoch, best_ap50, stopped)
+            save_checkpoint(run.out / "best.pt", payload)
+        save_checkpoint(run.out / "last.pt", payload)
+        write_metrics(run.out, to_dict(cfg), data, run.data_record, run.metrics, run.stop)
         if on_epoch is not None:
             on_epoch(record)
-        if stopped == "patience":
+        if run.stop.stopped == "patience":
             break
-    _write_metrics(out, cfg, data, data_record, metrics, best_epoch, best_ap50, stopped)
-    return TrainResult(out, best_epoch, best_ap50, len(metrics), stopped, time.perf_counter() - t_run, metrics)
+    write_metrics(run.out, to_dict(cfg), data, run.data_record, run.metrics, run.stop)
+    stop = run.stop
+    return TrainResult(
+        run.out,
+        stop.best_epoch,
+        stop.best_ap50,
+        len(run.metrics),
+        stop.stopped,
+        time.perf_counter() - t_run,
+        run.metrics,
+    )
+
+
+def _train_epoch(run: _Run, epoch, iters, order, rng, train_images, cache, canvas, on_step):  # noqa: ANN001, ANN202
+    """One epoch of optimiser steps; returns the summed losses and the last learning rate."""
+    torch = require("torch", "detector")
+    from pointglip_data.detector.losses import detection_loss
+
+    cfg, model, opt = run.cfg, run.model, run.opt
+    total_steps = cfg.epochs * iters
+    model.train()
+    sums = {"total": 0.0, "cls": 0.0, "box": 0.0, "ctr": 0.0}
+    lr = cfg.lr
+    for it in range(iters):
+        step = epoch * iters + it
+        lr = lr_at(step, total_steps, cfg)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        idx = order[it * cfg.batch_size : (it + 1) * cfg.batch_size]
+        images, targets, encoded = _batch(
+            cfg, run.data, [train_images[i] for i in idx], cache, canvas, rng, model.text_encoder
+        )
+        outputs = model(images, encoded)
+        losses = detection_loss(
+            outputs,
+            targets,
+            encoded.positive_map,
+            encoded.mask,
+            anchor_scale=cfg.model.anchor_scale,
+            topk=cfg.model.atss_topk,
+        )
+        if not torch.isfinite(losses["total"]):
+            raise ModelError(
+                f"training diverged at epoch {epoch + 1}, step {it + 1} (loss {float(losses['total'])}); lower --lr"
+            )
+        opt.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        torch.nn.utils.clip_grad_norm_(run.params, cfg.grad_clip)
+        opt.step()
+        for k in sums:
+            sums[k] += float(losses[k].detach())
+        if on_step is not None:
+            on_step({"epoch": epoch + 1, "step": it + 1, "steps": iters, "loss": float(losses["total"].detach())})
+    return sums, lr
 
 
 def _batch(
@@ -391,28 +521,30 @@ def _validate(model: Any, cfg: TrainConfig, data: TrainData, cache: ImageCache):
     return score_detections(data.val_gt, results), len(results)
 
 
-def _write_metrics(
+def write_metrics(
     out: Path,
-    cfg: TrainConfig,
+    config: dict,
     data: TrainData,
     data_record: dict,
     metrics: list,
-    best_epoch: int,
-    best_ap50: float,
-    stopped: str,
+    stop: StopState,
+    *,
+    model: str = "builtin",
 ) -> None:
+    """metrics.json of a run folder (schema `train_metrics`), written atomically."""
     doc = {
         "format": METRICS_FORMAT,
         "format_version": 1,
         "toolkit_version": __version__,
-        "config": to_dict(cfg),
+        "model": model,
+        "config": config,
         "data": data_record,
         "classes": list(data.class_names),
         "train_images": len(data.train.images),
         "val_images": len(data.val_images),
-        "best_epoch": best_epoch,
-        "best_val_ap50": best_ap50,
-        "stopped": stopped,
+        "best_epoch": stop.best_epoch,
+        "best_val_ap50": stop.best_ap50,
+        "stopped": stop.stopped,
         "epochs": metrics,
     }
     validate(doc, "train_metrics")

@@ -2,17 +2,16 @@
 
 The caption is built like the built-in model's ("car. traffic cone."); each of the model's queries gets, per class,
 the mean probability over the class's tokens (located through the tokenizer's character offsets), so phrase
-scores mean the same across backends.
+scores mean the same across backends. A folder written by `pointglip train --model hf-grounding-dino` also holds
+`pointglip.json`: the input encoding it was trained on (read the same way here) and, when prompt-tuned, its
+prompt offset and class order (`detector.finetune.predict`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from pointglip_data.detector.backends.hf_common import query_candidates
-from pointglip_data.detector.prompt import build_caption
-from pointglip_data.detector.records import CocoImage, Detections, read_image_rgb
-from pointglip_data.errors import require
+from pointglip_data.detector.records import CocoImage, Detections
 
 
 class GroundingDinoBackend:
@@ -23,32 +22,33 @@ class GroundingDinoBackend:
 
     def __init__(self, weights: str | Path, device: str | None = None) -> None:
         from pointglip_data.detector.backends.hf_common import load_hf_folder
+        from pointglip_data.detector.finetune.model import FinetuneRecord, load_prompt_offset, read_record
 
         self.model, self.processor, self.device = load_hf_folder(
             weights, "grounding-dino", "GroundingDinoForObjectDetection", device
         )
+        self.record = read_record(weights) or FinetuneRecord("rendering", (), None)
+        load_prompt_offset(weights, self.model)
+
+    @classmethod
+    def from_model(cls, model, processor, device, record) -> GroundingDinoBackend:  # noqa: ANN001
+        """A backend over a model already in memory (validation while fine-tuning), with `record`'s settings."""
+        backend = cls.__new__(cls)
+        backend.model, backend.processor, backend.device, backend.record = model, processor, device, record
+        return backend
 
     def known_names(self, names: list[str]) -> list[str]:
         return list(names)
 
     def predict(self, images: list[CocoImage], names: list[str]) -> list[Detections]:
-        torch = require("torch", "detector")
-        from pointglip_data.detector.model import scores_per_class
-        from pointglip_data.detector.text import positive_map_from_offsets
+        from pointglip_data.detector.finetune.predict import grounding_dino_candidates
 
-        caption = build_caption(names, ". ")
-        tok = self.processor.tokenizer(caption.text, return_offsets_mapping=True, return_tensors="pt")
-        pmap = positive_map_from_offsets(tok["offset_mapping"][0], caption.spans).to(self.device)
-        dets = []
-        for image in images:
-            rgb = read_image_rgb(image.path)
-            h, w = rgb.shape[:2]
-            inputs = self.processor(images=rgb, text=caption.text, return_tensors="pt").to(self.device)
-            with torch.no_grad():
-                out = self.model(**inputs)
-            logits = out.logits[0, :, : pmap.shape[1]].float()  # (Q, T) over the caption's tokens
-            scores = scores_per_class(logits, pmap)  # (Q, C)
-            cx, cy, bw, bh = out.pred_boxes[0].float().unbind(-1)
-            xyxy = torch.stack(((cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h), -1)
-            dets.append(query_candidates(xyxy, scores))
-        return dets
+        return grounding_dino_candidates(
+            self.model,
+            self.processor,
+            self.device,
+            images,
+            names,
+            encoding=self.record.input_encoding,
+            tuned_names=self.record.prompt_names,
+        )

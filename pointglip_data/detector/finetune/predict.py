@@ -66,27 +66,3 @@ def grounding_dino_candidates(
         xyxy = torch.stack(((cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h), -1)
         dets.append(query_candidates(xyxy, scores))
     return dets
-
-
-class FinetunedGroundingDino:
-    """A backend over an in-memory model (validation during training) with a fine-tuning record's settings."""
-
-    name = "hf-grounding-dino"
-    class_names = None
-
-    def __init__(self, model: Any, processor: Any, device: Any, record: Any) -> None:
-        self.model, self.processor, self.device, self.record = model, processor, device, record
-
-    def known_names(self, names: list[str]) -> list[str]:
-        return list(names)
-
-    def predict(self, images: list, names: list[str]) -> list:
-        return grounding_dino_candidates(
-            self.model,
-            self.processor,
-            self.device,
-            images,
-            names,
-            encoding=self.record.input_encoding,
-            tuned_names=self.record.prompt_names,
-        )
