@@ -1,0 +1,123 @@
+"""`pointglip lift` from the command line: the summary, --json, and bad input (one line, exit code, nothing written)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+
+def lift_args(data, out, *extra, dets=None, convert=None, root=None):
+    return [
+        "lift",
+        root or data.root,
+        "--version",
+        data.version,
+        "--convert",
+        convert or data.convert,
+        "--detections",
+        dets or data.oracle,
+        "--out",
+        out,
+        *extra,
+    ]
+
+
+def copy_convert_json(data, dst):
+    """The JSON files of the convert folder (all lift reads), for tests that break them."""
+    dst.mkdir()
+    for p in data.convert.glob("*.json"):
+        shutil.copy(p, dst / p.name)
+    return dst
+
+
+def test_cli_writes_results_and_prints_summary(cli, lift_data, tmp_path):
+    out = tmp_path / "boxes3d.json"
+    r = cli(*lift_args(lift_data, out, "--json"))
+    assert r.code == 0, r.err
+    summary = json.loads(r.out)
+    assert summary["boxes"] == sum(len(v) for v in json.loads(out.read_text())["results"].values())
+    r = cli(*lift_args(lift_data, out))
+    assert r.code == 5 and "--overwrite" in r.err
+    r = cli(*lift_args(lift_data, out, "--overwrite", "--no-ground", "--no-cluster", "--workers", "2"))
+    assert r.code == 0, r.err
+    assert "boxes per class" in r.out and "size priors" in r.out
+
+
+def one_line_error(r, code, *needles):
+    assert r.code == code, (r.code, r.err)
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.err
+    assert "Traceback" not in r.err
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+def test_unknown_image_id(cli, lift_data, tmp_path):
+    dets = json.loads(lift_data.oracle.read_text())
+    dets[7]["image_id"] = 987654
+    path = tmp_path / "dets.json"
+    path.write_text(json.dumps(dets))
+    out = tmp_path / "boxes3d.json"
+    one_line_error(cli(*lift_args(lift_data, out, dets=path)), 4, str(path), "[7].image_id", "987654")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        (lambda d: d.pop(3)["bbox"] and d[2].pop("bbox"), "[2]: missing field 'bbox'"),
+        (lambda d: d[0].update(score="high"), "[0].score"),
+        (lambda d: d[1].update(bbox=[0, 0, -3, 4]), "[1].bbox"),
+        (lambda d: d[4].update(category_id=77), "[4].category_id"),
+    ],
+    ids=["missing-bbox", "string-score", "negative-size", "unknown-category"],
+)
+def test_malformed_detections(cli, lift_data, tmp_path, edit, needle):
+    dets = json.loads(lift_data.oracle.read_text())
+    edit(dets)
+    path = tmp_path / "dets.json"
+    path.write_text(json.dumps(dets))
+    out = tmp_path / "boxes3d.json"
+    one_line_error(cli(*lift_args(lift_data, out, dets=path)), 4, needle)
+    assert not out.exists()
+
+
+def test_convert_folder_of_another_dataroot(cli, lift_data, tiny_synth, tmp_path):
+    out = tmp_path / "boxes3d.json"
+    r = cli(*lift_args(lift_data, out, root=tiny_synth))
+    one_line_error(r, 3, "manifest.json", "is not in")
+    assert not out.exists()
+
+
+def test_convert_folder_of_another_version(cli, lift_data, tmp_path):
+    conv = copy_convert_json(lift_data, tmp_path / "conv")
+    m = json.loads((conv / "manifest.json").read_text())
+    m["input"]["version"] = "v1.0-trainval"
+    (conv / "manifest.json").write_text(json.dumps(m))
+    out = tmp_path / "boxes3d.json"
+    one_line_error(cli(*lift_args(lift_data, out, convert=conv)), 3, "manifest.json", "input.version", "v1.0-trainval")
+    assert not out.exists()
+
+
+def test_convert_folder_with_other_settings(cli, lift_data, tmp_path):
+    conv = copy_convert_json(lift_data, tmp_path / "conv")
+    m = json.loads((conv / "manifest.json").read_text())
+    m["settings"]["scale"] = 0.5  # the COCO images were made at 0.25
+    (conv / "manifest.json").write_text(json.dumps(m))
+    out = tmp_path / "boxes3d.json"
+    one_line_error(cli(*lift_args(lift_data, out, convert=conv)), 3, "coco_", "settings differ")
+    assert not out.exists()
+
+
+def test_bad_options(cli, lift_data, tmp_path):
+    out = tmp_path / "boxes3d.json"
+    one_line_error(cli(*lift_args(lift_data, out, "--split", "nope")), 2, "--split nope")
+    one_line_error(cli(*lift_args(lift_data, out, "--split", "train")), 2, "not --split train")
+    one_line_error(cli(*lift_args(lift_data, out, "--method", "magic")), 2, "--method")
+    bad = tmp_path / "p.json"
+    bad.write_text(json.dumps({"car": [1, -2, 3]}))
+    one_line_error(cli(*lift_args(lift_data, out, "--size-priors", bad)), 2, str(bad), "'car'")
+    assert not out.exists()
+    one_line_error(cli(*lift_args(lift_data, out, convert=tmp_path)), 2, "manifest.json")
