@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -11,12 +14,35 @@ from pointglip_data.cli.console import make_table, print_json, progress_bar, std
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.pipeline import convert_dataset
 from pointglip_data.convert.preview import make_preview
+from pointglip_data.errors import OutputError
 from pointglip_data.nuscenes.reader import DEFAULT_VERSION
 
 
 def register(app: typer.Typer) -> None:
-    app.command("convert")(convert)
+    app.command("convert")(_resumable(convert))
     app.command("preview")(preview)
+
+
+def _resumable(command: Callable[..., int]) -> Callable[..., int]:
+    """Ctrl-C during `convert`: one line saying so and that a rerun resumes, exit 130 (records already written
+    are complete files, see `convert_dataset`); an --out that is an existing file is refused before any work."""
+
+    @functools.wraps(command)
+    def run(*args: Any, **kwargs: Any) -> int:
+        out = Path(kwargs["out"])
+        if out.exists() and not out.is_dir():
+            raise OutputError(f"{out}: exists and is not a folder (--out names the output folder)")
+        try:
+            return command(*args, **kwargs)
+        except KeyboardInterrupt:
+            typer.echo(
+                f"error: convert interrupted; the keyframes finished so far are kept in {out}, "
+                "run the same command again to resume",
+                err=True,
+            )
+            return 130
+
+    return run
 
 
 def convert(

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -323,6 +324,8 @@ def convert_dataset(
 def _worker_init() -> None:
     # Workers already run in parallel; nested BLAS threads would only contend for the same cores.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # Ctrl-C reaches the whole process group: the parent reports it once; workers finish their keyframe quietly.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def prepare_output(out: Path, settings: dict[str, Any], overwrite: bool) -> None:
