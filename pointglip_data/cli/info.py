@@ -8,7 +8,7 @@ import typer
 
 from pointglip_data.cli.console import make_table, print_json, stdout
 from pointglip_data.nuscenes.reader import DEFAULT_VERSION, open_dataset
-from pointglip_data.nuscenes.validate import check_lidar_file
+from pointglip_data.nuscenes.validate import check_keyframe_files, check_keyframe_sensors
 
 
 def register(app: typer.Typer) -> None:
@@ -25,6 +25,11 @@ def info(
         "--check-files/--no-check-files",
         help="Check that keyframe lidar and camera files exist (and lidar sizes).",
     ),
+    deep: bool = typer.Option(
+        False,
+        "--deep",
+        help="Also read every keyframe's lidar points and report non-finite values (reads every sweep file).",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only problems."),
 ) -> int:
@@ -34,8 +39,11 @@ def info(
     """
     reader = open_dataset(dataroot, version, strict=False)
     summary = reader.summary()
-    if check_files:
-        summary["problems"] += [{"level": p[0], "message": p[1]} for p in _file_problems(reader)]
+    # everything convert would stop on: missing keyframe sensors, then the files (their points with --deep)
+    found = check_keyframe_sensors(reader.tables)
+    if check_files or deep:
+        found += check_keyframe_files(reader.dataroot, reader.tables, deep=deep)
+    summary["problems"] += [{"level": p.level, "message": p.message} for p in found]
     errors = [p for p in summary["problems"] if p["level"] == "error"]
     # problems go to stderr, one line each, so scripts can grep them and `--json` stays parseable
     for p in summary["problems"]:
@@ -72,23 +80,3 @@ def info(
             f"{len(errors)} error(s), {n_warn} warning(s)" + (" (listed on stderr)" if summary["problems"] else "")
         )
     return 3 if errors else 0
-
-
-def _file_problems(reader) -> list[tuple[str, str]]:  # noqa: ANN001
-    """Missing or malformed keyframe files; missing camera images are warnings (depth maps do not need them)."""
-    sd = reader.tables["sample_data"]
-    keyframe = sd["is_key_frame"]
-    problems: list[tuple[str, str]] = []
-    missing_images = []
-    for row in map(int, keyframe.nonzero()[0]):
-        path = reader.dataroot / sd.text("filename", row)
-        if sd.text("fileformat", row) == "pcd":
-            why = check_lidar_file(path)
-            if why:
-                problems.append(("error", why))
-        elif not path.exists():
-            missing_images.append(path)
-    if missing_images:
-        more = f" (and {len(missing_images) - 1} more)" if len(missing_images) > 1 else ""
-        problems.append(("warning", f"{missing_images[0]}: camera image is missing{more}"))
-    return problems

@@ -11,6 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pointglip_data.errors import DatasetFormatError
+from pointglip_data.nuscenes.pcd import load_pcd_bin
+from pointglip_data.nuscenes.records import CAMERAS, LIDAR
 from pointglip_data.nuscenes.tables import TABLES, Table
 
 QUAT_EXACT_TOL = 1e-6  # real nuScenes quaternions are unit to ~1e-9: silently accepted
@@ -124,6 +127,7 @@ def check_geometry(tables: dict[str, Table]) -> list[Problem]:
                     lambda i, col=col: f"field 'size' must be positive (width, length, height), got {col[i].tolist()}",
                 )  # fmt: skip
     problems += _check_camera_intrinsics(tables)
+    problems += _check_camera_sizes(tables)
     return problems
 
 
@@ -156,6 +160,78 @@ def _check_camera_intrinsics(tables: dict[str, Table]) -> list[Problem]:
     return problems
 
 
+def _sample_data_channels(tables: dict[str, Table]) -> tuple[np.ndarray, np.ndarray]:
+    """(channel (S,) bytes, modality (S,) bytes) of every sample_data row (b"" where a token dangles)."""
+    sd, cs, sensor = tables["sample_data"], tables["calibrated_sensor"], tables["sensor"]
+    cs_rows = cs.rows(sd["calibrated_sensor_token"])
+    sensor_rows = sensor.rows(cs["sensor_token"])
+    rows = np.where(cs_rows >= 0, sensor_rows[np.maximum(cs_rows, 0)], -1)
+    ok = rows >= 0
+    channel = np.where(ok, sensor["channel"][np.maximum(rows, 0)], b"")
+    modality = np.where(ok, sensor["modality"][np.maximum(rows, 0)], b"")
+    return channel, modality
+
+
+def _check_camera_sizes(tables: dict[str, Table]) -> list[Problem]:
+    # convert scales every camera's intrinsic by its image size: a zero or negative size cannot be a camera image.
+    sd = tables["sample_data"]
+    _, modality = _sample_data_channels(tables)
+    camera = modality == b"camera"
+    problems: list[Problem] = []
+    for f in ("width", "height"):
+        col = sd[f]
+        problems += _first(
+            "error", sd, np.flatnonzero(camera & (col <= 0)),
+            lambda i, f=f, col=col: f"field '{f}' must be positive for a camera image, got {int(col[i])}",
+        )  # fmt: skip
+    return problems
+
+
+def check_keyframe_sensors(tables: dict[str, Table]) -> list[Problem]:
+    """Every sample needs a keyframe sample_data for LIDAR_TOP and each of the six cameras (convert stops on a
+    sample without them; `open_dataset` leaves this to the keyframe, so `convert --keep-going` can skip it)."""
+    sd, sample = tables["sample_data"], tables["sample"]
+    channel, _ = _sample_data_channels(tables)
+    sample_rows = sample.rows(sd["sample_token"])
+    key = sd["is_key_frame"].astype(bool) & (sample_rows >= 0)
+    problems: list[Problem] = []
+    for ch in (LIDAR, *CAMERAS):
+        has = np.zeros(len(sample), dtype=bool)
+        has[sample_rows[key & (channel == ch.encode())]] = True
+        where = "keyframe in sample_data" if ch == LIDAR else "keyframe sample_data"
+        problems += _first("error", sample, np.flatnonzero(~has), lambda i, ch=ch, where=where: f"has no {ch} {where}")
+    return problems
+
+
+def check_keyframe_files(dataroot: Path, tables: dict[str, Table], *, deep: bool = False) -> list[Problem]:
+    """The keyframe files convert reads: each LIDAR_TOP .pcd.bin exists and holds whole, non-zero points (`deep`:
+    also reads every point and requires finite values, as convert does); missing camera images are one warning
+    (depth maps do not need them)."""
+    sd = tables["sample_data"]
+    channel, modality = _sample_data_channels(tables)
+    key = sd["is_key_frame"].astype(bool)
+    problems: list[Problem] = []
+    for row in np.flatnonzero(key & (channel == LIDAR.encode())).tolist():
+        path = dataroot / sd.text("filename", row)
+        why = check_lidar_file(path)
+        if why is None and deep:
+            try:
+                load_pcd_bin(path, context=f"sample {sd.text('sample_token', row)}")
+            except DatasetFormatError as exc:
+                why = str(exc)
+        if why:
+            problems.append(Problem("error", why))
+    missing = [
+        dataroot / sd.text("filename", row)
+        for row in np.flatnonzero(key & (modality == b"camera")).tolist()
+        if not (dataroot / sd.text("filename", row)).exists()
+    ]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        problems.append(Problem("warning", f"{missing[0]}: camera image is missing{more}"))
+    return problems
+
+
 def check_lidar_file(path: Path) -> str | None:
     """Why a .pcd.bin cannot be read (missing, size not a multiple of 20 bytes, empty), or None if it can."""
     try:
@@ -164,4 +240,6 @@ def check_lidar_file(path: Path) -> str | None:
         return f"{path}: lidar file is missing"
     if size % 20:
         return f"{path}: size {size} bytes is not a multiple of 20 (5 float32 per point: x, y, z, intensity, ring)"
+    if size == 0:
+        return f"{path}: empty lidar sweep (0 bytes, no points)"
     return None
