@@ -44,7 +44,9 @@ def fewshot(
         show_default=False,
     ),
     shots: str = typer.Option("1,3,5,10", "--shots", help="K values, comma list (e.g. 1,3,5,10)."),
-    seeds: str = typer.Option("0", "--seeds", help="Seeds: list and/or ranges, e.g. 0-9 or 3,30,300."),
+    seeds: str = typer.Option(
+        "0", "--seeds", help="Seeds: list and/or ranges, e.g. 0-9 or 3,30,300 (at most 1,000 values)."
+    ),
     multi_class: str | None = typer.Option(
         None,
         "--multi-class",

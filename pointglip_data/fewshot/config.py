@@ -122,8 +122,14 @@ def _sorted_unique(values) -> tuple:
     return tuple(sorted(set(values)))
 
 
-def parse_int_list(text: str, what: str) -> tuple[int, ...]:
-    """Parse "1,3,10", "0-9" or a mix ("0-2,10") into a tuple of ints, in the given order, duplicates dropped."""
+MAX_LIST_VALUES = 1000  # each value of --shots / --seeds is at least one split file: "0-99999999" is a typo
+
+
+def parse_int_list(text: str, what: str, *, limit: int = MAX_LIST_VALUES) -> tuple[int, ...]:
+    """Parse "1,3,10", "0-9" or a mix ("0-2,10") into a tuple of ints, in the given order, duplicates dropped.
+
+    More than `limit` values (ranges are sized before they are expanded) is a UsageError naming `what`.
+    """
     out: list[int] = []
     for part in (p.strip() for p in str(text).split(",")):
         if not part:
@@ -134,9 +140,16 @@ def parse_int_list(text: str, what: str) -> tuple[int, ...]:
                 a, b = int(lo), int(hi)
                 if b < a:
                     raise UsageError(f"{what}: range '{part}' runs backwards")
+                if len(out) + (b - a + 1) > limit:
+                    raise UsageError(
+                        f"{what}: '{part}' expands to {b - a + 1:,} values; one run takes at most {limit:,} "
+                        "(each is a split file)"
+                    )
                 out.extend(range(a, b + 1))
             else:
                 out.append(int(part))
+                if len(out) > limit:
+                    raise UsageError(f"{what}: more than {limit:,} values; one run takes at most {limit:,}")
         except ValueError:
             raise UsageError(f"{what}: '{part}' is not an integer or a range like 0-9") from None
     return tuple(dict.fromkeys(out))

@@ -95,6 +95,12 @@ BAD_ARGS = [
     (["--count", "images", "--percent", "5"], 2, "--count and --percent are two protocols"),
     (["--count", "boxes"], 2, "--count must be 'instances' or 'images'"),
     (["--seeds", "5-2"], 2, "--seeds: range '5-2' runs backwards"),
+    (
+        ["--seeds", "0-99999999"],
+        2,
+        "--seeds: '0-99999999' expands to 100,000,000 values; one run takes at most 1,000 (each is a split file)",
+    ),
+    (["--seeds", "0-600,700-1200"], 2, "--seeds: '700-1200' expands to 501 values; one run takes at most 1,000"),
     (["--val-images", "8"], 2, "coco.json has only 8 images, none would be left to train on"),
     (["--val-images", "2", "--val-split", "x.json"], 2, "--val-images and --val-split exclude each other"),
     (["--multi-class", "both"], 2, "unknown --multi-class 'both'"),
