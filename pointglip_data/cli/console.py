@@ -62,8 +62,21 @@ def progress_bar(enabled: bool = True) -> Iterator[Progress]:
         disable=not enabled,
         transient=False,
     )
-    with progress:
+    # The display starts with the first task, so a run refused before its work (a rerun with other settings, a
+    # full output folder) prints its one-line error without an empty "0/?" bar first.
+    add_task = progress.add_task
+
+    def add_task_and_start(*args: Any, **kwargs: Any) -> Any:
+        if not progress.live.is_started:
+            progress.start()
+        return add_task(*args, **kwargs)
+
+    progress.add_task = add_task_and_start  # type: ignore[method-assign]
+    try:
         yield progress
+    finally:
+        if progress.live.is_started:
+            progress.stop()
 
 
 def track(items: Sequence[T], description: str, enabled: bool = True) -> Iterator[T]:
@@ -72,3 +85,46 @@ def track(items: Sequence[T], description: str, enabled: bool = True) -> Iterato
         for item in items:
             yield item
             progress.advance(task)
+
+
+def tidy_help_types() -> None:
+    """--help shows no type after a flag and `[png|sparse|both]` for a choice (typer's own: `<bool>`, `<str>` or
+    `<png|sparse|both>`). Applied once, by `build_app`, to every command; choices are `Literal[...]` annotations."""
+    from typer.core import TyperOption
+
+    if getattr(TyperOption, "_pointglip_tidy", False):
+        return
+    original = TyperOption.display_type_rich
+
+    def display_type_rich(self: TyperOption, ctx: Any) -> str | None:
+        if self.is_flag:
+            return None
+        text = original(self, ctx)
+        if text and self.type_descriptor.is_choice and text.startswith("<") and text.endswith(">"):
+            return f"[{text[1:-1]}]"
+        return text
+
+    TyperOption.display_type_rich = display_type_rich  # type: ignore[method-assign]
+    TyperOption._pointglip_tidy = True  # type: ignore[attr-defined]
+
+
+def resolve_version(dataroot: Any, version: str | None, old_flag: str | None = None) -> str:
+    """The table folder to read: --version / -V if given (or the deprecated -v, with a warning), else the only folder
+    of the dataroot holding a sample.json (v1.0-synth for `pointglip synth`'s output)."""
+    from pathlib import Path
+
+    from pointglip_data.errors import UsageError
+    from pointglip_data.nuscenes.reader import DEFAULT_VERSION
+
+    if old_flag is not None:
+        if version is not None:
+            raise UsageError("-v is the old spelling of --version / -V: give one of them")
+        sys.stderr.write("warning: -v for the table folder is deprecated, use --version or -V\n")
+        return old_flag
+    if version is not None:
+        return version
+    root = Path(dataroot)
+    found = sorted(d.name for d in root.iterdir() if (d / "sample.json").is_file()) if root.is_dir() else []
+    if len(found) > 1:
+        raise UsageError(f"{root}: holds several table folders ({', '.join(found)}); pick one with --version")
+    return found[0] if found else DEFAULT_VERSION  # none: the reader names what is missing

@@ -6,16 +6,20 @@ import functools
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import typer
 
-from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
+from pointglip_data.cli.console import make_table, print_json, progress_bar, resolve_version, stdout
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.pipeline import convert_dataset
-from pointglip_data.convert.preview import make_preview
+from pointglip_data.convert.preview import write_preview
 from pointglip_data.errors import OutputError
-from pointglip_data.nuscenes.reader import DEFAULT_VERSION
+
+VERSION_HELP = (
+    "Table folder inside the dataroot, e.g. v1.0-mini, v1.0-trainval, v1.0-synth "
+    "(default: the only one there; -v is its old spelling)."
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -47,9 +51,8 @@ def _resumable(command: Callable[..., int]) -> Callable[..., int]:
 
 def convert(
     dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot (real, or made by `pointglip synth`)."),
-    version: str = typer.Option(
-        DEFAULT_VERSION, "--version", "-v", help="Table folder, e.g. v1.0-mini, v1.0-trainval, v1.0-synth."
-    ),
+    version: str | None = typer.Option(None, "--version", "-V", help=VERSION_HELP, show_default=False),
+    old_version: str | None = typer.Option(None, "-v", hidden=True, show_default=False),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (depth maps, COCO files, box tensors, manifest)."),
     split: str = typer.Option(
         None,
@@ -67,18 +70,24 @@ def convert(
     max_gap: float = typer.Option(
         1.0, "--max-gap", help="No interpolation across a range jump larger than this, metres."
     ),
-    rings: str = typer.Option(
+    rings: Literal["auto", "column", "elevation"] = typer.Option(
         "auto", "--rings", help="Ring index: auto, column (5th column), elevation (from angles)."
     ),
-    splat: str = typer.Option("weighted", "--splat", help="weighted (mean over the window) or zbuffer (nearest wins)."),
+    splat: Literal["weighted", "zbuffer"] = typer.Option(
+        "weighted", "--splat", help="weighted (mean over the window) or zbuffer (nearest wins)."
+    ),
     size_x: int = typer.Option(4, "--size-x", help="Splat window width, pixels."),
     size_y: int = typer.Option(4, "--size-y", help="Splat window height, pixels."),
-    image_mode: str = typer.Option("inverse", "--image-mode", help="8-bit rendering: inverse, linear, turbo, jet."),
+    image_mode: Literal["inverse", "linear", "turbo", "jet"] = typer.Option(
+        "inverse", "--image-mode", help="8-bit rendering: inverse (near is bright), linear, turbo, jet."
+    ),
     scale: float = typer.Option(
         1.0, "--scale", help="Output resolution relative to the camera's (0.25 gives 400x225)."
     ),
-    format: str = typer.Option("png", "--format", help="png (16-bit depth + 8-bit rendering), sparse (points), both."),
-    box_mode: str = typer.Option(
+    format: Literal["png", "sparse", "both"] = typer.Option(
+        "png", "--format", help="png (16-bit depth + 8-bit rendering), sparse (points), both."
+    ),
+    box_mode: Literal["clip", "devkit"] = typer.Option(
         "clip", "--box-mode", help="clip (near-plane clipped, tight) or devkit (nuScenes/mmdet3d recipe)."
     ),
     min_visibility: float = typer.Option(
@@ -112,16 +121,22 @@ def convert(
         camera_images=camera_images, seed=seed,
     )  # fmt: skip
     splits = [s.strip() for s in split.split(",") if s.strip()] if split else None
+    version = resolve_version(dataroot, version, old_version)
     start = time.perf_counter()
     with progress_bar(enabled=not (quiet or as_json)) as progress:
-        task = progress.add_task("converting keyframes", total=None)
+        task = None  # added once the run starts: a refused rerun shows no empty bar
 
         def on_start(total: int, done: int) -> None:
-            progress.update(task, total=total, completed=done)
+            nonlocal task
+            task = progress.add_task("converting keyframes", total=total, completed=done)
+
+        def on_keyframe(_token: str, _status: str) -> None:
+            if task is not None:
+                progress.advance(task)
 
         manifest = convert_dataset(
             dataroot, version, out, config, splits=splits, workers=workers, overwrite=overwrite, keep_going=keep_going,
-            on_start=on_start, on_keyframe=lambda _t, _s: progress.advance(task),
+            on_start=on_start, on_keyframe=on_keyframe,
         )  # fmt: skip
     seconds = time.perf_counter() - start
     failed = [t for t, k in manifest["keyframes"].items() if k["status"] != "done"]
@@ -160,16 +175,33 @@ def preview(
     out_dir: Path = typer.Argument(..., help="A folder written by `pointglip convert`."),
     sample: str = typer.Option(None, "--sample", "-s", help="Sample token (default: the first converted keyframe)."),
     out: Path = typer.Option(..., "--out", "-o", help="PNG file to write."),
-    image_mode: str = typer.Option(None, "--image-mode", help="Render depth anew: inverse, linear, turbo, jet."),
+    image_mode: Literal["inverse", "linear", "turbo", "jet"] | None = typer.Option(
+        None,
+        "--image-mode",
+        help="Render depth anew in this mode (default: the conversion's own rendering).",
+        show_default=False,
+    ),
     camera: bool = typer.Option(True, "--camera/--no-camera", help="Show the camera image beside each depth map."),
+    as_json: bool = typer.Option(False, "--json", help="Print what the picture shows as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
 ) -> int:
-    """Draw one keyframe's six depth maps with their 2D boxes and labels, camera images beside them."""
+    """Draw one keyframe's six depth maps with their 2D boxes and labels, camera images beside them (boxes drawn
+    there too), a title naming the sample and explaining the labels, and a depth colour bar."""
     from pointglip_data.errors import OutputError
     from pointglip_data.io.jsonio import read_json
 
+    manifest = read_json(out_dir / "manifest.json", error=OutputError, what="conversion manifest")
     if sample is None:
-        manifest = read_json(out_dir / "manifest.json", error=OutputError, what="conversion manifest")
         sample = next((t for t, k in manifest["keyframes"].items() if k["status"] == "done"), None)
-    path = make_preview(out_dir, sample, out, image_mode=image_mode, with_camera=camera)
-    stdout().print(f"wrote {path}")
+    info = write_preview(out_dir, sample, out, image_mode=image_mode, with_camera=camera)
+    if as_json:
+        print_json(info.to_dict())
+    elif not quiet:
+        con = stdout()
+        con.print(
+            f"wrote {info.path}: sample {info.sample_token}, {info.boxes} 2D boxes on {len(info.cameras)} cameras"
+        )
+        train = manifest["files"]["coco"].get("train")
+        if train:
+            con.print(f"next: pointglip fewshot {out_dir / train} --out splits --count instances --shots 10 --seeds 0")
     return 0

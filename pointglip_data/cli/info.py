@@ -6,8 +6,8 @@ from pathlib import Path
 
 import typer
 
-from pointglip_data.cli.console import make_table, print_json, stdout
-from pointglip_data.nuscenes.reader import DEFAULT_VERSION, open_dataset
+from pointglip_data.cli.console import make_table, print_json, resolve_version, stdout
+from pointglip_data.nuscenes.reader import open_dataset
 from pointglip_data.nuscenes.validate import check_keyframe_files, check_keyframe_sensors
 
 
@@ -17,9 +17,15 @@ def register(app: typer.Typer) -> None:
 
 def info(
     dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot (holds VERSION/*.json, samples/, sweeps/)."),
-    version: str = typer.Option(
-        DEFAULT_VERSION, "--version", "-v", help="Table folder inside the dataroot, e.g. v1.0-trainval, v1.0-synth."
+    version: str | None = typer.Option(
+        None,
+        "--version",
+        "-V",
+        help="Table folder inside the dataroot, e.g. v1.0-trainval, v1.0-synth (default: the only one there; "
+        "-v is its old spelling).",
+        show_default=False,
     ),
+    old_version: str | None = typer.Option(None, "-v", hidden=True, show_default=False),
     check_files: bool = typer.Option(
         True,
         "--check-files/--no-check-files",
@@ -37,6 +43,7 @@ def info(
 
     Exits 0 when the tables are usable, 3 when a problem makes them unusable (each printed on one line).
     """
+    version = resolve_version(dataroot, version, old_version)
     reader = open_dataset(dataroot, version, strict=False)
     summary = reader.summary()
     # everything convert would stop on: missing keyframe sensors, then the files (their points with --deep)
@@ -79,4 +86,6 @@ def info(
         con.print(
             f"{len(errors)} error(s), {n_warn} warning(s)" + (" (listed on stderr)" if summary["problems"] else "")
         )
+        if not errors:
+            con.print(f"next: pointglip convert {dataroot} --version {version} --out conv --scale 0.25")
     return 3 if errors else 0

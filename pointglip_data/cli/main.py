@@ -11,6 +11,7 @@ import click
 import typer
 
 from pointglip_data import __version__
+from pointglip_data.cli.console import tidy_help_types
 from pointglip_data.errors import PointglipError
 
 # One module per command group; each defines `register(app: typer.Typer) -> None`.
@@ -57,6 +58,7 @@ def build_app() -> typer.Typer:
 
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(app)
+    tidy_help_types()
     return app
 
 
@@ -73,15 +75,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PointglipError as exc:
         sys.stderr.write(f"error: {_one_line(str(exc))}\n")
         return exc.exit_code
-    except click.exceptions.ClickException as exc:
+    except _USAGE_ERRORS as exc:
         exc.show()
         return exc.exit_code
-    except (click.exceptions.Abort, KeyboardInterrupt):
+    except (click.exceptions.Abort, typer.Abort, KeyboardInterrupt):
         sys.stderr.write("error: interrupted\n")
         return 130
-    except click.exceptions.Exit as exc:
+    except (click.exceptions.Exit, typer.Exit) as exc:
         return exc.exit_code
     return rv if isinstance(rv, int) else 0
+
+
+# Typer >= 0.2x parses with its own copy of click, whose errors (bad value, missing argument, unknown option) derive
+# from typer.TyperException rather than click's ClickException: catch both, so a bad option is a usage message and
+# exit 2, never a traceback.
+_USAGE_ERRORS = (click.exceptions.ClickException, *([typer.TyperException] if hasattr(typer, "TyperException") else []))
 
 
 def _one_line(text: str) -> str:
