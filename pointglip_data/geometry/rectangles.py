@@ -38,9 +38,15 @@ def fit_rectangles(
     *,
     criterion: str = "closeness",
     step_deg: float = 1.0,
+    coarse_step_deg: float | None = 5.0,
     d0: float = 0.01,
 ) -> Rectangles:
-    """One rectangle per group of points (N, 2) (groups (N,) in [0, G)); empty groups get NaN rectangles."""
+    """One rectangle per group of points (N, 2) (groups (N,) in [0, G)); empty groups get NaN rectangles.
+
+    With `coarse_step_deg`, orientations are searched at that step first, then at `step_deg` within one coarse
+    step of each group's best (far fewer orientations; a criterion with two optima more than a coarse step apart
+    can end in the lesser one). None searches every `step_deg` orientation.
+    """
     if criterion not in CRITERIA:
         raise ValueError(f"unknown criterion {criterion!r} (known: {', '.join(CRITERIA)})")
     xy = np.asarray(points_xy, dtype=np.float64)
@@ -58,25 +64,21 @@ def fit_rectangles(
     mean = np.zeros((num_groups, 2))
     mean[ok] = np.add.reduceat(xy, s, axis=0) / counts[ok, None]
     local = xy - mean[g]
-    theta = np.arange(0.0, 90.0, step_deg) * (np.pi / 180.0)  # (K,)
-    c, sn = np.cos(theta), np.sin(theta)
-    p1 = local[:, :1] * c + local[:, 1:] * sn  # (P, K)
-    p2 = -local[:, :1] * sn + local[:, 1:] * c
-    lo1, hi1 = np.minimum.reduceat(p1, s, axis=0), np.maximum.reduceat(p1, s, axis=0)  # (G_ok, K)
-    lo2, hi2 = np.minimum.reduceat(p2, s, axis=0), np.maximum.reduceat(p2, s, axis=0)
-    if criterion == "area":
-        cost = (hi1 - lo1) * (hi2 - lo2)
-        best = np.argmin(cost, axis=1)
+    row = (np.cumsum(ok) - 1)[g]  # each point's row among the non-empty groups
+    n_ok = int(ok.sum())
+    deg = np.pi / 180.0
+    if coarse_step_deg is None or coarse_step_deg <= step_deg:
+        theta = np.broadcast_to(np.arange(0.0, 90.0, step_deg) * deg, (n_ok, int(np.ceil(90.0 / step_deg))))
     else:
-        row = np.cumsum(ok) - 1  # group -> row among the non-empty ones
-        r = row[g]
-        d1 = np.minimum(hi1[r] - p1, p1 - lo1[r])
-        d2 = np.minimum(hi2[r] - p2, p2 - lo2[r])
-        closeness = 1.0 / np.maximum(np.minimum(d1, d2), d0)
-        beta = np.add.reduceat(closeness, s, axis=0)
-        best = np.argmax(beta, axis=1)
-    k = np.arange(len(best))
-    a = theta[best]
+        coarse = np.broadcast_to(
+            np.arange(0.0, 90.0, coarse_step_deg) * deg, (n_ok, int(np.ceil(90 / coarse_step_deg)))
+        )
+        best, *_ = _search(local, row, s, coarse, criterion, d0)
+        fine = np.arange(-coarse_step_deg, coarse_step_deg + 1e-9, step_deg) * deg
+        theta = np.mod(coarse[np.arange(n_ok), best][:, None] + fine[None, :], np.pi / 2)
+    best, lo1, hi1, lo2, hi2 = _search(local, row, s, theta, criterion, d0)
+    k = np.arange(n_ok)
+    a = theta[k, best]
     m1 = 0.5 * (lo1[k, best] + hi1[k, best])
     m2 = 0.5 * (lo2[k, best] + hi2[k, best])
     ca, sa = np.cos(a), np.sin(a)
@@ -84,6 +86,23 @@ def fit_rectangles(
     extent[ok] = np.column_stack([hi1[k, best] - lo1[k, best], hi2[k, best] - lo2[k, best]])
     angle[ok] = a
     return Rectangles(center, extent, angle)
+
+
+def _search(local, row, starts, theta, criterion, d0):  # noqa: ANN001, ANN202
+    """Best orientation index per group among theta (G, K) (each group its own K angles), and the extents."""
+    c, sn = np.cos(theta)[row], np.sin(theta)[row]  # (P, K)
+    p1 = local[:, :1] * c + local[:, 1:] * sn
+    p2 = -local[:, :1] * sn + local[:, 1:] * c
+    lo1, hi1 = np.minimum.reduceat(p1, starts, axis=0), np.maximum.reduceat(p1, starts, axis=0)  # (G, K)
+    lo2, hi2 = np.minimum.reduceat(p2, starts, axis=0), np.maximum.reduceat(p2, starts, axis=0)
+    if criterion == "area":
+        best = np.argmin((hi1 - lo1) * (hi2 - lo2), axis=1)
+    else:
+        d1 = np.minimum(hi1[row] - p1, p1 - lo1[row])
+        d2 = np.minimum(hi2[row] - p2, p2 - lo2[row])
+        beta = np.add.reduceat(1.0 / np.maximum(np.minimum(d1, d2), d0), starts, axis=0)
+        best = np.argmax(beta, axis=1)
+    return best, lo1, hi1, lo2, hi2
 
 
 def rectangle_corners(center: np.ndarray, extent: np.ndarray, angle: np.ndarray) -> np.ndarray:

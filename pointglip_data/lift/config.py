@@ -30,7 +30,7 @@ class LiftConfig:
     min_cluster_points: int = 3
     fit_criterion: str = "closeness"  # rectangle fit in bird's-eye view: closeness (L-shape) or area (min-area)
     fit_step_deg: float = 1.0
-    max_fit_points: int = 256  # points per cluster used by the rectangle search (evenly strided)
+    max_fit_points: int = 128  # points per cluster used by the rectangle search (evenly strided)
     prior_weight: float = 1.0  # size = max(measured, w * prior + (1 - w) * measured): lidar sees only part of it
     max_prior_ratio: float = 1.5  # a side longer than this x the prior is cut back (keeping its near edge)
     merge_distance: float = 1.0  # metres; closer centres (or a centre inside the other footprint) merge

@@ -62,18 +62,26 @@ def attribute_names(names: list[str], velocity_xy: np.ndarray) -> list[str]:
 
 
 def footprints_overlap(center_xy: np.ndarray, length: np.ndarray, width: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(B, B) bool: do the oriented bird's-eye rectangles intersect (separating-axis test on their 4 edge axes)."""
+    """(B, B) bool: do the oriented bird's-eye rectangles intersect (separating-axis test on their 4 edge axes).
+
+    Only pairs whose bounding circles meet are tested."""
+    b = len(yaw)
+    out = np.eye(b, dtype=bool)
+    radius = 0.5 * np.hypot(length, width)
+    gap = np.hypot(*(center_xy[:, None, :] - center_xy[None, :, :]).transpose(2, 0, 1))
+    i, j = np.nonzero(np.triu(gap <= radius[:, None] + radius[None, :], 1))
+    if len(i) == 0:
+        return out
     c, s = np.cos(yaw), np.sin(yaw)
     axes = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], axis=1)  # (B, 2 axes, 2)
-    half = 0.5 * np.stack([length, width], -1)  # (B, 2) half extents along each box's own axes
-    corners = center_xy[:, None, :] + np.einsum(
-        "kc,bc,bcd->bkd", np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64), half, axes
-    )  # (B, 4, 2)
-    sep = np.zeros((len(yaw), len(yaw)), dtype=bool)
-    for owner in (0, 1):  # axes of box i, then of box j
-        ax = axes[:, None] if owner == 0 else axes[None, :]  # (B, B, 2, 2)
-        ax = np.broadcast_to(ax, (len(yaw), len(yaw), 2, 2))
-        pi = np.einsum("ikd,ijad->ijak", corners, ax)  # corners of i on the axes: (B, B, 2, 4)
-        pj = np.einsum("jkd,ijad->ijak", corners, ax)
+    half = 0.5 * np.stack([length, width], -1)
+    signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64)
+    corners = center_xy[:, None, :] + np.einsum("kc,bc,bcd->bkd", signs, half, axes)  # (B, 4, 2)
+    sep = np.zeros(len(i), dtype=bool)
+    for ax in (axes[i], axes[j]):  # (n, 2, 2): the axes of one box of each pair
+        pi = np.einsum("nkd,nad->nak", corners[i], ax)  # (n, 2, 4)
+        pj = np.einsum("nkd,nad->nak", corners[j], ax)
         sep |= ((pi.max(-1) < pj.min(-1)) | (pj.max(-1) < pi.min(-1))).any(-1)
-    return ~sep
+    out[i[~sep], j[~sep]] = True
+    out[j[~sep], i[~sep]] = True
+    return out

@@ -111,9 +111,7 @@ def run_job(job: LiftJob) -> dict[str, Any]:
         if plane is not None:
             earlier = earlier[plane_distance(earlier, plane.normal, plane.offset) > cfg.ground_threshold]
         lag = 1e-6 * (kf.lidar.timestamp - job.earlier.timestamp)
-        velocity = centroid_velocity(
-            earlier, lag, boxes.cluster_xy, boxes.num_points, boxes.size_wlh, T_ego_from_lidar[:2, 3], cfg
-        )
+        velocity = centroid_velocity(earlier, lag, boxes.cluster_xy, boxes.num_points, boxes.size_wlh, cfg)
     yaw = boxes.yaw.copy()
     speed = np.hypot(velocity[:, 0], velocity[:, 1])
     backwards = (speed > 1.0) & (np.cos(yaw - np.arctan2(velocity[:, 1], velocity[:, 0])) < 0)

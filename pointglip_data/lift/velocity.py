@@ -3,6 +3,8 @@
 The earlier sweep is moved into the keyframe's lidar frame through both ego poses (motion compensation), so static
 points coincide and a cluster's shift is its own motion. Where no earlier sweep exists, or no earlier cluster of a
 similar size lies within reach (max_speed x lag), or the shift implies more than max_speed, the velocity is [0, 0].
+The earlier clusters are whole objects while the keyframe's are what a 2D box shows, so a partly seen object's
+velocity is biased by the part it misses (documented in docs/lift.md).
 """
 
 from __future__ import annotations
@@ -20,40 +22,33 @@ def centroid_velocity(
     cluster_xy: np.ndarray,
     num_points: np.ndarray,
     size_wlh: np.ndarray,
-    sensor_xy: np.ndarray,
     config: LiftConfig,
+    voxel_size: float = 0.5,
 ) -> np.ndarray:
     """Velocity (D, 2), ego axes, m/s, of D objects with bird's-eye centroids cluster_xy (D, 2) (NaN: no points),
     from the earlier sweep's non-ground points earlier_ego (M, 3) taken lag_s seconds before the keyframe.
 
-    Per object: the earlier points within max_speed x lag + half the box diagonal of its centroid are clustered
-    (as its frustum was), clusters with at least 30% of its point count compete, and the nearest centroid wins.
+    The earlier cloud is clustered once (voxel connected components at `voxel_size`); per object, the clusters
+    with at least 30% of its point count whose centroid lies within max_speed x lag + half the box diagonal of
+    its centroid compete, and the nearest wins.
     """
     D = len(cluster_xy)
     out = np.zeros((D, 2))
     live = np.flatnonzero(np.isfinite(cluster_xy).all(axis=1) & (num_points > 0))
     if len(live) == 0 or len(earlier_ego) == 0 or lag_s <= 0:
         return out
-    reach = config.max_speed * lag_s + 0.5 * np.hypot(size_wlh[live, 0], size_wlh[live, 1])
-    d2 = ((earlier_ego[None, :, :2] - cluster_xy[live, None, :]) ** 2).sum(axis=2)  # (L, M)
-    li, pi = np.nonzero(d2 <= reach[:, None] ** 2)
-    if len(li) == 0:
-        return out
-    rng_m = np.hypot(*(cluster_xy[live] - sensor_xy).T)
-    voxel = np.maximum(config.voxel_size, config.voxel_per_metre * rng_m)
-    labels, n = voxel_connected_components(earlier_ego[pi], voxel[li], groups=li)
-    owner = np.zeros(n, dtype=np.int64)
-    owner[labels] = li
+    labels, n = voxel_connected_components(earlier_ego, voxel_size)
     count = np.bincount(labels, minlength=n)
-    centroid = group_reduce(earlier_ego[pi, :2], labels, n, "mean")
-    dist = np.hypot(*(centroid - cluster_xy[live[owner]]).T)
-    eligible = count >= np.maximum(config.min_cluster_points, 0.3 * num_points[live[owner]])
+    centroid = group_reduce(earlier_ego[:, :2], labels, n, "mean")  # (C, 2)
+    reach = config.max_speed * lag_s + 0.5 * np.hypot(size_wlh[live, 0], size_wlh[live, 1])
+    dist = np.hypot(*(centroid[None, :, :] - cluster_xy[live, None, :]).transpose(2, 0, 1))  # (L, C)
+    eligible = (dist <= reach[:, None]) & (
+        count[None, :] >= np.maximum(config.min_cluster_points, 0.3 * num_points[live])[:, None]
+    )
     dist = np.where(eligible, dist, np.inf)
-    best = group_reduce(dist, owner, len(live), "min", fill=np.inf)
-    winner = np.flatnonzero(np.isfinite(dist) & (dist == best[owner]))
-    winner = winner[np.unique(owner[winner], return_index=True)[1]]  # one per object on exact ties
-    v = (cluster_xy[live[owner[winner]]] - centroid[winner]) / lag_s
-    fast = np.hypot(v[:, 0], v[:, 1]) > config.max_speed
-    v[fast] = 0.0
-    out[live[owner[winner]]] = v
+    best = np.argmin(dist, axis=1)
+    found = np.isfinite(dist[np.arange(len(live)), best])
+    v = (cluster_xy[live] - centroid[best]) / lag_s
+    v[~found | (np.hypot(v[:, 0], v[:, 1]) > config.max_speed)] = 0.0
+    out[live] = v
     return out
