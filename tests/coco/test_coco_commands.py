@@ -199,3 +199,13 @@ def test_fewshot_split_of_a_valid_file_never_holds_a_boolean_id(cli, tmp_path, g
     for split in (tmp_path / "s").glob("*shot*.json"):
         data = json.loads(split.read_text())
         assert all(type(im["id"]) is int for im in data["images"])
+
+
+def test_evaluate_warns_when_the_ground_truth_has_no_annotations(cli, tmp_path, good):
+    gt = tmp_path / "empty_gt.json"
+    gt.write_text(json.dumps({**GT, "annotations": []}))
+    r = cli("evaluate", "--gt", gt, "--results", good / "dets.json", "--json")
+    assert r.code == 0
+    warning = f"warning: {gt}: the ground truth has no annotations, so every AP and AR is undefined ('-')"
+    assert warning in r.err.splitlines(), r.err
+    assert json.loads(r.out)["summary"]["AP"] in (None, -1, -1.0)
