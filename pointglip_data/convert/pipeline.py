@@ -36,6 +36,7 @@ from pointglip_data.convert.sparse import encode_sparse
 from pointglip_data.convert.tensors import BoxTensors, pad_boxes, write_box_tensors, write_boxes2d_table
 from pointglip_data.errors import DatasetFormatError, OutputError, PointglipError, UsageError
 from pointglip_data.io.atomic import atomic_write_bytes, remove_stale_temporaries
+from pointglip_data.io.images import read_image
 from pointglip_data.io.jsonio import dumps_json, read_json, write_json
 from pointglip_data.nuscenes.reader import NuScenesReader, aggregate_sweeps, open_dataset
 from pointglip_data.nuscenes.records import CAMERAS, Keyframe, SensorData
@@ -139,7 +140,7 @@ def write_keyframe_files(result: KeyframeResult, job: Job) -> dict[str, dict[str
             entry["depth_file"] = paths["depth_file"]
         if config.camera_images:
             src = kf.path(view.data)
-            img = cv2.imread(str(src), cv2.IMREAD_COLOR)
+            img = read_image(src)  # None is reported below, without OpenCV's own warning line
             if img is None:
                 raise DatasetFormatError(
                     f"{src}: camera image is missing or unreadable (sample {kf.token}, {view.camera})"

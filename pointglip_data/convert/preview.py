@@ -13,6 +13,7 @@ import numpy as np
 from pointglip_data.convert.encode import decode_depth_png, render_depth
 from pointglip_data.errors import OutputError, UsageError
 from pointglip_data.io.atomic import atomic_write_bytes
+from pointglip_data.io.images import read_image
 from pointglip_data.io.jsonio import read_json
 
 GRID = (("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT"), ("CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT"))
@@ -247,7 +248,7 @@ def _free(corner: tuple[int, int], w: int, h: int, width: int, height: int, plac
 
 def _camera_tile(dataroot: Path, im: dict, shape: tuple[int, ...], anns: list[dict], scale: float) -> np.ndarray:
     src = dataroot / im.get("nuscenes_filename", "")
-    img = _imread_quiet(src) if src.is_file() else None
+    img = read_image(src) if src.is_file() else None
     if img is None:
         tile = np.full(shape, 40, np.uint8)
         cv2.putText(tile, "no camera image", (10, shape[0] // 2), FONT, 0.6, (200, 200, 200), 1, cv2.LINE_AA)
@@ -255,13 +256,3 @@ def _camera_tile(dataroot: Path, im: dict, shape: tuple[int, ...], anns: list[di
     tile = cv2.resize(img, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
     _draw_boxes(tile, anns, scale)  # the same boxes: both tiles are the output resolution scaled to TILE_WIDTH
     return tile
-
-
-def _imread_quiet(path: Path) -> np.ndarray | None:
-    """cv2.imread without OpenCV's own '[ WARN ] ... imread_' line on stderr (the caller reports a bad file)."""
-    previous = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
-    try:
-        return cv2.imread(str(path), cv2.IMREAD_COLOR)
-    finally:
-        cv2.utils.logging.setLogLevel(previous)

@@ -86,3 +86,13 @@ def test_bad_option_values_exit_2_without_a_traceback(cli, tiny_synth, tmp_path)
     ):
         r = cli(*args)
         assert r.code == 2 and "Traceback" not in r.err and "Error:" in r.err, args
+
+
+def test_a_missing_camera_image_is_our_one_line_not_opencvs(tiny_synth, tmp_path, capfd):
+    from pointglip_data.cli.main import main
+
+    capfd.readouterr()
+    code = main(["convert", str(tiny_synth), "--out", str(tmp_path / "o"), "--camera-images", "--scale", "0.25", "-q"])
+    err = capfd.readouterr().err  # file-descriptor level: OpenCV logs from C++, past sys.stderr
+    assert code == 3 and "camera image is missing or unreadable" in err
+    assert "WARN" not in err and "imread_" not in err
