@@ -51,6 +51,13 @@ class Split:
     def file_name(self) -> str:
         return f"{self.name}.json"
 
+    def __repr__(self) -> str:  # the COCO dict would flood a REPL
+        c = self.coco
+        return (
+            f"Split({self.name!r}: {len(c['images'])} images, {len(c['annotations'])} annotations, "
+            f"{len(c['categories'])} categories)"
+        )
+
 
 @dataclass(frozen=True, eq=False)
 class SplitsResult:
@@ -64,6 +71,11 @@ class SplitsResult:
     warnings: tuple[str, ...]
     pool_units: int
     num_units: int
+
+    def __repr__(self) -> str:  # short: the splits' COCO dicts would flood a REPL
+        names = ", ".join(s.name for s in self.splits[:4]) + (", ..." if len(self.splits) > 4 else "")
+        val = "" if self.validation is None else f", validation {len(self.validation['images'])} images"
+        return f"SplitsResult({len(self.splits)} splits: {names}{val}; {len(self.warnings)} warnings)"
 
     def __getitem__(self, name: str) -> Split:
         for split in self.splits:
