@@ -1,34 +1,46 @@
-"""`pointglip pose`: 6-DoF object pose from RGB-D by a particle filter (template, estimate, render)."""
+"""`pointglip pose`: 6-DoF object pose from RGB-D by a particle filter (template, estimate, render, score).
+
+Each command parses its flags, calls one function of `pointglip_data.pose.workflow` and prints the result.
+"""
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import typer
 
 from pointglip_data.cli.console import make_table, print_json, stdout
-from pointglip_data.errors import OutputError, UsageError
+from pointglip_data.errors import UsageError
 
-HELP = """6-DoF object pose from an RGB-D frame and a 2D box, by a particle filter over a template point cloud
-(distance, curvature and HSV colour criteria), as in pick-and-place vision. A demo on a synthetic frame:
+HELP = """6-DoF object pose from an RGB-D frame (or an organized XYZRGB point cloud) and a 2D box, by a particle
+filter over a template point cloud (distance, curvature and HSV colour criteria), as in pick-and-place vision.
 
 \b
+A demo on a synthetic frame (render writes the frame, its ground truth and a scene.pcd):
   pointglip pose render --object l_block --out demo
   pointglip pose template --mesh demo/mesh.ply --out tpl.npz
-  pointglip pose estimate --color demo/color.png --depth demo/depth.png
-      --intrinsics demo/intrinsics.json --box demo/box.json --template tpl.npz
-      --out pose.json --overlay pose.png
-"""
-
-TEMPLATE_HELP = """Build a template from a coloured mesh (PLY/OBJ/STL): sample points by area with their face colours,
-optionally align coloured partial scans (PLY point clouds roughly in the mesh's frame) to it by point-to-plane ICP
-and merge them, voxel filter, estimate normals and curvature (l0 / (l0 + l1 + l2) of the local covariance) and
-pick --keypoints by farthest point sampling.
+  pointglip pose estimate --color demo/color.png --depth demo/depth.png --intrinsics demo/intrinsics.json --box demo/box.json --template tpl.npz --out pose.json
+  pointglip pose score pose.json demo/gt_pose.json
 
 \b
-Writes --out (.npz: points, colours, normals, curvature, keypoint indices and a header) and a .ply point cloud
-beside it. The template keeps the mesh's frame: estimated poses map mesh coordinates into the camera.
+The same frame as a point cloud (intrinsics recovered from it):
+  pointglip pose estimate --cloud demo/scene.pcd --box demo/box.json --template tpl.npz --out pose.json --overwrite
+"""
+
+TEMPLATE_HELP = """Build a template point cloud (points, colours, normals, curvature, keypoints) from a coloured mesh or
+from coloured scans alone.
+
+\b
+--mesh M [--scan S ...]   sample the mesh (PLY/OBJ/STL) by area with its face colours; scans (PLY/PCD, roughly
+                          in the mesh's frame) are aligned to it by point-to-plane ICP and merged.
+--cloud A [--cloud B ...] coloured point clouds (PCD or PLY) only: one is used as it is; several are registered to
+                          the first by coloured ICP (from --cloud-pose or identity) and a pose graph, and merged.
+                          The template's origin is the merged cloud's centroid (axes of the first scan); the
+                          summary's T_first_from_obj says where that lies in the first scan's frame.
+
+Then voxel filter, normals, curvature (l0 / (l0 + l1 + l2) of the local covariance) and --keypoints by farthest
+point sampling. Writes --out (.npz) and a .ply point cloud beside it. A scan that registers with no other scan
+(fitness below --min-fitness) stops with exit code 7 naming it.
 """
 
 ESTIMATE_HELP = """Estimate the pose of a template in an RGB-D frame and write pose.json (schemas/pose.schema.json).
@@ -37,6 +49,8 @@ ESTIMATE_HELP = """Estimate the pose of a template in an RGB-D frame and write p
   --color       colour image, PNG or JPG
   --depth       depth: 16-bit PNG in millimetres (--depth-scale units per metre, 0 = no reading) or .npy in metres
   --intrinsics  JSON 3x3 matrix \\[\\[fx, 0, cx], \\[0, fy, cy], \\[0, 0, 1]] (or {"camera_intrinsic": ...})
+  --cloud       instead of the three above: an organized XYZRGB/XYZRGBA PCD (ascii, binary or binary_compressed;
+                NaN = no reading); intrinsics recovered by least squares (or --intrinsics)
   --box         JSON \\[x1, y1, x2, y2] in pixels, or a COCO results list \\[{"bbox": \\[x, y, w, h], "category_id",
                 "score"}] (the best-scoring detection of --category is used)
   --template    a template .npz from `pointglip pose template`
@@ -53,7 +67,13 @@ distractors and maybe an occluder (Open3D CPU ray casting, Kinect-like depth noi
 
 \b
 Writes into --out: color.png, depth.png (16-bit, millimetres), intrinsics.json, box.json (the object's tight
-visible box), mesh.ply (the object's coloured mesh) and gt_pose.json (true T_cam_from_obj).
+visible box), mesh.ply (the object's coloured mesh), scene.pcd (the same frame as an organized XYZRGB cloud) and
+gt_pose.json (true T_cam_from_obj; `pointglip pose score` compares a pose.json with it).
+"""
+
+SCORE_HELP = """Score a pose.json against a ground-truth pose (gt_pose.json from `pointglip pose render`): position
+error (m), rotation error (rad, modulo the object's symmetry) and success by the benchmark's thresholds (position
+< 1 cm and rotation < 0.2 rad). Exit code 0 either way; --json prints the record.
 """
 
 
@@ -69,26 +89,40 @@ def register(app: typer.Typer) -> None:
     pose_app.command("template", help=TEMPLATE_HELP, no_args_is_help=True)(template_command)
     pose_app.command("estimate", help=ESTIMATE_HELP, no_args_is_help=True)(estimate_command)
     pose_app.command("render", help=RENDER_HELP, no_args_is_help=True)(render_command)
+    pose_app.command("score", help=SCORE_HELP, no_args_is_help=True)(score_command)
     app.add_typer(pose_app, name="pose")
 
 
-def _refuse_existing(paths: list[Path], overwrite: bool) -> None:
-    for path in paths:
-        if path.exists() and not overwrite:
-            raise OutputError(f"{path}: already exists; pass --overwrite to replace it")
+def _summary_table(title: str, record: dict, json_out: bool, quiet: bool) -> None:
+    if json_out:
+        print_json(record)
+    elif not quiet:
+        stdout().print(make_table(title, ["field", "value"], list(record.items())))
 
 
 def template_command(
-    mesh: Path = typer.Option(..., "--mesh", help="Coloured mesh (PLY/OBJ/STL, vertex colours).", show_default=False),
     out: Path = typer.Option(
         ..., "--out", help="Template file to write (.npz; a .ply is written beside it).", show_default=False
+    ),
+    mesh: Path | None = typer.Option(
+        None, "--mesh", help="Coloured mesh (PLY/OBJ/STL, vertex colours).", show_default=False
     ),
     scan: list[Path] | None = typer.Option(
         None,
         "--scan",
-        help="Coloured partial scan (PLY point cloud, roughly in the mesh's frame); repeatable.",
+        help="With --mesh: a coloured partial scan (PLY/PCD, roughly in the mesh's frame); repeatable.",
         show_default=False,
     ),
+    cloud: list[Path] | None = typer.Option(
+        None, "--cloud", help="Without a mesh: a coloured scan (PCD/PLY); repeatable.", show_default=False
+    ),
+    cloud_pose: list[Path] | None = typer.Option(
+        None,
+        "--cloud-pose",
+        help="Initial pose (JSON 4x4 T_first_from_scan) of each --cloud after the first (default identity).",
+        show_default=False,
+    ),
+    min_fitness: float = typer.Option(0.3, "--min-fitness", help="Coloured-ICP fitness a scan must reach."),
     samples: int = typer.Option(20000, "--samples", help="Points sampled on the mesh before the voxel filter."),
     voxel: float = typer.Option(0.004, "--voxel", help="Voxel filter edge (m); use the same for segments."),
     radius: float = typer.Option(0.012, "--radius", help="Neighbourhood radius (m) for normals and curvature."),
@@ -97,71 +131,50 @@ def template_command(
         "none", "--symmetry", help="Object symmetry for the metrics: none, axis_z, axis_z_flip."
     ),
     name: str | None = typer.Option(
-        None, "--name", help="Template name recorded in pose.json (default: the mesh file's stem).", show_default=False
+        None, "--name", help="Template name recorded in pose.json (default: the file's stem).", show_default=False
     ),
     seed: int = typer.Option(0, "--seed", help="Seed of the sampling."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing template."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
 ) -> None:
-    import numpy as np
-
     from pointglip_data.pose.config import TemplateSettings
-    from pointglip_data.pose.io import load_mesh, load_scan, save_template
-    from pointglip_data.pose.template import template_from_mesh
+    from pointglip_data.pose.workflow import template_to_file
 
-    if out.suffix.lower() != ".npz":
-        raise UsageError(f"--out {out}: the template file must end in .npz")
     if samples < 1 or voxel <= 0 or radius <= 0 or keypoints < 1:
         raise UsageError("--samples and --keypoints must be >= 1, --voxel and --radius > 0")
-    _refuse_existing([out, out.with_suffix(".ply")], overwrite)
+    if not 0 <= min_fitness <= 1:
+        raise UsageError(f"--min-fitness must be in [0, 1], got {min_fitness:g}")
     settings = TemplateSettings(samples=samples, voxel_size=voxel, feature_radius=radius, keypoints=keypoints)
-    colored = load_mesh(mesh, symmetry)
-    scans = [(*load_scan(p), np.eye(4)) for p in scan or []]
-    template, fitness = template_from_mesh(
-        colored.vertices,
-        colored.triangles,
-        colored.face_colors,
+    _, summary = template_to_file(
+        out,
         settings,
-        np.random.default_rng(seed),
-        scans=scans,
+        mesh=mesh,
+        scans=scan or [],
+        clouds=cloud or [],
+        cloud_poses=cloud_pose or [],
+        min_fitness=min_fitness,
         symmetry=symmetry,
-        name=name or colored.name,
-        where=str(mesh),
+        name=name,
+        seed=seed,
+        overwrite=overwrite,
     )
-    meta = {
-        "mesh": str(mesh),
-        "scans": [str(p) for p in scan or []],
-        "scan_icp_fitness": fitness,
-        "settings": dataclasses.asdict(settings),
-        "seed": seed,
-    }
-    ply = save_template(template, out, meta)
-    summary = {
-        "template": str(out),
-        "ply": str(ply),
-        "name": template.name,
-        "points": int(len(template.points_obj)),
-        "keypoints": int(len(template.keypoints)),
-        "diameter_m": round(template.diameter, 6),
-        "curvature_mean": round(float(template.curvature.mean()), 6),
-        "scan_icp_fitness": [round(f, 4) for f in fitness],
-    }
-    if json_out:
-        print_json(summary)
-    elif not quiet:
-        rows = [(k, v) for k, v in summary.items()]
-        stdout().print(make_table("pose template", ["field", "value"], rows))
+    _summary_table("pose template", summary, json_out, quiet)
 
 
 def estimate_command(
-    color: Path = typer.Option(..., "--color", help="Colour image (PNG/JPG).", show_default=False),
-    depth: Path = typer.Option(
-        ..., "--depth", help="Depth: 16-bit PNG (mm, see --depth-scale) or .npy (metres).", show_default=False
-    ),
-    intrinsics: Path = typer.Option(..., "--intrinsics", help="Intrinsics JSON (3x3 list).", show_default=False),
     template: Path = typer.Option(
         ..., "--template", help="Template .npz from `pointglip pose template`.", show_default=False
+    ),
+    color: Path | None = typer.Option(None, "--color", help="Colour image (PNG/JPG).", show_default=False),
+    depth: Path | None = typer.Option(
+        None, "--depth", help="Depth: 16-bit PNG (mm, see --depth-scale) or .npy (metres).", show_default=False
+    ),
+    intrinsics: Path | None = typer.Option(
+        None, "--intrinsics", help="Intrinsics JSON (3x3 list); optional with --cloud.", show_default=False
+    ),
+    cloud: Path | None = typer.Option(
+        None, "--cloud", help="Organized XYZRGB(A) PCD instead of --color/--depth/--intrinsics.", show_default=False
     ),
     box: Path | None = typer.Option(
         None, "--box", help="Box JSON \\[x1, y1, x2, y2] or a COCO results list.", show_default=False
@@ -191,7 +204,7 @@ def estimate_command(
     no_curvature: bool = typer.Option(False, "--no-curvature", help="Switch off the curvature criterion."),
     no_hsv: bool = typer.Option(False, "--no-hsv", help="Switch off the HSV colour criterion."),
     cluster: str = typer.Option("iou", "--cluster", help="Cluster to keep: iou (fills the box), centre, largest."),
-    backend: str = typer.Option("numpy", "--backend", help="Scoring backend: numpy or torch (CPU)."),
+    backend: str = typer.Option("numba", "--backend", help="Scoring backend: numba (compiled), numpy or torch."),
     prior: Path | None = typer.Option(
         None, "--prior", help="Previous pose.json: track from it instead of searching.", show_default=False
     ),
@@ -205,94 +218,73 @@ def estimate_command(
 ) -> None:
     import numpy as np
 
-    from pointglip_data.io.jsonio import write_json
-    from pointglip_data.io.schema import validate
-    from pointglip_data.pose.config import PoseConfig
-    from pointglip_data.pose.io import load_box, load_color, load_depth, load_intrinsics, load_template
-    from pointglip_data.pose.particle_filter import Particles, PoseFilter
-    from pointglip_data.pose.pipeline import estimate_pose
-    from pointglip_data.pose.records import RGBDFrame
-    from pointglip_data.pose.result import pose_record, read_pose
+    from pointglip_data.pose.config import FilterSettings, LikelihoodSettings, PoseConfig, SegmentSettings
+    from pointglip_data.pose.workflow import estimate_to_files
 
-    if box is None and not no_box:
-        raise UsageError("give --box (a box or detections JSON), or --no-box to run on the whole frame")
-    _refuse_existing([p for p in (out, overlay) if p is not None], overwrite)
-    config = (
-        PoseConfig(seed=seed)
-        .with_changes(
-            use_box=not no_box,
-            **{
-                "filter.particles": particles,
-                "filter.iterations": iterations,
-                "filter.points": points,
-                "filter.sigma_translation_m": sigma_t,
-                "filter.sigma_rotation_rad": sigma_r,
-                "filter.shrink": shrink,
-                "filter.kld": kld,
-                "filter.refine_icp": refine_icp,
-                "filter.backend": backend,
-                "likelihood.use_distance": not no_distance,
-                "likelihood.use_curvature": not no_curvature,
-                "likelihood.use_hsv": not no_hsv,
-                "segment.cluster": cluster,
-            },
-        )
-        .check()
+    if not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise UsageError(f"--depth-scale must be a positive number of depth units per metre, got {depth_scale:g}")
+    config = PoseConfig(
+        segment=SegmentSettings(cluster=cluster),
+        likelihood=LikelihoodSettings(use_distance=not no_distance, use_curvature=not no_curvature, use_hsv=not no_hsv),
+        filter=FilterSettings(
+            particles=particles,
+            iterations=iterations,
+            points=points,
+            sigma_translation_m=sigma_t,
+            sigma_rotation_rad=sigma_r,
+            shrink=shrink,
+            kld=kld,
+            refine_icp=refine_icp,
+            backend=backend,
+        ),
+        use_box=not no_box,
+        seed=seed,
     )
-    rgb = load_color(color)
-    depth_m = load_depth(depth, depth_scale)
-    K = load_intrinsics(intrinsics)
-    frame = RGBDFrame.checked(rgb, depth_m, K, where=f"{depth} vs {color}")
-    box_xyxy, box_source = (None, None) if no_box else load_box(box, category, image_id)
-    tpl = load_template(template)
-    pose_filter = PoseFilter(tpl, config)
-    prior_particles = Particles.from_pose(read_pose(prior)) if prior is not None else None
-    estimate, segment = estimate_pose(
-        frame,
-        box_xyxy,
-        pose_filter,
-        np.random.default_rng(seed),
-        prior=prior_particles,
-        where=str(box),
+    run = estimate_to_files(
+        template=template,
+        config=config,
+        box=None if no_box else box,
+        color=color,
+        depth=depth,
+        intrinsics=intrinsics,
+        cloud=cloud,
+        depth_scale=depth_scale,
+        category=category,
+        image_id=image_id,
+        prior=prior,
+        out=out,
+        overlay=overlay,
+        overwrite=overwrite,
     )
-    inputs = {
-        "color": str(color),
-        "depth": str(depth),
-        "intrinsics": str(intrinsics),
-        "box": None if box is None or no_box else str(box),
-        "template": str(template),
-        "prior": None if prior is None else str(prior),
-    }
-    record = pose_record(estimate, segment, tpl, config, inputs, box_xyxy, box_source)
-    validate(record, "pose")
-    if out is not None:
-        write_json(out, record)
-    if overlay is not None:
-        from pointglip_data.pose.overlay import save_overlay
-
-        title = (
-            f"{tpl.name}: {segment.stats['points']} segment points, {config.filter.particles} particles, "
-            f"score {estimate.score:.3f}"
-        )
-        save_overlay(overlay, frame, segment, tpl, estimate.T_cam_from_obj, title=title)
     if json_out:
-        print_json(record)
-    elif not quiet:
-        pose = record["pose"]
-        t = pose["translation_m"]
-        rows = [
-            ("object", tpl.name),
-            ("translation (m)", ", ".join(f"{v:.4f}" for v in t)),
-            ("rotation (w, x, y, z)", ", ".join(f"{v:.4f}" for v in pose["rotation_wxyz"])),
-            ("spread (mm, rad)", f"{1000 * float(np.linalg.norm(estimate.spread_m)):.2f}, {estimate.spread_rad:.4f}"),
-            ("score", f"{estimate.score:.4f}"),
-            ("segment points", segment.stats["points"]),
-            ("particles per iteration", " ".join(str(c) for c in estimate.particle_counts)),
-            *((f"time {k} (ms)", f"{v:.1f}") for k, v in estimate.timings_ms.items()),
-        ]
-        if out is not None:
-            rows.append(("written", str(out)))
-        stdout().print(make_table("pose estimate", ["field", "value"], rows))
+        print_json(run.record)
+        return
+    if quiet:
+        return
+    est, pose = run.estimate, run.record["pose"]
+    rows = [
+        ("object", run.template.name),
+        ("translation (m)", ", ".join(f"{v:.4f}" for v in pose["translation_m"])),
+        ("rotation (w, x, y, z)", ", ".join(f"{v:.4f}" for v in pose["rotation_wxyz"])),
+        ("spread (mm, rad)", f"{1000 * float(np.linalg.norm(est.spread_m)):.2f}, {est.spread_rad:.4f}"),
+        ("score", f"{est.score:.4f}"),
+        ("segment points", run.segment.stats["points"]),
+        ("particles per iteration", " ".join(str(c) for c in est.particle_counts)),
+        *((f"time {k} (ms)", f"{v:.1f}") for k, v in est.timings_ms.items()),
+    ]
+    fit = run.loaded.intrinsics_fit
+    if fit is not None:
+        K = run.loaded.frame.intrinsic
+        rows.append(
+            (
+                "intrinsics from the cloud",
+                f"fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f}; "
+                f"RMS residual {fit['rms_px']:.4f} px over {fit['points']} points",
+            )
+        )
+    if out is not None:
+        rows.append(("written", str(out)))
+    stdout().print(make_table("pose estimate", ["field", "value"], rows))
 
 
 def render_command(
@@ -304,40 +296,46 @@ def render_command(
     json_out: bool = typer.Option(False, "--json", help="Print the ground truth as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
 ) -> None:
-    import numpy as np
+    from pointglip_data.pose.workflow import render_to_folder
 
-    from pointglip_data.io.jsonio import write_json
-    from pointglip_data.pose.io import save_color, save_depth_png, save_mesh
-    from pointglip_data.pose.scenes import OBJECT_NAMES, SceneSettings, SensorNoise, render_benchmark_frame
-
-    if object_name not in OBJECT_NAMES:
-        raise UsageError(f"--object {object_name!r}: choose one of {', '.join(OBJECT_NAMES)}")
-    names = ("color.png", "depth.png", "intrinsics.json", "box.json", "mesh.ply", "gt_pose.json")
-    _refuse_existing([out / n for n in names], overwrite)
-    settings = SceneSettings(noise=SensorNoise() if noise else SensorNoise.none())
-    frame = render_benchmark_frame(object_name, np.random.default_rng(seed), settings)
-    save_color(out / "color.png", frame.color)
-    save_depth_png(out / "depth.png", frame.depth_m)
-    write_json(out / "intrinsics.json", np.round(frame.intrinsic, 6).tolist())
-    write_json(out / "box.json", frame.box_xyxy.tolist())
-    save_mesh(frame.mesh, out / "mesh.ply")
-    truth = {
-        "object": object_name,
-        "symmetry": frame.mesh.symmetry,
-        "T_cam_from_obj": np.round(frame.T_cam_from_object, 9).tolist(),
-        "box_xyxy": frame.box_xyxy.tolist(),
-        "visible_fraction": round(frame.visible_fraction, 4),
-        "seed": seed,
-    }
-    write_json(out / "gt_pose.json", truth)
+    truth = render_to_folder(out, object_name, seed, noise, overwrite)
     if json_out:
         print_json(truth)
     elif not quiet:
+        t = [row[3] for row in truth["T_cam_from_obj"][:3]]
         rows = [
             ("object", object_name),
             ("folder", str(out)),
             ("box_xyxy", truth["box_xyxy"]),
             ("visible fraction", truth["visible_fraction"]),
-            ("translation (m)", ", ".join(f"{v:.4f}" for v in frame.T_cam_from_object[:3, 3])),
+            ("translation (m)", ", ".join(f"{v:.4f}" for v in t)),
         ]
         stdout().print(make_table("pose render", ["field", "value"], rows))
+
+
+def score_command(
+    pose: Path = typer.Argument(..., help="pose.json from `pointglip pose estimate`.", show_default=False),
+    truth: Path = typer.Argument(
+        ..., help="Ground truth: gt_pose.json from `pointglip pose render`.", show_default=False
+    ),
+    symmetry: str | None = typer.Option(
+        None, "--symmetry", help="Override the truth's symmetry: none, axis_z, axis_z_flip.", show_default=False
+    ),
+    json_out: bool = typer.Option(False, "--json", help="Print the scores as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
+) -> None:
+    from pointglip_data.pose.workflow import score_pose_file
+
+    result = score_pose_file(pose, truth, symmetry)
+    if json_out:
+        print_json(result)
+    elif not quiet:
+        rows = [
+            ("pose", result["pose"]),
+            ("truth", result["truth"]),
+            ("symmetry", result["symmetry"]),
+            ("position error (mm)", f"{1000 * result['position_error_m']:.2f}"),
+            ("rotation error (rad)", f"{result['rotation_error_rad']:.4f}"),
+            ("success (< 10 mm and < 0.2 rad)", "yes" if result["success"] else "no"),
+        ]
+        stdout().print(make_table("pose score", ["field", "value"], rows))

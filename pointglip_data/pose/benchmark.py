@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -18,6 +18,7 @@ from pointglip_data.errors import PoseInputError
 from pointglip_data.geometry.transforms import make_transform
 from pointglip_data.pose.baselines import FpfhTemplate, icp_point_to_plane, prepare_fpfh, ransac_fpfh
 from pointglip_data.pose.config import PoseConfig, TemplateSettings
+from pointglip_data.pose.kernels import warm_up
 from pointglip_data.pose.likelihood import TemplateField, build_field
 from pointglip_data.pose.metrics import PoseErrors, pose_errors
 from pointglip_data.pose.particle_filter import PoseFilter, visible_centroid_translations
@@ -29,13 +30,14 @@ from pointglip_data.pose.template import template_from_mesh
 
 PARTICLE_COUNTS = (200, 500, 800, 1000, 3000, 5000, 10000)
 BASELINES = ("icp", "ransac_fpfh", "ransac_fpfh_icp")
-ABLATIONS = {
+# LikelihoodSettings changes of each ablation row.
+ABLATIONS: dict[str, dict[str, bool]] = {
     "all criteria": {},
-    "without distance": {"likelihood.use_distance": False},
-    "without curvature": {"likelihood.use_curvature": False},
-    "without hsv": {"likelihood.use_hsv": False},
-    "distance only": {"likelihood.use_curvature": False, "likelihood.use_hsv": False},
-    "plus free space (extension)": {"likelihood.use_free_space": True},
+    "without distance": {"use_distance": False},
+    "without curvature": {"use_curvature": False},
+    "without hsv": {"use_hsv": False},
+    "distance only": {"use_curvature": False, "use_hsv": False},
+    "plus free space (extension)": {"use_free_space": True},
 }
 
 
@@ -198,6 +200,7 @@ def run_rows(
     progress: Callable[[], None] | None = None,
 ) -> dict[str, list[FrameResult]]:
     """Run each (label, method, config) on every frame; returns results by label."""
+    warm_up()  # compiled kernels load before any clock starts
     out: dict[str, list[FrameResult]] = {label: [] for label, _, _ in specs}
     for bf in frames:
         for label, method, config in specs:
@@ -241,12 +244,12 @@ def summarise(results: list[FrameResult]) -> dict[str, float]:
 
 def particle_specs(config: PoseConfig, counts: Iterable[int], use_box: bool) -> list[tuple[str, str, PoseConfig]]:
     tag = "box" if use_box else "no box"
-    return [(f"PF {n} ({tag})", "pf", config.with_changes(use_box=use_box, **{"filter.particles": n})) for n in counts]
+    return [(f"PF {n} ({tag})", "pf", replace(config, use_box=use_box).with_filter(particles=n)) for n in counts]
 
 
 def ablation_specs(config: PoseConfig, particles: int = 3000) -> list[tuple[str, str, PoseConfig]]:
-    base = config.with_changes(use_box=True, **{"filter.particles": particles})
-    return [(f"ablation: {name}", "pf", base.with_changes(**changes)) for name, changes in ABLATIONS.items()]
+    base = replace(config, use_box=True).with_filter(particles=particles)
+    return [(f"ablation: {name}", "pf", base.with_likelihood(**changes)) for name, changes in ABLATIONS.items()]
 
 
 def baseline_specs(config: PoseConfig) -> list[tuple[str, str, PoseConfig]]:
@@ -255,4 +258,4 @@ def baseline_specs(config: PoseConfig) -> list[tuple[str, str, PoseConfig]]:
         "ransac_fpfh": "Open3D RANSAC+FPFH",
         "ransac_fpfh_icp": "Open3D RANSAC+FPFH+ICP",
     }
-    return [(names[m], m, config.with_changes(use_box=True)) for m in BASELINES]
+    return [(names[m], m, replace(config, use_box=True)) for m in BASELINES]

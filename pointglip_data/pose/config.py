@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from pointglip_data.errors import UsageError
 
 CLUSTER_CHOICES = ("iou", "centre", "largest")
+BACKENDS = ("numba", "numpy", "torch")
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,7 @@ class FilterSettings:
     sampling (as PCL's KLDAdaptiveParticleFilter) between `min_particles` and `particles`. `points`: observed
     points scored per particle (a fixed random subset of the segment); `scene_points` replaces it without the 2D
     box, where the object is a small share of the whole scene. Coarse to fine: the first `coarse_iterations` score
-    only `coarse_fraction` of those points. backend: "numpy" or "torch".
+    only `coarse_fraction` of those points. backend: "numba" (compiled, the default), "numpy" or "torch".
     """
 
     particles: int = 3000
@@ -116,7 +117,7 @@ class FilterSettings:
     coarse_fraction: float = 0.5
     refine_icp: bool = False
     icp_distance_m: float = 0.01
-    backend: str = "numpy"
+    backend: str = "numba"
     track_sigma_translation_m: float = 0.005
     track_sigma_rotation_rad: float = 0.05
     track_iterations: int = 3
@@ -135,34 +136,25 @@ class PoseConfig:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
-    def with_changes(self, **changes: Any) -> PoseConfig:
-        """A copy with fields changed by dotted name: `with_changes(**{"filter.particles": 500, "seed": 1})`."""
-        top: dict[str, Any] = {}
-        nested: dict[str, dict[str, Any]] = {}
-        for key, value in changes.items():
-            if "." in key:
-                part, name = key.split(".", 1)
-                nested.setdefault(part, {})[name] = value
-            else:
-                top[key] = value
-        for part, values in nested.items():
-            if part not in ("segment", "likelihood", "filter"):
-                raise UsageError(f"unknown settings group {part!r}")
-            current = getattr(self, part)
-            known = {f.name for f in fields(current)}
-            unknown = set(values) - known
-            if unknown:
-                raise UsageError(f"unknown {part} setting(s): {', '.join(sorted(unknown))}")
-            top[part] = replace(current, **values)
-        return replace(self, **top)
+    def with_filter(self, **changes: Any) -> PoseConfig:
+        """A copy with `FilterSettings` fields replaced (`dataclasses.replace`: unknown names raise TypeError)."""
+        return replace(self, filter=replace(self.filter, **changes))
+
+    def with_likelihood(self, **changes: Any) -> PoseConfig:
+        """A copy with `LikelihoodSettings` fields replaced."""
+        return replace(self, likelihood=replace(self.likelihood, **changes))
+
+    def with_segment(self, **changes: Any) -> PoseConfig:
+        """A copy with `SegmentSettings` fields replaced."""
+        return replace(self, segment=replace(self.segment, **changes))
 
     def check(self) -> PoseConfig:
         """Raise UsageError on settings that cannot work; return self."""
         f, s = self.filter, self.segment
         if f.particles < 1 or f.iterations < 1 or f.points < 3:
             raise UsageError("filter: particles and iterations must be >= 1 and points >= 3")
-        if f.backend not in ("numpy", "torch"):
-            raise UsageError(f"filter.backend must be 'numpy' or 'torch', got {f.backend!r}")
+        if f.backend not in BACKENDS:
+            raise UsageError(f"filter.backend must be one of {', '.join(BACKENDS)}, got {f.backend!r}")
         if s.cluster not in CLUSTER_CHOICES:
             raise UsageError(f"segment.cluster must be one of {', '.join(CLUSTER_CHOICES)}, got {s.cluster!r}")
         if s.voxel_size <= 0 or s.feature_radius <= 0:

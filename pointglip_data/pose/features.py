@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pointglip_data.pose.kernels import voxel_groups
+
 
 def voxel_filter(points: np.ndarray, voxel_size: float, *extra: np.ndarray) -> tuple[np.ndarray, ...]:
     """Average points (N, 3) and any per-point arrays (N, ...) within cubic voxels of `voxel_size` metres.
@@ -22,46 +24,51 @@ def voxel_filter(points: np.ndarray, voxel_size: float, *extra: np.ndarray) -> t
     cells -= cells.min(axis=0)
     dims = cells.max(axis=0) + 1
     keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]  # exact 1-D key: 1-D unique is fast
-    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    # np.unique sorts voxels by key; renumber them by first occurrence so the output follows the input's order.
-    order = np.argsort(first, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    inverse = rank[inverse.reshape(-1)]
-    counts = np.bincount(inverse, minlength=len(order)).astype(np.float64)
+    # Voxels numbered by first occurrence through a hash table (np.unique's sort cost more than the rest).
+    inverse, m = voxel_groups(keys)
+    counts = np.bincount(inverse, minlength=m).astype(np.float64)
     out = []
     for arr in (points, *extra):
         arr = np.asarray(arr, dtype=np.float64)
         flat = arr.reshape(len(arr), -1)
-        sums = np.stack(
-            [np.bincount(inverse, weights=flat[:, j], minlength=len(order)) for j in range(flat.shape[1])], 1
-        )
-        out.append((sums / counts[:, None]).reshape((len(order),) + arr.shape[1:]))
+        sums = np.stack([np.bincount(inverse, weights=flat[:, j], minlength=m) for j in range(flat.shape[1])], 1)
+        out.append((sums / counts[:, None]).reshape((m,) + arr.shape[1:]))
     return tuple(out)
 
 
 def normals_and_curvature(
-    points: np.ndarray, radius: float, max_neighbors: int = 24, viewpoint: np.ndarray | None = None
+    points: np.ndarray,
+    radius: float,
+    max_neighbors: int = 24,
+    viewpoint: np.ndarray | None = None,
+    *,
+    query: np.ndarray | None = None,
+    tree: cKDTree | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Normals (N, 3) and curvature (N,) from the covariance of each point's neighbours within `radius` metres.
+    """Normals (M, 3) and curvature (M,) from the covariance of each point's neighbours within `radius` metres.
 
     Curvature is the surface variation l0 / (l0 + l1 + l2) of the covariance eigenvalues l0 <= l1 <= l2 (0 on a
     plane, at most 1/3). Up to `max_neighbors` nearest neighbours inside the radius are used, so both the template
     and a segment, filtered with the same voxel size, see the same scale. Normals point towards `viewpoint` when
     given (a camera at the origin of the points' frame: `np.zeros(3)`); points with fewer than 3 neighbours get a
-    zero normal and curvature 0.
+    zero normal and curvature 0. `query` (M,) indices: only those points' features (neighbours among all points;
+    default all, M = N); `tree`: a cKDTree of `points` already built.
     """
     points = np.asarray(points, dtype=np.float64)
-    n = len(points)
+    if len(points) == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    centres = points if query is None else points[np.asarray(query, dtype=np.int64)]
+    n = len(centres)
     if n == 0:
         return np.zeros((0, 3)), np.zeros(0)
-    k = min(max_neighbors, n)
-    dist, idx = cKDTree(points).query(points, k=k, distance_upper_bound=radius)
+    k = min(max_neighbors, len(points))
+    tree = cKDTree(points) if tree is None else tree
+    dist, idx = tree.query(centres, k=k, distance_upper_bound=radius)
     valid = np.isfinite(dist.reshape(n, k))
     w = valid.astype(np.float64)
     count = w.sum(axis=1)
     # Offsets from the query point (which is its own first neighbour): the covariance is E[dd^T] - E[d]E[d]^T.
-    d = (points[np.where(valid, idx.reshape(n, k), 0)] - points[:, None, :]) * w[..., None]  # (N, k, 3)
+    d = (points[np.where(valid, idx.reshape(n, k), 0)] - centres[:, None, :]) * w[..., None]  # (M, k, 3)
     inv = 1.0 / np.maximum(count, 1)
     first = d.sum(axis=1) * inv[:, None]
     cov = np.matmul(d.transpose(0, 2, 1), d) * inv[:, None, None] - first[:, :, None] * first[:, None, :]
@@ -72,7 +79,7 @@ def normals_and_curvature(
     curvature = np.where(ok, evals[:, 0] / np.where(ok, total, 1.0), 0.0)
     normals = np.where(ok[:, None], evecs[:, :, 0], 0.0)
     if viewpoint is not None:
-        flip = np.einsum("nd,nd->n", normals, np.asarray(viewpoint, dtype=np.float64) - points) < 0
+        flip = np.einsum("nd,nd->n", normals, np.asarray(viewpoint, dtype=np.float64) - centres) < 0
         normals[flip] *= -1
     return normals, curvature
 

@@ -13,6 +13,10 @@ from __future__ import annotations
 
 import os
 import warnings
+import zipfile
+import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +24,7 @@ import cv2
 import numpy as np
 import orjson
 
-from pointglip_data.errors import PointglipWarning, PoseInputError, require
+from pointglip_data.errors import PointglipWarning, PoseInputError, UsageError, require
 from pointglip_data.io.atomic import atomic_path
 from pointglip_data.io.jsonio import dumps_json, read_json
 from pointglip_data.pose.records import Template, check_intrinsic
@@ -29,6 +33,24 @@ from pointglip_data.pose.template import check_mesh
 
 TEMPLATE_FORMAT = "pointglip-pose-template"
 TEMPLATE_VERSION = 1
+
+
+@contextmanager
+def open3d_quiet() -> Iterator[None]:
+    """Open3D's own warnings off for the calls inside (we check the files ourselves and say what is wrong); the
+    previous verbosity is restored after, so nothing process-global changes."""
+    o3d = require("open3d", "pose")
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        yield
+
+
+def check_ply_magic(path: Path) -> None:
+    """PoseInputError unless the file starts like a PLY file (Open3D's PLY reader prints its own error line
+    before failing: the check comes first)."""
+    with open(path, "rb") as fh:
+        head = fh.read(4)
+    if head not in (b"ply\n", b"ply\r"):
+        raise PoseInputError(f"{path}: not a PLY file (it does not start with 'ply')")
 
 
 def _existing(path: str | os.PathLike[str], what: str) -> Path:
@@ -51,7 +73,12 @@ def load_color(path: str | os.PathLike[str]) -> np.ndarray:
 
 def load_depth(path: str | os.PathLike[str], depth_scale: float = 1000.0) -> np.ndarray:
     """A depth image (H, W) float32 in metres from a 16-bit PNG (`depth_scale` units per metre) or a .npy in
-    metres; non-finite and non-positive values become 0 (no reading)."""
+    metres; non-finite and non-positive values become 0 (no reading). A non-positive `depth_scale` is a usage
+    error (UsageError, exit 2), whatever the file."""
+    if not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise UsageError(
+            f"--depth-scale (depth_scale) must be a positive number of units per metre, got {depth_scale:g}"
+        )
     p = _existing(path, "depth image")
     if p.suffix.lower() == ".npy":
         try:
@@ -71,8 +98,6 @@ def load_depth(path: str | os.PathLike[str], depth_scale: float = 1000.0) -> np.
             raise PoseInputError(
                 f"{p}: depth PNG must be single-channel 16-bit (millimetres), got {raw.dtype} with shape {raw.shape}"
             )
-        if depth_scale <= 0:
-            raise PoseInputError(f"{p}: depth scale must be positive, got {depth_scale:g}")
         depth = raw.astype(np.float32) / np.float32(depth_scale)
     depth[~np.isfinite(depth) | (depth <= 0)] = 0.0
     return depth
@@ -106,7 +131,9 @@ def load_box(
     data = read_json(p, error=PoseInputError, what="box file")
     if isinstance(data, dict) and "box_xyxy" in data:
         data = data["box_xyxy"]
-    if isinstance(data, list) and len(data) == 4 and all(_is_number(v) for v in data):
+    if isinstance(data, list) and data and all(_is_number(v) for v in data):
+        if len(data) != 4:
+            raise PoseInputError(f"{p}: a box must be [x1, y1, x2, y2]: expected 4 numbers, got {len(data)}")
         return np.asarray(data, dtype=np.float64), {"source": "box"}
     if not isinstance(data, list):
         raise PoseInputError(f"{p}: expected [x1, y1, x2, y2], {{'box_xyxy': [...]}} or a list of COCO detections")
@@ -151,8 +178,10 @@ def load_mesh(path: str | os.PathLike[str], symmetry: str = "none") -> ColoredMe
     if symmetry not in SYMMETRIES:
         raise PoseInputError(f"{p}: unknown symmetry {symmetry!r} (choose {', '.join(SYMMETRIES)})")
     o3d = require("open3d", "pose")
-    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-    mesh = o3d.io.read_triangle_mesh(str(p))
+    if p.suffix.lower() == ".ply":
+        check_ply_magic(p)
+    with open3d_quiet():
+        mesh = o3d.io.read_triangle_mesh(str(p))
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     triangles = np.asarray(mesh.triangles, dtype=np.int64)
     vertices, triangles = check_mesh(vertices, triangles, str(p))
@@ -177,15 +206,17 @@ def save_mesh(mesh: ColoredMesh, path: str | os.PathLike[str]) -> None:
 
 
 def load_scan(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
-    """A coloured partial scan (points (M, 3) metres, colours (M, 3) in [0, 1]) from a PLY/PCD point cloud."""
+    """A coloured partial scan (points (M, 3) metres, colours (M, 3) in [0, 1]) from a PLY/PCD point cloud; points
+    without a reading (NaN) are dropped, a scan without colours is grey."""
+    from pointglip_data.pose.cloud import load_point_cloud
+
     p = _existing(path, "scan")
-    o3d = require("open3d", "pose")
-    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-    cloud = o3d.io.read_point_cloud(str(p))
-    points = np.asarray(cloud.points, dtype=np.float64)
-    if len(points) < 3 or not np.all(np.isfinite(points)):
-        raise PoseInputError(f"{p}: scan has {len(points)} points (need at least 3 finite points)")
-    colors = np.asarray(cloud.colors, dtype=np.float64) if cloud.has_colors() else np.full_like(points, 0.5)
+    cloud = load_point_cloud(p, require_color=False)
+    ok = cloud.valid
+    points = cloud.points[ok].astype(np.float64)
+    if len(points) < 3:
+        raise PoseInputError(f"{p}: scan has {len(points)} valid points (need at least 3)")
+    colors = cloud.colors[ok] / 255.0 if cloud.colors is not None else np.full_like(points, 0.5)
     return points, colors
 
 
@@ -223,7 +254,7 @@ def save_template(template: Template, path: str | os.PathLike[str], meta: dict[s
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template.points_obj))
     cloud.colors = o3d.utility.Vector3dVector(template.colors)
     cloud.normals = o3d.utility.Vector3dVector(template.normals_obj)
-    with atomic_path(ply) as tmp:
+    with atomic_path(ply) as tmp, open3d_quiet():
         o3d.io.write_point_cloud(str(tmp), cloud, write_ascii=False)
     return ply
 
@@ -234,11 +265,14 @@ def load_template(path: str | os.PathLike[str]) -> Template:
     if p.suffix.lower() == ".ply":
         p = p.with_suffix(".npz")
     p = _existing(p, "template (.npz)")
+    if not zipfile.is_zipfile(p):
+        raise PoseInputError(f"{p}: not a template .npz (not a zip archive; truncated or another kind of file?)")
     try:
         with np.load(p, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except (ValueError, OSError, EOFError) as exc:
-        raise PoseInputError(f"{p}: not a template .npz ({exc})") from None
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
+        # numpy's own messages (e.g. advice to pass allow_pickle) are not for a user holding a broken file.
+        raise PoseInputError(f"{p}: not a template .npz (unreadable array: {type(exc).__name__})") from None
     try:
         header = orjson.loads(arrays.pop("header").tobytes())
     except (KeyError, ValueError):

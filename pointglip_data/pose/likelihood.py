@@ -28,9 +28,11 @@ from scipy.spatial import cKDTree
 from pointglip_data.errors import require
 from pointglip_data.pose.config import LikelihoodSettings
 from pointglip_data.pose.features import hsv_coherence, rgb_to_hsv
+from pointglip_data.pose.kernels import PACKED_LEVELS, anneal_beta, score_packed
 from pointglip_data.pose.records import Segment, Template
 
 _CHUNK = 512  # particles per block: keeps the (block, N) temporaries in cache
+_LEVELS = 254  # distance-coherence levels of the packed field (error at most 1 / 508); 255 = beyond the gate
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,9 @@ class TemplateField:
     (h, s, v, curvature) code centres; features: (N_template, 4) the exact values; visibility_points and
     visibility_normals: (K, 3) the first keypoints (farthest point order) for the free-space test. Points outside
     the grid clamp to its border, whose distance already exceeds the gate (margin > max_distance + 2 resolution).
+    packed: (G,) uint16, for the compiled scorer: the distance coherence quantised to level / 254 in the high byte
+    (255 = beyond the gate) and the code in the low byte; one 2-byte gather instead of two 4-byte ones, so a
+    10 cm object's field (about 0.8 MB) stays in the L2 cache.
     """
 
     origin: np.ndarray
@@ -57,6 +62,7 @@ class TemplateField:
     features: np.ndarray
     visibility_points: np.ndarray
     visibility_normals: np.ndarray
+    packed: np.ndarray | None = None
 
     @property
     def strides(self) -> tuple[int, int]:
@@ -119,18 +125,22 @@ def build_field(template: Template, settings: LikelihoodSettings) -> TemplateFie
     codebook, codes = build_codebook(features, settings)
     gate = dist < settings.max_distance_m
     kernel = 1.0 / (1.0 + (dist / settings.distance_sigma_m) ** 2) if settings.use_distance else 1.0
+    coherence = (gate * kernel).astype(np.float32)
+    level = np.where(gate, np.rint(coherence * _LEVELS), 255).astype(np.uint16)
+    packed = (level << 8) | codes[idx].astype(np.uint16) if len(codebook) <= 256 else None
     return TemplateField(
         lo.astype(np.float32),
         float(res),
         shape,
         dist.astype(np.float32),
-        (gate * kernel).astype(np.float32),
+        coherence,
         codes[idx],
         idx.astype(np.int32),
         codebook,
         features,
         template.keypoints_obj[: settings.free_space_keypoints],
         template.normals_obj[template.keypoints[: settings.free_space_keypoints]],
+        packed,
     )
 
 
@@ -181,7 +191,7 @@ class Observation:
             )
         return cls(
             segment.points_cam[take].astype(np.float32),
-            segment.curvature[take].astype(np.float32),
+            segment.features_at(take)[1].astype(np.float32),
             rgb_to_hsv(segment.colors[take]),
             view,
         )
@@ -269,9 +279,27 @@ def score_particles(
     lut_offsets = (np.arange(len(obs.points_cam)) * len(field.codebook)).astype(np.int32)
     if backend == "torch":
         scores = _score_torch(rows, pts_h, field, lut if use_features else None, lut_offsets)
+    elif backend == "numba" and field.packed is not None:
+        scores = _score_compiled(rows, obs.points_cam, field, lut if use_features else None)
     else:
         scores = _score_numpy(rows, pts_h, field, lut if use_features else None, lut_offsets)
     return _with_free_space(scores, rot_cam_from_obj, t_cam_from_obj, obs, field, settings)
+
+
+def _score_compiled(rows, points, field, lut) -> np.ndarray:
+    # Points in spatial order: consecutive points of a particle then read neighbouring voxels (cache lines).
+    order = np.lexsort(np.floor(points / (8 * field.resolution)).T[::-1])
+    n_codes = len(field.codebook)
+    if lut is None:  # distance only: every code's feature coherence is 1
+        lut_sorted = np.ones(len(points) * n_codes, np.float32)
+    else:
+        lut_sorted = lut.reshape(len(points), n_codes)[order].reshape(-1)
+    out = np.empty(len(rows) // 3)
+    score_packed(
+        np.ascontiguousarray(rows), np.ascontiguousarray(points[order], dtype=np.float32), field.packed, PACKED_LEVELS, lut_sorted,
+        n_codes, field.shape.astype(np.int64), out,
+    )  # fmt: skip
+    return out
 
 
 def _score_numpy(rows, pts_h, field, lut, lut_offsets) -> np.ndarray:
@@ -381,20 +409,6 @@ def annealed_weights(scores: np.ndarray, ess_fraction: float) -> tuple[np.ndarra
     sample size 1 / sum(w^2) is about `ess_fraction` * P (as in annealed particle filters). Returns (weights, beta)."""
     s = np.asarray(scores, dtype=np.float64)
     s = s - s.max()
-    target = ess_fraction * len(s)
-
-    def weights(beta: float) -> np.ndarray:
-        w = np.exp(beta * s)
-        return w / w.sum()
-
-    lo, hi = 0.0, 1.0
-    while 1.0 / np.sum(weights(hi) ** 2) > target and hi < 1e7:
-        lo, hi = hi, hi * 4
-    for _ in range(12):  # ESS within a few % of the target is plenty
-        mid = 0.5 * (lo + hi)
-        if 1.0 / np.sum(weights(mid) ** 2) > target:
-            lo = mid
-        else:
-            hi = mid
-    beta = 0.5 * (lo + hi)
-    return weights(beta), beta
+    beta = anneal_beta(s, ess_fraction * len(s))  # bisection on beta, compiled: about 15 passes over P
+    w = np.exp(beta * s)
+    return w / w.sum(), beta

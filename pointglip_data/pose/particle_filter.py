@@ -19,6 +19,7 @@ from pointglip_data.errors import require
 from pointglip_data.geometry.transforms import invert_transform, make_transform
 from pointglip_data.pose.config import FilterSettings, LikelihoodSettings, PoseConfig
 from pointglip_data.pose.features import hsv_coherence, rgb_to_hsv
+from pointglip_data.pose.kernels import kld_count
 from pointglip_data.pose.likelihood import (
     Observation,
     TemplateField,
@@ -114,14 +115,7 @@ def kld_sample_size(rotations: np.ndarray, translations: np.ndarray, settings: F
     # One int64 hash per 9-D cell (wrapping arithmetic; a collision only merges two bins): 1-D unique is fast.
     with np.errstate(over="ignore"):
         keys = cells @ _CELL_HASH
-    _, first = np.unique(keys, return_index=True)
-    new_bin = np.zeros(len(keys), dtype=np.int64)
-    new_bin[first] = 1
-    km1 = np.maximum(np.cumsum(new_bin) - 1, 1).astype(np.float64)
-    bound = km1 / (2 * settings.kld_epsilon) * (1 - 2 / (9 * km1) + np.sqrt(2 / (9 * km1)) * _Z_99) ** 3
-    bound = np.maximum(bound, settings.min_particles)
-    enough = np.nonzero(np.arange(1, len(keys) + 1) >= bound)[0]
-    return int(enough[0] + 1) if len(enough) else len(keys)
+    return kld_count(keys, settings.min_particles, settings.kld_epsilon, _Z_99)
 
 
 def local_mean(

@@ -8,6 +8,7 @@ import numpy as np
 
 from pointglip_data.errors import require
 from pointglip_data.pose.config import PoseConfig
+from pointglip_data.pose.kernels import warm_up
 from pointglip_data.pose.particle_filter import Particles, PoseFilter
 from pointglip_data.pose.records import PoseEstimate, RGBDFrame, Segment
 from pointglip_data.pose.segment import segment_object
@@ -26,6 +27,7 @@ def estimate_pose(
     frame is the segment (no 2D preprocessing). timings_ms (wall clock) gets "preprocess"
     (segmentation) next to the filter's entries, and "total"."""
     require("open3d", "pose")  # import before the clock starts: its first import takes about a second
+    warm_up()  # the compiled kernels likewise (a no-op after the first call)
     config: PoseConfig = pose_filter.config
     use_box = config.use_box and box_xyxy is not None
     t0 = time.perf_counter()

@@ -7,6 +7,7 @@ frame; `T_cam_from_obj` maps object coordinates into the camera frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -105,24 +106,57 @@ class Template:
 class Segment:
     """The object's observed points after cropping, plane removal and clustering, camera frame.
 
-    points_cam: (N, 3) float64 metres (voxel filtered); colors: (N, 3) RGB in [0, 1]; normals_cam: (N, 3) facing
-    the camera; curvature: (N,); box_xyxy: the crop's pixel bounds (u0, v0, u1, v1) (or the whole image);
-    stats: counts at each step; depth_crop_m: (v1 - v0, u1 - u0) float32 the frame's depth inside the crop (for
-    the free-space test) and intrinsic: (3, 3), or None.
+    points_cam: (N, 3) float64 metres (voxel filtered); colors: (N, 3) RGB in [0, 1]; box_xyxy: the crop's pixel
+    bounds (u0, v0, u1, v1) (or the whole image); stats: counts at each step; depth_crop_m: (v1 - v0, u1 - u0)
+    float32 the frame's depth inside the crop (for the free-space test) and intrinsic: (3, 3), or None;
+    feature_radius: metres, the neighbourhood of normals and curvature.
+
+    normals_cam (N, 3, facing the camera) and curvature (N,) are computed on first use, over all points;
+    `features_at(index)` computes them for some points only (the filter scores at most a few hundred, so the
+    other points' covariances are never needed).
     """
 
     points_cam: np.ndarray
     colors: np.ndarray
-    normals_cam: np.ndarray
-    curvature: np.ndarray
     box_xyxy: np.ndarray
     stats: dict
     depth_crop_m: np.ndarray | None = None
     intrinsic: np.ndarray | None = None
+    feature_radius: float = 0.012
 
     @property
     def centroid(self) -> np.ndarray:
         return self.points_cam.mean(axis=0)
+
+    @cached_property
+    def _tree(self):
+        from scipy.spatial import cKDTree
+
+        return cKDTree(self.points_cam)
+
+    @cached_property
+    def _features(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.features_at(np.arange(len(self.points_cam)))
+
+    def features_at(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normals (M, 3) facing the camera and curvature (M,) of the points `index` (M,), their neighbourhoods
+        taken among all segment points (the same values as `normals_cam[index]`, `curvature[index]`)."""
+        from pointglip_data.pose.features import normals_and_curvature
+
+        if "_features" in self.__dict__:
+            normals, curvature = self.__dict__["_features"]
+            return normals[index], curvature[index]
+        return normals_and_curvature(
+            self.points_cam, self.feature_radius, viewpoint=np.zeros(3), query=index, tree=self._tree
+        )
+
+    @property
+    def normals_cam(self) -> np.ndarray:
+        return self._features[0]
+
+    @property
+    def curvature(self) -> np.ndarray:
+        return self._features[1]
 
 
 @dataclass(frozen=True)

@@ -53,8 +53,9 @@ def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
 
 def perturb_rotations(rot: np.ndarray, sigma_rad: float, rng: np.random.Generator) -> np.ndarray:
     """Left-multiply rotations (P, 3, 3) by Exp(w), w ~ N(0, sigma^2 I3): noise about the object's own origin."""
-    noise = rng.normal(0.0, sigma_rad, size=(rot.shape[0], 3))
-    return rotvec_to_matrix(noise) @ rot
+    from pointglip_data.pose.kernels import perturb  # compiled: the (P, 3, 3) temporaries cost more than the maths
+
+    return perturb(rot, rng.normal(0.0, sigma_rad, size=(rot.shape[0], 3)))
 
 
 def mean_rotation(rot: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:

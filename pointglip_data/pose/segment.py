@@ -16,7 +16,7 @@ import numpy as np
 
 from pointglip_data.errors import PointglipWarning, PoseInputError, require
 from pointglip_data.pose.config import SegmentSettings
-from pointglip_data.pose.features import normals_and_curvature, voxel_filter
+from pointglip_data.pose.features import voxel_filter
 from pointglip_data.pose.records import RGBDFrame, Segment
 
 
@@ -232,16 +232,15 @@ def segment_object(
             f"{where}: only {len(pts)} object points left inside box {list(pixels)} after plane removal and "
             f"clustering (need {settings.min_points}); is the box on the object and the depth valid?"
         )
-    normals, curvature = normals_and_curvature(pts, settings.feature_radius, viewpoint=np.zeros(3))
     stats["time_ms"] = 1000 * (time.perf_counter() - t0)
     u0, v0, u1, v1 = pixels
+    # Normals and curvature are left to the Segment: computed for the points that are used, when they are used.
     return Segment(
         pts,
         cols,
-        normals,
-        curvature,
         np.asarray(pixels, dtype=np.float64),
         stats,
         frame.depth_m[v0:v1, u0:u1],
         frame.intrinsic,
+        settings.feature_radius,
     )

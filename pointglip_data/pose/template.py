@@ -1,8 +1,11 @@
 """Template building: sample a coloured point cloud from a mesh, optionally align and merge partial scans to it by
-ICP, voxel filter, estimate normals and curvature, and pick keypoints by farthest point sampling.
+ICP, or register coloured scans alone to each other (coloured ICP and a pose graph); voxel filter, estimate
+normals and curvature, and pick keypoints by farthest point sampling.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -168,3 +171,138 @@ def template_from_mesh(
         where=where,
     )
     return template, fitness
+
+
+@dataclass(frozen=True)
+class ScanRegistration:
+    """How scans were merged into a template: T_first_from_scan (S, 4, 4) after the pose graph, the pairwise
+    coloured-ICP fitness {(i, j): share of scan i's points matched in scan j}, and T_first_from_obj (4, 4): the
+    template's object frame (axes of the first scan, origin at the merged cloud's centroid)."""
+
+    T_first_from_scan: np.ndarray
+    pair_fitness: dict
+    T_first_from_obj: np.ndarray
+
+
+def _o3d_cloud(points: np.ndarray, colors: np.ndarray, normals: np.ndarray):
+    o3d = require("open3d", "pose")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    cloud.colors = o3d.utility.Vector3dVector(colors)
+    cloud.normals = o3d.utility.Vector3dVector(normals)
+    return cloud
+
+
+def register_scans(
+    scans: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    T_first_from_scan_init: list[np.ndarray],
+    distance_m: float,
+    min_fitness: float,
+    names: list[str],
+) -> tuple[np.ndarray, dict]:
+    """Register coloured scans (points (M, 3), colours (M, 3) in [0, 1], normals (M, 3)) to the first one: coloured
+    ICP (Park et al. 2017, Open3D) for every pair from the initial poses, then Open3D's pose-graph optimisation
+    (consecutive pairs as odometry, the others as uncertain loop closures, as in its multiway registration).
+
+    Every scan after the first must match some other scan with ICP fitness >= `min_fitness`, or PoseInputError
+    names it. Returns T_first_from_scan (S, 4, 4) and the pairwise fitness."""
+    o3d = require("open3d", "pose")
+    reg = o3d.pipelines.registration
+    from pointglip_data.pose.io import open3d_quiet
+
+    clouds = [_o3d_cloud(*scan) for scan in scans]
+    inits = [np.asarray(T, dtype=np.float64) for T in T_first_from_scan_init]
+    graph = reg.PoseGraph()
+    graph.nodes.append(reg.PoseGraphNode(np.eye(4)))
+    odometry = np.eye(4)
+    fitness: dict = {}
+    with open3d_quiet():
+        for s in range(len(clouds)):
+            for t in range(s + 1, len(clouds)):
+                init = np.linalg.solve(inits[t], inits[s])  # T_t_from_s from the initial poses
+                result = reg.registration_colored_icp(
+                    clouds[s],
+                    clouds[t],
+                    distance_m,
+                    init,
+                    reg.TransformationEstimationForColoredICP(),
+                    reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=50),
+                )
+                T = np.asarray(result.transformation)
+                fitness[(s, t)] = float(result.fitness)
+                info = reg.get_information_matrix_from_point_clouds(clouds[s], clouds[t], distance_m, T)
+                if t == s + 1:
+                    odometry = T @ odometry  # T_t_from_first
+                    graph.nodes.append(reg.PoseGraphNode(np.linalg.inv(odometry)))
+                    graph.edges.append(reg.PoseGraphEdge(s, t, T, info, uncertain=False))
+                else:
+                    graph.edges.append(reg.PoseGraphEdge(s, t, T, info, uncertain=True))
+        for j in range(1, len(clouds)):
+            best = max(f for (a, b), f in fitness.items() if j in (a, b))
+            if best < min_fitness:
+                raise PoseInputError(
+                    f"{names[j]}: scan registration failed (best coloured-ICP fitness {best:.3f} with any other scan, "
+                    f"below {min_fitness:g}); give it an initial pose or more overlap"
+                )
+        reg.global_optimization(
+            graph,
+            reg.GlobalOptimizationLevenbergMarquardt(),
+            reg.GlobalOptimizationConvergenceCriteria(),
+            reg.GlobalOptimizationOption(
+                max_correspondence_distance=distance_m, edge_prune_threshold=0.25, reference_node=0
+            ),
+        )
+    poses = np.stack([np.asarray(node.pose) for node in graph.nodes])
+    return np.linalg.solve(poses[0], poses), fitness  # the first scan's frame, exactly
+
+
+def template_from_clouds(
+    clouds: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    settings: TemplateSettings,
+    rng: np.random.Generator,
+    *,
+    initial_poses: list[np.ndarray] | None = None,
+    min_fitness: float = 0.3,
+    names: list[str] | None = None,
+    symmetry: str = "none",
+    name: str = "template",
+) -> tuple[Template, ScanRegistration]:
+    """A template from coloured scans alone (no mesh).
+
+    clouds: (points (M, 3) metres, colours (M, 3) in [0, 1], viewpoint (3,) the sensor's position) per scan, in
+    the scan's own frame (non-finite points are dropped). One scan is used as it is; several are registered to the
+    first (`register_scans`, initial poses T_first_from_scan or identity) and merged. Normals face each scan's
+    sensor; the merged cloud is voxel filtered, and its origin moved to its centroid (rotations in the filter are
+    about the origin, so it must lie on the object). PoseInputError names the scan that is empty or fails to
+    register.
+    """
+    names = names or [f"scan {i}" for i in range(len(clouds))]
+    if not clouds:
+        raise PoseInputError("template: no scans given")
+    prepared = []
+    for (points, colors, viewpoint), where in zip(clouds, names):
+        points = np.asarray(points, dtype=np.float64)
+        ok = np.all(np.isfinite(points), axis=1)
+        if ok.sum() < settings.keypoints:
+            raise PoseInputError(
+                f"{where}: only {int(ok.sum())} valid points, fewer than the {settings.keypoints} keypoints requested"
+            )
+        pts, cols = voxel_filter(points[ok], settings.voxel_size, np.asarray(colors, dtype=np.float64)[ok])
+        normals, _ = normals_and_curvature(pts, settings.feature_radius, viewpoint=np.asarray(viewpoint, np.float64))
+        prepared.append((pts, np.clip(cols, 0, 1), normals))
+    inits = [np.eye(4)] * len(prepared) if initial_poses is None else list(initial_poses)
+    if len(inits) != len(prepared):
+        raise PoseInputError(f"template: {len(inits)} initial poses for {len(prepared)} scans")
+    if len(prepared) == 1:
+        poses, fitness = np.eye(4)[None], {}
+    else:
+        poses, fitness = register_scans(prepared, inits, 2.5 * settings.voxel_size, min_fitness, names)
+    points = np.concatenate([p @ T[:3, :3].T + T[:3, 3] for (p, _, _), T in zip(prepared, poses)])
+    normals = np.concatenate([n @ T[:3, :3].T for (_, _, n), T in zip(prepared, poses)])
+    colors = np.concatenate([c for _, c, _ in prepared])
+    centre = points.mean(axis=0)
+    template = build_template(
+        points - centre, colors, normals, settings, rng, symmetry=symmetry, name=name, where=names[0]
+    )
+    T_first_from_obj = np.eye(4)
+    T_first_from_obj[:3, 3] = centre
+    return template, ScanRegistration(poses, fitness, T_first_from_obj)

@@ -40,7 +40,7 @@ def test_known_pose_recovery_on_rendered_scenes(pose_bank, pose_frames):
 
 def test_same_seed_same_estimate(pose_bank, pose_frames):
     bf = pose_frames[1]
-    config = PoseConfig().with_changes(**{"filter.particles": 500})
+    config = PoseConfig().with_filter(particles=500)
     a, _ = estimate_pose(bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(3))
     b, _ = estimate_pose(bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(3))
     np.testing.assert_array_equal(a.T_cam_from_obj, b.T_cam_from_obj)
@@ -48,7 +48,7 @@ def test_same_seed_same_estimate(pose_bank, pose_frames):
 
 def test_icp_refinement_keeps_a_good_estimate_good(pose_bank, pose_frames):
     bf = pose_frames[2]
-    config = PoseConfig().with_changes(**{"filter.refine_icp": True})
+    config = PoseConfig().with_filter(refine_icp=True)
     est, _ = estimate_pose(
         bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(0)
     )
@@ -94,17 +94,55 @@ def test_tracking_reuses_the_posterior(pose_bank):
 
 @pytest.mark.parametrize("backend", ["numpy", "torch"])
 def test_backends_agree_end_to_end(pose_bank, pose_frames, backend):
+    """numpy and torch run the same float32 field: the same estimate."""
     if backend == "torch":
         pytest.importorskip("torch")
     bf = pose_frames[3]
-    config = PoseConfig().with_changes(**{"filter.particles": 1000, "filter.backend": backend})
+    config = PoseConfig().with_filter(particles=1000, backend=backend)
     est, _ = estimate_pose(
         bf.frame, bf.box_xyxy, pose_bank.pose_filter(bf.object_name, config), np.random.default_rng(0)
     )
     ref, _ = estimate_pose(
         bf.frame,
         bf.box_xyxy,
-        pose_bank.pose_filter(bf.object_name, config.with_changes(**{"filter.backend": "numpy"})),
+        pose_bank.pose_filter(bf.object_name, config.with_filter(backend="numpy")),
         np.random.default_rng(0),
     )
     np.testing.assert_allclose(est.T_cam_from_obj, ref.T_cam_from_obj, atol=1e-5)
+
+
+def test_compiled_scorer_matches_numpy_within_its_quantisation(pose_bank, pose_frames):
+    """The numba scorer reads the packed field (distance coherence in 1/254 steps): scores within its quantisation
+    of numpy's on random and on concentrated particles, and the default (numba) estimate succeeds."""
+    from pointglip_data.pose.likelihood import Observation, score_particles
+    from pointglip_data.pose.rotations import perturb_rotations, random_rotations
+
+    bf = pose_frames[0]
+    config = PoseConfig()
+    assert config.filter.backend == "numba"
+    pose_filter = pose_bank.pose_filter(bf.object_name, config)
+    segment = segment_object(bf.frame, bf.box_xyxy, config.segment, np.random.default_rng(0))
+    obs = Observation.from_segment(segment, 128, np.random.default_rng(0))
+    rng = np.random.default_rng(5)
+    T = bf.rendered.T_cam_from_object
+    near = perturb_rotations(np.repeat(T[None, :3, :3], 2000, 0), 0.05, rng)
+    for rot, t, concentrated in [
+        (random_rotations(2000, rng), segment.centroid + rng.normal(0, 0.01, (2000, 3)), False),
+        (near, T[:3, 3] + rng.normal(0, 0.002, (2000, 3)), True),
+    ]:
+        for lik in (config.likelihood, config.likelihood.__class__(use_curvature=False, use_hsv=False)):
+            field = (
+                pose_filter.field
+                if lik == config.likelihood
+                else pose_bank.pose_filter(
+                    bf.object_name, config.with_likelihood(use_curvature=False, use_hsv=False)
+                ).field
+            )
+            a = score_particles(rot, t, obs, field, lik, "numpy")
+            b = score_particles(rot, t, obs, field, lik, "numba")
+            # Quantisation moves a point's coherence by at most 1/508; a point on a voxel boundary may fall into
+            # the neighbouring voxel under the other float32 evaluation order (rare, 1/N of the mean each).
+            assert np.abs(a - b).mean() <= 1 / 508 and np.abs(a - b).max() <= 1 / 508 + 2 / len(obs.points_cam)
+            assert a.max() > 0.3 or not concentrated  # near the truth the scores are high: not zeros compared
+    est, _ = estimate_pose(bf.frame, bf.box_xyxy, pose_filter, np.random.default_rng(0))
+    assert errors_of(pose_bank, bf, est.T_cam_from_obj).success
