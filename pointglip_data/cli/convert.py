@@ -87,6 +87,9 @@ def convert(
     format: Literal["png", "sparse", "both"] = typer.Option(
         "png", "--format", help="png (16-bit depth + 8-bit rendering), sparse (points), both."
     ),
+    renderings: Literal["png", "none"] = typer.Option(
+        "png", "--renderings", help="With the 16-bit PNGs, also write 8-bit renderings (readers can render them)."
+    ),
     box_mode: Literal["clip", "devkit"] = typer.Option(
         "clip", "--box-mode", help="clip (near-plane clipped, tight) or devkit (nuScenes/mmdet3d recipe)."
     ),
@@ -118,7 +121,7 @@ def convert(
         min_depth=min_depth, max_points=max_points, sweeps=sweeps, interp_points=interp_points, max_gap=max_gap,
         rings=rings, splat=splat, size_x=size_x, size_y=size_y, image_mode=image_mode, scale=scale, format=format,
         box_mode=box_mode, min_visibility=min_visibility, min_points=min_points, classes=classes, max_boxes=max_boxes,
-        camera_images=camera_images, seed=seed,
+        camera_images=camera_images, seed=seed, renderings=renderings,
     )  # fmt: skip
     splits = [s.strip() for s in split.split(",") if s.strip()] if split else None
     version = resolve_version(dataroot, version, old_version)

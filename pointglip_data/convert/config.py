@@ -11,6 +11,7 @@ SPLAT_MODES = ("weighted", "zbuffer")
 IMAGE_MODES = ("inverse", "linear", "turbo", "jet")
 BOX_MODES = ("clip", "devkit")
 FORMATS = ("png", "sparse", "both")
+RENDERINGS = ("png", "none")
 RING_MODES = ("auto", "column", "elevation")
 
 
@@ -33,6 +34,7 @@ class ConvertConfig:
     render_max_depth: float = 80.0  # metres mapped to the darkest grey
     scale: float = 1.0  # output resolution relative to the camera's (intrinsics scaled to match)
     format: str = "png"  # png (16-bit depth + 8-bit rendering), sparse (points per camera), both
+    renderings: str = "png"  # with the 16-bit PNGs: also write the 8-bit renderings (png) or not (none)
     box_mode: str = "clip"  # clip (near-plane clipped, tight) or devkit (the nuScenes / mmdetection3d recipe)
     min_visibility: float = 0.2  # cull a 2D box whose estimated visible fraction is below this
     min_points: int = 1  # cull a 2D box with fewer lidar points inside its 3D box in that camera
@@ -69,6 +71,10 @@ class ConvertConfig:
         )
         need(0 < self.scale <= 1.0, f"--scale must be in (0, 1], got {self.scale}")
         need(self.format in FORMATS, f"--format must be one of {', '.join(FORMATS)}, got {self.format!r}")
+        need(
+            self.renderings in RENDERINGS,
+            f"--renderings must be one of {', '.join(RENDERINGS)}, got {self.renderings!r}",
+        )
         need(self.box_mode in BOX_MODES, f"--box-mode must be one of {', '.join(BOX_MODES)}, got {self.box_mode!r}")
         need(0 <= self.min_visibility <= 1, f"--min-visibility must be in [0, 1], got {self.min_visibility}")
         need(self.min_points >= 0, f"--min-points must be >= 0, got {self.min_points}")
@@ -81,6 +87,10 @@ class ConvertConfig:
     @property
     def writes_png(self) -> bool:
         return self.format in ("png", "both")
+
+    @property
+    def writes_renderings(self) -> bool:
+        return self.writes_png and self.renderings == "png"
 
     @property
     def writes_sparse(self) -> bool:

@@ -15,6 +15,10 @@ MIN_RANGE = 0.1  # metres: nuScenes stores rays without a return as points at (a
 
 def drop_invalid(points: np.ndarray) -> np.ndarray:
     """Remove no-return points (range < 0.1 m) and non-finite rows from (N, C) points."""
+    from pointglip_data.convert.kernels import valid_rows
+
+    if points.ndim == 2 and points.shape[1] >= 3 and points.dtype == np.float64 and MIN_RANGE == 0.1:
+        return points[valid_rows(points)]  # one compiled pass instead of four numpy ones
     r = np.linalg.norm(points[:, :3], axis=1)
     return points[(r >= MIN_RANGE) & np.isfinite(points).all(axis=1)]
 
@@ -60,7 +64,7 @@ def catmull_rom_weights(k: int) -> np.ndarray:
 
 def ring_pair_indices(points: np.ndarray, groups: np.ndarray, max_gap: float) -> tuple[np.ndarray, ...]:
     """Rows (i0, i1, i2, i3) of `points` controlling each Catmull-Rom segment that `densify_rings` would fill."""
-    from pointglip_data.convert.kernels import ring_pairs
+    from pointglip_data.convert.kernels import ring_order, ring_pairs
 
     empty = tuple(np.zeros(0, dtype=np.int64) for _ in range(4))
     if len(points) < 2:
@@ -68,7 +72,7 @@ def ring_pair_indices(points: np.ndarray, groups: np.ndarray, max_gap: float) ->
     xyz = np.asarray(points[:, :3], dtype=np.float64)
     az = np.arctan2(xyz[:, 1], xyz[:, 0])
     rng_ = np.sqrt(xyz[:, 0] ** 2 + xyz[:, 1] ** 2 + xyz[:, 2] ** 2)
-    order = np.lexsort((az, groups))
+    order = ring_order(np.ascontiguousarray(groups, dtype=np.int64), az)  # np.lexsort((az, groups)), faster
     g, a = groups[order].astype(np.int64), az[order]
     same = g[1:] == g[:-1]
     d_az = np.diff(a)

@@ -411,6 +411,51 @@ def visible_fractions(u, v, depth, boxes, near_z, margin, ok):  # noqa: ANN001, 
 
 
 @njit(cache=True, nogil=True)
+def ring_order(g, a):  # noqa: ANN001, ANN201
+    """Rows sorted by (g, a), ties in row order: `np.lexsort((a, g))` for integer groups g (N,) and finite
+    a (N,), as a counting sort by group and a stable sort of each group (a few thousand rows, cache-resident)."""
+    n = g.shape[0]
+    out = np.empty(n, dtype=np.int64)
+    if n == 0:
+        return out
+    lo = g.min()
+    cnt = np.zeros(g.max() - lo + 2, dtype=np.int64)
+    for i in range(n):
+        cnt[g[i] - lo + 1] += 1
+    for b in range(1, cnt.shape[0]):
+        cnt[b] += cnt[b - 1]
+    start = cnt.copy()
+    by_group = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        b = g[i] - lo
+        by_group[cnt[b]] = i
+        cnt[b] += 1
+    for b in range(start.shape[0] - 1):
+        s, e = start[b], start[b + 1]
+        seg = by_group[s:e]
+        o = np.argsort(a[seg], kind="mergesort")
+        for j in range(e - s):
+            out[s + j] = seg[o[j]]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def valid_rows(points):  # noqa: ANN001, ANN201
+    """(N,) bool: rows of (N, C) points that are finite with range sqrt(x^2 + y^2 + z^2) >= min_range (0.1 m)."""
+    n, c = points.shape
+    keep = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        ok = True
+        for j in range(c):
+            if not np.isfinite(points[i, j]):
+                ok = False
+                break
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        keep[i] = ok and np.sqrt(x * x + y * y + z * z) >= 0.1
+    return keep
+
+
+@njit(cache=True, nogil=True)
 def ring_pairs(r, a, g, nominal, max_gap):  # noqa: ANN001, ANN201
     """Control points of every bridged pair along rings sorted by (group g, azimuth a), ranges r.
 

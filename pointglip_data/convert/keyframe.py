@@ -34,10 +34,11 @@ from pointglip_data.geometry.boxes3d import box_corners
 from pointglip_data.geometry.transforms import (
     apply_matrix,
     apply_transform,
+    invert_transform,
     matrix_to_quaternion,
     quaternion_to_matrix,
 )
-from pointglip_data.nuscenes.records import CAMERAS, Keyframe, SensorData, transform_sensor_to_sensor
+from pointglip_data.nuscenes.records import CAMERAS, Keyframe, SensorData
 
 UV_STEP = 1.0 / 32.0  # projected points are kept on a 1/32 px grid and depths on 1/256 m, so the sparse format
 DEPTH_STEP = 1.0 / 256.0  # (uint16) is lossless and renders exactly the maps the PNG path writes
@@ -146,6 +147,41 @@ def project_to_camera(
     return uv, pc[:, 2], front
 
 
+_CALIBRATIONS: dict[
+    str, tuple[np.ndarray, ...]
+] = {}  # token -> T_ego_from_sensor, its inverse, the rotation and translation they came from
+
+
+def _calibration(data: SensorData) -> tuple[np.ndarray, np.ndarray]:
+    c = data.calibration
+    hit = _CALIBRATIONS.get(c.token)
+    if hit is None or not np.array_equal(hit[2], c.rotation) or not np.array_equal(hit[3], c.translation):
+        T = c.T_ego_from_sensor
+        hit = _CALIBRATIONS[c.token] = (T, invert_transform(T), c.rotation.copy(), c.translation.copy())
+    return hit[0], hit[1]
+
+
+class SensorChain:
+    """The transforms of one keyframe's lidar to its cameras, each pose and calibration matrix built once.
+
+    `to(camera)` gives `transform_sensor_to_sensor(src, camera)` and `camera.T_sensor_from_global` with the same
+    operations in the same order (so the same bits), without rebuilding the shared matrices for every camera:
+    calibrations are shared by every keyframe of a scene."""
+
+    def __init__(self, src: SensorData) -> None:
+        C, _ = _calibration(src)
+        E = src.ego_pose.T_global_from_ego
+        self._E, self._C = E, C
+        self.T_src_from_global = invert_transform(E @ C)
+
+    def to(self, dst: SensorData) -> tuple[np.ndarray, np.ndarray]:
+        """(T_dst_from_src, T_dst_from_global), 4x4 float64."""
+        C, C_inv = _calibration(dst)
+        E = dst.ego_pose.T_global_from_ego
+        T = C_inv @ invert_transform(E) @ self._E @ self._C
+        return T, invert_transform(E @ C)
+
+
 class DepthBuffers:
     """Reusable depth-map memory for a sequence of keyframes (one process converting many).
 
@@ -213,13 +249,11 @@ def process_keyframe(
     cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
     converted = np.flatnonzero(cls >= 0)
     # 3D boxes in the lidar frame of the keyframe (the 11-parameter form)
-    T_lidar_from_global = keyframe.lidar.T_sensor_from_global
+    chain = SensorChain(keyframe.lidar)
+    T_lidar_from_global = chain.T_src_from_global
+    R_boxes = quaternion_to_matrix(ann.rotation[converted]) if len(converted) else np.zeros((0, 3, 3))
     centers_l = apply_transform(T_lidar_from_global, ann.translation[converted]) if len(converted) else np.zeros((0, 3))
-    rot_l = (
-        matrix_to_quaternion(T_lidar_from_global[:3, :3][None] @ quaternion_to_matrix(ann.rotation[converted]))
-        if len(converted)
-        else np.zeros((0, 4))
-    )
+    rot_l = matrix_to_quaternion(T_lidar_from_global[:3, :3][None] @ R_boxes) if len(converted) else np.zeros((0, 4))
     sizes = ann.size[converted]
     boxes3d = np.concatenate([centers_l, sizes, rot_l, (cls[converted] + 1)[:, None].astype(np.float64)], axis=1)
     box_test = _box_test(centers_l, sizes, rot_l)
@@ -231,7 +265,7 @@ def process_keyframe(
     for cam in CAMERAS:
         data = keyframe.cameras[cam]
         width, height, K = output_camera(data, config.scale)
-        T = transform_sensor_to_sensor(keyframe.lidar, data)
+        T, T_cam_from_global = chain.to(data)
         depth_map = buffers.depth_map(cam, height, width)
         acc, touched = buffers.accumulator(depth_map.size)
         uv, depth, index, n_written = project_densify_splat_into(
@@ -244,56 +278,87 @@ def process_keyframe(
         if len(converted) == 0:
             continue
         # boxes: global -> this camera, through the camera's own ego pose (the devkit / mmdetection3d recipe)
-        T_cam_from_global = data.T_sensor_from_global
         centers_c = apply_transform(T_cam_from_global, ann.translation[converted])
-        rot_c = matrix_to_quaternion(T_cam_from_global[:3, :3][None] @ quaternion_to_matrix(ann.rotation[converted]))
+        rot_c = matrix_to_quaternion(T_cam_from_global[:3, :3][None] @ R_boxes)
         corners = box_corners(centers_c, sizes, rot_c)
         outline, valid, outline_z = project_box_outline(corners, K, config.box_mode)
-        xyxy, ok = convex_bounds_in_image(outline, valid, width, height)
+        xyxy, ok = image_bounds(outline, valid, width, height)
         area_ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
-        near_z = np.where(valid, outline_z, np.inf).min(axis=1)
+        behind = ~valid.any(axis=1)
+        culled["behind_camera"] += int(behind.sum())
+        culled["outside_image"] += int((~behind & ~area_ok).sum())
+        seen = np.flatnonzero(area_ok)  # boxes whose image meets the frame: only these are measured
+        if len(seen) == 0:
+            continue
+        near_z = np.where(valid[seen], outline_z[seen], np.inf).min(axis=1)
         in_view_orig = index[index < n_orig]
-        counts = count_points_in_boxes(xyz, *box_test, in_view_orig)
+        counts = count_points_in_boxes(xyz, *(a[seen] for a in box_test), in_view_orig)
         fractions = visible_fractions(
             np.ascontiguousarray(uv[:, 0]),
             np.ascontiguousarray(uv[:, 1]),
             depth,
-            xyxy,
+            np.ascontiguousarray(xyxy[seen]),
             near_z,
             config.occlusion_margin,
-            area_ok,
+            np.ones(len(seen), dtype=np.bool_),
         )
-        proj_c = apply_matrix(K, centers_c)
-        for j, row in enumerate(converted):
-            if not valid[j].any():
-                culled["behind_camera"] += 1
-                continue
-            if not area_ok[j]:
-                culled["outside_image"] += 1
-                continue
-            kept = fractions[j] >= config.min_visibility and counts[j] >= config.min_points
-            decisions.append((cam, int(row), bool(kept), float(fractions[j])))
-            if fractions[j] < config.min_visibility:
-                culled["occluded"] += 1
-                continue
-            if counts[j] < config.min_points:
-                culled["too_few_points"] += 1
-                continue
-            center_2d = proj_c[j, :2] / proj_c[j, 2] if proj_c[j, 2] > 0 else np.array([np.nan, np.nan])
+        kept = (fractions >= config.min_visibility) & (counts >= config.min_points)
+        occluded = fractions < config.min_visibility
+        culled["occluded"] += int(occluded.sum())
+        culled["too_few_points"] += int((~occluded & (counts < config.min_points)).sum())
+        rows = converted[seen]
+        decisions += zip([cam] * len(seen), rows.tolist(), kept.tolist(), fractions.tolist())
+        if not kept.any():
+            continue
+        proj_c = apply_matrix(K, centers_c[seen])
+        for i in np.flatnonzero(kept).tolist():
+            j, row = seen[i], int(rows[i])
+            center_2d = proj_c[i, :2] / proj_c[i, 2] if proj_c[i, 2] > 0 else np.array([np.nan, np.nan])
             boxes2d.append(
                 Box2D(
                     camera=cam,
-                    annotation=int(row),
+                    annotation=row,
                     class_index=int(cls[row]),
                     xyxy=xyxy[j].copy(),
-                    visible_fraction=float(fractions[j]),
-                    num_points=int(counts[j]),
+                    visible_fraction=float(fractions[i]),
+                    num_points=int(counts[i]),
                     depth=float(centers_c[j, 2]),
                     center_2d=center_2d,
                     box3d_cam=np.concatenate([centers_c[j], sizes[j], rot_c[j]]),
                 )
             )
     return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
+
+
+def image_bounds(points_uv: np.ndarray, valid: np.ndarray, width: float, height: float) -> tuple[np.ndarray, ...]:
+    """`convex_bounds_in_image` (boxes_xyxy (M, 4), ok (M,)), solved only for the point sets that need it.
+
+    A set whose valid points all lie in the image has its own bounds (its hull is inside); a set wholly beyond
+    one image border misses the image. Only the rest (straddling a border) go through the chord computation.
+    """
+    m = valid.shape[0]
+    boxes = np.zeros((m, 4))
+    ok = np.zeros(m, dtype=bool)
+    u, v = points_uv[..., 0], points_uv[..., 1]
+    inside = valid & (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
+    n_valid = valid.sum(axis=1)
+    whole = (n_valid > 0) & (inside.sum(axis=1) == n_valid)
+    if whole.any():
+        boxes[whole, 0] = np.where(valid[whole], u[whole], np.inf).min(axis=1)
+        boxes[whole, 1] = np.where(valid[whole], v[whole], np.inf).min(axis=1)
+        boxes[whole, 2] = np.where(valid[whole], u[whole], -np.inf).max(axis=1)
+        boxes[whole, 3] = np.where(valid[whole], v[whole], -np.inf).max(axis=1)
+        ok[whole] = True
+    beyond = (
+        (valid & (u < 0)).sum(axis=1) == n_valid,
+        (valid & (u > width)).sum(axis=1) == n_valid,
+        (valid & (v < 0)).sum(axis=1) == n_valid,
+        (valid & (v > height)).sum(axis=1) == n_valid,
+    )
+    rest = np.flatnonzero((n_valid > 0) & ~whole & ~(beyond[0] | beyond[1] | beyond[2] | beyond[3]))
+    if len(rest):
+        boxes[rest], ok[rest] = convex_bounds_in_image(points_uv[rest], valid[rest], width, height)
+    return boxes, ok
 
 
 def _box_test(centers: np.ndarray, sizes: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, ...]:

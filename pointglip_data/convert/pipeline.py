@@ -1,9 +1,9 @@
 """`convert_dataset`: every keyframe of a dataroot to depth maps, COCO files, box tensors and a manifest.
 
 OUT/
-  images/CAM/<sample>.png   8-bit 3-channel rendering (what detectors read; COCO `file_name`)
-  depth/CAM/<sample>.png    16-bit depth, metres x 256 (COCO `depth_file`)
-  sparse/<sample>.npz       projected points per camera (--format sparse|both)
+  images/CAM/<sample>.png   8-bit 3-channel rendering (what detectors read; COCO `file_name`; --renderings png)
+  depth/CAM/<sample>.png    16-bit depth, metres x 256 (COCO `depth_file`), rendering settings in a tEXt chunk
+  sparse/<sample>.npz       projected points per camera (--format sparse|both; COCO `sparse_file`)
   camera/CAM/<sample>.jpg   the camera image at the output resolution (--camera-images)
   coco_<split>.json, boxes.parquet, boxes2d.parquet, manifest.json
   .work/                    settings and one record per finished keyframe: what makes a rerun resume
@@ -30,7 +30,7 @@ from pointglip_data import __version__
 from pointglip_data.coco import load_dataset
 from pointglip_data.convert.classes import ClassMap, class_map
 from pointglip_data.convert.config import ConvertConfig
-from pointglip_data.convert.encode import encode_depth_png, encode_png, render_depth
+from pointglip_data.convert.encode import encode_depth_png, encode_rendering_png, render_settings_text
 from pointglip_data.convert.keyframe import CULL_REASONS, DepthBuffers, KeyframeResult, process_keyframe
 from pointglip_data.convert.sparse import encode_sparse
 from pointglip_data.convert.tensors import BoxTensors, pad_boxes, write_box_tensors, write_boxes2d_table
@@ -104,6 +104,7 @@ def keyframe_paths(token: str, camera: str) -> dict[str, str]:
         "file_name": f"images/{camera}/{token}.png",
         "depth_file": f"depth/{camera}/{token}.png",
         "camera_file_name": f"camera/{camera}/{token}.jpg",
+        "sparse_file": f"sparse/{token}.npz",
     }
 
 
@@ -131,13 +132,17 @@ def write_keyframe_files(result: KeyframeResult, job: Job) -> dict[str, dict[str
         paths = keyframe_paths(kf.token, view.camera)
         entry: dict[str, str] = {}
         if config.writes_png:
-            rendering = render_depth(
-                view.depth_map, config.image_mode, config.render_min_depth, config.render_max_depth
-            )
-            atomic_write_bytes(out / paths["depth_file"], encode_depth_png(view.depth_map), fsync=False)
-            atomic_write_bytes(out / paths["file_name"], encode_png(rendering), fsync=False)
-            entry["file_name"] = paths["file_name"]
+            text = render_settings_text(config.image_mode, config.render_min_depth, config.render_max_depth)
+            atomic_write_bytes(out / paths["depth_file"], encode_depth_png(view.depth_map, text), fsync=False)
             entry["depth_file"] = paths["depth_file"]
+            if config.writes_renderings:
+                png = encode_rendering_png(
+                    view.depth_map, config.image_mode, config.render_min_depth, config.render_max_depth
+                )
+                atomic_write_bytes(out / paths["file_name"], png, fsync=False)
+                entry["file_name"] = paths["file_name"]
+        if config.writes_sparse:
+            entry["sparse_file"] = paths["sparse_file"]
         if config.camera_images:
             src = kf.path(view.data)
             img = read_image(src)  # None is reported below, without OpenCV's own warning line
@@ -459,7 +464,7 @@ def assemble(
             "box_tensors": "boxes.parquet",
             "boxes2d_table": "boxes2d.parquet",
             "depth_png": "depth/CAM/<sample_token>.png" if config.writes_png else None,
-            "rendering_png": "images/CAM/<sample_token>.png" if config.writes_png else None,
+            "rendering_png": "images/CAM/<sample_token>.png" if config.writes_renderings else None,
             "sparse": "sparse/<sample_token>.npz" if config.writes_sparse else None,
             "camera_images": "camera/CAM/<sample_token>.jpg" if config.camera_images else None,
         },
@@ -487,6 +492,7 @@ def _image_fields(img: dict[str, Any]) -> dict[str, Any]:
         "cam_intrinsic",
         "depth_file",
         "camera_file_name",
+        "sparse_file",
         "nuscenes_filename",
     )
     return {k: img[k] for k in keys if k in img}

@@ -1,0 +1,121 @@
+"""A minimal standard PNG writer for depth maps: 16-bit grey and 8-bit RGB, one IDAT, deflated with ISA-L.
+
+Measured in tools/bench_convert.py (encoders): OpenCV's libpng + zlib level 1 spends ~20 ms on a 1600x900
+16-bit map; most of it is zlib on 2.8 MB of mostly zero rows. ISA-L's deflate (the `isal` package, a zlib
+stream any inflater reads) does the same rows in ~1 ms at a few percent more size, and the rows are built
+(quantised, byte-swapped, filtered) in one compiled pass. Every row uses the Sub filter (type 1), which is
+both the smallest and among the fastest here. Without `isal` installed, zlib level 1 is used: the same pixels,
+other bytes. A tEXt chunk may carry key/value text (convert records how to render a depth PNG).
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+
+import numpy as np
+from numba import njit
+
+try:
+    from isal import isal_zlib as _deflater
+
+    DEFLATE = "isal"
+    _LEVEL = 1
+except ImportError:  # pragma: no cover - isal is a dependency; zlib keeps the writer working without it
+    _deflater = zlib
+    DEFLATE = "zlib"
+    _LEVEL = 1
+
+SIGNATURE = b"\x89PNG\r\n\x1a\n"
+SUB = 1
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+def png_bytes(rows: np.ndarray, width: int, height: int, bit_depth: int, colour_type: int, text: dict | None) -> bytes:
+    """A PNG file from filtered scanlines `rows` (height, 1 + row bytes) uint8 (filter byte first)."""
+    header = struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0)
+    parts = [SIGNATURE, _chunk(b"IHDR", header)]
+    for key, value in (text or {}).items():
+        parts.append(_chunk(b"tEXt", key.encode("latin-1") + b"\0" + value.encode("latin-1")))
+    parts.append(_chunk(b"IDAT", _deflater.compress(rows, _LEVEL)))
+    parts.append(_chunk(b"IEND", b""))
+    return b"".join(parts)
+
+
+@njit(cache=True, nogil=True)
+def _rows_u16(img, out):  # noqa: ANN001, ANN202
+    """(H, W) uint16 -> Sub-filtered big-endian scanlines (H, 1 + 2W)."""
+    h, w = img.shape
+    for y in range(h):
+        out[y, 0] = SUB
+        hi_prev = 0
+        lo_prev = 0
+        for x in range(w):
+            q = img[y, x]
+            hi = (q >> 8) & 0xFF
+            lo = q & 0xFF
+            out[y, 1 + 2 * x] = (hi - hi_prev) & 0xFF
+            out[y, 2 + 2 * x] = (lo - lo_prev) & 0xFF
+            hi_prev = hi
+            lo_prev = lo
+
+
+@njit(cache=True, nogil=True)
+def _rows_bgr8(img, out):  # noqa: ANN001, ANN202
+    """(H, W, 3) uint8 BGR -> Sub-filtered RGB scanlines (H, 1 + 3W)."""
+    h, w, _ = img.shape
+    for y in range(h):
+        out[y, 0] = SUB
+        r0 = 0
+        g0 = 0
+        b0 = 0
+        for x in range(w):
+            b = img[y, x, 0]
+            g = img[y, x, 1]
+            r = img[y, x, 2]
+            out[y, 1 + 3 * x] = (r - r0) & 0xFF
+            out[y, 2 + 3 * x] = (g - g0) & 0xFF
+            out[y, 3 + 3 * x] = (b - b0) & 0xFF
+            r0 = r
+            g0 = g
+            b0 = b
+
+
+def encode_png_u16(img: np.ndarray, text: dict | None = None) -> bytes:
+    """PNG bytes of a (H, W) uint16 image (16-bit greyscale)."""
+    img = np.ascontiguousarray(img, dtype=np.uint16)
+    h, w = img.shape
+    rows = np.empty((h, 1 + 2 * w), dtype=np.uint8)
+    _rows_u16(img, rows)
+    return png_bytes(rows, w, h, 16, 0, text)
+
+
+def encode_png_bgr8(img: np.ndarray, text: dict | None = None) -> bytes:
+    """PNG bytes of a (H, W, 3) uint8 BGR image (OpenCV's channel order; stored as RGB, as cv2.imencode does)."""
+    img = np.ascontiguousarray(img, dtype=np.uint8)
+    h, w, c = img.shape
+    if c != 3:
+        raise ValueError(f"expected 3 channels, got {c}")
+    rows = np.empty((h, 1 + 3 * w), dtype=np.uint8)
+    _rows_bgr8(img, rows)
+    return png_bytes(rows, w, h, 8, 2, text)
+
+
+def read_text(data: bytes) -> dict[str, str]:
+    """The tEXt entries of PNG bytes (the chunks before the image data); {} when there are none."""
+    out: dict[str, str] = {}
+    if not data.startswith(SIGNATURE):
+        return out
+    pos = len(SIGNATURE)
+    while pos + 8 <= len(data):
+        length, kind = struct.unpack(">I4s", data[pos : pos + 8])
+        if kind in (b"IDAT", b"IEND"):
+            break
+        if kind == b"tEXt":
+            key, _, value = data[pos + 8 : pos + 8 + length].partition(b"\0")
+            out[key.decode("latin-1")] = value.decode("latin-1")
+        pos += 12 + length
+    return out
