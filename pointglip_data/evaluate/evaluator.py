@@ -50,7 +50,7 @@ def evaluate(
     ground-truth categories to evaluate (None: all). skip_invalid: drop malformed results (counted in the report)
     instead of raising CocoFormatError; allow_empty: accept no detections (every AP is then 0).
     """
-    settings_args = dict(
+    settings_args: dict[str, Any] = dict(
         iou_thresholds=tuple(iou_thresholds),
         recall_thresholds=tuple(recall_thresholds),
         max_dets=tuple(max_dets),
@@ -127,9 +127,9 @@ def evaluate_arrays(
     det_outside = _outside(boxes[:, 2] * boxes[:, 3], settings)  # pycocotools' loadRes: a result's area is w * h
 
     iou_thresholds = np.asarray(settings.iou_thresholds, np.float64)
-    count_t = np.flatnonzero(iou_thresholds == settings.count_iou)
-    match_thresholds = iou_thresholds if count_t.size else np.r_[iou_thresholds, settings.count_iou]
-    count_t = int(count_t[0]) if count_t.size else iou_thresholds.size
+    at_count_iou = np.flatnonzero(iou_thresholds == settings.count_iou)
+    match_thresholds = iou_thresholds if at_count_iou.size else np.r_[iou_thresholds, settings.count_iou]
+    count_t = int(at_count_iou[0]) if at_count_iou.size else iou_thresholds.size
     state = match_detections(
         grouped,
         boxes,

@@ -131,11 +131,11 @@ def _ap_per_class_figure(report: EvalReport):  # noqa: ANN202 - matplotlib Figur
     ax.barh(y - 0.2, ap, height=0.4, color="#3182bd", label="AP (IoU 0.50:0.95)")
     for yi, c in zip(y, cats):
         if c.ap < 0:
-            ax.text(0.01, yi, "no ground truth", va="center", fontsize=7.5)
+            ax.text(0.01, float(yi), "no ground truth", va="center", fontsize=7.5)
             continue
         if c.num_detections == 0:
             why = "not prompted" if c.name in unprompted else "no detections"
-            ax.text(0.01, yi, f"{why}: AP 0", va="center", fontsize=7.5, color="#666666")
+            ax.text(0.01, float(yi), f"{why}: AP 0", va="center", fontsize=7.5, color="#666666")
             continue
         ax.text(max(c.ap50, 0.0) + 0.01, yi + 0.2, f"AP50 {c.ap50:.3f}", va="center", fontsize=7.5)
         ax.text(max(c.ap, 0.0) + 0.01, yi - 0.2, f"AP {c.ap:.3f}", va="center", fontsize=7.5)

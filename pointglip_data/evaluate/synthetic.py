@@ -98,4 +98,4 @@ def _random_boxes(rng: np.random.Generator, n: int, width: int, height: int, spe
     boxes[zero, 2 + rng.integers(0, 2, zero.sum())] = 0.0
     sub = (special >= spec.zero_area) & (special < spec.zero_area + spec.subpixel)
     boxes[sub, 2:] = rng.uniform(0.05, 1.0, (sub.sum(), 2))
-    return np.round(boxes, 2)
+    return np.asarray(np.round(boxes, 2), dtype=np.float64)

@@ -51,6 +51,7 @@ def make_holdout(src: CocoSource, config: FewshotConfig) -> Holdout:
 
 
 def _sampled_holdout(src: CocoSource, config: FewshotConfig, field: str | None) -> Holdout:
+    assert config.val_images is not None  # the caller picked this mode because it is set
     n = int(config.val_images)
     if n >= src.num_images:
         raise UsageError(
@@ -82,6 +83,7 @@ def _sampled_holdout(src: CocoSource, config: FewshotConfig, field: str | None) 
 
 
 def _file_holdout(src: CocoSource, config: FewshotConfig, field: str | None) -> Holdout:
+    assert config.val_split is not None  # the caller picked this mode because it is set
     val = load_coco(config.val_split)
     key = config.val_key
     val_keys = frozenset(val.image_field(key))
@@ -120,6 +122,7 @@ def overlap(src: CocoSource, holdout: Holdout, split_images: np.ndarray) -> dict
     images = sum(1 for k in keys if k in holdout.val_keys)
     groups = None
     if holdout.val_groups is not None:
+        assert holdout.source_groups is not None  # set together with val_groups
         groups = len({holdout.source_groups[i] for i in split_images.tolist()} & holdout.val_groups)
     if images or groups:
         raise PointglipError(

@@ -93,7 +93,7 @@ def first_k_per_class(presence_in_order: np.ndarray, k: int) -> np.ndarray:
     first `k` units holding at least one of its classes; every class in a taken unit is counted.
     """
     rank = np.cumsum(presence_in_order, axis=0, dtype=np.int64)
-    return (presence_in_order & (rank <= k)).any(axis=1)
+    return np.asarray((presence_in_order & (rank <= k)).any(axis=1))
 
 
 def percent_count(num_units: int, percent: float) -> int:

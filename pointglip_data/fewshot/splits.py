@@ -256,7 +256,7 @@ def _instances_splits(ctx: _Context, seed: int) -> list[Split]:
                 order = unit_order(seed, (STREAM_INSTANCES, cat_id, k), candidates[c])
                 taken, _ = take_instances(ctx.counts[:, c], order, k)
             labels[:, c] = taken
-        out.append(_assemble(ctx, "instances", k, seed, labels.any(axis=1), labels))
+        out.append(_assemble(ctx, "instances", k, seed, np.asarray(labels.any(axis=1)), labels))
     return out
 
 
@@ -487,8 +487,8 @@ def _validation_coco(ctx: _Context) -> dict[str, Any]:
         "source_info": src.dataset.get("info"),
         "validation": dict(ctx.validation_record),
     }
-    images = [src.image_records[i] for i in np.flatnonzero(held)]
-    annotations = [src.ann_records[j] for j in np.flatnonzero(held[src.ann_image])]
+    images = [src.image_records[i] for i in np.flatnonzero(held).tolist()]
+    annotations = [src.ann_records[j] for j in np.flatnonzero(held[src.ann_image]).tolist()]
     return _coco_dict(src, info, images, annotations)
 
 

@@ -215,6 +215,7 @@ class Table:
         q = token_keys(tokens) if sorted_keys is not None else None
         flat = tokens.reshape(-1)
         if q is not None:
+            assert sorted_keys is not None  # keys are built for both sides or for neither
             q_order = np.argsort(q.reshape(-1), kind="stable")
             pos = np.searchsorted(sorted_keys, q.reshape(-1)[q_order])
         else:

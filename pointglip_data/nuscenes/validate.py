@@ -57,6 +57,7 @@ def check_references(tables: dict[str, Table]) -> list[Problem]:
         for f in fields:
             if f.kind not in ("ref", "refs") or f.dangling_ok or f.name not in table.columns:
                 continue
+            assert f.ref is not None, f"{name}.{f.name}: a token field names its table"
             target = tables[f.ref]
             if f.kind == "ref":
                 values = table[f.name]

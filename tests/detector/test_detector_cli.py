@@ -9,6 +9,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from detector_scenes import tiny_config  # noqa: E402
+from helpers import assert_one_line_error  # noqa: E402
 
 from pointglip_data.errors import ModelError, OutputError, UsageError  # noqa: E402
 from pointglip_data.io.schema import validate  # noqa: E402
@@ -17,10 +18,7 @@ TINY_TRAIN = ("--image-size", "128", "--batch", "4", "--val-max-images", "0", "-
 
 
 def one_line_error(res, code: int, match: str) -> None:
-    assert res.code == code, (res.code, res.err)
-    lines = [ln for ln in res.err.splitlines() if ln.startswith("error:")]
-    assert len(lines) == 1 and match in lines[0], res.err
-    assert "Traceback" not in res.err
+    assert_one_line_error(res, code, match)
 
 
 def detect_args(toy_data, out, *extra):
