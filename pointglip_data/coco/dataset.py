@@ -18,14 +18,18 @@ Extra fields are allowed and kept verbatim in `raw` when `keep_records=True` (fe
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from operator import attrgetter
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
+import msgspec
 import numpy as np
+import orjson
 
 from pointglip_data.coco.fields import (
     FieldProblem,
@@ -56,7 +60,8 @@ class CocoDataset:
     ann_ids: (G,) int64 in file order (pycocotools' tie-breaks depend on it); ann_image_index / ann_category_index:
     (G,) int64 indices into image_ids / category_ids; boxes_xywh: (G, 4) float64 pixels [x, y, w, h];
     areas: (G,) float64, the `area` field; iscrowd: (G,) bool.
-    raw: the parsed file (every record verbatim) and sha256: of its bytes, when loaded with `keep_records=True`.
+    raw: the parsed file (every record verbatim) and sha256: of its bytes, when loaded with `keep_records=True`;
+    with `keep_records="lazy"`, `data` holds the file's bytes instead and `record_spans` parses records on demand.
     """
 
     source: str
@@ -74,6 +79,7 @@ class CocoDataset:
     iscrowd: np.ndarray
     raw: Mapping[str, Any] | None = None
     sha256: str | None = None
+    data: bytes | None = None
 
     @property
     def num_images(self) -> int:
@@ -103,15 +109,20 @@ class CocoDataset:
 
 
 def load_dataset(
-    source: Any, *, keep_records: bool = False, name: str | None = None, what: str = "COCO file"
+    source: Any, *, keep_records: bool | Literal["lazy"] = False, name: str | None = None, what: str = "COCO file"
 ) -> CocoDataset:
     """Read and validate COCO ground truth from a path, a COCO dict, a pycocotools `COCO` object or a CocoDataset.
 
-    keep_records: also keep the parsed records (`raw`) and the file's sha256 (a dict's: of its compact JSON).
+    keep_records: True keeps the parsed records (`raw`) and the file's sha256 (a dict's: of its compact JSON);
+    "lazy" keeps the sha256 and, for a path, the bytes (`data`, records parsed on demand by `record_spans`).
     what: how a missing or unreadable path is named ("COCO ground-truth file not found").
+
+    A file is first decoded straight into typed columns (msgspec, which refuses booleans, `2.0` and null where an
+    integer or number belongs); only a file that fails that, or any later check, is parsed again into Python
+    objects and scanned to name the first bad entry, so every message comes from one place.
     """
     if isinstance(source, CocoDataset):
-        if keep_records and source.raw is None:
+        if keep_records and source.raw is None and source.data is None:
             raise ValueError(f"{source.source}: a CocoDataset without records; load it with keep_records=True")
         return source
     with gc_paused():
@@ -121,26 +132,34 @@ def load_dataset(
 def read_coco_json(path: str | os.PathLike[str], what: str) -> tuple[Any, bytes]:
     """(parsed JSON, raw bytes) of a COCO file. The NaN / Infinity tokens Python's `json.dump` writes (and
     pycocotools' `json.load` reads) are parsed too, so validation names the entry holding one."""
-    import orjson
-
     raw = read_bytes(path, error=CocoFormatError, what=what)
+    return _parse(raw, path), raw
+
+
+def _parse(raw: bytes, where: str | os.PathLike[str]) -> Any:
     try:
-        return orjson.loads(raw), raw
+        return orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
         try:
-            return json.loads(raw), raw
+            return json.loads(raw)
         except ValueError:
-            raise CocoFormatError(f"{Path(path)}: malformed JSON ({exc})") from None
+            raise CocoFormatError(f"{Path(where)}: malformed JSON ({exc})") from None
 
 
 def _load(source: Any, keep_records: bool, name: str | None, what: str) -> CocoDataset:
     where, digest = "ground truth", None
     if isinstance(source, (str, os.PathLike)):
         where = str(source)
-        source, raw = read_coco_json(source, what)
+        label = name or Path(where).name
+        raw = read_bytes(source, error=CocoFormatError, what=what)
         if keep_records:
             digest = hashlib.sha256(raw).hexdigest()
-        label = name or Path(where).name
+        columns = _typed_columns(raw)
+        if columns is not None:
+            parsed = _parse(raw, where) if keep_records is True else None
+            data = raw if keep_records == "lazy" else None
+            return CocoDataset(source=where, name=label, **columns, raw=parsed, sha256=digest, data=data)
+        source = _parse(raw, where)
     else:
         if not isinstance(source, Mapping) and isinstance(getattr(source, "dataset", None), Mapping):
             source = source.dataset  # a pycocotools / faster-coco-eval COCO object
@@ -164,6 +183,83 @@ def _load(source: Any, keep_records: bool, name: str | None, what: str) -> CocoD
     return CocoDataset(source=where, name=label, **columns, raw=source if keep_records else None, sha256=digest)
 
 
+class _Image(msgspec.Struct, gc=False):
+    id: int
+    width: int | msgspec.UnsetType = msgspec.UNSET
+    height: int | msgspec.UnsetType = msgspec.UNSET
+    file_name: str | msgspec.UnsetType = msgspec.UNSET
+
+
+class _Annotation(msgspec.Struct, gc=False):
+    id: int
+    image_id: int
+    category_id: int
+    bbox: list[float]
+    area: float
+    iscrowd: int = 0
+
+
+class _Category(msgspec.Struct, gc=False):
+    id: int
+    name: str
+
+
+class _File(msgspec.Struct, gc=False):
+    images: list[_Image]
+    annotations: list[_Annotation]
+    categories: list[_Category]
+
+
+_TYPED = msgspec.json.Decoder(_File)
+_TOP_SPANS = msgspec.json.Decoder(dict[str, msgspec.Raw])
+_LIST_SPANS = msgspec.json.Decoder(list[msgspec.Raw])
+
+
+def _typed_columns(raw: bytes) -> dict[str, Any] | None:
+    """The columns of a valid file decoded without building a dict per record; None when anything is off (the
+    caller then parses and scans it, which names the problem)."""
+    try:
+        f = _TYPED.decode(raw)
+        images, anns, cats = f.images, f.annotations, f.categories
+        n = len(anns)
+        widths = [v for v in map(attrgetter("width"), images) if v is not msgspec.UNSET]
+        heights = [v for v in map(attrgetter("height"), images) if v is not msgspec.UNSET]
+        if (widths and min(widths) <= 0) or (heights and min(heights) <= 0):
+            return None
+        boxes = list(map(attrgetter("bbox"), anns))
+        if n and set(map(len, boxes)) != {4}:
+            return None
+        columns = {
+            "image_ids": np.fromiter(map(attrgetter("id"), images), np.int64, count=len(images)),
+            "cat_ids": np.fromiter(map(attrgetter("id"), cats), np.int64, count=len(cats)),
+            "cat_names": list(map(attrgetter("name"), cats)),
+            "ann_ids": np.fromiter(map(attrgetter("id"), anns), np.int64, count=n),
+            "ann_image_ids": np.fromiter(map(attrgetter("image_id"), anns), np.int64, count=n),
+            "ann_cat_ids": np.fromiter(map(attrgetter("category_id"), anns), np.int64, count=n),
+            "boxes": np.fromiter(itertools.chain.from_iterable(boxes), np.float64, count=4 * n).reshape(n, 4),
+            "areas": np.fromiter(map(attrgetter("area"), anns), np.float64, count=n),
+            "iscrowd": np.fromiter(map(attrgetter("iscrowd"), anns), np.int64, count=n),
+        }
+    except (msgspec.DecodeError, OverflowError, ValueError):
+        return None
+    if not all(columns["cat_names"]) or not all(map(str.strip, columns["cat_names"])):
+        return None
+    if not (np.isfinite(columns["boxes"]).all() and np.isfinite(columns["areas"]).all()):
+        return None
+    try:
+        return _assemble(**columns)
+    except _TableProblem:
+        return None
+
+
+def record_spans(data: bytes) -> tuple[dict[str, Any], dict[str, list[msgspec.Raw]]]:
+    """(top-level values other than the three tables, parsed; {table: one raw JSON span per record}) of a file
+    `load_dataset` accepted. A span parses with `orjson.loads(memoryview(span))`."""
+    top = _TOP_SPANS.decode(data)
+    tables = {t: _LIST_SPANS.decode(top.pop(t)) for t in TABLES}
+    return {k: orjson.loads(memoryview(v)) for k, v in top.items()}, tables
+
+
 class _TableProblem(Exception):
     def __init__(self, table: str, problem: FieldProblem | str) -> None:
         super().__init__(f"{table}{problem}")
@@ -183,17 +279,12 @@ def _validate(data: Mapping[str, Any]) -> dict[str, Any]:
                 raise FieldProblem(i, f, f"{short(sizes[i])} is not a positive number of pixels")
         names = pluck(images, "file_name", required=False, default="")
         string_column(names, "file_name", nonempty=False)
-    image_file_index, image_ids = _unique_ids(raw_image_ids, "images")
+    _unique_ids(raw_image_ids, "images")
     with _in("categories"):
         require_objects(cats)
         raw_cat_ids = int_column(pluck(cats, "id"), "id", json_integer=True)
         cat_names = string_column(pluck(cats, "name"), "name")
-    category_file_index, category_ids = _unique_ids(raw_cat_ids, "categories")
-    seen: dict[str, int] = {}
-    for i, nm in enumerate(cat_names):
-        if nm in seen:
-            raise _TableProblem("categories", FieldProblem(i, "name", f"{nm!r} is also categories[{seen[nm]}].name"))
-        seen[nm] = i
+    _unique_ids(raw_cat_ids, "categories")
     with _in("annotations"):
         require_objects(anns)
         ann_ids = int_column(pluck(anns, "id"), "id", json_integer=True)
@@ -203,6 +294,33 @@ def _validate(data: Mapping[str, Any]) -> dict[str, Any]:
         areas = float_column(pluck(anns, "area"), "area")
         crowd_raw = pluck(anns, "iscrowd", required=False, default=0)
         iscrowd = int_column(crowd_raw, "iscrowd", json_integer=True)
+    return _assemble(raw_image_ids, raw_cat_ids, cat_names, ann_ids, ann_image_ids, ann_cat_ids, boxes, areas, iscrowd)
+
+
+def _assemble(
+    image_ids: np.ndarray,
+    cat_ids: np.ndarray,
+    cat_names: list[str],
+    ann_ids: np.ndarray,
+    ann_image_ids: np.ndarray,
+    ann_cat_ids: np.ndarray,
+    boxes: np.ndarray,
+    areas: np.ndarray,
+    iscrowd: np.ndarray,
+) -> dict[str, Any]:
+    """The checks across fields and tables (unique ids and names, references, ranges) and the CocoDataset columns,
+    from columns whose types are already checked (file order); the first problem raises _TableProblem."""
+    image_file_index, image_ids = _unique_ids(image_ids, "images")
+    category_file_index, category_ids = _unique_ids(cat_ids, "categories")
+    seen: dict[str, int] = {}
+    for i, nm in enumerate(cat_names):
+        if nm in seen:
+            raise _TableProblem("categories", FieldProblem(i, "name", f"{nm!r} is also categories[{seen[nm]}].name"))
+        seen[nm] = i
+    if (boxes[:, 2:] < 0).any():
+        i = int(np.flatnonzero((boxes[:, 2:] < 0).any(axis=1))[0])
+        w, h = (short(float(v)) for v in boxes[i, 2:])
+        raise _TableProblem("annotations", FieldProblem(i, "bbox", f"negative width or height (w={w}, h={h})"))
     image_index = lookup(image_ids, ann_image_ids)
     category_index = lookup(category_ids, ann_cat_ids)
     bad_image, bad_cat = image_index < 0, category_index < 0
