@@ -15,7 +15,7 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -174,6 +174,7 @@ def run_demo(
     from pointglip_data.detector.infer import BuiltinBackend, DetectSettings, detect, open_backend
     from pointglip_data.detector.train import train as train_detector
     from pointglip_data.evaluate import evaluate
+    from pointglip_data.evaluate.provenance import write_provenance
     from pointglip_data.evaluate.writer import write_report
     from pointglip_data.fewshot import FewshotConfig, make_splits, write_splits
     from pointglip_data.synth import SynthConfig, generate
@@ -233,15 +234,27 @@ def run_demo(
     runs: dict[str, tuple[Any, Path]] = {"detector": (model, out / "dets.json")}
     for name in MODELS[1:]:
         runs[name] = (open_backend(name, seed=cfg.seed, train_json=str(split_path)), out / "baselines" / f"{name}.json")
-    results = {}
     for key, (backend, path) in runs.items():
-        results[key] = detect(backend, val.images, names, category_ids, settings)
-        write_json(path, results[key], indent=False)
+        results = detect(backend, val.images, names, category_ids, settings)
+        write_json(path, results, indent=False)
+        write_provenance(  # as `pointglip detect` does: evaluate's report then says what made each results file
+            path,
+            backend="builtin" if key == "detector" else key,
+            classes=list(zip(names, category_ids)),
+            num_detections=len(results),
+            images=coco_val,
+            num_images=len(val.images),
+            checkpoint=out / "run" / "best.pt" if key == "detector" else None,
+            settings={**asdict(settings), "image_field": "file_name", "seed": cfg.seed},
+        )
     done("detect")
 
     stage("evaluate")
-    # Scored on the classes the detector was trained on (a tiny split may lack some of the file's classes).
-    reports = {key: evaluate(coco_val, res, allow_empty=True, categories=category_ids) for key, res in results.items()}
+    # Scored on the classes the detector was trained on (`evaluate --prompted-only`: a tiny split may lack some of
+    # the file's classes), from the files, as the step-by-step commands score them.
+    reports = {
+        key: evaluate(coco_val, path, allow_empty=True, categories=category_ids) for key, (_, path) in runs.items()
+    }
     files = write_report(reports["detector"], out / "report")
     done("evaluate")
 
