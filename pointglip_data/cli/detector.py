@@ -351,6 +351,10 @@ def demo_table(result):  # noqa: ANN001, ANN201
         [[c.name, c.gt, metric(c.ap), metric(c.ap50), metric(c.ap75)] for c in result.per_class],
     )
     lines = [head, per_class, f"report: {result.report}"]
+    if getattr(result, "scores3d", None) is not None:
+        from pointglip_data.cli.lift import demo_table3d
+
+        lines += demo_table3d(result.scores3d)
     if result.short_run:
         lines.append(
             f"note: {cfg.train.epochs} epochs check the chain, they do not train a useful detector "

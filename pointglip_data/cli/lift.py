@@ -115,3 +115,21 @@ def _print_summary(s: dict) -> None:
     console.print(make_table(f"lift: split {', '.join(s['splits'])} -> {s['output']}", ["", "count"], rows))
     console.print(make_table("boxes per class", ["class", "boxes"], sorted(s["per_class"].items())))
     console.print(f"size priors: {s['size_priors']['source']}")
+
+
+def demo_table3d(scores3d) -> list:  # noqa: ANN001 - workflows.demo.Scores3D
+    """The demo's 3D result as rich renderables: mAP, NDS and the TP errors, AP per class, the report's path."""
+    from pointglip_data.evaluate3d.config import TP_METRIC_SHORT
+
+    e = scores3d.tp_errors
+    head = make_table(
+        f"demo 3D: detector val boxes lifted ({scores3d.boxes} boxes), nuScenes detection metric",
+        ["mAP", "NDS", *(TP_METRIC_SHORT[k] for k in e)],
+        [[f"{scores3d.mean_ap:.4f}", f"{scores3d.nds:.4f}", *(f"{v:.4f}" for v in e.values())]],
+    )
+    per_class = make_table(
+        "detector 3D per class (val; AP: mean over 0.5 / 1 / 2 / 4 m)",
+        ["class", "gt", "AP"],
+        [[c, scores3d.gt_per_class.get(c, 0), f"{ap:.4f}"] for c, ap in scores3d.per_class_ap.items()],
+    )
+    return [head, per_class, f"report3d: {scores3d.report}"]

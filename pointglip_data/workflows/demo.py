@@ -1,10 +1,11 @@
 """The demo: every stage once, on a fresh synthetic dataset, ending with the scores of the detector and baselines.
 
 synth -> convert (reduced scale) -> fewshot (K-shot, instances) -> train -> detect (plus both baselines) ->
-evaluate -> report. Each stage is the library function its command calls; the folders are those a user would make:
+evaluate -> report, then lift (the detector's val boxes to 3D) -> evaluate3d (the nuScenes detection metric). Each stage is the library function its command calls; the folders are those a user would make:
 
     OUT/data/ (synth)  OUT/converted/ (convert)  OUT/splits/ (fewshot)  OUT/run/ (train)
     OUT/dets.json, OUT/baselines/*.json (detect)  OUT/report/ (evaluate: report.json, report.md, plots)
+    OUT/boxes3d.json (lift)  OUT/report3d/ (evaluate3d: metrics_summary.json, metrics_details.json, report.md)
     OUT/demo.json (settings, per-stage seconds, the scores of the detector and the baselines)
 
 `run_demo` returns a `DemoResult` (data, no rendering); `pointglip demo` prints it as tables.
@@ -24,9 +25,9 @@ from pointglip_data.detector.config import ModelConfig, TrainConfig, to_dict
 from pointglip_data.errors import OutputError, UsageError
 from pointglip_data.io.jsonio import write_json
 
-STAGES = ("synth", "convert", "fewshot", "train", "detect", "evaluate")
-STAGE_FOLDERS = ("data", "converted", "splits", "run", "baselines", "report")
-STAGE_FILES = ("dets.json", "demo.json")
+STAGES = ("synth", "convert", "fewshot", "train", "detect", "evaluate", "lift", "evaluate3d")
+STAGE_FOLDERS = ("data", "converted", "splits", "run", "baselines", "report", "report3d")
+STAGE_FILES = ("dets.json", "boxes3d.json", "demo.json")
 MODELS = ("detector", "depth-blob", "random-boxes")
 
 SHORT_RUN_EPOCHS = 5  # below this the scores say nothing about the detector, only that the chain works
@@ -111,6 +112,32 @@ class ClassScores:
 
 
 @dataclass(frozen=True)
+class Scores3D:
+    """The detector's val detections lifted to 3D (`lift`) and scored with the nuScenes detection metric."""
+
+    mean_ap: float
+    nds: float
+    tp_errors: dict[str, float]  # trans_err, scale_err, orient_err, vel_err, attr_err
+    per_class_ap: dict[str, float]  # mean AP over the 0.5 / 1 / 2 / 4 m thresholds
+    gt_per_class: dict[str, int]  # ground-truth boxes per class after the devkit's filters
+    boxes: int  # boxes in the results file
+    results: Path
+    report: Path  # metrics_summary.json
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "mAP": self.mean_ap,
+            "NDS": self.nds,
+            "tp_errors": dict(self.tp_errors),
+            "per_class_AP": dict(self.per_class_ap),
+            "gt_per_class": dict(self.gt_per_class),
+            "boxes": self.boxes,
+            "results": str(self.results),
+            "report": str(self.report),
+        }
+
+
+@dataclass(frozen=True)
 class DemoResult:
     """What the demo produced; `to_dict()` is demo.json."""
 
@@ -126,6 +153,7 @@ class DemoResult:
     scores: tuple[ModelScores, ...]
     per_class: tuple[ClassScores, ...]
     report: Path
+    scores3d: Scores3D | None = None
 
     @property
     def short_run(self) -> bool:
@@ -152,6 +180,7 @@ class DemoResult:
             "per_class": [
                 {"name": c.name, "gt": c.gt, "AP": c.ap, "AP50": c.ap50, "AP75": c.ap75} for c in self.per_class
             ],
+            "scores3d": self.scores3d.to_dict() if self.scores3d is not None else None,
         }
 
 
@@ -176,7 +205,10 @@ def run_demo(
     from pointglip_data.evaluate import evaluate
     from pointglip_data.evaluate.provenance import write_provenance
     from pointglip_data.evaluate.writer import write_report
+    from pointglip_data.evaluate3d import evaluate3d
+    from pointglip_data.evaluate3d.report import write_report as write_report3d
     from pointglip_data.fewshot import FewshotConfig, make_splits, write_splits
+    from pointglip_data.lift import lift_dataset
     from pointglip_data.synth import SynthConfig, generate
 
     say = on_stage or (lambda _name: None)
@@ -258,6 +290,28 @@ def run_demo(
     files = write_report(reports["detector"], out / "report")
     done("evaluate")
 
+    stage("lift")
+    lifted = lift_dataset(
+        out / "data", synth_cfg.version, out / "converted", out / "dets.json", out / "boxes3d.json", split="val"
+    )
+    done("lift")
+
+    stage("evaluate3d")
+    ev3d = evaluate3d(out / "data", synth_cfg.version, out / "boxes3d.json", "synth_val")
+    files3d = write_report3d(ev3d, out / "report3d")
+    summary3d = ev3d.summary()
+    scores3d = Scores3D(
+        mean_ap=summary3d["mean_ap"],
+        nds=summary3d["nd_score"],
+        tp_errors=dict(summary3d["tp_errors"]),
+        per_class_ap=dict(summary3d["mean_dist_aps"]),
+        gt_per_class=dict(ev3d.gt_per_class),
+        boxes=lifted["boxes"],
+        results=out / "boxes3d.json",
+        report=files3d.summary,
+    )
+    done("evaluate3d")
+
     result = DemoResult(
         config=cfg,
         out=out,
@@ -275,6 +329,7 @@ def run_demo(
             ClassScores(c.name, c.num_ground_truth, c.ap, c.ap50, c.ap75) for c in reports["detector"].categories
         ),
         report=Path(files.json),
+        scores3d=scores3d,
     )
     write_json(out / "demo.json", result.to_dict())
     return result

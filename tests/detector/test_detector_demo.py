@@ -16,7 +16,7 @@ def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path, ci_repor
     res = cli("demo", "--tiny", "--out", out)
     assert res.code == 0, res.err
     ci_report("pointglip demo --tiny: evaluation (the report files stay in the output folder)", res.out)
-    for stage in ("synth", "convert", "fewshot", "train", "detect", "evaluate"):
+    for stage in ("synth", "convert", "fewshot", "train", "detect", "evaluate", "lift", "evaluate3d"):
         assert f"demo: {stage}" in res.err
     for model in ("detector", "depth-blob", "random-boxes"):
         assert model in res.out
@@ -30,6 +30,15 @@ def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path, ci_repor
     validate(report, "report")
     assert report["summary"]["AP"] == summary["scores"]["detector"]["AP"]
     assert (out / "report" / "report.md").is_file()
+    # The 3D half: the detector's val boxes lifted to a nuScenes results file, scored by evaluate3d.
+    from pointglip_data.evaluate3d import load_results
+
+    assert "demo 3D" in res.out and "NDS" in res.out and "report3d:" in res.out
+    boxes = load_results(out / "boxes3d.json")
+    assert len(boxes) == summary["scores3d"]["boxes"]
+    metrics = json.loads((out / "report3d" / "metrics_summary.json").read_text())
+    assert metrics["nd_score"] == summary["scores3d"]["NDS"] and metrics["mean_ap"] == summary["scores3d"]["mAP"]
+    assert (out / "report3d" / "report.md").is_file()
     # Splits came from fewshot, boxes from convert, images on disk from convert too.
     assert (out / "splits" / "instances_10shot_seed0.json").is_file()
     assert (out / "converted" / "coco_val.json").is_file()
