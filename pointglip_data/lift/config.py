@@ -20,7 +20,7 @@ class LiftConfig:
     clustering: bool = True  # Euclidean clustering of each frustum; off = all frustum points are the object
     size_priors: bool = True  # blend sizes with the class prior and push the centre back; off = the points' extent
     merge: bool = True  # cross-camera merge of same-class boxes (keep the better-scored)
-    ground_threshold: float = 0.25  # metres from the plane that count as ground
+    ground_threshold: float = 0.15  # metres from the plane that count as ground
     ransac_iterations: int = 128
     max_ground_tilt_deg: float = 10.0
     voxel_size: float = 0.3  # metres: clustering voxel near the sensor ...
