@@ -133,10 +133,11 @@ def read_coco_json(path: str | os.PathLike[str], what: str) -> tuple[Any, bytes]
     """(parsed JSON, raw bytes) of a COCO file. The NaN / Infinity tokens Python's `json.dump` writes (and
     pycocotools' `json.load` reads) are parsed too, so validation names the entry holding one."""
     raw = read_bytes(path, error=CocoFormatError, what=what)
-    return _parse(raw, path), raw
+    return parse_coco_json(raw, path), raw
 
 
-def _parse(raw: bytes, where: str | os.PathLike[str]) -> Any:
+def parse_coco_json(raw: bytes, where: str | os.PathLike[str]) -> Any:
+    """Parse a COCO file's bytes (NaN / Infinity tokens too); malformed JSON raises CocoFormatError."""
     try:
         return orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
@@ -156,10 +157,10 @@ def _load(source: Any, keep_records: bool, name: str | None, what: str) -> CocoD
             digest = hashlib.sha256(raw).hexdigest()
         columns = _typed_columns(raw)
         if columns is not None:
-            parsed = _parse(raw, where) if keep_records is True else None
+            parsed = parse_coco_json(raw, where) if keep_records is True else None
             data = raw if keep_records == "lazy" else None
             return CocoDataset(source=where, name=label, **columns, raw=parsed, sha256=digest, data=data)
-        source = _parse(raw, where)
+        source = parse_coco_json(raw, where)
     else:
         if not isinstance(source, Mapping) and isinstance(getattr(source, "dataset", None), Mapping):
             source = source.dataset  # a pycocotools / faster-coco-eval COCO object

@@ -9,15 +9,18 @@ drops bad entries instead and records how many (an empty list, or nothing left, 
 
 from __future__ import annotations
 
+import itertools
 import os
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from operator import attrgetter
 from typing import Any
 
+import msgspec
 import numpy as np
 
-from pointglip_data.coco.dataset import CocoDataset, read_coco_json
+from pointglip_data.coco.dataset import CocoDataset, parse_coco_json
 from pointglip_data.coco.fields import (
     FieldProblem,
     box_column,
@@ -30,6 +33,7 @@ from pointglip_data.coco.fields import (
 )
 from pointglip_data.errors import CocoFormatError, PointglipWarning
 from pointglip_data.io.gc import gc_paused
+from pointglip_data.io.jsonio import read_bytes
 
 RESULT_FIELDS = ("image_id", "category_id", "bbox", "score")
 _MAX_REASONS = 5
@@ -69,7 +73,11 @@ def _load(source: Any, gt: CocoDataset, *, skip_invalid: bool, allow_empty: bool
     name = "results"
     if isinstance(source, (str, os.PathLike)):
         name = str(source)
-        source, _ = read_coco_json(source, "COCO results file")
+        raw = read_bytes(source, error=CocoFormatError, what="COCO results file")
+        fast = _typed_results(raw, gt, name)
+        if fast is not None:
+            return fast
+        source = parse_coco_json(raw, name)
         if not isinstance(source, list):
             hint = " (a COCO ground-truth file?)" if isinstance(source, dict) and "annotations" in source else ""
             raise CocoFormatError(
@@ -176,6 +184,39 @@ def _from_columns(
         num_skipped=int(bad.sum()),
         skipped_reasons=tuple(reasons),
     )
+
+
+class _Result(msgspec.Struct, gc=False):
+    image_id: int
+    category_id: int
+    bbox: list[float]
+    score: float
+
+
+_TYPED = msgspec.json.Decoder(list[_Result])
+
+
+def _typed_results(raw: bytes, gt: CocoDataset, name: str) -> CocoResults | None:
+    """Results decoded straight into columns when every entry is valid; None otherwise (the caller then parses and
+    scans the file, which names the problem or drops what `skip_invalid` allows)."""
+    try:
+        rows = _TYPED.decode(raw)
+        n = len(rows)
+        boxes_list = list(map(attrgetter("bbox"), rows))
+        if n == 0 or set(map(len, boxes_list)) != {4}:
+            return None
+        image_ids = np.fromiter(map(attrgetter("image_id"), rows), np.int64, count=n)
+        cat_ids = np.fromiter(map(attrgetter("category_id"), rows), np.int64, count=n)
+        scores = np.fromiter(map(attrgetter("score"), rows), np.float64, count=n)
+        boxes = np.fromiter(itertools.chain.from_iterable(boxes_list), np.float64, count=4 * n).reshape(n, 4)
+    except (msgspec.DecodeError, OverflowError, ValueError):
+        return None
+    if not (np.isfinite(boxes).all() and np.isfinite(scores).all()) or (boxes[:, 2:] < 0).any():
+        return None
+    image_index, category_index = gt.image_index(image_ids), gt.category_index(cat_ids)
+    if (image_index < 0).any() or (category_index < 0).any():
+        return None
+    return CocoResults(name, image_index, category_index, boxes, scores)
 
 
 def _split_malformed(records: list[Any]) -> tuple[list[int], list[str]]:
