@@ -150,6 +150,7 @@ def train(
     elif not quiet:
         rows = [[k, f"{v:.1f} s" if k == "seconds" else v] for k, v in summary.items()]
         stdout().print(make_table(f"train: {train_json.name} -> {out}", ["", "value"], rows))
+        stdout().print(f"next: pointglip detect --checkpoint {out / 'best.pt'} --images {val_json} --out dets.json")
 
 
 def run_training(
@@ -295,6 +296,7 @@ def detect(
                 rows,
             )
         )
+        stdout().print(f"next: pointglip evaluate --gt {images} --results {out} --prompted-only --out report")
 
 
 def demo(

@@ -145,6 +145,7 @@ def fewshot(
         print_json(manifest)
     elif not quiet:
         _print_summary(manifest, out)
+        _print_next(manifest, out, coco)
 
 
 def _print_summary(manifest: dict, out: Path) -> None:
@@ -205,6 +206,15 @@ def _print_summary(manifest: dict, out: Path) -> None:
             f"validation ({v['mode']}, {v['file']}): {held} images held out; shared with the splits: {shared}"
         )
     console.print(f"manifest: {out / 'splits_manifest.json'}")
+
+
+def _print_next(manifest: dict, out: Path, coco: Path) -> None:
+    val = coco.with_name("coco_val.json")
+    first = manifest["splits"][0]["file"] if manifest["splits"] else "SPLIT.json"
+    stdout().print(
+        f"next: pointglip train --train {out / first} --val {val if val.is_file() else 'VAL.json'} "
+        f"--images {coco.parent} --out run"
+    )
 
 
 def _wide_first_column(table, rows):
