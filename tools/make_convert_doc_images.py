@@ -35,10 +35,12 @@ def pointglip(*args: str) -> None:
 
 
 def shrink(src: Path, dst: Path, width: int, crop_row: int | None = None) -> None:
+    from pointglip_data.convert.preview import BAR_HEIGHT, TITLE_HEIGHT
+
     img = cv2.imread(str(src))
-    if crop_row is not None:  # keep one row of the 2 x 3 grid
-        h = img.shape[0] // 2
-        img = img[crop_row * h : (crop_row + 1) * h]
+    if crop_row is not None:  # keep one row of the 2 x 3 grid (without the title and colour-bar strips)
+        h = (img.shape[0] - TITLE_HEIGHT - BAR_HEIGHT) // 2
+        img = img[TITLE_HEIGHT + crop_row * h : TITLE_HEIGHT + (crop_row + 1) * h]
     img = cv2.resize(img, (width, int(img.shape[0] * width / img.shape[1])), interpolation=cv2.INTER_AREA)
     cv2.imwrite(str(dst), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     print(dst, dst.stat().st_size // 1024, "KiB")

@@ -20,6 +20,8 @@ GRID = (("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT"), ("CAM_BACK_LEFT", "C
 TILE_WIDTH = 480
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 LABEL_SCALE = 0.38
+TITLE_HEIGHT = 66  # pixels of the title strip above the tiles (two lines)
+BAR_HEIGHT = 58  # pixels of the colour-bar strip below them
 
 
 def _colour(category_id: int) -> tuple[int, int, int]:
@@ -144,7 +146,7 @@ def preview_image(
 
 
 def _text_strip(width: int, lines: list[str]) -> np.ndarray:
-    strip = np.full((14 + 26 * len(lines), width, 3), 24, np.uint8)
+    strip = np.full((TITLE_HEIGHT, width, 3), 24, np.uint8)
     for i, line in enumerate(lines):
         scale = 0.65 if i == 0 else 0.55
         cv2.putText(strip, line, (10, 28 + 26 * i), FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
@@ -154,7 +156,7 @@ def _text_strip(width: int, lines: list[str]) -> np.ndarray:
 def _colour_bar(width: int, mode: str, min_depth: float, max_depth: float) -> np.ndarray:
     """A strip with the rendering's depth scale, near (left) to far: each x is one rendered value (so the bar is
     even in what the picture shows: inverse depth, or depth for `linear`), ticks in metres."""
-    strip = np.full((58, width, 3), 24, np.uint8)
+    strip = np.full((BAR_HEIGHT, width, 3), 24, np.uint8)
     x0, x1, y0, y1 = 260, min(width - 40, 260 + 900), 10, 30
     inv_near, inv_far = 1.0 / min_depth, 1.0 / max_depth
 
