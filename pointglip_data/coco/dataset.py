@@ -147,7 +147,7 @@ def parse_coco_json(raw: bytes, where: str | os.PathLike[str]) -> Any:
             raise CocoFormatError(f"{Path(where)}: malformed JSON ({exc})") from None
 
 
-def _load(source: Any, keep_records: bool, name: str | None, what: str) -> CocoDataset:
+def _load(source: Any, keep_records: bool | Literal["lazy"], name: str | None, what: str) -> CocoDataset:
     where, digest = "ground truth", None
     if isinstance(source, (str, os.PathLike)):
         where = str(source)
@@ -230,7 +230,7 @@ def _typed_columns(raw: bytes) -> dict[str, Any] | None:
         boxes = list(map(attrgetter("bbox"), anns))
         if n and set(map(len, boxes)) != {4}:
             return None
-        columns = {
+        columns: dict[str, Any] = {
             "image_ids": np.fromiter(map(attrgetter("id"), images), np.int64, count=len(images)),
             "cat_ids": np.fromiter(map(attrgetter("id"), cats), np.int64, count=len(cats)),
             "cat_names": list(map(attrgetter("name"), cats)),

@@ -179,7 +179,7 @@ def box_column(values: Sequence[Any] | np.ndarray, field: str) -> np.ndarray:
             return boxes
         i = int(np.flatnonzero(bad)[0])
         raise FieldProblem(i, field, box_problem(values[i]) or "not a box")
-    _raise_first(values, field, box_problem)
+    _raise_first(list(values), field, box_problem)
     raise AssertionError("unreachable")  # pragma: no cover
 
 

@@ -110,6 +110,7 @@ def _load(source: Any, gt: CocoDataset, *, skip_invalid: bool, allow_empty: bool
                 raise CocoFormatError(f"{name}{problem}") from None
     malformed: list[str] = []
     if dets is None:
+        assert records is not None  # columns from a mapping raise above; only a list of records gets here
         good, malformed = _split_malformed(records)
         if not skip_invalid:
             raise CocoFormatError(f"{name}{malformed[0]}")

@@ -126,6 +126,7 @@ def _index(data: CocoDataset, label: str) -> CocoSource:
         image_records: Sequence[dict] = tuple(images[i] for i in data.image_file_index.tolist())
         ann_records: Sequence[dict] = tuple(anns[i] for i in ann_order.tolist())
     else:
+        assert data.data is not None  # keep_records="lazy" keeps the bytes of a file the typed path accepted
         extras, spans = record_spans(data.data)
         cats = [orjson.loads(memoryview(c)) for c in spans["categories"]]
         image_records = LazyRecords(spans["images"], data.image_file_index)
@@ -135,7 +136,7 @@ def _index(data: CocoDataset, label: str) -> CocoSource:
     return CocoSource(
         name=label,
         where=data.source,
-        sha256=data.sha256,
+        sha256=data.sha256 or "",
         dataset=raw,
         image_ids=data.image_ids,
         image_records=image_records,
