@@ -91,12 +91,6 @@ def _rendering_rows(depth, linear, c0, c1, lut, out):  # noqa: ANN001, ANN202
             b0 = b
 
 
-def render_settings_text(mode: str, min_depth: float, max_depth: float) -> dict[str, str]:
-    """The tEXt entry a depth PNG carries so that readers can render it as the converter would."""
-    value = {"image_mode": mode, "render_min_depth": float(min_depth), "render_max_depth": float(max_depth)}
-    return {RENDER_KEY: json.dumps(value, sort_keys=True)}
-
-
 def encode_depth_png(depth_m: np.ndarray, text: dict[str, str] | None = None) -> bytes:
     """16-bit PNG bytes of a depth map (H, W) float metres: `quantise_depth`, then png.py's writer."""
     d = np.ascontiguousarray(depth_m, dtype=np.float32)

@@ -14,6 +14,7 @@ assembled from the records in keyframe order, so an interrupted run, rerun, give
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -30,7 +31,7 @@ from pointglip_data import __version__
 from pointglip_data.coco import load_dataset
 from pointglip_data.convert.classes import ClassMap, class_map
 from pointglip_data.convert.config import ConvertConfig
-from pointglip_data.convert.encode import encode_depth_png, encode_rendering_png, render_settings_text
+from pointglip_data.convert.encode import RENDER_KEY, encode_depth_png, encode_rendering_png
 from pointglip_data.convert.keyframe import CULL_REASONS, DepthBuffers, KeyframeResult, process_keyframe
 from pointglip_data.convert.sparse import encode_sparse
 from pointglip_data.convert.tensors import BoxTensors, pad_boxes, write_box_tensors, write_boxes2d_table
@@ -132,7 +133,7 @@ def write_keyframe_files(result: KeyframeResult, job: Job) -> dict[str, dict[str
         paths = keyframe_paths(kf.token, view.camera)
         entry: dict[str, str] = {}
         if config.writes_png:
-            text = render_settings_text(config.image_mode, config.render_min_depth, config.render_max_depth)
+            text = {RENDER_KEY: json.dumps(rendering_settings(config), sort_keys=True)}
             atomic_write_bytes(out / paths["depth_file"], encode_depth_png(view.depth_map, text), fsync=False)
             entry["depth_file"] = paths["depth_file"]
             if config.writes_renderings:
@@ -158,10 +159,19 @@ def write_keyframe_files(result: KeyframeResult, job: Job) -> dict[str, dict[str
     if config.writes_sparse:
         atomic_write_bytes(
             out / "sparse" / f"{kf.token}.npz",
-            encode_sparse(result.views, config.size_x, config.size_y, config.splat),
+            encode_sparse(result.views, config.size_x, config.size_y, config.splat, rendering_settings(config)),
             fsync=False,
         )
     return files
+
+
+def rendering_settings(config: ConvertConfig) -> dict[str, Any]:
+    """How the 8-bit rendering is made (recorded in depth PNGs and sparse files, for readers that render)."""
+    return {
+        "image_mode": config.image_mode,
+        "render_min_depth": float(config.render_min_depth),
+        "render_max_depth": float(config.render_max_depth),
+    }
 
 
 def make_record(result: KeyframeResult, job: Job, files: dict[str, dict[str, str]]) -> dict[str, Any]:

@@ -16,6 +16,7 @@ import numpy as np
 
 from pointglip_data.coco import CocoDataset, load_dataset
 from pointglip_data.coco.fields import FieldProblem, pluck, string_column
+from pointglip_data.convert.render import source_exists, with_image_sources
 from pointglip_data.detector.depthgeom import hha_image
 from pointglip_data.detector.prompt import normalize_name
 from pointglip_data.detector.records import CocoImage, read_image_rgb  # re-exported: the leaf module holds them
@@ -62,7 +63,7 @@ def load_coco(
     data = load_dataset(path, keep_records=True)
     raw = data.raw
     root = Path(images_root) if images_root is not None else path.parent
-    records = raw["images"]
+    records = with_image_sources(raw["images"], image_field)  # convert's --renderings none / --format sparse
     try:
         names = string_column(pluck(records, image_field), image_field)
         for f in ("width", "height"):
@@ -84,7 +85,7 @@ def load_coco(
     categories = {int(c["id"]): c["name"] for c in cats}
     boxes = _boxes_by_image(data)
     if check_files:
-        missing = [im for im in images if not im.path.is_file()]
+        missing = [im for im in images if not source_exists(im.path)]
         if missing:
             raise UsageError(
                 f"{path}: {len(missing)} of {len(images)} images are missing on disk, first: image {missing[0].id} "

@@ -40,8 +40,13 @@ class Detections:
 
 
 def read_image_rgb(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB; a grey or 16-bit file is converted; an unreadable one raises UsageError."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    """(H, W, 3) uint8 RGB; a grey or 16-bit file is converted; an unreadable one raises UsageError. A conversion's
+    16-bit depth PNG or sparse file member is rendered as convert renders it (`convert.render.read_rendering`)."""
+    from pointglip_data.convert.render import read_rendering
+
+    img = read_rendering(path)
+    if img is None:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise UsageError(f"{path}: cannot read image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)

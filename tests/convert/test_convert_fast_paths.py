@@ -1,0 +1,177 @@
+"""The fast paths of convert hold the reference results: the splat against its per-pixel formula, buffer reuse,
+the PNG writer against OpenCV and PIL, renderings made on the fly, the compressed sparse format."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import cv2
+import numpy as np
+import pytest
+from PIL import Image
+
+from pointglip_data.convert import ConvertConfig, class_map, convert_dataset, load_sparse
+from pointglip_data.convert.encode import (
+    RENDER_KEY,
+    decode_depth_png,
+    encode_depth_png,
+    encode_png,
+    encode_rendering_png,
+    quantise_depth,
+    render_depth,
+)
+from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
+from pointglip_data.convert.render import read_rendering
+from pointglip_data.convert.sparse import FORMAT_1, encode_sparse
+from pointglip_data.convert.splat import splat_depth
+from pointglip_data.nuscenes import CAMERAS, open_dataset
+
+
+def reference_splat(uv, depth, width, height, sx, sy, mode):
+    """The splat's definition, one pixel at a time in point order (float32 sums, as the kernel's)."""
+    acc_w = np.zeros((height, width), np.float32)
+    acc_d = np.zeros((height, width), np.float32)
+    rx, ry = sx / 2.0 + 0.5, sy / 2.0 + 0.5
+    for (u, v), d in zip(uv, depth):
+        x0, y0 = int(np.floor(u - sx / 2.0 + 0.5)), int(np.floor(v - sy / 2.0 + 0.5))
+        for y in range(y0, y0 + sy):
+            for x in range(x0, x0 + sx):
+                if not (0 <= x < width and 0 <= y < height):
+                    continue
+                if mode == "weighted":
+                    w = np.float32((1.0 - abs(y + 0.5 - v) / ry) * (1.0 - abs(x + 0.5 - u) / rx))
+                    acc_w[y, x] += w
+                    acc_d[y, x] += w * np.float32(d)
+                elif acc_w[y, x] == 0 or np.float32(d) < acc_d[y, x]:
+                    acc_w[y, x], acc_d[y, x] = 1.0, np.float32(d)
+    if mode == "weighted":
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(acc_w > 0, acc_d / acc_w, np.float32(0)).astype(np.float32)
+    return acc_d
+
+
+@pytest.mark.parametrize("mode", ["weighted", "zbuffer"])
+@pytest.mark.parametrize("size", [(4, 4), (1, 1), (3, 5), (9, 2)])
+@pytest.mark.parametrize("on_grid", [True, False])
+def test_splat_equals_its_definition_bit_for_bit(mode, size, on_grid):
+    rng = np.random.default_rng(7)
+    width, height = 41, 23
+    n = 4200  # above the count that switches the weighted splat to its weight table
+    uv = rng.uniform([-4, -4], [width + 4, height + 4], size=(n, 2))
+    if on_grid:
+        uv = np.round(uv * 32) / 32
+    depth = np.round(rng.uniform(1, 80, n) * 256) / 256
+    got = splat_depth(uv, depth, width, height, *size, mode=mode)
+    want = reference_splat(uv, depth, width, height, *size, mode)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_reused_buffers_give_the_maps_of_fresh_ones(tiny_synth):
+    reader = open_dataset(tiny_synth, "v1.0-synth")
+    config = ConvertConfig(scale=0.25)
+    classes = class_map(config.classes, reader.category_names)
+    kfs = list(reader.keyframes())[:3]
+    buffers = DepthBuffers()
+    for kf in kfs + kfs[::-1]:  # reuse after maps of other keyframes, and of the same one
+        points = reader.load_lidar(kf.lidar)
+        reused = process_keyframe(kf, points, config, classes, buffers)
+        fresh = process_keyframe(kf, points, config, classes)
+        for a, b in zip(reused.views, fresh.views):
+            np.testing.assert_array_equal(a.depth_map, b.depth_map)
+            np.testing.assert_array_equal(a.uv, b.uv)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (7, 3), (37, 53), (225, 400)])
+def test_png_writer_is_read_bit_exactly_by_opencv_and_pil(shape):
+    rng = np.random.default_rng(sum(shape))
+    depth = (rng.uniform(0, 300, shape) * (rng.random(shape) < 0.3)).astype(np.float32)
+    depth[0, 0] = 255.99609375  # the largest value, and a saturated one
+    if depth.size > 1:
+        depth.flat[1] = 1000.0
+    data = encode_depth_png(depth, {RENDER_KEY: "{}"})
+    want = quantise_depth(depth)
+    by_cv2 = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    by_pil = np.array(Image.open(io.BytesIO(data)))
+    assert by_cv2.dtype == np.uint16 and by_cv2.shape == shape
+    np.testing.assert_array_equal(by_cv2, want)
+    np.testing.assert_array_equal(by_pil.astype(np.uint16), want)
+    bgr = rng.integers(0, 256, shape + (3,), dtype=np.uint8)
+    data8 = encode_png(bgr)
+    np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(data8, np.uint8), cv2.IMREAD_COLOR), bgr)
+    np.testing.assert_array_equal(np.array(Image.open(io.BytesIO(data8)).convert("RGB"))[..., ::-1], bgr)
+
+
+@pytest.mark.parametrize("mode", ["inverse", "linear", "turbo", "jet"])
+def test_rendering_png_is_render_depth_of_the_16_bit_map(mode):
+    rng = np.random.default_rng(3)
+    depth = (rng.uniform(0.5, 120, (45, 80)) * (rng.random((45, 80)) < 0.4)).astype(np.float32)
+    want = render_depth(decode_depth_png(encode_depth_png(depth)), mode, 2.0, 80.0)
+    got = cv2.imdecode(np.frombuffer(encode_rendering_png(depth, mode, 2.0, 80.0), np.uint8), cv2.IMREAD_COLOR)
+    np.testing.assert_array_equal(got, want)
+
+
+@pytest.fixture(scope="module")
+def three_ways(tiny_synth, tmp_path_factory):
+    """tiny_synth converted with renderings written, without them, and as sparse points only."""
+    outs = {}
+    for name, cfg in {
+        "png": ConvertConfig(scale=0.25, image_mode="turbo"),
+        "none": ConvertConfig(scale=0.25, image_mode="turbo", renderings="none"),
+        "sparse": ConvertConfig(scale=0.25, image_mode="turbo", format="sparse"),
+    }.items():
+        outs[name] = tmp_path_factory.mktemp(f"conv_{name}")
+        convert_dataset(tiny_synth, "v1.0-synth", outs[name], cfg, splits=["all"])
+    return outs
+
+
+def test_detector_reads_the_same_images_without_renderings_and_from_sparse_files(three_ways):
+    from pointglip_data.detector.data import ImageCache, load_coco
+
+    sets = {name: load_coco(out / "coco_all.json") for name, out in three_ways.items()}
+    assert not list((three_ways["none"] / "images").glob("*/*.png"))
+    assert all("file_name" not in im for im in sets["sparse"].raw["images"])
+    caches = {name: ImageCache(96) for name in sets}
+    for a, b, c in zip(sets["png"].images, sets["none"].images, sets["sparse"].images):
+        assert a.id == b.id == c.id
+        written = cv2.imread(str(a.path), cv2.IMREAD_COLOR)
+        np.testing.assert_array_equal(read_rendering(b.path), written)
+        np.testing.assert_array_equal(read_rendering(c.path), written)
+        for name, im in (("png", a), ("none", b), ("sparse", c)):
+            np.testing.assert_array_equal(caches[name].get(im)[0], caches["png"].get(a)[0])
+
+
+def test_sparse_is_lossless_and_format_1_still_loads(three_ways, tmp_path):
+    out_png, out_sparse = three_ways["png"], three_ways["sparse"]
+    coco = json.loads((out_png / "coco_all.json").read_text())
+    for img in coco["images"][:6]:
+        views = load_sparse(out_sparse / "sparse" / f"{img['sample_token']}.npz")
+        depth = decode_depth_png((out_png / img["depth_file"]).read_bytes())
+        np.testing.assert_array_equal(quantise_depth(views[img["camera"]].render()), quantise_depth(depth))
+    # format 1: the plain arrays, stored
+    views = load_sparse(out_sparse / "sparse" / f"{coco['images'][0]['sample_token']}.npz")
+    arrays = {"meta": None}
+    meta = {"format": FORMAT_1, "uv_scale": 32, "uv_offset": 2048, "depth_scale": 256, "size_x": 4, "size_y": 4}
+    meta["splat"], meta["cameras"] = "weighted", {}
+    for cam, v in views.items():
+        meta["cameras"][cam] = {"width": v.width, "height": v.height, "intrinsic": v.intrinsic.tolist()}
+        arrays[f"{cam}/u"] = (np.round(v.uv[:, 0] * 32) + 2048).astype(np.uint16)
+        arrays[f"{cam}/v"] = (np.round(v.uv[:, 1] * 32) + 2048).astype(np.uint16)
+        arrays[f"{cam}/depth"] = np.round(v.depth * 256).astype(np.uint16)
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(tmp_path / "v1.npz", **arrays)
+    old = load_sparse(tmp_path / "v1.npz")
+    for cam in CAMERAS:
+        np.testing.assert_array_equal(old[cam].uv, views[cam].uv)
+        np.testing.assert_array_equal(old[cam].depth, views[cam].depth)
+
+
+def test_sparse_is_deterministic_and_at_full_resolution_smaller_than_the_depth_pngs(tiny_synth):
+    reader = open_dataset(tiny_synth, "v1.0-synth")
+    kf = next(iter(reader.keyframes()))
+    res = process_keyframe(kf, reader.load_lidar(kf.lidar), ConvertConfig(), class_map("raw", reader.category_names))
+    sparse = encode_sparse(res.views, 4, 4, "weighted")
+    assert sparse == encode_sparse(res.views, 4, 4, "weighted")
+    points = sum(len(v.depth) for v in res.views)
+    assert len(sparse) < 3 * points  # 6 bytes a point before compression
+    assert len(sparse) < sum(len(encode_depth_png(v.depth_map)) for v in res.views)
