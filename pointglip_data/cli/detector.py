@@ -11,11 +11,13 @@ from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, progress_bar, stderr, stdout
 from pointglip_data.errors import UsageError
 
-TRAIN_HELP = """Train the built-in grounding detector on a COCO split (e.g. a fewshot split of convert's output).
+TRAIN_HELP = """Train the built-in grounding detector, or fine-tune a pretrained Grounding DINO, on a COCO split (e.g. a fewshot split of convert's output).
 
-GLIP's design at CPU scale: a small CNN + FPN over the depth rendering, the prompt encoded by the pretrained all-MiniLM-L6-v2 (frozen), bidirectional image-text fusion, and region-word alignment scores trained with a token-level focal loss, GIoU and centerness. Early stopping on validation AP50 after --patience epochs without improvement (the paper's 8).
+--model builtin (default): GLIP's design at CPU scale: a small CNN + FPN over the depth rendering, the prompt encoded by the pretrained all-MiniLM-L6-v2 (frozen), bidirectional image-text fusion, and region-word alignment scores trained with a token-level focal loss, GIoU and centerness.
 
-Writes into --out: best.pt and last.pt (checkpoints with their config), metrics.json (one record per epoch), config.json. --resume continues an interrupted run exactly; the same --seed and --threads give the same weights.
+--model hf-grounding-dino --weights DIR: fine-tune a Hugging Face GroundingDinoForObjectDetection folder (loaded offline) with its own loss; AdamW with separate learning rates for backbone, text encoder and the rest; --freeze backbone,text; --tune prompt (GLIP's prompt tuning); --accumulate; CUDA, mixed precision and several GPUs (torchrun --nproc-per-node N -m pointglip_data.cli.main train ...). best/ and last/ are HF folders that `detect --backend hf-grounding-dino --weights RUN/best` runs.
+
+Both: early stopping on validation AP50 after --patience epochs without improvement (the paper's 8). Writes into --out: best and last checkpoints, metrics.json (one record per epoch), config.json. --resume continues an interrupted run exactly (on the CPU; the same --seed and --threads give the same weights).
 
 Example: pointglip train --train splits/instances_10shot_seed0.json --val out/coco_val.json --images out --out run
 """
@@ -46,6 +48,10 @@ def _show_progress(quiet: bool, json_out: bool) -> bool:
     return not (quiet or json_out) and sys.stderr.isatty()
 
 
+BUILTIN_DEFAULTS = {"lr": 2e-3, "batch": 8}
+HF_DEFAULTS = {"lr": 1e-4, "batch": 4}
+
+
 def train(
     train_json: Path = typer.Option(..., "--train", help="COCO training split.", show_default=False),
     val_json: Path = typer.Option(
@@ -59,12 +65,39 @@ def train(
         show_default=False,
     ),
     out: Path = typer.Option(..., "--out", help="Run folder for checkpoints and metrics.", show_default=False),
+    model: str = typer.Option(
+        "builtin", "--model", help="builtin (trained from scratch) or hf-grounding-dino (fine-tunes --weights)."
+    ),
+    weights: Path | None = typer.Option(
+        None, "--weights", help="hf-grounding-dino: a saved Hugging Face model folder.", show_default=False
+    ),
     epochs: int = typer.Option(60, "--epochs", help="Maximum epochs."),
     patience: int = typer.Option(8, "--patience", help="Stop after this many epochs without a better val AP50."),
-    batch: int = typer.Option(8, "--batch", help="Images per step."),
-    lr: float = typer.Option(2e-3, "--lr", help="AdamW learning rate (warmup, then cosine decay)."),
+    batch: int | None = typer.Option(
+        None, "--batch", help="Images per step (all processes together); default 8 builtin, 4 hf.", show_default=False
+    ),
+    lr: float | None = typer.Option(
+        None,
+        "--lr",
+        help="AdamW learning rate (warmup, then cosine decay); default 2e-3 builtin, 1e-4 hf (its head and fusion).",
+        show_default=False,
+    ),
+    lr_backbone: float = typer.Option(1e-5, "--lr-backbone", help="hf: the image backbone's learning rate."),
+    lr_text: float = typer.Option(1e-5, "--lr-text", help="hf: the text encoder's learning rate."),
+    lr_prompt: float = typer.Option(1e-2, "--lr-prompt", help="hf --tune prompt: the prompt offset's learning rate."),
+    accumulate: int = typer.Option(1, "--accumulate", help="hf: forward passes per optimiser step."),
+    freeze: str = typer.Option("", "--freeze", help="hf: parts kept fixed, a comma list of backbone, text."),
+    tune: str = typer.Option("all", "--tune", help="hf: all, or prompt (only a learned offset on the prompt)."),
+    device: str = typer.Option("auto", "--device", help="hf: auto (CUDA when present), cpu or cuda."),
+    amp: str = typer.Option("auto", "--amp", help="hf: mixed precision auto (bf16 on CUDA), off, bf16 or fp16."),
+    tf32: bool = typer.Option(True, "--tf32/--no-tf32", help="hf on CUDA: TF32 matrix products."),
     seed: int = options.seed("Seed of weights, data order and augmentation."),
-    image_size: int = typer.Option(320, "--image-size", help="Long side of the network input in pixels."),
+    image_size: int | None = typer.Option(
+        None,
+        "--image-size",
+        help="builtin: long side of the network input in pixels (default 320).",
+        show_default=False,
+    ),
     image_field: str = typer.Option(
         "file_name",
         "--image-field",
@@ -78,67 +111,157 @@ def train(
         "hha (rendering, height above the road, gap-closed inverse depth; needs "
         "convert's depth_file and cam_intrinsic), or auto (hha where possible).",
     ),
-    text_encoder: str = typer.Option(
-        "minilm", "--text-encoder", help="minilm (pretrained, open vocabulary) or class-embedding (closed set)."
+    text_encoder: str | None = typer.Option(
+        None,
+        "--text-encoder",
+        help="builtin: minilm (pretrained, open vocabulary; default) or class-embedding (closed set).",
+        show_default=False,
     ),
-    separator: str = typer.Option(". ", "--separator", help="Prompt separator: '. ' (GLIP) or ', ' (the paper)."),
-    fusion_layers: int = typer.Option(1, "--fusion-layers", help="Bidirectional fusion layers (0 disables fusion)."),
-    backbone: str = typer.Option("small", "--backbone", help="small (from scratch) or resnet18 (torchvision layout)."),
+    separator: str | None = typer.Option(
+        None,
+        "--separator",
+        help="builtin: prompt separator '. ' (GLIP; default) or ', ' (the paper).",
+        show_default=False,
+    ),
+    fusion_layers: int | None = typer.Option(
+        None,
+        "--fusion-layers",
+        help="builtin: bidirectional fusion layers (default 1; 0 disables).",
+        show_default=False,
+    ),
+    backbone: str | None = typer.Option(
+        None, "--backbone", help="builtin: small (from scratch; default) or resnet18.", show_default=False
+    ),
     backbone_weights: Path | None = typer.Option(
         None,
         "--backbone-weights",
-        help="A torchvision-format resnet18 state dict on disk to start from.",
+        help="builtin: a torchvision-format resnet18 state dict on disk to start from.",
         show_default=False,
     ),
     val_max_images: int = typer.Option(
         150, "--val-max-images", help="Score this many (seeded) val images per epoch; 0 = all."
     ),
     min_epochs: int = typer.Option(0, "--min-epochs", help="Never stop early before this epoch."),
-    threads: int = typer.Option(
-        0, "--threads", help="Torch threads; 0 = all cores (1 is faster when other processes share the cores)."
+    min_steps: int = typer.Option(
+        25, "--min-steps", help="Optimiser steps per epoch at least (a small split is repeated within an epoch)."
     ),
-    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from last.pt."),
+    threads: int = typer.Option(
+        0, "--threads", help="Torch threads per process; 0 = automatic (1 on machines with 2 cores or fewer)."
+    ),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = options.overwrite("Replace a run already in --out."),
     json_out: bool = options.json_out("Print the result as JSON on stdout."),
     quiet: bool = options.quiet(),
 ) -> None:
-    from pointglip_data.detector.config import ModelConfig, TrainConfig
+    import os
+    from dataclasses import replace
 
     if resume and overwrite:
         raise UsageError("--resume and --overwrite exclude each other")
-    cfg = TrainConfig(
-        model=ModelConfig(
-            image_max_side=image_size,
+    builtin_only = {
+        "--image-size": image_size,
+        "--text-encoder": text_encoder,
+        "--separator": separator,
+        "--fusion-layers": fusion_layers,
+        "--backbone": backbone,
+        "--backbone-weights": backbone_weights,
+    }
+    hf_only = {
+        "--weights": weights,
+        "--lr-backbone": lr_backbone != 1e-5 or None,
+        "--lr-text": lr_text != 1e-5 or None,
+        "--lr-prompt": lr_prompt != 1e-2 or None,
+        "--accumulate": accumulate != 1 or None,
+        "--freeze": freeze or None,
+        "--tune": tune != "all" or None,
+        "--device": device != "auto" or None,
+        "--amp": amp != "auto" or None,
+        "--no-tf32": (not tf32) or None,
+    }
+    if model == "hf-owlv2":
+        raise UsageError("--model hf-owlv2: fine-tuning OWLv2 is not implemented (docs/detector.md says why)")
+    images_root = images if images is not None else train_json.parent
+    show_progress = _show_progress(quiet, json_out)
+    if model == "builtin":
+        given = [flag for flag, v in hf_only.items() if v is not None]
+        if given:
+            raise UsageError(f"{', '.join(given)}: only for --model hf-grounding-dino")
+        cfg = _builtin_config(
+            image_size,
+            input_encoding,
+            text_encoder,
+            separator,
+            fusion_layers,
+            backbone,
+            epochs,
+            patience,
+            batch,
+            lr,
+            seed,
+            image_field,
+            val_max_images,
+            min_epochs,
+            threads,
+        )
+        cfg = replace(cfg, min_steps_per_epoch=min_steps).validate()
+        result = run_training(
+            cfg,
+            train_json,
+            val_json,
+            images_root,
+            out,
+            backbone_weights=str(backbone_weights) if backbone_weights else None,
+            resume=resume,
+            overwrite=overwrite,
+            show_progress=show_progress,
+            quiet=quiet or json_out,
+        )
+    else:
+        from pointglip_data.detector.finetune.config import FinetuneConfig
+
+        given = [flag for flag, v in builtin_only.items() if v is not None]
+        if given:
+            raise UsageError(f"{', '.join(given)}: only for --model builtin")
+        cfg = FinetuneConfig(
+            model=model,
+            weights=str(weights) if weights is not None else "",
+            epochs=epochs,
+            patience=patience,
+            min_epochs=min_epochs,
+            min_steps_per_epoch=min_steps,
+            batch_size=batch if batch is not None else HF_DEFAULTS["batch"],
+            accumulate=accumulate,
+            lr=lr if lr is not None else HF_DEFAULTS["lr"],
+            lr_backbone=lr_backbone,
+            lr_text=lr_text,
+            lr_prompt=lr_prompt,
+            freeze=tuple(p.strip() for p in freeze.split(",") if p.strip()),
+            tune=tune,
+            seed=seed,
+            image_field=image_field,
             input_encoding=input_encoding,
-            text_encoder=text_encoder,
-            prompt_separator=separator,
-            fusion_layers=fusion_layers,
-            backbone=backbone,
-        ),
-        epochs=epochs,
-        patience=patience,
-        batch_size=batch,
-        lr=lr,
-        seed=seed,
-        image_field=image_field,
-        val_max_images=val_max_images,
-        min_epochs=min_epochs,
-        threads=threads,
-    ).validate()
-    result = run_training(
-        cfg,
-        train_json,
-        val_json,
-        images if images is not None else train_json.parent,
-        out,
-        backbone_weights=str(backbone_weights) if backbone_weights else None,
-        resume=resume,
-        overwrite=overwrite,
-        show_progress=_show_progress(quiet, json_out),
-        quiet=quiet or json_out,
-    )
+            val_max_images=val_max_images,
+            device=device,
+            amp=amp,
+            tf32=tf32,
+            threads=threads,
+        ).validate()
+        result = run_finetune(
+            cfg,
+            train_json,
+            val_json,
+            images_root,
+            out,
+            resume=resume,
+            overwrite=overwrite,
+            show_progress=show_progress,
+            quiet=quiet or json_out,
+        )
+    if int(os.environ.get("RANK", "0")) != 0:
+        return  # under torchrun only rank 0 reports
     summary = {
         "out": str(out),
+        "model": model,
         "best_epoch": result.best_epoch,
         "best_val_ap50": result.best_ap50,
         "epochs_run": result.epochs_run,
@@ -151,6 +274,69 @@ def train(
         rows = [[k, f"{v:.1f} s" if k == "seconds" else v] for k, v in summary.items()]
         stdout().print(make_table(f"train: {train_json.name} -> {out}", ["", "value"], rows))
         stdout().print(f"next: pointglip detect --checkpoint {out / 'best.pt'} --images {val_json} --out dets.json")
+
+
+def _builtin_config(
+    image_size,
+    input_encoding,
+    text_encoder,
+    separator,
+    fusion_layers,
+    backbone,
+    epochs,
+    patience,
+    batch,
+    lr,
+    seed,
+    image_field,
+    val_max_images,
+    min_epochs,
+    threads,
+):  # noqa: ANN001, ANN202
+    from pointglip_data.detector.config import ModelConfig, TrainConfig
+
+    base = ModelConfig()
+    return TrainConfig(
+        model=ModelConfig(
+            image_max_side=image_size if image_size is not None else base.image_max_side,
+            input_encoding=input_encoding,
+            text_encoder=text_encoder if text_encoder is not None else base.text_encoder,
+            prompt_separator=separator if separator is not None else base.prompt_separator,
+            fusion_layers=fusion_layers if fusion_layers is not None else base.fusion_layers,
+            backbone=backbone if backbone is not None else base.backbone,
+        ),
+        epochs=epochs,
+        patience=patience,
+        batch_size=batch if batch is not None else BUILTIN_DEFAULTS["batch"],
+        lr=lr if lr is not None else BUILTIN_DEFAULTS["lr"],
+        seed=seed,
+        image_field=image_field,
+        val_max_images=val_max_images,
+        min_epochs=min_epochs,
+        threads=threads,
+    ).validate()
+
+
+def run_finetune(
+    cfg, train_json, val_json, images, out, *, resume=False, overwrite=False, show_progress=False, quiet=False
+):  # noqa: ANN001, ANN201
+    """The library's `detector.finetune.loop.finetune` with the same progress bar or log lines as `run_training`."""
+    from pointglip_data.detector.finetune.loop import finetune
+
+    with progress_bar(show_progress) as progress:
+        on_plan, on_step, on_epoch = training_log(progress, cfg.epochs, show_progress=show_progress, quiet=quiet)
+        return finetune(
+            cfg,
+            train_json,
+            val_json,
+            images,
+            out,
+            resume=resume,
+            overwrite=overwrite,
+            on_plan=on_plan,
+            on_step=on_step,
+            on_epoch=on_epoch,
+        )
 
 
 def run_training(
@@ -171,7 +357,7 @@ def run_training(
     from pointglip_data.detector.train import train as train_detector
 
     with progress_bar(show_progress) as progress:
-        on_step, on_epoch = training_callbacks(progress, cfg.epochs, show_progress=show_progress, quiet=quiet)
+        on_plan, on_step, on_epoch = training_log(progress, cfg.epochs, show_progress=show_progress, quiet=quiet)
         return train_detector(
             cfg,
             train_json,
@@ -182,36 +368,75 @@ def run_training(
             backbone_weights=backbone_weights,
             resume=resume,
             overwrite=overwrite,
+            on_plan=on_plan,
             on_step=on_step,
             on_epoch=on_epoch,
         )
 
 
 def training_callbacks(progress, epochs: int, *, show_progress: bool, quiet: bool):  # noqa: ANN001, ANN201
-    """`(on_step, on_epoch)` for `detector.train.train` that drive `progress` (a rich Progress) or, without a bar,
-    print one line per epoch on stderr (nothing when `quiet`)."""
+    """`(on_step, on_epoch)` of `training_log` (for callers without a plan callback)."""
+    return training_log(progress, epochs, show_progress=show_progress, quiet=quiet)[1:]
+
+
+def training_log(progress, epochs: int, *, show_progress: bool, quiet: bool):  # noqa: ANN001, ANN201
+    """`(on_plan, on_step, on_epoch)` for the training loops: the plan as one line on stderr before the first step,
+    then `progress` (a rich Progress) or, without a bar (a log file), one line per epoch with its time and the ETA
+    of the remaining epochs (nothing but the bar, or nothing at all, when `quiet`)."""
+    import time
+
     task = progress.add_task("training", total=None)
-    state: dict = {"best": None}
+    state: dict = {"best": None, "epochs": epochs, "start": time.perf_counter(), "first": 0}
+
+    def on_plan(plan) -> None:  # noqa: ANN001
+        state["epochs"], state["first"], state["start"] = plan.epochs, plan.start_epoch, time.perf_counter()
+        if quiet:
+            return
+        where = f"{plan.device}, {plan.threads} thread{'s' * (plan.threads != 1)}"
+        if plan.processes > 1:
+            where = f"{plan.processes} processes, {where} each"
+        resumed = f", resuming after epoch {plan.start_epoch}" if plan.start_epoch else ""
+        stderr().print(
+            f"plan: at most {plan.epochs} epochs (early stop after {plan.patience} without a better val AP50)"
+            f" x {plan.steps_per_epoch} steps x {plan.images_per_step} images; {plan.train_images} training images,"
+            f" {plan.val_images} val images scored per epoch; {where}{resumed}",
+            highlight=False,
+        )
 
     def on_step(info: dict) -> None:
         progress.update(
             task,
-            total=epochs * info["steps"],
+            total=state["epochs"] * info["steps"],
             advance=1,
-            description=f"epoch {info['epoch']}/{epochs} loss {info['loss']:.3f}"
+            description=f"epoch {info['epoch']}/{state['epochs']} loss {info['loss']:.3f}"
             + (f" best AP50 {state['best']:.3f}" if state["best"] is not None else ""),
         )
 
     def on_epoch(rec: dict) -> None:
         if rec["best"]:
             state["best"] = rec["val_ap50"]
-        if not quiet and not show_progress:
-            stderr().print(
-                f"epoch {rec['epoch']}: loss {rec['loss']:.3f} val AP50 {rec['val_ap50']:.3f}"
-                f"{' (best)' if rec['best'] else ''} [{rec['train_seconds'] + rec['val_seconds']:.1f}s]"
-            )
+        if quiet or show_progress:
+            return
+        done = rec["epoch"] - state["first"]
+        per_epoch = (time.perf_counter() - state["start"]) / max(1, done)
+        left = state["epochs"] - rec["epoch"]
+        eta = f"; ETA {_duration(per_epoch * left)} for {left} more at most" if left else ""
+        stderr().print(
+            f"epoch {rec['epoch']}/{state['epochs']}: loss {rec['loss']:.3f} val AP50 {rec['val_ap50']:.3f}"
+            f"{' (best)' if rec['best'] else ''} [{rec['train_seconds'] + rec['val_seconds']:.1f}s{eta}]",
+            highlight=False,
+        )
 
-    return on_step, on_epoch
+    return on_plan, on_step, on_epoch
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds}s"
+    if seconds < 3600:
+        return f"{seconds // 60}m{seconds % 60:02d}s"
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
 
 
 def detect(

@@ -75,6 +75,8 @@ def save_tiny_grounding_dino(folder: Path, *, seed: int = 0, dropout: float = 0.
         dropout=dropout,
         attention_dropout=dropout,
         activation_dropout=dropout,
+        fusion_droppath=dropout,
+        fusion_dropout=dropout,
     )
     folder.mkdir(parents=True, exist_ok=True)
     GroundingDinoForObjectDetection(cfg).save_pretrained(folder)

@@ -287,7 +287,7 @@ def _run_epochs(run: _Run, on_plan, on_step, on_epoch) -> TrainResult:  # noqa: 
         record = {
             "epoch": epoch + 1,
             "lr": run.opt.param_groups[-1]["lr"],  # the head's (or the prompt offset's) learning rate
-            **{k: v / iters for k, v in sums.items()},  # rank 0's share; the others' enter through the gradient
+            **{k: v / iters for k, v in sums.items()},
             "val_ap": ap,
             "val_ap50": ap50,
             "val_ap75": ap75,
@@ -321,8 +321,8 @@ def _run_epochs(run: _Run, on_plan, on_step, on_epoch) -> TrainResult:  # noqa: 
 
 def _train_step(run: _Run, chunks: list[list], rng: np.random.Generator, cache: Any, epoch: int, it: int) -> dict:
     """One optimiser step over `chunks` (the global forward passes of the step; this process runs its slice of
-    each): scaled losses backward, gradients clipped, AdamW (through the fp16 scaler when on). Returns rank 0's
-    weighted loss parts."""
+    each): scaled losses backward, gradients clipped, AdamW (through the fp16 scaler when on). Returns the step's
+    loss parts (summed over the processes)."""
     cfg, dist, data = run.cfg, run.dist, run.data
     part = shard(cfg.batch_size, dist)
     augs = [fin.draw_augment(rng, len(chunk), len(run.names), cfg) for chunk in chunks]
@@ -362,6 +362,10 @@ def _train_step(run: _Run, chunks: list[list], rng: np.random.Generator, cache: 
         out["loss_cls"] += float(parts["loss_ce"].detach()) * share
         out["loss_box"] += float(parts["loss_bbox"].detach()) * share
         out["loss_giou"] += float(parts["loss_giou"].detach()) * share
+    if dist.world > 1:  # the step's loss over every process, as one process on the global batch logs it
+        total = torch.tensor([out[k] for k in out], dtype=torch.float64, device=run.device)
+        torch.distributed.all_reduce(total)
+        out = dict(zip(out, total.tolist()))
     run.scaler.unscale_(run.opt)
     torch.nn.utils.clip_grad_norm_([p for g in run.opt.param_groups for p in g["params"]], cfg.grad_clip)
     run.scaler.step(run.opt)
