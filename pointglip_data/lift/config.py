@@ -26,7 +26,7 @@ class LiftConfig:
     voxel_size: float = 0.3  # metres: clustering voxel near the sensor ...
     voxel_per_metre: float = 0.02  # ... growing with the frustum's depth (lidar rings spread with range)
     coverage_grid: int = 8  # the box is split into grid x grid cells; coverage = cells holding a cluster's point
-    tie_ratio: float = 0.75  # clusters covering >= tie_ratio x the best coverage tie; the nearest of them wins
+    tie_ratio: float = 0.5  # clusters covering >= tie_ratio x the best coverage tie; the nearest of them wins
     min_cluster_points: int = 3
     fit_criterion: str = "closeness"  # rectangle fit in bird's-eye view: closeness (L-shape) or area (min-area)
     fit_step_deg: float = 1.0
