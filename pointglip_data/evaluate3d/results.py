@@ -30,6 +30,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import operator
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -41,6 +42,7 @@ import orjson
 
 from pointglip_data.errors import ResultsFormatError
 from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, CVPR_2019, DETECTION_NAMES
+from pointglip_data.evaluate3d.jsonsplit import split_object_entries
 from pointglip_data.io.jsonio import parse_json, read_bytes
 
 EXTENSION_RESULTS = "open_vocabulary_results"
@@ -96,15 +98,38 @@ def load_results(
     """Read and validate a results file; `sample_tokens` (the split's samples) enables the split checks."""
     p = Path(path)
     raw = read_bytes(p, error=ResultsFormatError, what="results file")
+    split = split_object_entries(raw)
+    if split is not None:
+        # parse and convert a few thousand samples at a time: the whole file as Python objects is ~7x its size
+        top_text, spans = split
+        try:
+            top = _parse(top_text)
+            if isinstance(top, dict) and top.get("results") == {}:
+                pieces = (_parse(b"{" + raw[a:b] + b"}") for a, b in spans)
+                return _validate(top, pieces, str(p), sample_tokens, max_boxes_per_sample)
+        except _Unparsable:
+            pass
     try:
-        obj = orjson.loads(raw)
+        obj = _parse(raw)
+    except _Unparsable:
+        parse_json(raw, p, error=ResultsFormatError)  # raises with the parser's one-line message
+        raise  # pragma: no cover - parse_json raised
+    return validate_results(obj, str(p), sample_tokens=sample_tokens, max_boxes_per_sample=max_boxes_per_sample)
+
+
+class _Unparsable(Exception):
+    pass
+
+
+def _parse(raw: bytes) -> Any:
+    try:
+        return orjson.loads(raw)
     except orjson.JSONDecodeError:
         # Python's json (what the devkit uses) also reads NaN / Infinity literals: parse them to name the entry
         try:
-            obj = json.loads(raw)
+            return json.loads(raw)
         except ValueError:
-            obj = parse_json(raw, p, error=ResultsFormatError)  # raises with orjson's one-line message
-    return validate_results(obj, str(p), sample_tokens=sample_tokens, max_boxes_per_sample=max_boxes_per_sample)
+            raise _Unparsable from None
 
 
 def validate_results(
@@ -115,6 +140,14 @@ def validate_results(
     max_boxes_per_sample: int = CVPR_2019.max_boxes_per_sample,
 ) -> DetectionResults:
     """Validate a parsed results object (what `json.load` gives); `source` names it in messages (a path)."""
+    pieces = [obj["results"]] if isinstance(obj, dict) and "results" in obj else []
+    return _validate(obj, pieces, source, sample_tokens, max_boxes_per_sample)
+
+
+def _validate(
+    obj: Any, pieces, source: str, sample_tokens: Sequence[str] | None, max_boxes_per_sample: int
+) -> DetectionResults:
+    """`obj` the document (its `results` may be emptied), `pieces` an iterable of dicts holding `results`' entries."""
 
     def fail(msg: str) -> None:
         raise ResultsFormatError(f"{source}: {msg}")
@@ -132,8 +165,23 @@ def validate_results(
             fail(f"meta: missing field '{key}'")
         if not isinstance(meta[key], bool):
             fail(f"meta.{key}: expected true or false, found {_kind(meta[key])}")
-    boxes = _parse_boxes(obj["results"], "results", fail, max_boxes_per_sample, open_vocabulary=False)
-    tokens, counts, columns = boxes
+    tokens: list[str] = []
+    counts_parts: list[np.ndarray] = []
+    column_parts: list[dict[str, np.ndarray]] = []
+    for piece in pieces:
+        t, c, cols = _parse_boxes(piece, "results", fail, max_boxes_per_sample, open_vocabulary=False)
+        tokens += t
+        counts_parts.append(c)
+        column_parts.append(cols)
+    if len(set(tokens)) != len(tokens):
+        seen: set[str] = set()
+        dup = next(t for t in tokens if t in seen or seen.add(t))
+        fail(f"results[{dup!r}]: the sample token appears twice")
+    if not column_parts:
+        _, _, empty = _parse_boxes({}, "results", fail, None, open_vocabulary=False)
+        column_parts, counts_parts = [empty], [np.zeros(0, np.int64)]
+    columns = {k: np.concatenate([cp[k] for cp in column_parts]) for k in column_parts[0]}
+    counts = np.concatenate(counts_parts)
     open_vocab: dict[str, int] = {}
     if EXTENSION_RESULTS in obj:
         ext_tokens, _, ext = _parse_boxes(obj[EXTENSION_RESULTS], EXTENSION_RESULTS, fail, None, open_vocabulary=True)
@@ -180,14 +228,18 @@ def _check_split(tokens: list[str], split: Sequence[str], fail) -> None:
 def _parse_boxes(
     results: Any, where: str, fail, max_boxes: int | None, *, open_vocabulary: bool
 ) -> tuple[list[str], np.ndarray, dict[str, np.ndarray]]:
-    """Turn `{token: [box, ...]}` into column arrays, checking every rule; `fail(msg)` raises."""
+    """Turn `{token: [box, ...]}` into column arrays, checking every rule; `fail(msg)` raises.
+
+    Checks run as C-level passes (map, itemgetter, sets of types) over all boxes at once; only when one finds a
+    problem does a Python loop look for the first offending entry, to name it.
+    """
     if not isinstance(results, dict):
         fail(f"{where}: expected an object keyed by sample token, found {_kind(results)}")
     tokens = list(results)
     lists = list(results.values())
-    for token, lst in zip(tokens, lists):
-        if not isinstance(lst, list):
-            fail(f"{where}[{token!r}]: expected a list of boxes, found {_kind(lst)}")
+    if set(map(type, lists)) - {list}:
+        k = next(i for i, lst in enumerate(lists) if type(lst) is not list)
+        fail(f"{where}[{tokens[k]!r}]: expected a list of boxes, found {_kind(lists[k])}")
     counts = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
     if max_boxes is not None and len(counts) and counts.max() > max_boxes:
         k = int(np.argmax(counts > max_boxes))
@@ -200,26 +252,26 @@ def _parse_boxes(
         k = int(np.searchsorted(starts, flat, side="right") - 1)
         return f"{where}[{tokens[k]!r}][{flat - starts[k]}]"
 
-    if not all(type(b) is dict for b in boxes):
+    if set(map(type, boxes)) - {dict}:
         flat = next(i for i, b in enumerate(boxes) if type(b) is not dict)
         fail(f"{entry(flat)}: expected an object, found {_kind(boxes[flat])}")
-    columns: dict[str, np.ndarray] = {}
+    values: dict[str, list] = {}
     for name in BOX_FIELDS:
-        if not all(name in b for b in boxes):
+        try:
+            values[name] = list(map(operator.itemgetter(name), boxes))
+        except KeyError:
             flat = next(i for i, b in enumerate(boxes) if name not in b)
             fail(f"{entry(flat)}: missing field '{name}'")
     # sample_token equals its key (the devkit matches a box against the GT of its own sample_token field)
-    box_tokens = [b["sample_token"] for b in boxes]
-    expected = np.repeat(np.arange(len(tokens)), counts)
-    bad = [i for i, (t, k) in enumerate(zip(box_tokens, expected.tolist())) if t != tokens[k]] if n else []
-    if bad:
-        fail(f"{entry(bad[0])}.sample_token: {box_tokens[bad[0]]!r} differs from the sample it is listed under")
+    expected = list(itertools.chain.from_iterable(itertools.repeat(t, int(c)) for t, c in zip(tokens, counts)))
+    if values["sample_token"] != expected:
+        i = next(i for i, (a, b) in enumerate(zip(values["sample_token"], expected)) if a != b)
+        fail(f"{entry(i)}.sample_token: {values['sample_token'][i]!r} differs from the sample it is listed under")
+    columns: dict[str, np.ndarray] = {}
     for name, width in _VECTORS:
-        columns[name] = _vectors([b[name] for b in boxes], width, lambda i, msg, f=name: fail(f"{entry(i)}.{f}: {msg}"))
+        columns[name] = _vectors(values[name], width, lambda i, msg, f=name: fail(f"{entry(i)}.{f}: {msg}"))
     columns["detection_score"] = _vectors(
-        [b["detection_score"] for b in boxes],
-        0,
-        lambda i, msg: fail(f"{entry(i)}.detection_score: {msg}"),
+        values["detection_score"], 0, lambda i, msg: fail(f"{entry(i)}.detection_score: {msg}")
     )
     size = columns["size"]
     bad_size = np.flatnonzero(~(size > 0).all(axis=1))
@@ -231,12 +283,11 @@ def _parse_boxes(
     if len(bad_q):
         i = int(bad_q[0])
         fail(f"{entry(i)}.rotation: not a unit quaternion (norm {norm[i]:.9g}, tolerance {UNIT_TOLERANCE:g})")
-    names = [b["detection_name"] for b in boxes]
-    attrs = [b["attribute_name"] for b in boxes]
-    for field_name, values in (("detection_name", names), ("attribute_name", attrs)):
-        if not all(type(v) is str for v in values):
-            i = next(i for i, v in enumerate(values) if type(v) is not str)
-            fail(f"{entry(i)}.{field_name}: expected a string, found {_kind(values[i])}")
+    names, attrs = values["detection_name"], values["attribute_name"]
+    for field_name, vals in (("detection_name", names), ("attribute_name", attrs)):
+        if set(map(type, vals)) - {str}:
+            i = next(i for i, v in enumerate(vals) if type(v) is not str)
+            fail(f"{entry(i)}.{field_name}: expected a string, found {_kind(vals[i])}")
     if open_vocabulary:
         known = set(DETECTION_NAMES)
         for i, v in enumerate(names):
@@ -248,49 +299,43 @@ def _parse_boxes(
                 fail(f"{entry(i)}.attribute_name: {v!r}; open-vocabulary boxes have no attribute (use '')")
         columns["label"] = np.full(n, -1, dtype=np.int64)
         columns["attribute"] = np.full(n, -1, dtype=np.int64)
+        columns["detection_name"] = np.asarray(names, dtype=object)
     else:
         columns["label"] = _lookup(names, DETECTION_NAMES, lambda i, v: fail(_unknown(entry(i), "detection_name", v)))
         columns["attribute"] = (
             _lookup(attrs, ("", *ATTRIBUTE_NAMES), lambda i, v: fail(_unknown(entry(i), "attribute_name", v))) - 1
         )
-    num_pts = [b.get("num_pts", -1) for b in boxes]
-    if not all(type(v) is int for v in num_pts):
+    num_pts = list(map(dict.get, boxes, itertools.repeat("num_pts"), itertools.repeat(-1)))
+    if set(map(type, num_pts)) - {int}:
         i = next(i for i, v in enumerate(num_pts) if type(v) is not int)
         fail(f"{entry(i)}.num_pts: expected an integer, found {_kind(num_pts[i])}")
-    columns["num_pts"] = np.asarray(num_pts, dtype=np.int64).reshape(n)
-    ext = [b.get(EXTENSION_BOX) for b in boxes]
-    for i, v in enumerate(ext):
-        if v is not None and type(v) is not dict:
-            fail(f"{entry(i)}.{EXTENSION_BOX}: expected an object, found {_kind(v)}")
-    if open_vocabulary:
-        columns["detection_name"] = np.asarray(names, dtype=object)
+    columns["num_pts"] = np.fromiter(num_pts, dtype=np.int64, count=n)
+    ext = list(map(dict.get, boxes, itertools.repeat(EXTENSION_BOX)))
+    if set(map(type, ext)) - {dict, type(None)}:
+        i = next(i for i, v in enumerate(ext) if v is not None and type(v) is not dict)
+        fail(f"{entry(i)}.{EXTENSION_BOX}: expected an object, found {_kind(ext[i])}")
     return tokens, counts, columns
 
 
 def _vectors(values: list, width: int, fail) -> np.ndarray:
     """(N, width) float64 from a list of number lists (width 0: (N,) from numbers); finite, right length."""
     n = len(values)
-    try:
-        if width:
-            if not all(type(v) is list and len(v) == width for v in values):
-                raise TypeError
-            flat = itertools.chain.from_iterable(values)
-            out = np.fromiter(flat, dtype=np.float64, count=n * width).reshape(n, width)
-            elems = itertools.chain.from_iterable(values)
-        else:
-            out = np.fromiter(values, dtype=np.float64, count=n)
-            elems = iter(values)
-        if not all(type(x) in (int, float) for x in elems):
-            raise TypeError
-    except (TypeError, ValueError):
+    if width:
+        ok = not (set(map(type, values)) - {list}) and set(map(len, values)) <= {width}
+        ok = ok and not (set(map(type, itertools.chain.from_iterable(values))) - {int, float})
+    else:
+        ok = not (set(map(type, values)) - {int, float})
+    if not ok:
         for i, v in enumerate(values):
-            items = v if width else [v]
             if width and (type(v) is not list or len(v) != width):
                 fail(i, f"expected a list of {width} numbers, found {_kind(v)}")
-            for x in items:
+            for x in v if width else [v]:
                 if type(x) not in (int, float):
                     fail(i, f"expected {'numbers' if width else 'a number'}, found {_kind(x)}")
-        raise AssertionError("unreachable: a malformed value was not found") from None  # pragma: no cover
+    if width:
+        out = np.fromiter(itertools.chain.from_iterable(values), dtype=np.float64, count=n * width).reshape(n, width)
+    else:
+        out = np.fromiter(values, dtype=np.float64, count=n)
     bad = np.flatnonzero(~np.isfinite(out).reshape(n, -1).all(axis=1))
     if len(bad):
         i = int(bad[0])
@@ -301,11 +346,12 @@ def _vectors(values: list, width: int, fail) -> np.ndarray:
 def _lookup(values: list[str], names: Sequence[str], fail) -> np.ndarray:
     """Index of each value in `names`; `fail(i, value)` for the first unknown one."""
     index = {name: k for k, name in enumerate(names)}
-    out = np.fromiter((index.get(v, -1) for v in values), dtype=np.int64, count=len(values))
-    bad = np.flatnonzero(out < 0)
-    if len(bad):
-        fail(int(bad[0]), values[int(bad[0])])
-    return out
+    try:
+        return np.fromiter(map(index.__getitem__, values), dtype=np.int64, count=len(values))
+    except KeyError:
+        i = next(i for i, v in enumerate(values) if v not in index)
+        fail(i, values[i])
+        raise  # pragma: no cover - fail raises
 
 
 def _unknown(where: str, field_name: str, value: str) -> str:

@@ -142,3 +142,36 @@ def test_unreadable_inputs(tmp_path) -> None:
         validate_results([], "x.json")
     # without a split, any sample set is accepted
     assert len(validate_results(good(), "x.json")) == 2
+
+
+def test_large_files_are_read_in_pieces_with_the_same_result(tmp_path) -> None:
+    # the piecewise reader (jsonsplit) and the whole-document parse give the same arrays, also with odd layouts
+    from pointglip_data.evaluate3d.jsonsplit import split_object_entries
+
+    obj = good()
+    obj["results"] = {f"t{i}": [box(f"t{i}", score=i / 50)] * (i % 3) for i in range(40)}
+    del obj[EXTENSION_RESULTS]
+    obj["meta"]["note"] = "brackets ]} in a string"  # not read by the loader, but shifts a bracket count
+    tokens = list(obj["results"])
+    for text in (json.dumps(obj), json.dumps(obj, indent=3), json.dumps(obj).replace('"t7"', '"t\\u0037"')):
+        path = tmp_path / "r.json"
+        path.write_text(text)
+        a = load_results(path, sample_tokens=tokens)
+        b = validate_results(json.loads(text), str(path), sample_tokens=tokens)
+        assert a.sample_tokens == b.sample_tokens
+        for f in ("translation", "size", "rotation", "velocity", "score", "label", "attribute", "box_sample"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    del obj["meta"]["note"]
+    raw = json.dumps(obj).encode()
+    top, spans = split_object_entries(raw, piece_bytes=64)
+    assert len(spans) > 5 and json.loads(top)["results"] == {}
+    merged = {}
+    for lo, hi in spans:
+        merged.update(json.loads(b"{" + raw[lo:hi] + b"}"))
+    assert merged == obj["results"]
+    bad = tmp_path / "bad.json"
+    bad.write_text(
+        json.dumps({"meta": good()["meta"], "results": {"a": []}})[:-2] + ",}}"
+    )  # a piece that does not parse: the whole file is parsed
+    with pytest.raises(ResultsFormatError, match="malformed JSON"):
+        load_results(bad)
