@@ -28,7 +28,8 @@ def synth(
     val_scenes: int = typer.Option(
         None, "--val-scenes", help="Scenes put in the val split (default: 1 in 5, at least 1)."
     ),
-    version: str = typer.Option(DEFAULT_VERSION, "--version", "-v", help="Name of the table folder."),
+    version: str = typer.Option(DEFAULT_VERSION, "--version", "-V", help="Name of the table folder."),
+    old_version: str | None = typer.Option(None, "-v", hidden=True, show_default=False),
     workers: int = typer.Option(1, "--workers", "-j", help="Scenes simulated in parallel processes."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a dataset already in OUT."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
@@ -36,6 +37,9 @@ def synth(
 ) -> int:
     """Generate a synthetic nuScenes-format dataset: 32-beam lidar sweeps, six camera images, 3D boxes of all 23
     categories, real nuScenes calibration. The official nuscenes-devkit loads it unchanged."""
+    if old_version is not None:  # -v: the old spelling (info and convert take --version / -V too)
+        typer.echo("warning: -v for the table folder is deprecated, use --version or -V", err=True)
+        version = old_version
     config = SynthConfig(
         scenes=scenes,
         samples_per_scene=samples_per_scene,
@@ -68,5 +72,5 @@ def synth(
             )
         )
         con.print(make_table("annotations per category", ["category", "boxes"], summary["categories"].items()))
-        con.print(f"next: pointglip info {out} --version {version}")
+        con.print(f"next: pointglip info {out}")
     return 0
