@@ -12,12 +12,11 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
-from finetune_models import save_tiny_grounding_dino  # noqa: E402
-
 from pointglip_data.detector.data import load_coco  # noqa: E402
 from pointglip_data.detector.finetune import inputs as fin  # noqa: E402
 from pointglip_data.detector.finetune.config import FinetuneConfig  # noqa: E402
 from pointglip_data.detector.finetune.loop import TrainModule, finetune, lr_factor  # noqa: E402
+from pointglip_data.detector.finetune.tiny import save_tiny_grounding_dino  # noqa: E402
 from pointglip_data.errors import ModelError, OutputError, UsageError  # noqa: E402
 from pointglip_data.io.schema import validate  # noqa: E402
 
@@ -249,3 +248,9 @@ def test_bad_weights_split_and_prompt(gd_dir, toy_data, tmp_path):
         shard(3, Dist(0, 2, 0))
     with pytest.raises(UsageError, match="--tune prompt freezes everything already"):
         replace(tiny(gd_dir), tune="prompt", freeze=("text",)).validate()
+
+
+def test_bf16_autocast_runs_on_the_cpu_and_saves_float32(gd_dir, toy_data, tmp_path):
+    result = run(tiny(gd_dir, epochs=1, min_steps_per_epoch=2, amp="bf16", device="cpu"), toy_data, tmp_path / "b")
+    assert result.epochs_run == 1 and np.isfinite(result.metrics[0]["loss"])
+    assert {t.dtype for t in tensors(tmp_path / "b" / "last").values()} == {torch.float32}

@@ -15,7 +15,7 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
-from finetune_models import save_tiny_grounding_dino  # noqa: E402
+from pointglip_data.detector.finetune.tiny import save_tiny_grounding_dino  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 FAST = ("--epochs", "1", "--min-steps", "3", "--lr", "1e-3", "--val-max-images", "6", "--threads", "1", "--json")

@@ -1,4 +1,6 @@
-"""Tiny randomly initialised Grounding DINO folders for the fine-tuning tests (built from configs; no download).
+"""Tiny randomly initialised Grounding DINO folders (built from configs; nothing is downloaded), for the tests and
+for proving the CUDA / mixed-precision / DDP paths of `tools/experiments_finetune.py --tiny-random` on a machine
+without real weights. They detect nothing useful.
 
 The vocabulary puts BERT's special tokens at bert-base-uncased's ids ([PAD] 0, [CLS] 101, [SEP] 102, '.' 1012,
 '?' 1029), because transformers' Grounding DINO finds phrase boundaries by those ids, as with the real weights.
@@ -25,6 +27,10 @@ def bert_like_vocab() -> list[str]:
 def save_tiny_grounding_dino(folder: Path, *, seed: int = 0, dropout: float = 0.1, max_text_len: int = 32) -> Path:
     """save_pretrained of a ~0.2 M-parameter Grounding DINO and its processor (64-96 px inputs) into `folder`."""
     import torch
+
+    from pointglip_data.detector.text import quiet_transformers
+
+    quiet_transformers()
     from transformers import (
         BertConfig,
         BertTokenizer,
