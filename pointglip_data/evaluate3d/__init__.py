@@ -1,7 +1,7 @@
 """nuScenes 3D detection evaluation (the devkit's DetectionEval, detection_cvpr_2019, vectorised) and its results file.
 
 Evaluation: `evaluate3d(dataroot, version, results_path, split)` -> `Evaluation3D` (`.summary()` is the devkit's
-metrics_summary.json); `write_report` (report.py) writes the report folder.
+metrics_summary.json); `write_report(ev, out_dir)` writes the report folder.
 
 Results files: `load_results(path, sample_tokens=...)` / `validate_results(obj, source, sample_tokens=...)` ->
 `DetectionResults` (arrays), raising `pointglip_data.errors.ResultsFormatError` (exit 9) with one line naming the
@@ -12,6 +12,7 @@ classes outside the 10 detection classes, and a per-box `pointglip` object (`EXT
 from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, CVPR_2019, DETECTION_NAMES, TP_METRICS, DetectionConfig
 from pointglip_data.evaluate3d.evaluator import Evaluation3D, evaluate3d, evaluate_arrays
 from pointglip_data.evaluate3d.groundtruth import GroundTruth, load_ground_truth
+from pointglip_data.evaluate3d.report import write_report
 from pointglip_data.evaluate3d.results import (
     EXTENSION_BOX,
     EXTENSION_RESULTS,
@@ -39,4 +40,5 @@ __all__ = [
     "load_results",
     "resolve_split",
     "validate_results",
+    "write_report",
 ]
