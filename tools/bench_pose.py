@@ -53,6 +53,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--skip-baselines", action="store_true", help="skip the Open3D baselines")
     p.add_argument("--skip-backends", action="store_true", help="skip the scoring-backend comparison")
     p.add_argument("--backend-counts", default="1000,3000,10000", help="particle counts of the backend comparison")
+    p.add_argument("--backend", default=None, help="scoring backend of the filter rows (default: the library's)")
     p.add_argument("--quick", action="store_true", help="6 frames, counts 500 and 3000, no Table 2 beyond 3000")
     p.add_argument("--core", type=int, default=0, help="CPU core to pin to (-1: do not pin; default 0)")
     p.add_argument("--json", dest="json_path", default=None, help="also write all rows and per-frame results as JSON")
@@ -91,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     counts = [int(c) for c in args.counts.split(",") if c]
     no_box_counts = [int(c) for c in (args.no_box_counts or args.counts).split(",") if c]
     config = PoseConfig(seed=args.seed)
+    if args.backend:
+        config = config.with_filter(backend=args.backend)
     console = Console(file=sys.stdout, width=200, highlight=False)  # the tables are wide; never wrap them
     started = time.perf_counter()
     frames = bench.make_frames(args.frames, args.seed)

@@ -15,9 +15,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from pointglip_data.errors import PoseInputError
-from pointglip_data.geometry.transforms import make_transform
+from pointglip_data.geometry.transforms import apply_transform, invert_transform, make_transform
 from pointglip_data.pose.baselines import FpfhTemplate, icp_point_to_plane, prepare_fpfh, ransac_fpfh
-from pointglip_data.pose.config import PoseConfig, TemplateSettings
+from pointglip_data.pose.config import PoseConfig, SegmentSettings, TemplateSettings
 from pointglip_data.pose.kernels import warm_up
 from pointglip_data.pose.likelihood import TemplateField, build_field
 from pointglip_data.pose.metrics import PoseErrors, pose_errors
@@ -26,7 +26,7 @@ from pointglip_data.pose.records import RGBDFrame, Segment, Template
 from pointglip_data.pose.rotations import random_rotations
 from pointglip_data.pose.scenes import OBJECT_NAMES, RenderedFrame, SceneSettings, make_object, render_benchmark_frame
 from pointglip_data.pose.segment import segment_object
-from pointglip_data.pose.template import template_from_mesh
+from pointglip_data.pose.template import template_from_clouds, template_from_mesh
 
 PARTICLE_COUNTS = (200, 500, 800, 1000, 3000, 5000, 10000)
 BASELINES = ("icp", "ransac_fpfh", "ransac_fpfh_icp")
@@ -143,53 +143,160 @@ class _Clock:
         self.wall = 1000 * (time.perf_counter() - self.wall0)
 
 
-def initial_guess(template: Template, bf: BenchFrame, segment: Segment) -> np.ndarray:
+def initial_guess(template: Template, guess_rotation: np.ndarray, segment: Segment) -> np.ndarray:
     """The baselines' start T_cam_from_obj: the frame's random rotation, translated like a particle of the filter
     (the visible template part's centroid on the segment's centroid). The filter starts from the same centroid,
     with uniformly random rotations."""
-    R = bf.guess_rotation
+    R = guess_rotation
     t = visible_centroid_translations(template, R[None], segment.centroid[None])[0]
     return make_transform(R, t)
 
 
-def run_method(method: str, config: PoseConfig, bank: TemplateBank, bf: BenchFrame, seed: int) -> FrameResult:
-    """Run one method ("pf" or a baseline name) on one frame. The segment comes from the same seeded generator
-    for every method, so all see the same points."""
-    rng = np.random.default_rng((seed, bf.index, 1))
-    template = bank.template(bf.object_name)
+def run_on_frame(
+    method: str,
+    pose_filter: PoseFilter,
+    fpfh: FpfhTemplate | None,
+    frame: RGBDFrame,
+    box_xyxy: np.ndarray,
+    guess_rotation: np.ndarray,
+    T_true: np.ndarray,
+    rng: np.random.Generator,
+    ransac_seed: int,
+    index: int,
+    object_name: str,
+) -> FrameResult:
+    """One method ("pf" or a baseline name) on one frame with a known pose. Every method gets the segment the
+    filter would (the cluster choice weighs the template's colours unless the HSV criterion is off)."""
+    config = pose_filter.config
+    template = pose_filter.template
     use_box = config.use_box or method != "pf"
-    # Every method gets the segment the filter would: the cluster choice weighs the template's colours (unless the
-    # configuration switches the HSV criterion off).
-    pose_filter = bank.pose_filter(bf.object_name, config)
     try:
         with _Clock() as pre:
             segment = segment_object(
-                bf.frame,
-                bf.box_xyxy if use_box else None,
-                config.segment,
-                rng,
-                f"frame {bf.index}",
-                pose_filter.color_match,
+                frame, box_xyxy if use_box else None, config.segment, rng, f"frame {index}", pose_filter.color_match
             )
     except PoseInputError as exc:
-        return FrameResult(method, bf.index, bf.object_name, None, pre.cpu, 0.0, pre.cpu, pre.wall, str(exc))
-    fpfh = bank.fpfh_template(bf.object_name) if method.startswith("ransac") else None
-    guess = initial_guess(template, bf, segment) if method == "icp" else None
+        return FrameResult(method, index, object_name, None, pre.cpu, 0.0, pre.cpu, pre.wall, str(exc))
+    guess = initial_guess(template, guess_rotation, segment) if method == "icp" else None
     with _Clock() as run:
         if method == "pf":
             T = pose_filter.estimate(segment, rng, scene=not use_box).T_cam_from_obj
         elif method == "icp":
             T = icp_point_to_plane(segment, template, guess)
         elif method == "ransac_fpfh":
-            T = ransac_fpfh(segment, fpfh, seed=seed * 100003 + bf.index)
+            T = ransac_fpfh(segment, fpfh, seed=ransac_seed)
         elif method == "ransac_fpfh_icp":
-            T = icp_point_to_plane(segment, template, ransac_fpfh(segment, fpfh, seed=seed * 100003 + bf.index))
+            T = icp_point_to_plane(segment, template, ransac_fpfh(segment, fpfh, seed=ransac_seed))
         else:
             raise ValueError(f"unknown method {method!r}")
-    errors = pose_errors(T, bf.rendered.T_cam_from_object, template.points_obj, template.symmetry, template.diameter)
-    return FrameResult(
-        method, bf.index, bf.object_name, errors, pre.cpu, run.cpu, pre.cpu + run.cpu, pre.wall + run.wall
+    errors = pose_errors(T, T_true, template.points_obj, template.symmetry, template.diameter)
+    return FrameResult(method, index, object_name, errors, pre.cpu, run.cpu, pre.cpu + run.cpu, pre.wall + run.wall)
+
+
+def run_method(method: str, config: PoseConfig, bank: TemplateBank, bf: BenchFrame, seed: int) -> FrameResult:
+    """Run one method ("pf" or a baseline name) on one rendered frame. The segment comes from the same seeded
+    generator for every method, so all see the same points."""
+    return run_on_frame(
+        method,
+        bank.pose_filter(bf.object_name, config),
+        bank.fpfh_template(bf.object_name) if method.startswith("ransac") else None,
+        bf.frame,
+        bf.box_xyxy,
+        bf.guess_rotation,
+        bf.rendered.T_cam_from_object,
+        np.random.default_rng((seed, bf.index, 1)),
+        seed * 100003 + bf.index,
+        bf.index,
+        bf.object_name,
     )
+
+
+# --- the real frame -----------------------------------------------------------------------------------------------
+
+# The mug in PCL's table_scene_mug_stereo_textured.pcd (shared/fixtures/pcl-real), pixels [x1, y1, x2, y2]: the
+# whole mug with its handle and a margin, as a detector would box it.
+PCL_MUG_BOX = np.array([312.0, 222.0, 498.0, 398.0])
+
+
+@dataclass(frozen=True)
+class RealTrial:
+    """The object cut from a real frame and handed over in a random object frame: its template, the true
+    T_cam_from_obj (the random frame's inverse, composed with the template's centring) and a random rotation
+    guess for ICP."""
+
+    index: int
+    template: Template
+    T_true: np.ndarray
+    guess_rotation: np.ndarray
+
+
+def cut_scan(frame: RGBDFrame, box_xyxy: np.ndarray, settings: SegmentSettings, seed: int = 0) -> Segment:
+    """The object's points inside a box (table removed, one cluster), as a user who scanned it would have them."""
+    return segment_object(frame, box_xyxy, settings, np.random.default_rng(seed), "box")
+
+
+def real_trials(
+    scan: Segment,
+    n: int,
+    seed: int,
+    settings: TemplateSettings = TemplateSettings(),
+    noise_m: float = 0.0005,
+    name: str = "mug",
+) -> list[RealTrial]:
+    """`n` templates from one scan, each in its own random object frame (uniform rotation, N(0, 10 cm) offset)
+    with N(0, noise_m) noise on the points, built from the scan alone (`template_from_clouds`)."""
+    trials = []
+    for i in range(n):
+        rng = np.random.default_rng((seed, i, 7))
+        T_scan_from_cam = make_transform(random_rotations(1, rng)[0], rng.normal(0.0, 0.1, 3))
+        points = apply_transform(T_scan_from_cam, scan.points_cam) + rng.normal(0.0, noise_m, scan.points_cam.shape)
+        template, registration = template_from_clouds(
+            [(points, scan.colors, T_scan_from_cam[:3, 3])], settings, rng, name=name
+        )
+        T_true = invert_transform(T_scan_from_cam) @ registration.T_first_from_obj
+        trials.append(RealTrial(i, template, T_true, random_rotations(1, rng)[0]))
+    return trials
+
+
+def run_real_rows(
+    specs: list[tuple[str, str, PoseConfig]],
+    frame: RGBDFrame,
+    box_xyxy: np.ndarray,
+    trials: list[RealTrial],
+    seed: int,
+    progress: Callable[[], None] | None = None,
+) -> dict[str, list[FrameResult]]:
+    """Each (label, method, config) on the real frame once per trial (template fields and FPFH built outside the
+    clocks)."""
+    warm_up()
+    out: dict[str, list[FrameResult]] = {label: [] for label, _, _ in specs}
+    fields: dict[tuple, TemplateField] = {}
+    for trial in trials:
+        fpfh = prepare_fpfh(trial.template)
+        for label, method, config in specs:
+            key = (trial.index, config.likelihood)
+            if key not in fields:
+                fields[key] = build_field(trial.template, config.likelihood)
+            pose_filter = PoseFilter(trial.template, config, fields[key])
+            rng = np.random.default_rng((seed, trial.index, 1))
+            out[label].append(
+                run_on_frame(
+                    method,
+                    pose_filter,
+                    fpfh,
+                    frame,
+                    box_xyxy,
+                    trial.guess_rotation,
+                    trial.T_true,
+                    rng,
+                    seed * 100003 + trial.index,
+                    trial.index,
+                    trial.template.name,
+                )
+            )
+            if progress is not None:
+                progress()
+    return out
 
 
 def run_rows(

@@ -29,10 +29,10 @@ def save_overlay(
     """Write a PNG: left, the box crop with the segment (white dots) and the template at the estimate (its own
     colours, black outline) projected; right, the same in 3D, camera frame. `T_true` adds the true pose's template
     as a thin grey cloud on the right."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A Figure with its own Agg canvas: no pyplot, no backend switch, nothing process-global is touched.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
 
     rng = np.random.default_rng(0)
     take = np.sort(
@@ -47,7 +47,8 @@ def save_overlay(
     cu0, cv0 = max(mu - half, 0), max(mv - half, 0)
     cu1, cv1 = min(mu + half, frame.width), min(mv + half, frame.height)
 
-    fig = plt.figure(figsize=(9.6, 4.2), dpi=100)
+    fig = Figure(figsize=(9.6, 4.2), dpi=100)
+    FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 2, 1)
     ax.imshow(frame.color[cv0:cv1, cu0:cu1], extent=(cu0 - 0.5, cu1 - 0.5, cv1 - 0.5, cv0 - 0.5))
     seg_uv = project(segment.points_cam, K)
@@ -64,7 +65,7 @@ def save_overlay(
         label="template at estimate",
     )
     ax.scatter(seg_uv[:, 0], seg_uv[:, 1], s=1.5, c="white", alpha=0.8, label="segment")
-    ax.add_patch(plt.Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, color="lime", lw=1.2))
+    ax.add_patch(Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, color="lime", lw=1.2))
     ax.set_xlim(cu0, cu1)
     ax.set_ylim(cv1, cv0)
     ax.set_title("image crop: box, segment, template", fontsize=9)
@@ -101,4 +102,3 @@ def save_overlay(
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", pil_kwargs={"optimize": True})
-    plt.close(fig)

@@ -199,8 +199,9 @@ def register_scans(
     min_fitness: float,
     names: list[str],
 ) -> tuple[np.ndarray, dict]:
-    """Register coloured scans (points (M, 3), colours (M, 3) in [0, 1], normals (M, 3)) to the first one: coloured
-    ICP (Park et al. 2017, Open3D) for every pair from the initial poses, then Open3D's pose-graph optimisation
+    """Register coloured scans (points (M, 3), colours (M, 3) in [0, 1], normals (M, 3)) to the first one: for every
+    pair, point-to-plane ICP from the initial poses, refined by coloured ICP (Park et al. 2017, Open3D) where that
+    does not worsen the geometric fit, correspondences up to `distance_m`; then Open3D's pose-graph optimisation
     (consecutive pairs as odometry, the others as uncertain loop closures, as in its multiway registration).
 
     Every scan after the first must match some other scan with ICP fitness >= `min_fitness`, or PoseInputError
@@ -219,14 +220,29 @@ def register_scans(
         for s in range(len(clouds)):
             for t in range(s + 1, len(clouds)):
                 init = np.linalg.solve(inits[t], inits[s])  # T_t_from_s from the initial poses
-                result = reg.registration_colored_icp(
+                # Geometry first, then coloured ICP from its result; the coloured result is kept only where it does
+                # not worsen the geometric fit: on uniformly coloured faces the colour term lets scans slide
+                # (measured in test_pose_template: 0.02 rad of point-to-plane ICP became 0.05-0.1 rad).
+                geometric = reg.registration_icp(
                     clouds[s],
                     clouds[t],
                     distance_m,
                     init,
-                    reg.TransformationEstimationForColoredICP(),
-                    reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=50),
+                    reg.TransformationEstimationPointToPlane(),
+                    reg.ICPConvergenceCriteria(max_iteration=50),
                 )
+                result = geometric
+                if geometric.fitness > 0:  # coloured ICP raises without correspondences
+                    colored = reg.registration_colored_icp(
+                        clouds[s],
+                        clouds[t],
+                        distance_m,
+                        np.asarray(geometric.transformation),
+                        reg.TransformationEstimationForColoredICP(),
+                        reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=50),
+                    )
+                    if colored.fitness >= geometric.fitness and colored.inlier_rmse <= 1.02 * geometric.inlier_rmse:
+                        result = colored
                 T = np.asarray(result.transformation)
                 fitness[(s, t)] = float(result.fitness)
                 info = reg.get_information_matrix_from_point_clouds(clouds[s], clouds[t], distance_m, T)
@@ -295,7 +311,7 @@ def template_from_clouds(
     if len(prepared) == 1:
         poses, fitness = np.eye(4)[None], {}
     else:
-        poses, fitness = register_scans(prepared, inits, 2.5 * settings.voxel_size, min_fitness, names)
+        poses, fitness = register_scans(prepared, inits, 1.5 * settings.voxel_size, min_fitness, names)
     points = np.concatenate([p @ T[:3, :3].T + T[:3, 3] for (p, _, _), T in zip(prepared, poses)])
     normals = np.concatenate([n @ T[:3, :3].T for (_, _, n), T in zip(prepared, poses)])
     colors = np.concatenate([c for _, c, _ in prepared])

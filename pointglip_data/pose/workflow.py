@@ -232,7 +232,7 @@ def template_to_file(
             sources,
             settings,
             rng,
-            initial_poses=poses,
+            initial_poses=poses if cloud_poses else None,
             min_fitness=min_fitness,
             names=[str(p) for p in clouds],
             symmetry=symmetry,

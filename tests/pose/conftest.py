@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 pytest.importorskip("open3d")
@@ -35,3 +37,24 @@ def demo_files(tmp_path_factory):
         == 0
     )
     return root
+
+
+PCL_REAL = Path(__file__).resolve().parents[2].parent / "shared" / "fixtures" / "pcl-real"
+MUG_PCD = PCL_REAL / "table_scene_mug_stereo_textured.pcd"
+
+
+@pytest.fixture(scope="session")
+def mug_pcd() -> Path:
+    """PCL's organized stereo frame of a mug on a table (shared/fixtures/pcl-real), or a skip."""
+    if not MUG_PCD.is_file():
+        pytest.skip(f"real PCD fixture not found at {MUG_PCD} (see shared/fixtures/pcl-real/README.md)")
+    return MUG_PCD
+
+
+@pytest.fixture(scope="session")
+def mug_frame(mug_pcd):
+    """The real frame as an RGBDFrame (intrinsics recovered from the cloud) and the fit."""
+    from pointglip_data.pose.cloud import frame_from_organized_cloud
+    from pointglip_data.pose.pcd import read_pcd
+
+    return frame_from_organized_cloud(read_pcd(mug_pcd), None, str(mug_pcd))

@@ -99,7 +99,7 @@ def test_prior_tracking_and_no_box(cli, demo_files, tmp_path):
 
 def test_help_texts(cli):
     for args, words in [
-        (("pose", "--help"), ("template", "estimate", "render")),
+        (("pose", "--help"), ("template", "estimate", "render", "score", "pose score pose.json", "--cloud")),
         (
             ("pose", "estimate", "--help"),
             (
@@ -117,8 +117,12 @@ def test_help_texts(cli):
                 "--json",
             ),
         ),
-        (("pose", "template", "--help"), ("--mesh", "--scan", "--keypoints", "farthest point")),
-        (("pose", "render", "--help"), ("--object", "gt_pose.json")),
+        (
+            ("pose", "template", "--help"),
+            ("--mesh", "--scan", "--cloud", "--cloud-pose", "--keypoints", "farthest point"),
+        ),
+        (("pose", "render", "--help"), ("--object", "gt_pose.json", "scene.pcd")),
+        (("pose", "score", "--help"), ("gt_pose.json", "--json", "0.2 rad")),
     ]:
         res = cli(*args)
         assert res.code == 0
@@ -223,3 +227,143 @@ def test_template_with_a_scan(cli, demo_files, tmp_path):
     summary = json.loads(res.out)
     assert len(summary["scan_icp_fitness"]) == 1 and summary["scan_icp_fitness"][0] > 0.9
     assert (tmp_path / "merged.ply").exists()
+
+
+def test_score_against_the_rendered_truth(cli, demo_files, tmp_path):
+    out = tmp_path / "pose.json"
+    assert cli(*estimate_args(demo_files), "--out", out, "-q").code == 0
+    truth = demo_files / "frame" / "gt_pose.json"
+    res = cli("pose", "score", out, truth, "--json")
+    assert res.code == 0, res.err
+    scores = json.loads(res.out)
+    pos, rot = pose_error(out, truth)
+    assert abs(scores["position_error_m"] - pos) < 1e-6 and abs(scores["rotation_error_rad"] - rot) < 1e-6
+    assert scores["success"] is True and scores["thresholds"] == {"position_m": 0.01, "rotation_rad": 0.2}
+    table = cli("pose", "score", out, truth)
+    assert table.code == 0 and "position error (mm)" in table.out
+    # A pose 5 cm off fails; a truth without the matrix, or not JSON, is a one-line error.
+    record = json.loads(out.read_text())
+    record["pose"]["T_cam_from_obj"][0][3] += 0.05
+    far = _write(tmp_path / "far.json", json.dumps(record))
+    assert json.loads(cli("pose", "score", far, truth, "--json").out)["success"] is False
+    _bad(cli, ["pose", "score", out, _write(tmp_path / "t.json", '{"object": "x"}')], 7, "t.json", "T_cam_from_obj")
+    _bad(cli, ["pose", "score", out, _write(tmp_path / "t2.json", "[1,")], 7, "t2.json")
+    _bad(cli, ["pose", "score", out, truth, "--symmetry", "round"], 2, "--symmetry")
+
+
+def test_the_rendered_scene_pcd_gives_the_png_frames_pose(cli, demo_files, tmp_path):
+    frame = demo_files / "frame"
+    res = cli("pose", "estimate", "--cloud", frame / "scene.pcd", "--box", frame / "box.json", "--template",
+              demo_files / "tpl.npz", "--json")  # fmt: skip
+    assert res.code == 0, res.err
+    record = json.loads(res.out)
+    K = np.asarray(json.loads((frame / "intrinsics.json").read_text()))
+    np.testing.assert_allclose(record["intrinsics"]["K"], K, atol=1e-3)
+    pos, rot = pose_error(record, frame / "gt_pose.json")
+    assert pos < 0.01 and rot < 0.2
+    # --cloud with --color is a usage error; neither is one too.
+    _bad(cli, ["pose", "estimate", "--cloud", frame / "scene.pcd", "--color", frame / "color.png", "--box",
+               frame / "box.json", "--template", demo_files / "tpl.npz"], 2, "--cloud")  # fmt: skip
+    _bad(cli, ["pose", "estimate", "--box", frame / "box.json", "--template", demo_files / "tpl.npz"], 2, "--cloud")
+
+
+def test_bad_cloud_inputs(cli, demo_files, tmp_path):
+    """Each bad point-cloud input: exit 7, one line naming the file and the field, nothing written."""
+    from pointglip_data.pose.pcd import read_pcd, write_pcd
+
+    frame = demo_files / "frame"
+    scene = read_pcd(frame / "scene.pcd")
+    out = tmp_path / "never.json"
+    box = frame / "box.json"
+
+    def estimate(cloud, box_path=box):
+        return ["pose", "estimate", "--cloud", cloud, "--box", box_path, "--template", demo_files / "tpl.npz",
+                "--out", out]  # fmt: skip
+
+    shape = dict(width=scene.width, height=scene.height)
+    write_pcd(tmp_path / "nocolor.pcd", scene.points, None, **shape)
+    _bad(cli, estimate(tmp_path / "nocolor.pcd"), 7, "nocolor.pcd", "no colour field")
+    write_pcd(tmp_path / "flat.pcd", scene.points, scene.colors)  # HEIGHT 1
+    _bad(cli, estimate(tmp_path / "flat.pcd"), 7, "flat.pcd", "unorganized", "--intrinsics")
+    write_pcd(tmp_path / "nan.pcd", np.full_like(scene.points, np.nan), scene.colors, **shape)
+    _bad(cli, estimate(tmp_path / "nan.pcd"), 7, "nan.pcd", "all NaN")
+    for encoding in ("binary", "binary_compressed"):
+        write_pcd(tmp_path / f"{encoding}.pcd", scene.points, scene.colors, encoding=encoding, **shape)
+        raw = (tmp_path / f"{encoding}.pcd").read_bytes()
+        (tmp_path / f"cut_{encoding}.pcd").write_bytes(raw[: len(raw) * 2 // 3])
+        _bad(cli, estimate(tmp_path / f"cut_{encoding}.pcd"), 7, f"cut_{encoding}.pcd", "truncated")
+    raw = bytearray((tmp_path / "binary_compressed.pcd").read_bytes())
+    start = raw.index(b"DATA binary_compressed\n") + 31
+    raw[start : start + 64] = bytes(range(192, 256))  # back references before the start of the output
+    (tmp_path / "corrupt.pcd").write_bytes(bytes(raw))
+    _bad(cli, estimate(tmp_path / "corrupt.pcd"), 7, "corrupt.pcd", "corrupt")
+    # A box over pixels without any reading.
+    holes = scene.points.copy().reshape(scene.height, scene.width, 3)
+    holes[:240, :320] = np.nan
+    write_pcd(tmp_path / "holes.pcd", holes.reshape(-1, 3), scene.colors, **shape)
+    dark = _write(tmp_path / "dark_box.json", "[10, 10, 200, 200]")
+    _bad(cli, estimate(tmp_path / "holes.pcd", dark), 7, "dark_box.json", "no valid depth")
+    assert not out.exists()
+
+
+def test_bad_template_scans(cli, demo_files, tmp_path):
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(demo_files / "frame" / "mesh.ply"))
+    cloud = mesh.sample_points_uniformly(4000)
+    o3d.io.write_point_cloud(str(tmp_path / "near.ply"), cloud)
+    cloud.translate([0.5, 0.0, 0.0])
+    o3d.io.write_point_cloud(str(tmp_path / "far.ply"), cloud)
+    out = tmp_path / "t.npz"
+    _bad(cli, ["pose", "template", "--cloud", tmp_path / "near.ply", "--cloud", tmp_path / "far.ply", "--out", out],
+         7, "far.ply", "registration failed")  # fmt: skip
+    grey = o3d.geometry.PointCloud(cloud.points)
+    o3d.io.write_point_cloud(str(tmp_path / "grey.ply"), grey)
+    _bad(cli, ["pose", "template", "--cloud", tmp_path / "grey.ply", "--out", out], 7, "grey.ply", "colour")
+    _bad(cli, ["pose", "template", "--cloud", tmp_path / "near.ply", "--mesh", demo_files / "frame" / "mesh.ply",
+               "--out", out], 2, "--mesh")  # fmt: skip
+    assert not out.exists() and not out.with_suffix(".ply").exists()
+
+
+def test_audited_inputs(cli, demo_files, tmp_path):
+    """The audit's list: a template cut to half its bytes, a three-number box, a garbage template, --depth-scale 0."""
+    raw = (demo_files / "tpl.npz").read_bytes()
+    half = tmp_path / "half.npz"
+    half.write_bytes(raw[: len(raw) // 2])
+    _bad(cli, estimate_args(demo_files, **{"--template": half}), 7, "half.npz", "not a template .npz")
+    three = _write(tmp_path / "three.json", "[10, 20, 30]")
+    _bad(cli, estimate_args(demo_files, **{"--box": three}), 7, "three.json", "expected 4 numbers")
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"\x93NUMPY" + bytes(range(256)) * 4)
+    res = cli(*estimate_args(demo_files, **{"--template": garbage}))
+    assert res.code == 7 and "garbage.npz" in res.err and "allow_pickle" not in res.err, res.err
+    _bad(cli, estimate_args(demo_files) + ["--depth-scale", "0"], 2, "--depth-scale")
+    _bad(cli, estimate_args(demo_files) + ["--depth-scale", "-5"], 2, "--depth-scale")
+
+
+def test_no_third_party_noise_on_stderr(demo_files, tmp_path):
+    """Open3D prints its own lines (RPly, [Open3D WARNING]) from C++ to file descriptor 2: run the CLI in a
+    subprocess and read the whole stderr."""
+    import subprocess
+    import sys
+
+    bad_ply = _write(tmp_path / "bad.ply", "this is not a mesh\n")
+    bad_obj = _write(tmp_path / "bad.obj", "x\n")
+    for mesh, fragment in ((bad_ply, "not a PLY file"), (bad_obj, "empty")):
+        proc = subprocess.run(
+            [sys.executable, "-m", "pointglip_data.cli.main", "pose", "template", "--mesh", str(mesh), "--out",
+             str(tmp_path / "t.npz")],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert proc.returncode == 7, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and fragment in lines[0] and mesh.name in lines[0], proc.stderr
+        assert "RPly" not in proc.stderr and "Open3D" not in proc.stderr
+
+    from pointglip_data.pose.io import open3d_quiet
+
+    o3d = __import__("open3d")
+    before = o3d.utility.get_verbosity_level()
+    with open3d_quiet():
+        assert o3d.utility.get_verbosity_level() == o3d.utility.VerbosityLevel.Error
+    assert o3d.utility.get_verbosity_level() == before  # set around our calls only, then restored

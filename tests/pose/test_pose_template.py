@@ -124,3 +124,61 @@ def test_template_round_trip_and_bad_files(tmp_path):
         load_template(tmp_path / "partial.npz")
     with pytest.raises(PoseInputError, match="not found"):
         load_template(tmp_path / "missing.npz")
+
+
+def _side_scans(rng, motions):
+    """Partial views of the L-block's sampled surface (colours of its faces): scan k keeps the points on faces
+    turned towards a viewpoint 0.6 m away at k * 50 degrees azimuth and 35 degrees elevation (neighbouring views
+    share faces), and is handed over moved by motions[k] (T_scan_from_obj)."""
+    from pointglip_data.geometry.transforms import apply_transform
+
+    mesh = make_object("l_block")
+    points, colors, normals = sample_mesh(mesh.vertices, mesh.triangles, mesh.face_colors, 12000, rng)
+    scans = []
+    for k, T in enumerate(motions):
+        a, e = np.radians(50) * k, np.radians(35)
+        eye = 0.6 * np.array([np.cos(a) * np.cos(e), np.sin(a) * np.cos(e), np.sin(e)])
+        keep = np.einsum("nd,nd->n", normals, eye - points) > 0
+        scans.append((apply_transform(T, points[keep]), colors[keep], apply_transform(T, eye[None])[0]))
+    return mesh, scans
+
+
+def test_templates_from_several_scans_are_registered_by_coloured_icp_and_a_pose_graph():
+    from pointglip_data.geometry.transforms import apply_transform, make_transform
+    from pointglip_data.pose.template import template_from_clouds
+
+    rng = np.random.default_rng(0)
+    motions = [
+        np.eye(4),
+        make_transform(rotvec_to_matrix(np.array([0.0, 0.02, 0.04])), np.array([0.004, -0.002, 0.001])),
+        make_transform(rotvec_to_matrix(np.array([0.03, 0.0, -0.03])), np.array([-0.003, 0.004, -0.002])),
+    ]
+    mesh, scans = _side_scans(rng, motions)
+    template, reg = template_from_clouds(scans, TemplateSettings(), rng, names=["a.pcd", "b.pcd", "c.pcd"])
+    assert set(reg.pair_fitness) == {(0, 1), (0, 2), (1, 2)} and min(reg.pair_fitness.values()) > 0.7
+    for k, T in enumerate(motions):  # T_first_from_scan recovers the motions (scan 0 is the reference)
+        expected = motions[0] @ np.linalg.inv(T)
+        np.testing.assert_allclose(reg.T_first_from_scan[k][:3, 3], expected[:3, 3], atol=0.0025)
+        assert (
+            np.degrees(
+                np.arccos(np.clip((np.trace(reg.T_first_from_scan[k][:3, :3].T @ expected[:3, :3]) - 1) / 2, -1, 1))
+            )
+            < 2.0
+        )
+    # The merged template lies on the mesh (origin at the centroid: T_first_from_obj says where).
+    from scipy.spatial import cKDTree
+
+    on_mesh = apply_transform(reg.T_first_from_obj, template.points_obj)
+    dense, _, _ = sample_mesh(mesh.vertices, mesh.triangles, mesh.face_colors, 60000, rng)
+    assert np.median(cKDTree(dense).query(on_mesh)[0]) < 0.0015
+    assert abs(template.points_obj.mean(axis=0)).max() < 0.006  # the raw centroid; voxel centroids shift it a little
+
+
+def test_a_scan_that_registers_with_nothing_is_named():
+    from pointglip_data.pose.template import template_from_clouds
+
+    rng = np.random.default_rng(1)
+    _, scans = _side_scans(rng, [np.eye(4), np.eye(4)])
+    far = (scans[1][0] + [0.5, 0.0, 0.0], scans[1][1], scans[1][2])  # half a metre away: no overlap at all
+    with pytest.raises(PoseInputError, match=r"far\.pcd: scan registration failed"):
+        template_from_clouds([scans[0], far], TemplateSettings(), rng, names=["near.pcd", "far.pcd"])
