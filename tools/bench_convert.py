@@ -2,11 +2,17 @@
 """Conversion speed: pointglip-data vs the devkit-based way, on the synthetic dataset and the real fixture.
 
     python tools/bench_convert.py [--synthetic DIR] [--real ../shared/fixtures/nuscenes-real] [--repeat 3]
+                                  [--baseline REV] [--dataset DIR] [--sections compute,e2e,...]
 
 Measures, in one run:
   compute     read + project + densify (K=5) + splat 4x4 + 2D boxes + culling, no encoding (process_keyframe)
-  end to end  `convert_dataset` writing every file (16-bit PNG, 8-bit PNG rendering, COCO, tensors, manifest)
-for one process and for 2 worker processes; the same job done the way a user would without this toolkit
+  end to end  `convert_dataset` writing every file (16-bit PNG, 8-bit PNG rendering, COCO, tensors, manifest),
+              and with --renderings none, and --format sparse; CPU seconds of all processes per keyframe
+              (the per-core figure) and the peak resident memory of a worker
+for one process and for 2 worker processes; `--baseline REV` runs the same compute and end-to-end jobs with the
+package as it was at git revision REV (extracted to a temporary folder, run in a subprocess), side by side;
+`dataset` converts a synthetic dataset of 200 keyframes end to end with the defaults and projects the time for
+nuScenes trainval (34,149 keyframes) on 1, 8 and 32 cores; the same job done the way a user would without this toolkit
 (nuscenes-devkit's map_pointcloud_to_image per camera plus a plain numpy 4x4 splat, no densification, run in
 the devkit venv), and pointglip-data on that same reduced job (K=0); where the time goes (cProfile by stage);
 and the encoders (PNG levels, JPEG, sparse). Prints a Markdown report; a benchmark, not a test.
@@ -17,24 +23,35 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import importlib
 import json
 import os
 import pstats
+import resource
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pointglip_data.convert import ConvertConfig, class_map, convert_dataset  # noqa: E402
-from pointglip_data.convert.encode import PNG_PARAMS, encode_depth_png, encode_png, quantise_depth, render_depth  # noqa: E402
+from pointglip_data.convert.encode import (  # noqa: E402
+    PNG_PARAMS,
+    _depth_rows,
+    encode_depth_png,
+    encode_rendering_png,
+    quantise_depth,
+    render_depth,
+)
 from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe  # noqa: E402
 from pointglip_data.convert.sparse import encode_sparse  # noqa: E402
 from pointglip_data.nuscenes import open_dataset  # noqa: E402
@@ -137,17 +154,99 @@ def compute_rate_workers(root: Path, version: str, config: ConvertConfig, worker
     return {"keyframes": len(jobs), "wall_per_kf": statistics.median(walls)}
 
 
+def _cpu_all() -> float:
+    """CPU seconds of this process and of its finished children (pool workers count once the pool has closed)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def end_to_end_rate(root: Path, version: str, config: ConvertConfig, workers: int, repeat: int) -> dict:
+    """Median wall and CPU seconds (all processes) per keyframe of `convert_dataset`, and the output size."""
     walls, cpus = [], []
     with tempfile.TemporaryDirectory() as tmp:
         convert_dataset(root, version, Path(tmp) / "warm", config, splits=["all"], workers=workers)
         for i in range(repeat):
-            t0, c0 = time.perf_counter(), time.process_time()
+            t0, c0 = time.perf_counter(), _cpu_all()
             m = convert_dataset(root, version, Path(tmp) / f"r{i}", config, splits=["all"], workers=workers)
             n = sum(1 for k in m["keyframes"].values() if k["status"] == "done")
             walls.append((time.perf_counter() - t0) / n)
-            cpus.append((time.process_time() - c0) / n)
-    return {"keyframes": n, "wall_per_kf": statistics.median(walls), "cpu_per_kf_main_process": statistics.median(cpus)}
+            cpus.append((_cpu_all() - c0) / n)
+        size = sum(f.stat().st_size for f in (Path(tmp) / "r0").rglob("*") if f.is_file() and ".work" not in f.parts)
+    return {
+        "keyframes": n,
+        "wall_per_kf": statistics.median(walls),
+        "cpu_per_kf": statistics.median(cpus),
+        "bytes_per_kf": size / n,
+        "peak_rss_mb": max(resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+        / 1024,
+    }
+
+
+BASELINE_SCRIPT = r"""
+import json, resource, sys, tempfile, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+from pointglip_data.convert import ConvertConfig, class_map, convert_dataset
+from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
+from pointglip_data.nuscenes import open_dataset
+root, version, repeat, fmt = sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
+reader = open_dataset(root, version)
+config = ConvertConfig()
+classes = class_map(config.classes, reader.category_names)
+kfs = list(reader.keyframes())
+buffers = DepthBuffers()
+process_keyframe(kfs[0], reader.load_lidar(kfs[0].lidar), config, classes, buffers)
+cpus = []
+for _ in range(repeat):
+    c0 = time.process_time()
+    for kf in kfs:
+        process_keyframe(kf, reader.load_lidar(kf.lidar), config, classes, buffers)
+    cpus.append((time.process_time() - c0) / len(kfs))
+out = {"compute_cpu_per_kf": sorted(cpus)[len(cpus) // 2]}
+cfg = ConvertConfig(format=fmt)
+with tempfile.TemporaryDirectory() as tmp:
+    convert_dataset(root, version, Path(tmp) / "warm", cfg, splits=["all"])
+    cpus = []
+    for i in range(repeat):
+        c0 = time.process_time()
+        convert_dataset(root, version, Path(tmp) / f"r{i}", cfg, splits=["all"])
+        cpus.append((time.process_time() - c0) / len(kfs))
+    out["e2e_cpu_per_kf"] = sorted(cpus)[len(cpus) // 2]
+print(json.dumps(out))
+"""
+
+
+def baseline_rates(rev: str, root: Path, version: str, repeat: int, fmt: str) -> dict | None:
+    """Compute and end-to-end CPU seconds per keyframe of the package at git revision `rev` (one process)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "pointglip_data"], capture_output=True)
+        if archive.returncode:
+            print(archive.stderr.decode(), file=sys.stderr)
+            return None
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
+        proc = subprocess.run(
+            [sys.executable, "-c", BASELINE_SCRIPT, tmp, str(root), version, str(repeat), fmt],
+            capture_output=True,
+            text=True,
+        )
+    if proc.returncode:
+        print(proc.stderr, file=sys.stderr)
+        return None
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+TRAINVAL_KEYFRAMES = 34_149
+
+
+def dataset_rate(root: Path, version: str) -> dict:
+    """One end-to-end conversion of a whole dataset with the default settings, one process."""
+    with tempfile.TemporaryDirectory() as tmp:
+        # includes start-up (reading the tables, loading the cached compiled kernels), as a user would see it
+        t0, c0 = time.perf_counter(), _cpu_all()
+        m = convert_dataset(root, version, Path(tmp) / "out", ConvertConfig(), workers=1)
+        wall, cpu = time.perf_counter() - t0, _cpu_all() - c0
+    n = sum(1 for k in m["keyframes"].values() if k["status"] == "done")
+    return {"keyframes": n, "wall_s": wall, "cpu_s": cpu}
 
 
 def stage_profile(root: Path, version: str, config: ConvertConfig) -> list[tuple[str, float]]:
@@ -155,6 +254,7 @@ def stage_profile(root: Path, version: str, config: ConvertConfig) -> list[tuple
     classes = class_map(config.classes, reader.category_names)
     kfs = list(reader.keyframes())
     buffers = DepthBuffers()
+    process_keyframe(kfs[0], reader.load_lidar(kfs[0].lidar), config, classes, buffers)  # load the kernels
     prof = cProfile.Profile()
     prof.enable()
     for kf in kfs:
@@ -165,9 +265,11 @@ def stage_profile(root: Path, version: str, config: ConvertConfig) -> list[tuple
         "load_pcd_bin": "read .pcd.bin",
         "prepare_points": "clean + cap points",
         "ring_pair_indices": "ring neighbours for densification (sort + pairs)",
-        "project_densify_splat": "per camera: transform, densify (K=5), project, splat 4x4 (one compiled pass)",
+        "project_densify_splat_into": "per camera: transform, densify (K=5), project, splat 4x4 (compiled)",
+        "depth_map": "per camera: clear the reused map where the last keyframe wrote it",
         "count_points_in_boxes": "points in 3D boxes per camera",
-        "convex_bounds_in_image": "2D boxes (hull x image)",
+        "image_bounds": "2D boxes (hull x image)",
+        "to": "camera transforms",
         "visible_fractions": "occlusion culling",
     }
     total = sum(v[3] for k, v in stats.items() if k[2] == "process_keyframe")
@@ -187,13 +289,14 @@ def encoders(root: Path, version: str) -> list[tuple[str, float, float]]:
     depth = res.views[0].depth_map
     q = quantise_depth(depth)
     rows = []
+    rows_skipped: list[str] = []
 
     def bench(name: str, fn) -> None:  # noqa: ANN001
         fn()
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time: steadier than wall time on a shared machine
         for _ in range(10):
             out = fn()
-        rows.append((name, 1000 * (time.perf_counter() - t0) / 10, len(out) / 1024))
+        rows.append((name, 1000 * (time.process_time() - t0) / 10, len(out) / 1024))
 
     for level in (0, 1, 3, 6, 9):
         bench(
@@ -206,15 +309,41 @@ def encoders(root: Path, version: str) -> list[tuple[str, float, float]]:
             ".png", q, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
         )[1],
     )
-    bench("16-bit PNG as written (encode_depth_png)", lambda: encode_depth_png(depth))
-    img = render_depth(depth, "inverse", 2.0, 80.0)
-    bench("8-bit 3-channel rendering + PNG", lambda: encode_png(render_depth(depth, "inverse", 2.0, 80.0)))
-    bench("8-bit 3-channel PNG only", lambda: cv2.imencode(".png", img, PNG_PARAMS)[1])
-    bench("8-bit JPEG q=95 (lossy; not used)", lambda: cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])[1])
     bench(
-        "sparse .npz, all 6 cameras / 6",
-        lambda: encode_sparse(res.views, 4, 4, "weighted")[: len(encode_sparse(res.views, 4, 4, "weighted")) // 6],
+        "16-bit PNG as written (encode_depth_png: png.py, ISA-L level 1, Sub filter)", lambda: encode_depth_png(depth)
     )
+    img = render_depth(depth, "inverse", 2.0, 80.0)
+    bench(
+        "8-bit 3-channel rendering + PNG, OpenCV (before)",
+        lambda: cv2.imencode(".png", render_depth(depth, "inverse", 2.0, 80.0), PNG_PARAMS)[1],
+    )
+    bench(
+        "8-bit 3-channel rendering + PNG as written (encode_rendering_png)",
+        lambda: encode_rendering_png(depth, "inverse", 2.0, 80.0),
+    )
+    bench("8-bit 3-channel PNG only, OpenCV level 1", lambda: cv2.imencode(".png", img, PNG_PARAMS)[1])
+    lines = np.empty((q.shape[0], 1 + 2 * q.shape[1]), np.uint8)
+    _depth_rows(depth, lines)
+    raw = lines.tobytes()
+    bench("16-bit rows only (quantise + Sub filter, compiled)", lambda: (_depth_rows(depth, lines), raw)[1])
+    bench("deflate of those rows: zlib level 1", lambda: zlib.compress(raw, 1))
+    for name, module, call in (
+        ("ISA-L (isal) level 1", "isal.isal_zlib", lambda m: m.compress(raw, 1)),
+        ("ISA-L (isal) level 3", "isal.isal_zlib", lambda m: m.compress(raw, 3)),
+        ("libdeflate (deflate) level 1", "deflate", lambda m: m.zlib_compress(raw, 1)),
+        ("libdeflate (deflate) level 6", "deflate", lambda m: m.zlib_compress(raw, 6)),
+        ("zlib-ng (zlib_ng) level 1", "zlib_ng.zlib_ng", lambda m: m.compress(raw, 1)),
+    ):
+        try:
+            mod = importlib.import_module(module)
+        except ImportError:
+            rows_skipped.append(name)
+            continue
+        bench(f"deflate of those rows: {name}", lambda mod=mod, call=call: call(mod))
+    bench("8-bit JPEG q=95 (lossy; not used)", lambda: cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])[1])
+    bench("sparse .npz (format 2), the whole keyframe (6 cameras)", lambda: encode_sparse(res.views, 4, 4, "weighted"))
+    for name in rows_skipped:
+        rows.append((f"{name}: not installed", float("nan"), float("nan")))
     return rows
 
 
@@ -230,16 +359,27 @@ def devkit_rate(root: Path, version: str, python: str, repeat: int) -> dict | No
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+SECTIONS = ("baseline", "compute", "e2e", "devkit", "profile", "encoders", "dataset")
+
+
+def _rate(r: dict | None, key: str = "wall_per_kf") -> str:
+    return f"{1 / r[key]:.1f} kf/s" if r else "n/a"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--synthetic", type=Path, default=Path(tempfile.gettempdir()) / "pointglip-bench-synth")
     ap.add_argument("--real", type=Path, default=ROOT.parent / "shared" / "fixtures" / "nuscenes-real")
+    ap.add_argument("--dataset", type=Path, default=Path(tempfile.gettempdir()) / "pointglip-bench-synth-200")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--baseline", default=None, help="git revision to time side by side (e.g. the last release)")
+    ap.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {', '.join(SECTIONS)}")
     ap.add_argument(
         "--devkit-python",
         default=os.environ.get("POINTGLIP_DEVKIT_PYTHON", str(ROOT / ".venv-devkit" / "bin" / "python")),
     )
     args = ap.parse_args()
+    sections = set(args.sections.split(","))
     if not (args.synthetic / "v1.0-synth").exists():
         from pointglip_data.synth import SynthConfig, generate
 
@@ -249,65 +389,96 @@ def main() -> None:
         datasets.append(("real fixture", args.real, "v1.0-mini"))
     full, reduced = ConvertConfig(), ConvertConfig(interp_points=0)
     print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at start\n")
-    print("| dataset | job | pointglip-data | devkit way | ratio |")
+    results: dict = {}
+    print("| dataset | job | pointglip-data | baseline / devkit way | ratio |")
     print("|---|---|---|---|---|")
-    results = {}
     for name, root, version in datasets:
-        c1 = compute_rate(root, version, full, args.repeat)
-        c0 = compute_rate(root, version, reduced, args.repeat)
-        c2 = compute_rate_workers(root, version, full, 2, args.repeat)
-        e1 = end_to_end_rate(root, version, full, 1, args.repeat)
-        e2 = end_to_end_rate(root, version, full, 2, args.repeat)
-        es = end_to_end_rate(root, version, ConvertConfig(format="sparse"), 1, args.repeat)
-        eh = end_to_end_rate(root, version, ConvertConfig(scale=0.5), 1, args.repeat)
-        dk = devkit_rate(root, version, args.devkit_python, args.repeat)
-        results[name] = {
-            "compute_1": c1,
-            "compute_k0": c0,
-            "compute_2": c2,
-            "e2e_1": e1,
-            "e2e_2": e2,
-            "e2e_sparse": es,
-            "e2e_half": eh,
-            "devkit": dk,
-        }
+        r = results[name] = {}
+        if "compute" in sections:
+            r["compute_1"] = c1 = compute_rate(root, version, full, args.repeat)
+            r["compute_k0"] = c0 = compute_rate(root, version, reduced, args.repeat)
+            r["compute_2"] = c2 = compute_rate_workers(root, version, full, 2, args.repeat)
+        if "baseline" in sections and args.baseline:
+            r["baseline"] = base = baseline_rates(args.baseline, root, version, args.repeat, "png")
+            if base and "compute" in sections:
+                cb = base["compute_cpu_per_kf"]
+                print(
+                    f"| {name} | compute, 1 process, K=5, CPU | {_rate(c1, 'cpu_per_kf')} | "
+                    f"{1 / cb:.1f} kf/s ({args.baseline}) | **{cb / c1['cpu_per_kf']:.1f}x** |"
+                )
+        if "compute" in sections:
+            print(f"| {name} | compute, 1 process, K=5 | {_rate(c1)} wall, {_rate(c1, 'cpu_per_kf')} cpu | | |")
+            print(f"| {name} | compute, 1 process, K=0 | {_rate(c0)} wall, {_rate(c0, 'cpu_per_kf')} cpu | | |")
+            print(f"| {name} | compute, 2 workers, K=5 | {_rate(c2)} wall | | |")
+        if "e2e" in sections:
+            jobs = {
+                "e2e_1": ("end to end, PNG + renderings 1600x900 (defaults), 1 process", full, 1),
+                "e2e_2": ("end to end, PNG + renderings 1600x900 (defaults), 2 workers", full, 2),
+                "e2e_none": (
+                    "end to end, 16-bit PNG only (--renderings none), 1 process",
+                    ConvertConfig(renderings="none"),
+                    1,
+                ),
+                "e2e_none_2": (
+                    "end to end, 16-bit PNG only (--renderings none), 2 workers",
+                    ConvertConfig(renderings="none"),
+                    2,
+                ),
+                "e2e_sparse": ("end to end, --format sparse, 1 process", ConvertConfig(format="sparse"), 1),
+                "e2e_half": (
+                    "end to end, PNG + renderings 800x450 (--scale 0.5), 1 process",
+                    ConvertConfig(scale=0.5),
+                    1,
+                ),
+            }
+            base = r.get("baseline")
+            for key, (label, cfg, workers) in jobs.items():
+                e = r[key] = end_to_end_rate(root, version, cfg, workers, args.repeat)
+                cell = f"{_rate(e)} wall, {_rate(e, 'cpu_per_kf')} per CPU-s, {e['bytes_per_kf'] / 1024:.0f} KiB/kf"
+                ratio = ""
+                if key == "e2e_1" and base:
+                    cell_b = f"{1 / base['e2e_cpu_per_kf']:.1f} kf/s per CPU-s ({args.baseline})"
+                    ratio = f"**{base['e2e_cpu_per_kf'] / e['cpu_per_kf']:.1f}x** cpu"
+                else:
+                    cell_b = ""
+                print(f"| {name} | {label} | {cell}, peak RSS {e['peak_rss_mb']:.0f} MB | {cell_b} | {ratio} |")
+        if "devkit" in sections and "compute" in sections:
+            dk = r["devkit"] = devkit_rate(root, version, args.devkit_python, args.repeat)
+            if dk:
+                print(
+                    f"| {name} | the devkit way (K=0) against compute K=0 | {_rate(c0)} wall | {_rate(dk)} wall | "
+                    f"{dk['wall_per_kf'] / c0['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c0['cpu_per_kf']:.1f}x cpu |"
+                )
+                print(
+                    f"| {name} | the devkit way (K=0) against compute K=5 | {_rate(c1)} wall | {_rate(dk)} wall | "
+                    f"{dk['wall_per_kf'] / c1['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c1['cpu_per_kf']:.1f}x cpu |"
+                )
+    if "dataset" in sections:
+        if not (args.dataset / "v1.0-synth").exists():
+            from pointglip_data.synth import SynthConfig, generate
 
-        def rate(r: dict, key: str = "wall_per_kf") -> str:
-            return f"{1 / r[key]:.1f} kf/s" if r else "n/a"
-
-        dk_cell = f"{rate(dk)} wall, {rate(dk, 'cpu_per_kf')} cpu" if dk else "n/a"
-        print(f"| {name} | compute, 1 process, K=5 | {rate(c1)} wall, {rate(c1, 'cpu_per_kf')} cpu | | |")
-        print(
-            f"| {name} | compute, 1 process, K=0 (the devkit way's job) | {rate(c0)} wall, {rate(c0, 'cpu_per_kf')} cpu | {dk_cell} | "
-            + (
-                f"{dk['wall_per_kf'] / c0['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c0['cpu_per_kf']:.1f}x cpu |"
-                if dk
-                else "|"
+            generate(
+                SynthConfig(scenes=10, samples_per_scene=20, sweeps=False, camera_images=False), args.dataset, workers=2
             )
-        )
-        if dk:
-            print(
-                f"| {name} | compute, K=5 vs the devkit way (K=0) | {rate(c1)} wall | {rate(dk)} wall | {dk['wall_per_kf'] / c1['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c1['cpu_per_kf']:.1f}x cpu |"
-            )
-        print(f"| {name} | compute, 2 workers, K=5 | {rate(c2)} wall | | |")
+        d = results["dataset"] = dataset_rate(args.dataset, "v1.0-synth")
+        per_core = d["keyframes"] / d["cpu_s"]
         print(
-            f"| {name} | end to end, PNG 1600x900, 1 process | {rate(e1)} wall, {rate(e1, 'cpu_per_kf_main_process')} cpu | | |"
+            f"\nwhole dataset: {d['keyframes']} synthetic keyframes, defaults (PNG + renderings, 1600x900), one process:"
+            f" {d['keyframes'] / d['wall_s']:.1f} kf/s wall, {per_core:.1f} kf/s per CPU-second; nuScenes trainval"
+            f" ({TRAINVAL_KEYFRAMES:,} keyframes), assuming linear scaling with --workers:"
         )
-        print(f"| {name} | end to end, PNG 1600x900, 2 workers | {rate(e2)} wall | | |")
-        print(
-            f"| {name} | end to end, PNG 800x450 (--scale 0.5), 1 process | {rate(eh)} wall, {rate(eh, 'cpu_per_kf_main_process')} cpu | | |"
-        )
-        print(
-            f"| {name} | end to end, --format sparse, 1 process | {rate(es)} wall, {rate(es, 'cpu_per_kf_main_process')} cpu | | |"
-        )
-    print("\nwhere the time goes (synthetic, compute, ms per keyframe, cProfile):\n")
-    print("| stage | ms |\n|---|---|")
-    for stage, ms in stage_profile(args.synthetic, "v1.0-synth", full):
-        print(f"| {stage} | {ms:.1f} |")
-    print("\nencoders (one 1600x900 camera map):\n")
-    print("| encoder | ms | KiB |\n|---|---|---|")
-    for enc, ms, kib in encoders(args.synthetic, "v1.0-synth"):
-        print(f"| {enc} | {ms:.1f} | {kib:.0f} |")
+        for cores in (1, 8, 32):
+            print(f"  {cores:>2} cores: {TRAINVAL_KEYFRAMES / (per_core * cores) / 60:.1f} min")
+    if "profile" in sections:
+        print("\nwhere the time goes (synthetic, compute, ms per keyframe, cProfile):\n")
+        print("| stage | ms |\n|---|---|")
+        for stage, ms in stage_profile(args.synthetic, "v1.0-synth", full):
+            print(f"| {stage} | {ms:.1f} |")
+    if "encoders" in sections:
+        print("\nencoders (one 1600x900 camera map):\n")
+        print("| encoder | ms | KiB |\n|---|---|---|")
+        for enc, ms, kib in encoders(args.synthetic, "v1.0-synth"):
+            print(f"| {enc} | {ms:.1f} | {kib:.0f} |")
     print(f"\nload average {os.getloadavg()[0]:.1f} at the end")
     print("\n" + json.dumps(results))
 
