@@ -254,3 +254,14 @@ def test_bf16_autocast_runs_on_the_cpu_and_saves_float32(gd_dir, toy_data, tmp_p
     result = run(tiny(gd_dir, epochs=1, min_steps_per_epoch=2, amp="bf16", device="cpu"), toy_data, tmp_path / "b")
     assert result.epochs_run == 1 and np.isfinite(result.metrics[0]["loss"])
     assert {t.dtype for t in tensors(tmp_path / "b" / "last").values()} == {torch.float32}
+
+
+def test_mm_grounding_dino_fine_tunes_and_detects(toy_data, tmp_path):
+    from pointglip_data.detector.backends.hf_grounding_dino import GroundingDinoBackend
+
+    weights = save_tiny_grounding_dino(tmp_path / "mm", mm=True)
+    result = run(tiny(weights, epochs=1, min_steps_per_epoch=2), toy_data, tmp_path / "r")
+    assert result.epochs_run == 1
+    backend = GroundingDinoBackend(tmp_path / "r" / "best", "cpu")
+    assert type(backend.model).__name__ == "MMGroundingDinoForObjectDetection"
+    assert backend.predict(load_coco(toy_data.val).images[:1], ["car", "truck"])[0].scores.shape == (40,)

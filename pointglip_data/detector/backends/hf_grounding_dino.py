@@ -21,12 +21,14 @@ class GroundingDinoBackend:
     class_names = None  # open vocabulary
 
     def __init__(self, weights: str | Path, device: str | None = None) -> None:
-        from pointglip_data.detector.backends.hf_common import load_hf_folder
-        from pointglip_data.detector.finetune.model import FinetuneRecord, load_prompt_offset, read_record
-
-        self.model, self.processor, self.device = load_hf_folder(
-            weights, "grounding-dino", "GroundingDinoForObjectDetection", device
+        from pointglip_data.detector.finetune.model import (
+            FinetuneRecord,
+            load_grounding_dino,
+            load_prompt_offset,
+            read_record,
         )
+
+        self.model, self.processor, self.device = load_grounding_dino(weights, device)  # MM-Grounding-DINO too
         self.record = read_record(weights) or FinetuneRecord("rendering", (), None)
         load_prompt_offset(weights, self.model)
 

@@ -41,7 +41,6 @@ torch = require("torch", "detector")
 
 RUN_ENTRIES = ("config.json", "metrics.json", "best", "last")
 STATE_FILE = "training_state.pt"
-MODEL_TYPE, MODEL_CLASS = "grounding-dino", "GroundingDinoForObjectDetection"
 
 
 def lr_factor(step: int, total: int, warmup: int) -> float:
@@ -146,8 +145,13 @@ def finetune(
 
 def _setup(cfg, dist, train_json, val_json, images_root, out_dir, val_images_root, resume, overwrite) -> _Run:  # noqa: ANN001
     """Check data, weights, caption and run folder before anything is written; build model, optimiser, scaler."""
-    from pointglip_data.detector.backends.hf_common import load_hf_folder
-    from pointglip_data.detector.finetune.model import PromptOffset, load_prompt_offset, param_groups, set_trainable
+    from pointglip_data.detector.finetune.model import (
+        PromptOffset,
+        load_grounding_dino,
+        load_prompt_offset,
+        param_groups,
+        set_trainable,
+    )
 
     device = pick_device(cfg, dist.local_rank)
     if device.type == "cuda":
@@ -164,7 +168,7 @@ def _setup(cfg, dist, train_json, val_json, images_root, out_dir, val_images_roo
         "images": str(Path(images_root).resolve()) if images_root else None,
         "weights": str(Path(cfg.weights).resolve()),
     }
-    model, processor, _ = load_hf_folder(cfg.weights, MODEL_TYPE, MODEL_CLASS, "cpu")
+    model, processor, _ = load_grounding_dino(cfg.weights, "cpu")
     max_len = int(model.config.max_text_len)
     names = tuple(data.class_names)
     fin.check_caption(fin.encode_caption(processor.tokenizer, names, max_len), max_len)
@@ -182,7 +186,7 @@ def _setup(cfg, dist, train_json, val_json, images_root, out_dir, val_images_roo
     )
     dist.barrier()  # rank 0 has cleared an --overwrite folder
     if state is not None:  # weights (and the prompt offset) come from last/, the rest from its training state
-        model, processor, _ = load_hf_folder(out / "last", MODEL_TYPE, MODEL_CLASS, "cpu")
+        model, processor, _ = load_grounding_dino(out / "last", "cpu")
     model.config.auxiliary_loss = cfg.aux_loss
     prompt = None
     if cfg.tune == "prompt":

@@ -30,6 +30,27 @@ BACKBONE_PREFIX = "model.backbone."
 TEXT_PREFIX = "model.text_backbone."
 
 
+# The transformers classes of Grounding DINO's family (same modules, labels and loss), by config model_type.
+GROUNDING_DINO_CLASSES = {
+    "grounding-dino": "GroundingDinoForObjectDetection",
+    "mm-grounding-dino": "MMGroundingDinoForObjectDetection",  # MM-Grounding-DINO (mmdetection's, O365/GoldG/...)
+}
+
+
+def load_grounding_dino(folder: str | Path, device: str | None) -> tuple[Any, Any, Any]:
+    """(model, processor, device) of a Grounding DINO or MM-Grounding-DINO folder, offline (`hf_common`); a folder of
+    another architecture raises ModelError naming what it holds."""
+    from pointglip_data.detector.backends.hf_common import load_hf_folder
+
+    path = Path(folder) / "config.json"
+    found = None
+    if path.is_file():
+        doc = read_json(path, error=ModelError, what="model config")
+        found = doc.get("model_type") if isinstance(doc, dict) else None
+    model_type = found if found in GROUNDING_DINO_CLASSES else "grounding-dino"
+    return load_hf_folder(folder, model_type, GROUNDING_DINO_CLASSES[model_type], device)
+
+
 class PromptOffset(nn.Module):
     """GLIP's prompt tuning: a learned (T, d_model) offset, zero at the start, added to the prompt's token features
     where they enter the fusion encoder (the output of Grounding DINO's `text_projection`), for one fixed caption."""

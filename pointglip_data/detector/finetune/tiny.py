@@ -24,8 +24,11 @@ def bert_like_vocab() -> list[str]:
     return vocab
 
 
-def save_tiny_grounding_dino(folder: Path, *, seed: int = 0, dropout: float = 0.1, max_text_len: int = 32) -> Path:
-    """save_pretrained of a ~0.2 M-parameter Grounding DINO and its processor (64-96 px inputs) into `folder`."""
+def save_tiny_grounding_dino(
+    folder: Path, *, seed: int = 0, dropout: float = 0.1, max_text_len: int = 32, mm: bool = False
+) -> Path:
+    """save_pretrained of a ~0.2 M-parameter Grounding DINO (`mm`: MM-Grounding-DINO) and its processor (64-96 px
+    inputs) into `folder`."""
     import torch
 
     from pointglip_data.detector.text import quiet_transformers
@@ -44,7 +47,12 @@ def save_tiny_grounding_dino(folder: Path, *, seed: int = 0, dropout: float = 0.
     torch.manual_seed(seed)
     vocab = bert_like_vocab()
     tokenizer = BertTokenizer(vocab={w: i for i, w in enumerate(vocab)})
-    cfg = GroundingDinoConfig(
+    config_class, model_class = GroundingDinoConfig, GroundingDinoForObjectDetection
+    if mm:
+        from transformers import MMGroundingDinoConfig, MMGroundingDinoForObjectDetection
+
+        config_class, model_class = MMGroundingDinoConfig, MMGroundingDinoForObjectDetection
+    cfg = config_class(
         backbone_config=SwinConfig(
             image_size=64,
             embed_dim=8,
@@ -85,7 +93,7 @@ def save_tiny_grounding_dino(folder: Path, *, seed: int = 0, dropout: float = 0.
         fusion_dropout=dropout,
     )
     folder.mkdir(parents=True, exist_ok=True)
-    GroundingDinoForObjectDetection(cfg).save_pretrained(folder)
+    model_class(cfg).save_pretrained(folder)
     image_processor = GroundingDinoImageProcessorPil(size={"shortest_edge": 64, "longest_edge": 96})
     GroundingDinoProcessor(image_processor=image_processor, tokenizer=tokenizer).save_pretrained(folder)
     return folder
