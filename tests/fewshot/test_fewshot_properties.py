@@ -9,7 +9,7 @@ from __future__ import annotations
 import warnings
 from collections import Counter, defaultdict
 
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from pointglip_data.errors import UsageError
@@ -250,19 +250,52 @@ def test_same_seed_same_bytes_whatever_the_record_order(coco, protocol, seed, da
         assert dumps_json({**a.coco, "info": None}) == dumps_json({**b.coco, "info": None})
 
 
+def _box(ann_id: int, image_id: int, category_id: int) -> dict:
+    return {
+        "id": ann_id,
+        "image_id": image_id,
+        "category_id": category_id,
+        "bbox": [1.0, 2.0, 3.5, 4.0],
+        "area": 14.0,
+        "iscrowd": 0,
+    }
+
+
+# Class 1 is in both images, but class 2 is only in image 1 and class 3 only in image 2: every 1-shot split is both
+# images, whatever the seed. Counting "images that hold class 1" (2 > 1) took it for a choice.
+FORCED_BY_OTHER_CLASSES = {
+    "images": [{"id": i, "file_name": f"img{i}.png", "width": 64, "height": 48, "sample_token": "s0"} for i in (1, 2)],
+    "annotations": [_box(1, 2, 1), _box(2, 2, 1), _box(3, 1, 1), _box(4, 1, 2), _box(5, 2, 3)],
+    "categories": [{"id": c, "name": f"class{c}"} for c in (1, 2, 3)],
+}
+
+
+def free_choices(coco, protocol: str) -> int:
+    """How many different splits the seed can pick between, as a lower bound that no other class can take away.
+
+    percent: 1 image of n, n choices. instances / images (K = 1): the most images any class could be picked from
+    that hold no other class (a pick another class forces may also satisfy this one, so impure images do not count).
+    """
+    if protocol == "percent":
+        return len(coco["images"])
+    counts, _ = source_index(coco)
+
+    def can_pick(n: int) -> bool:  # single-box images (instances), any image holding the class (images)
+        return n == 1 if protocol == "instances" else n >= 1
+
+    has_crowd = {a["image_id"] for a in coco["annotations"] if a["iscrowd"]}
+    pure = {i: next(iter(n)) for i, n in counts.items() if len(+n) == 1 and i not in has_crowd}
+    return max(
+        (sum(1 for i, c in pure.items() if c == cat["id"] and can_pick(counts[i][c])) for cat in coco["categories"]),
+        default=0,
+    )
+
+
 @PROPS
 @given(coco=coco_files(max_images=14), protocol=st.sampled_from(["instances", "images", "percent"]))
+@example(coco=FORCED_BY_OTHER_CLASSES, protocol="images")
 def test_different_seeds_give_different_splits(coco, protocol):
-    counts, _ = source_index(coco)
-    if protocol == "percent":
-        choices = len(coco["images"])  # 1 image of n >= 2: n possible splits
-    else:
-        # Images that can be a class's 1-shot pick: single-box images (instances), any image holding it (images).
-        def can_pick(n: int) -> bool:
-            return n == 1 if protocol == "instances" else n >= 1
-
-        choices = max(sum(1 for n in counts.values() if can_pick(n[c["id"]])) for c in coco["categories"])
-    if choices < 2:
+    if free_choices(coco, protocol) < 2:
         return
     n = len(coco["images"])
     pct = 100.0 / n if protocol == "percent" else 1
