@@ -72,9 +72,12 @@ def max_diff(a, b) -> float:  # noqa: ANN001
 
 
 def sizes(data: Path) -> dict:
+    """Samples and predictions, counted without parsing the results file (the generator writes one
+    "sample_token" key per box): this process stays small."""
     samples = len(json.loads((data / VERSION / "sample.json").read_text()))
-    res = json.loads((data / "results.json").read_text())["results"]
-    return {"samples": samples, "predictions": sum(map(len, res.values()))}
+    with open(data / "results.json", "rb") as fh:
+        boxes = sum(chunk.count(b'"sample_token"') for chunk in iter(lambda: fh.read(1 << 24), b""))
+    return {"samples": samples, "predictions": boxes}
 
 
 def main() -> None:

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import orjson
 
@@ -105,7 +106,7 @@ def load_results(
         try:
             top = _parse(top_text)
             if isinstance(top, dict) and top.get("results") == {}:
-                pieces = (_parse(b"{" + raw[a:b] + b"}") for a, b in spans)
+                pieces = (b"{" + raw[a:b] + b"}" for a, b in spans)  # decoded (typed, or parsed) one by one
                 return _validate(top, pieces, str(p), sample_tokens, max_boxes_per_sample)
         except _Unparsable:
             pass
@@ -169,7 +170,12 @@ def _validate(
     counts_parts: list[np.ndarray] = []
     column_parts: list[dict[str, np.ndarray]] = []
     for piece in pieces:
-        t, c, cols = _parse_boxes(piece, "results", fail, max_boxes_per_sample, open_vocabulary=False)
+        typed = _typed_columns(piece, max_boxes_per_sample) if isinstance(piece, bytes) else None
+        if typed is None:
+            if isinstance(piece, bytes):
+                piece = _parse(piece)
+            typed = _parse_boxes(piece, "results", fail, max_boxes_per_sample, open_vocabulary=False)
+        t, c, cols = typed
         tokens += t
         counts_parts.append(c)
         column_parts.append(cols)
@@ -223,6 +229,67 @@ def _check_split(tokens: list[str], split: Sequence[str], fail) -> None:
             f"results: sample {missing[0]!r} of the split is missing{more}; every sample of the split must be present "
             "(an empty list where there are no boxes), as the devkit requires"
         )
+
+
+class _Box(msgspec.Struct, gc=False):
+    """One well-formed box entry, as msgspec decodes it (unknown fields ignored, as the devkit does)."""
+
+    sample_token: str
+    translation: tuple[float, float, float]
+    size: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    velocity: tuple[float, float]
+    detection_name: str
+    detection_score: float
+    attribute_name: str
+    num_pts: int = -1
+    pointglip: dict[str, Any] | None = None
+
+
+_TYPED = msgspec.json.Decoder(dict[str, list[_Box]])
+_LABEL = {name: k for k, name in enumerate(DETECTION_NAMES)}
+_ATTRIBUTE = {name: k - 1 for k, name in enumerate(("", *ATTRIBUTE_NAMES))}
+
+
+def _typed_columns(text: bytes, max_boxes: int | None) -> tuple[list[str], np.ndarray, dict[str, np.ndarray]] | None:
+    """The fast path of `_parse_boxes` for a piece of `results` as JSON text: typed decoding straight into small
+    structs (msgspec), then arrays. Returns None at the first thing that is not a valid entry; `_parse_boxes` then
+    re-reads the piece and names the problem."""
+    try:
+        results = _TYPED.decode(text)
+    except (msgspec.ValidationError, msgspec.DecodeError):
+        return None
+    tokens = list(results)
+    lists = list(results.values())
+    counts = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
+    if max_boxes is not None and len(counts) and counts.max() > max_boxes:
+        return None
+    boxes = list(itertools.chain.from_iterable(lists))
+    n = len(boxes)
+    expected = list(itertools.chain.from_iterable(itertools.repeat(t, int(c)) for t, c in zip(tokens, counts)))
+    if list(map(operator.attrgetter("sample_token"), boxes)) != expected:
+        return None
+    columns: dict[str, np.ndarray] = {}
+    for name, width in _VECTORS:
+        flat = itertools.chain.from_iterable(map(operator.attrgetter(name), boxes))
+        columns[name] = np.fromiter(flat, dtype=np.float64, count=n * width).reshape(n, width)
+    columns["detection_score"] = np.fromiter(map(operator.attrgetter("detection_score"), boxes), np.float64, count=n)
+    finite = all(np.isfinite(columns[k]).all() for k in ("translation", "size", "rotation", "velocity"))
+    if not (finite and np.isfinite(columns["detection_score"]).all() and (columns["size"] > 0).all()):
+        return None
+    if (np.abs(np.linalg.norm(columns["rotation"], axis=1) - 1.0) > UNIT_TOLERANCE).any():
+        return None
+    try:
+        columns["label"] = np.fromiter(
+            map(_LABEL.__getitem__, map(operator.attrgetter("detection_name"), boxes)), np.int64, count=n
+        )
+        columns["attribute"] = np.fromiter(
+            map(_ATTRIBUTE.__getitem__, map(operator.attrgetter("attribute_name"), boxes)), np.int64, count=n
+        )
+    except KeyError:
+        return None
+    columns["num_pts"] = np.fromiter(map(operator.attrgetter("num_pts"), boxes), np.int64, count=n)
+    return tokens, counts, columns
 
 
 def _parse_boxes(
