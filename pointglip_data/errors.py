@@ -1,7 +1,10 @@
 """The exception hierarchy. The CLI turns each into a one-line message and an exit code.
 
 Every error names where the problem is (file, table, token, field) in its message, so a user can fix the input
-without reading a traceback.
+without reading a traceback. Each class also derives from the builtin exception a Python caller would expect
+(`UsageError` and the format errors are `ValueError`s, `MissingDependencyError` is an `ImportError`), so library
+users can catch either; code that catches a builtin around a call that may raise one of these must re-raise
+`PointglipError` first.
 """
 
 from __future__ import annotations
@@ -13,49 +16,52 @@ class PointglipError(Exception):
     exit_code = 1
 
 
-class UsageError(PointglipError):
+class UsageError(PointglipError, ValueError):
     """An option or argument that cannot work (K <= 0, a percent outside (0, 100], an unknown class name)."""
 
     exit_code = 2
 
 
-class DatasetFormatError(PointglipError):
+class DatasetFormatError(PointglipError, ValueError):
     """A nuScenes dataroot that is missing, malformed or inconsistent (a table, a token, a field, a .pcd.bin)."""
 
     exit_code = 3
 
 
-class CocoFormatError(PointglipError):
+class CocoFormatError(PointglipError, ValueError):
     """A COCO ground-truth or results file that is not what it claims to be."""
 
     exit_code = 4
 
 
 class OutputError(PointglipError):
-    """An output location that cannot be written, or that holds results made with other settings."""
+    """An output location that cannot be written, or that holds results made with other settings.
+
+    Not an `OSError`: most are refusals (an existing file without --overwrite, another run's settings), and library
+    code wraps `OSError`s into it, which a subclass would make ambiguous."""
 
     exit_code = 5
 
 
-class ModelError(PointglipError):
+class ModelError(PointglipError, ValueError):
     """A checkpoint, weights folder or prompt that the detector cannot use."""
 
     exit_code = 6
 
 
-class PoseInputError(PointglipError):
+class PoseInputError(PointglipError, ValueError):
     """An RGB-D frame, intrinsics, box, mesh or template that pose estimation cannot use."""
 
     exit_code = 7
 
 
-class MissingDependencyError(PointglipError):
+class MissingDependencyError(PointglipError, ImportError):
     """An optional dependency (an extra such as `pose` or `detector`) that is not installed."""
 
     exit_code = 8
 
 
-class ResultsFormatError(PointglipError):
+class ResultsFormatError(PointglipError, ValueError):
     """A nuScenes detection results file (3D boxes, `boxes3d.json`) that is malformed or does not fit the split."""
 
     exit_code = 9

@@ -150,6 +150,8 @@ def parse_int_list(text: str, what: str, *, limit: int = MAX_LIST_VALUES) -> tup
                 out.append(int(part))
                 if len(out) > limit:
                     raise UsageError(f"{what}: more than {limit:,} values; one run takes at most {limit:,}")
+        except UsageError:
+            raise  # a UsageError is a ValueError too: keep its own message
         except ValueError:
             raise UsageError(f"{what}: '{part}' is not an integer or a range like 0-9") from None
     return tuple(dict.fromkeys(out))
