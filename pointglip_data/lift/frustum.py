@@ -44,6 +44,8 @@ class EgoBoxes:
     coverage: np.ndarray  # (D,) fraction of the box's grid cells with a cluster point
     from_prior: np.ndarray  # (D,) bool: no lidar point; depth from the box height and the prior height
     cluster_xy: np.ndarray  # (D, 2) bird's-eye centroid of the object's points (NaN without points)
+    object_det: np.ndarray  # (S,) the object points as (detection, row of the cloud) pairs: what a refit needs
+    object_row: np.ndarray  # (S,)
 
 
 def frustum_pairs(
@@ -278,7 +280,11 @@ def lift_boxes(
         yaw = np.where(from_prior, 0.0, yaw)
         quality = np.where(from_prior, config.prior_quality, quality)
         ok = ok | from_prior
-    return EgoBoxes(ok, center, size, yaw, quality, num * ~from_prior, cov, from_prior, cluster_xy)
+    if config.method == "baseline":
+        obj_det, obj_row = np.zeros(0, np.int64), np.zeros(0, np.int64)
+    else:
+        obj_det, obj_row = obj, pairs.row[sel]
+    return EgoBoxes(ok, center, size, yaw, quality, num * ~from_prior, cov, from_prior, cluster_xy, obj_det, obj_row)
 
 
 def _coverage(pairs: FrustumPairs, xyxy: np.ndarray, num_dets: int, g: int) -> np.ndarray:

@@ -17,25 +17,26 @@ def merge_across_cameras(
     camera: np.ndarray,
     score: np.ndarray,
     min_distance: float,
-) -> np.ndarray:
-    """Keep mask (B,): greedy by score, a box is dropped when a better-scored box of the same class from another
+) -> tuple[np.ndarray, np.ndarray]:
+    """Keep mask (B,) and owner (B,) (the box that absorbed each dropped box; itself for a kept one): greedy by score, a box is dropped when a better-scored box of the same class from another
     camera is the same object: their bird's-eye footprints overlap or their centres are within `min_distance`
     (two cameras that each see part of an object lift it to overlapping boxes)."""
     b = len(score)
     keep = np.ones(b, dtype=bool)
+    owner = np.arange(b)
     if b < 2:
-        return keep
+        return keep, owner
     cls = np.unique(np.asarray(names, dtype=object), return_inverse=True)[1].reshape(-1)
     near = np.hypot(*(center_xy[None, :, :] - center_xy[:, None, :]).transpose(2, 0, 1)) < min_distance
     overlap = footprints_overlap(center_xy, size_wlh[:, 1], size_wlh[:, 0], yaw)
     same = (near | overlap) & (cls[:, None] == cls[None, :]) & (camera[:, None] != camera[None, :])
     for i in np.argsort(-score, kind="stable"):  # one step per box, like torchvision's nms
         if keep[i]:
-            sup = same[i].copy()
+            sup = same[i] & keep & (score <= score[i])
             sup[i] = False
-            keep &= ~(sup & (score <= score[i]))
-            keep[i] = True
-    return keep
+            owner[sup] = i
+            keep &= ~sup
+    return keep, owner
 
 
 def cap_per_sample(score: np.ndarray, max_boxes: int) -> np.ndarray:

@@ -28,7 +28,7 @@ from pointglip_data.geometry.planes import PlaneFit, fit_plane_ransac, plane_dis
 from pointglip_data.geometry.transforms import apply_transform, matrix_to_quaternion, yaw_to_quaternion
 from pointglip_data.io.jsonio import write_json
 from pointglip_data.lift.config import LiftConfig
-from pointglip_data.lift.frustum import lift_boxes
+from pointglip_data.lift.frustum import fit_boxes, lift_boxes
 from pointglip_data.lift.inputs import (
     ConvertFolder,
     Detections,
@@ -112,34 +112,40 @@ def run_job(job: LiftJob) -> dict[str, Any]:
             earlier = earlier[plane_distance(earlier, plane.normal, plane.offset) > cfg.ground_threshold]
         lag = 1e-6 * (kf.lidar.timestamp - job.earlier.timestamp)
         velocity = centroid_velocity(earlier, lag, boxes.cluster_xy, boxes.num_points, boxes.size_wlh, cfg)
-    yaw = boxes.yaw.copy()
-    speed = np.hypot(velocity[:, 0], velocity[:, 1])
-    backwards = (speed > 1.0) & (np.cos(yaw - np.arctan2(velocity[:, 1], velocity[:, 0])) < 0)
-    yaw[backwards] += np.pi  # a moving object's heading follows its motion
+    center, size, yaw = boxes.center.copy(), boxes.size_wlh.copy(), boxes.yaw.copy()
+    score = job.score * boxes.quality
     ok = boxes.ok
     counts["no_box"] = int((~ok).sum())
     counts["from_prior"] = int(boxes.from_prior.sum())
-    T_global_from_ego = kf.lidar.ego_pose.T_global_from_ego
-    R = T_global_from_ego[:3, :3]
-    translation = apply_transform(T_global_from_ego, boxes.center)
-    rotation = matrix_to_quaternion(R[None] @ _yaw_matrices(yaw))
-    vel_global = (np.column_stack([velocity, np.zeros(D)]) @ R.T)[:, :2]
-    score = job.score * boxes.quality
-    global_yaw = yaw + np.arctan2(R[1, 0], R[0, 0])
     idx = np.flatnonzero(ok)
     if cfg.merge and len(idx) > 1:
         names = [job.names[i] for i in idx]
-        keep = merge_across_cameras(
-            translation[idx, :2],
-            boxes.size_wlh[idx],
-            global_yaw[idx],
-            names,
-            job.camera[idx],
-            score[idx],
-            cfg.merge_distance,
+        keep, owner = merge_across_cameras(
+            center[idx, :2], size[idx], yaw[idx], names, job.camera[idx], score[idx], cfg.merge_distance
         )
         counts["merged"] = int((~keep).sum())
+        if cfg.method == "cluster" and (~keep).any():
+            # one object seen by two cameras: refit the kept box to the union of the merged boxes' points
+            group = np.arange(D)
+            group[idx] = idx[owner]
+            refit = np.unique(group[idx[~keep]])
+            take = np.isin(group[boxes.object_det], refit)
+            pairs = np.unique(np.column_stack([group[boxes.object_det[take]], boxes.object_row[take]]), axis=0)
+            c2, s2, y2, ok2 = fit_boxes(
+                points_ego[pairs[:, 1]], pairs[:, 0], D, plane, job.prior_wlh, job.prior_known,
+                T_ego_from_lidar[:2, 3], cfg,
+            )  # fmt: skip
+            refit = refit[ok2[refit]]
+            center[refit], size[refit], yaw[refit] = c2[refit], s2[refit], y2[refit]
         idx = idx[keep]
+    speed = np.hypot(velocity[:, 0], velocity[:, 1])
+    backwards = (speed > 1.0) & (np.cos(yaw - np.arctan2(velocity[:, 1], velocity[:, 0])) < 0)
+    yaw[backwards] += np.pi  # a moving object's heading follows its motion
+    T_global_from_ego = kf.lidar.ego_pose.T_global_from_ego
+    R = T_global_from_ego[:3, :3]
+    translation = apply_transform(T_global_from_ego, center)
+    rotation = matrix_to_quaternion(R[None] @ _yaw_matrices(yaw))
+    vel_global = (np.column_stack([velocity, np.zeros(D)]) @ R.T)[:, :2]
     nus = np.array([job.names[i] in DETECTION_SET for i in idx], dtype=bool)
     kept = []
     for part in (idx[nus], idx[~nus]):  # the 500 cap holds for `results` and for the extension alike
@@ -156,7 +162,7 @@ def run_job(job: LiftJob) -> dict[str, Any]:
             {
                 "sample_token": kf.token,
                 "translation": translation[i].tolist(),
-                "size": boxes.size_wlh[i].tolist(),
+                "size": size[i].tolist(),
                 "rotation": rotation[i].tolist(),
                 "velocity": vel_global[i].tolist(),
                 "detection_name": names[k],
