@@ -10,6 +10,7 @@ from typing import Any, Literal
 
 import typer
 
+from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, progress_bar, resolve_version, stdout
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.pipeline import convert_dataset
@@ -106,12 +107,12 @@ def convert(
     camera_images: bool = typer.Option(
         False, "--camera-images", help="Also write the camera images at the output resolution."
     ),
-    seed: int = typer.Option(0, "--seed", help="Seed of the --max-points subsampling."),
-    workers: int = typer.Option(1, "--workers", "-j", help="Keyframes converted in parallel processes."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Start over instead of resuming a previous run in OUT."),
+    seed: int = options.seed("Seed of the --max-points subsampling."),
+    workers: int = options.workers("Keyframes converted in parallel processes.", default=1),
+    overwrite: bool = options.overwrite("Start over instead of resuming a previous run in OUT."),
     keep_going: bool = typer.Option(False, "--keep-going", help="Record failing keyframes in the manifest and go on."),
-    as_json: bool = typer.Option(False, "--json", help="Print the manifest summary as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or tables."),
+    as_json: bool = options.json_out("Print the manifest summary as JSON."),
+    quiet: bool = options.quiet("No progress bar or tables."),
 ) -> int:
     """Turn every lidar keyframe into six camera-view depth maps and its 3D boxes into COCO 2D boxes.
 
@@ -185,8 +186,8 @@ def preview(
         show_default=False,
     ),
     camera: bool = typer.Option(True, "--camera/--no-camera", help="Show the camera image beside each depth map."),
-    as_json: bool = typer.Option(False, "--json", help="Print what the picture shows as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
+    as_json: bool = options.json_out("Print what the picture shows as JSON."),
+    quiet: bool = options.quiet("Print nothing but warnings and errors."),
 ) -> int:
     """Draw one keyframe's six depth maps with their 2D boxes and labels, camera images beside them (boxes drawn
     there too), a title naming the sample and explaining the labels, and a depth colour bar."""

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 
+from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
 from pointglip_data.errors import UsageError
 
@@ -75,9 +76,9 @@ def evaluate_command(
         False, "--skip-invalid", help="Drop invalid result entries (with a count) instead of failing."
     ),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots into --out."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a report already in --out."),
-    json_out: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout (no tables)."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
+    overwrite: bool = options.overwrite("Replace a report already in --out."),
+    json_out: bool = options.json_out("Print the report as JSON on stdout (no tables)."),
+    quiet: bool = options.quiet("Print nothing but warnings and errors."),
 ) -> None:
     from pointglip_data.evaluate import EvalSettings, evaluate_arrays, load_detections, load_ground_truth
     from pointglip_data.evaluate.evaluator import resolve_categories

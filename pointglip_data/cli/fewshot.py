@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, stderr, stdout
 from pointglip_data.errors import UsageError
 
@@ -99,9 +100,9 @@ def fewshot(
         show_default=False,
     ),
     out: Path = typer.Option(Path("splits"), "--out", help="Output folder."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs in --out."),
-    json_out: bool = typer.Option(False, "--json", help="Print the manifest as JSON on stdout (no table)."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),
+    overwrite: bool = options.overwrite("Replace existing outputs in --out."),
+    json_out: bool = options.json_out("Print the manifest as JSON on stdout (no table)."),
+    quiet: bool = options.quiet("Print nothing but warnings and errors."),
 ) -> None:
     from pointglip_data.fewshot.config import FewshotConfig, parse_int_list, parse_percent_list
     from pointglip_data.fewshot.output import write_splits

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, resolve_version, stdout
 from pointglip_data.nuscenes.reader import open_dataset
 from pointglip_data.nuscenes.validate import check_keyframe_files, check_keyframe_sensors
@@ -36,8 +37,8 @@ def info(
         "--deep",
         help="Also read every keyframe's lidar points and report non-finite values (reads every sweep file).",
     ),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only problems."),
+    as_json: bool = options.json_out("Print the summary as JSON."),
+    quiet: bool = options.quiet("Print only problems."),
 ) -> int:
     """Summarise a dataroot: scenes, keyframes, sweeps, annotations per category, sensors, and problems.
 

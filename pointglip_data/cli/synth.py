@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
 from pointglip_data.synth import DEFAULT_VERSION, SynthConfig, generate
 
@@ -19,7 +20,7 @@ def synth(
     out: Path = typer.Option(..., "--out", "-o", help="Dataroot to create (tables go to OUT/VERSION/)."),
     scenes: int = typer.Option(2, "--scenes", help="Number of scenes (each with its own road, traffic and log)."),
     samples_per_scene: int = typer.Option(10, "--samples-per-scene", help="Keyframes per scene (2 Hz)."),
-    seed: int = typer.Option(0, "--seed", help="Random seed; the same arguments give byte-identical files."),
+    seed: int = options.seed("Random seed; the same arguments give byte-identical files."),
     objects: int = typer.Option(60, "--objects", help="Annotated objects placed per scene (before visibility)."),
     sweeps: bool = typer.Option(
         True, "--sweeps/--no-sweeps", help="Also write the 20 Hz lidar sweeps between keyframes."
@@ -30,10 +31,10 @@ def synth(
     ),
     version: str = typer.Option(DEFAULT_VERSION, "--version", "-V", help="Name of the table folder."),
     old_version: str | None = typer.Option(None, "-v", hidden=True, show_default=False),
-    workers: int = typer.Option(1, "--workers", "-j", help="Scenes simulated in parallel processes."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a dataset already in OUT."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
+    workers: int = options.workers("Scenes simulated in parallel processes.", default=1),
+    overwrite: bool = options.overwrite("Replace a dataset already in OUT."),
+    as_json: bool = options.json_out("Print the summary as JSON."),
+    quiet: bool = options.quiet("No progress bar or table."),
 ) -> int:
     """Generate a synthetic nuScenes-format dataset: 32-beam lidar sweeps, six camera images, 3D boxes of all 23
     categories, real nuScenes calibration. The official nuscenes-devkit loads it unchanged."""
