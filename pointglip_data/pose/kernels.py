@@ -140,19 +140,17 @@ def anneal_beta(shifted_scores: np.ndarray, target: float) -> float:
     return float(_anneal(np.ascontiguousarray(shifted_scores, dtype=np.float64), float(target)))
 
 
-PACKED_LEVELS = np.append(np.arange(255) / 254, np.zeros(1)).astype(np.float32)  # level 255: beyond the gate
-
-
 @njit(cache=True, nogil=True)
-def score_packed(rows, points, packed, levels, lut, n_codes, shape, out):  # noqa: ANN001, ANN202
+def score_packed(rows, points, packed, levels, code_bits, lut, n_codes, shape, out):  # noqa: ANN001, ANN202
     """Scores (P,) into `out` from voxel transform rows (3 P, 4), points (N, 3) and the packed field, one loop over
     particles and points without temporaries or branches (data-dependent branches mispredict half the time on
     the first iterations' random poses): coordinates clamp to the grid, whose border voxels are beyond the gate
-    (level 255, coherence 0), as the numpy scorer does."""
+    (the top level, coherence 0), as the numpy scorer does."""
     m0, m1, m2 = np.float32(shape[0] - 1), np.float32(shape[1] - 1), np.float32(shape[2] - 1)
     s1, s2 = shape[1], shape[2]
     zero = np.float32(0.0)
     n_points = points.shape[0]
+    mask = (1 << code_bits) - 1
     for p in range(out.shape[0]):
         a0, a1, a2, a3 = rows[3 * p, 0], rows[3 * p, 1], rows[3 * p, 2], rows[3 * p, 3]
         b0, b1, b2, b3 = rows[3 * p + 1, 0], rows[3 * p + 1, 1], rows[3 * p + 1, 2], rows[3 * p + 1, 3]
@@ -164,7 +162,7 @@ def score_packed(rows, points, packed, levels, lut, n_codes, shape, out):  # noq
             q1 = min(max(b0 * x + b1 * y + b2 * z + b3, zero), m1)
             q2 = min(max(c0 * x + c1 * y + c2 * z + c3, zero), m2)
             v = packed[(np.int64(q0) * s1 + np.int64(q1)) * s2 + np.int64(q2)]
-            total += levels[v >> 8] * lut[i * n_codes + (v & 255)]
+            total += levels[v >> code_bits] * lut[i * n_codes + (v & mask)]
         out[p] = total / n_points
 
 
@@ -176,6 +174,6 @@ def warm_up() -> None:
     anneal_beta(np.array([-1.0, 0.0]), 1.5)
     out = np.empty(1)
     score_packed(
-        np.zeros((3, 4), np.float32), np.zeros((1, 3), np.float32), np.zeros(8, np.uint16), PACKED_LEVELS,
-        np.ones(1, np.float32), 1, np.array([2, 2, 2], np.int64), out,
+        np.zeros((3, 4), np.float32), np.zeros((1, 3), np.float32), np.zeros(8, np.uint16),
+        np.zeros(256, np.float32), 8, np.ones(1, np.float32), 1, np.array([2, 2, 2], np.int64), out,
     )  # fmt: skip

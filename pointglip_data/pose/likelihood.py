@@ -28,11 +28,10 @@ from scipy.spatial import cKDTree
 from pointglip_data.errors import require
 from pointglip_data.pose.config import LikelihoodSettings
 from pointglip_data.pose.features import hsv_coherence, rgb_to_hsv
-from pointglip_data.pose.kernels import PACKED_LEVELS, anneal_beta, score_packed
+from pointglip_data.pose.kernels import anneal_beta, score_packed
 from pointglip_data.pose.records import Segment, Template
 
 _CHUNK = 512  # particles per block: keeps the (block, N) temporaries in cache
-_LEVELS = 254  # distance-coherence levels of the packed field (error at most 1 / 508); 255 = beyond the gate
 
 
 @dataclass(frozen=True)
@@ -46,9 +45,10 @@ class TemplateField:
     (h, s, v, curvature) code centres; features: (N_template, 4) the exact values; visibility_points and
     visibility_normals: (K, 3) the first keypoints (farthest point order) for the free-space test. Points outside
     the grid clamp to its border, whose distance already exceeds the gate (margin > max_distance + 2 resolution).
-    packed: (G,) uint16, for the compiled scorer: the distance coherence quantised to level / 254 in the high byte
-    (255 = beyond the gate) and the code in the low byte; one 2-byte gather instead of two 4-byte ones, so a
-    10 cm object's field (about 0.8 MB) stays in the L2 cache.
+    packed: (G,) uint16, for the compiled scorer: the code in the low `code_bits` bits (6 for 64 codes) and the
+    distance coherence quantised in the others (1022 steps with 64 codes, error at most 1 / 2044; the top value
+    marks "beyond the gate"), decoded by the `packed_levels` table; one 2-byte gather instead of two 4-byte ones,
+    so a 10 cm object's field (about 0.8 MB) stays in the L2 cache. None with more than 256 codes.
     """
 
     origin: np.ndarray
@@ -63,6 +63,8 @@ class TemplateField:
     visibility_points: np.ndarray
     visibility_normals: np.ndarray
     packed: np.ndarray | None = None
+    packed_levels: np.ndarray | None = None
+    code_bits: int = 8
 
     @property
     def strides(self) -> tuple[int, int]:
@@ -111,6 +113,19 @@ def build_codebook(features: np.ndarray, settings: LikelihoodSettings, seed: int
     return codebook.astype(np.float32), labels.astype(np.int32)
 
 
+def _pack(
+    coherence: np.ndarray, gate: np.ndarray, codes: np.ndarray, n_codes: int
+) -> tuple[np.ndarray | None, np.ndarray | None, int]:
+    """The packed uint16 field, its level table and the code bits (see TemplateField)."""
+    code_bits = max(1, int(np.ceil(np.log2(max(n_codes, 2)))))
+    if code_bits > 8:
+        return None, None, code_bits
+    top = (1 << (16 - code_bits)) - 1  # the "beyond the gate" level
+    level = np.where(gate, np.rint(coherence * (top - 1)), top).astype(np.uint16)
+    table = np.append(np.arange(top, dtype=np.float64) / (top - 1), 0.0).astype(np.float32)
+    return (level << np.uint16(code_bits)) | codes.astype(np.uint16), table, code_bits
+
+
 def build_field(template: Template, settings: LikelihoodSettings) -> TemplateField:
     """Precompute the template's voxel field (once per template; about 0.1 s for a 10 cm object at 2 mm)."""
     res = settings.field_resolution_m
@@ -126,8 +141,7 @@ def build_field(template: Template, settings: LikelihoodSettings) -> TemplateFie
     gate = dist < settings.max_distance_m
     kernel = 1.0 / (1.0 + (dist / settings.distance_sigma_m) ** 2) if settings.use_distance else 1.0
     coherence = (gate * kernel).astype(np.float32)
-    level = np.where(gate, np.rint(coherence * _LEVELS), 255).astype(np.uint16)
-    packed = (level << 8) | codes[idx].astype(np.uint16) if len(codebook) <= 256 else None
+    packed, levels, code_bits = _pack(coherence, gate, codes[idx], len(codebook))
     return TemplateField(
         lo.astype(np.float32),
         float(res),
@@ -141,6 +155,8 @@ def build_field(template: Template, settings: LikelihoodSettings) -> TemplateFie
         template.keypoints_obj[: settings.free_space_keypoints],
         template.normals_obj[template.keypoints[: settings.free_space_keypoints]],
         packed,
+        levels,
+        code_bits,
     )
 
 
@@ -296,8 +312,8 @@ def _score_compiled(rows, points, field, lut) -> np.ndarray:
         lut_sorted = lut.reshape(len(points), n_codes)[order].reshape(-1)
     out = np.empty(len(rows) // 3)
     score_packed(
-        np.ascontiguousarray(rows), np.ascontiguousarray(points[order], dtype=np.float32), field.packed, PACKED_LEVELS, lut_sorted,
-        n_codes, field.shape.astype(np.int64), out,
+        np.ascontiguousarray(rows), np.ascontiguousarray(points[order], dtype=np.float32), field.packed,
+        field.packed_levels, field.code_bits, lut_sorted, n_codes, field.shape.astype(np.int64), out,
     )  # fmt: skip
     return out
 
