@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 _THREAD_VARS = (
     "OMP_NUM_THREADS",
@@ -53,6 +54,16 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--skip-baselines", action="store_true", help="skip the Open3D baselines")
     p.add_argument("--skip-backends", action="store_true", help="skip the scoring-backend comparison")
     p.add_argument("--backend-counts", default="1000,3000,10000", help="particle counts of the backend comparison")
+    p.add_argument(
+        "--real",
+        default=str(
+            Path(__file__).resolve().parents[1].parent / "shared/fixtures/pcl-real/table_scene_mug_stereo_textured.pcd"
+        ),
+        help="the real organized PCD frame (PCL's mug scene) of the real-frame table",
+    )
+    p.add_argument("--real-frames", type=int, default=20, help="random object frames of the real-frame table")
+    p.add_argument("--skip-real", action="store_true", help="skip the real-frame table")
+    p.add_argument("--real-only", action="store_true", help="only the real-frame table (no rendered frames)")
     p.add_argument("--backend", default=None, help="scoring backend of the filter rows (default: the library's)")
     p.add_argument("--quick", action="store_true", help="6 frames, counts 500 and 3000, no Table 2 beyond 3000")
     p.add_argument("--core", type=int, default=0, help="CPU core to pin to (-1: do not pin; default 0)")
@@ -96,25 +107,27 @@ def main(argv: list[str] | None = None) -> int:
         config = config.with_filter(backend=args.backend)
     console = Console(file=sys.stdout, width=200, highlight=False)  # the tables are wide; never wrap them
     started = time.perf_counter()
-    frames = bench.make_frames(args.frames, args.seed)
+    frames = [] if args.real_only else bench.make_frames(args.frames, args.seed)
     bank = bench.TemplateBank()
     for name in {f.object_name for f in frames}:  # templates, fields and FPFH are built once, outside the clocks
         bank.pose_filter(name, config)
         bank.fpfh_template(name)
 
-    groups: list[tuple[str, list]] = [
-        ("Table 1: with the 2D preprocessing (box)", bench.particle_specs(config, counts, True))
-    ]
-    if not args.skip_no_box:
+    groups: list[tuple[str, list]] = (
+        []
+        if args.real_only
+        else [("Table 1: with the 2D preprocessing (box)", bench.particle_specs(config, counts, True))]
+    )
+    if not args.skip_no_box and not args.real_only:
         groups.append(
             ("Table 2: without the 2D preprocessing (whole frame)", bench.particle_specs(config, no_box_counts, False))
         )
-    if not args.skip_baselines:
+    if not args.skip_baselines and not args.real_only:
         reference = bench.particle_specs(config, [3000], True)
         groups.append(
             ("Baselines on the same frames, segments and initial guess", bench.baseline_specs(config) + reference)
         )
-    if not args.skip_ablation:
+    if not args.skip_ablation and not args.real_only:
         groups.append(("Ablation: 3000 particles, box", bench.ablation_specs(config)))
     specs = [s for _, g in groups for s in g]
     unique_specs = list({label: (label, m, c) for label, m, c in specs}.values())
@@ -154,7 +167,16 @@ def main(argv: list[str] | None = None) -> int:
         "total_p95_ms",
         "wall_median_ms",
     ]
+    real_title, real_labels, real_note = None, [], ""
+    if not args.skip_real:
+        real_results, real_note = _real_rows(args, config, bench, progress_bar)
+        if real_results:
+            real_labels = [f"real: {label}" for label in real_results]
+            results.update({f"real: {label}": rs for label, rs in real_results.items()})
+            real_title = f"Real frame: PCL's mug scene, template cut from it, {args.real_frames} random object frames"
     summaries = {label: bench.summarise(rs) for label, rs in results.items()}
+    if real_title:
+        groups.append((real_title, [(label, None, None) for label in real_labels]))
     tables_md = []
     for title, group in groups:
         rows = [[label] + [summaries[label][k] for k in keys] for label, _, _ in group]
@@ -176,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         tables_md.append(_markdown("By object", columns, obj_rows))
 
     backend_rows = []
-    if not args.skip_backends:
+    if not args.skip_backends and frames:
         backend_counts = [int(c) for c in args.backend_counts.split(",") if c]
         backend_rows = _backend_rows(bank, frames[0], config, torch is not None, backend_counts)
         bcols = ["scorer", "particles", "points", "median ms", "vs numpy codes"]
@@ -188,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     footer = (
-        f"{len(frames)} frames, seed {args.seed}, pinned to core {args.core}, one thread; machine: {machine}; "
+        f"{real_note}{len(frames)} frames, seed {args.seed}, pinned to core {args.core}, one thread; machine: {machine}; "
         f"load average at the end {load:.2f}; run took {time.perf_counter() - started:.0f} s"
     )
     console.print(footer)
@@ -208,6 +230,34 @@ def main(argv: list[str] | None = None) -> int:
             },
         )
     return 0
+
+
+def _real_rows(args, config, bench, progress_bar) -> tuple[dict, str]:
+    """The real-frame rows: the filter and the Open3D baselines on PCL's mug frame, the template cut from the scene
+    and handed over in random object frames (true pose known); ({} , note) when the file is absent."""
+    import numpy as np
+
+    from pointglip_data.pose.cloud import frame_from_organized_cloud
+    from pointglip_data.pose.pcd import read_pcd
+
+    path = Path(args.real)
+    if not path.is_file():
+        print(f"real frame {path} not found: no real-frame table", file=sys.stderr)
+        return {}, ""
+    frame, fit = frame_from_organized_cloud(read_pcd(path), None, str(path))
+    scan = bench.cut_scan(frame, bench.PCL_MUG_BOX, config.segment, seed=args.seed)
+    trials = bench.real_trials(scan, args.real_frames, args.seed)
+    box = bench.PCL_MUG_BOX
+    specs = bench.particle_specs(config, [3000], True) + bench.baseline_specs(config)
+    with progress_bar(not args.quiet and sys.stderr.isatty()) as progress:
+        task = progress.add_task("real frame", total=len(trials) * len(specs))
+        results = bench.run_real_rows(specs, frame, box, trials, args.seed, progress=lambda: progress.advance(task))
+    note = (
+        f"real frame {path.name}: {frame.width}x{frame.height}, intrinsics fx {fit.intrinsic[0, 0]:.2f} recovered "
+        f"with RMS residual {fit.rms_px:.4f} px, mug box {np.asarray(box).astype(int).tolist()}, scan "
+        f"{len(scan.points_cam)} points; "
+    )
+    return results, note
 
 
 def _cpu_model() -> str:
@@ -259,7 +309,8 @@ def _result_dict(r) -> dict:
 
 def _backend_rows(bank, bf, config, with_torch: bool, counts: list[int]) -> list[list]:
     """One scoring iteration by each scorer on the same particles: the voxel field with feature codes (numpy,
-    torch), the field with exact features, and a KD-tree on the template (scipy cKDTree query per point)."""
+    the compiled packed field, torch), the field with exact features, and a KD-tree on the template (scipy cKDTree
+    query per point)."""
     import time
 
     import numpy as np
@@ -298,6 +349,8 @@ def _backend_rows(bank, bf, config, with_torch: bool, counts: list[int]) -> list
         t = segment.centroid + rng.normal(0, 0.01, (n, 3))
         ref = timed(lambda: score_particles(rot, t, obs, field, lik, "numpy"))
         rows.append(["voxel field + feature codes, numpy", n, len(obs.points_cam), ref, 1.0])
+        ms = timed(lambda: score_particles(rot, t, obs, field, lik, "numba"))
+        rows.append(["packed field + feature codes, numba (default)", n, len(obs.points_cam), ms, ms / ref])
         if with_torch:
             ms = timed(lambda: score_particles(rot, t, obs, field, lik, "torch"))
             rows.append(["voxel field + feature codes, torch", n, len(obs.points_cam), ms, ms / ref])
