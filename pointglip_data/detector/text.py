@@ -9,7 +9,8 @@ Two encoders share one interface, `encode(caption) -> EncodedText`:
 
 from __future__ import annotations
 
-import os
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,13 +47,27 @@ def minilm_dir() -> Path:
 
 
 def quiet_transformers():
-    """Import transformers for offline use with its progress bars and info logs off; returns the module."""
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
-    transformers = require("transformers", "detector")
-    transformers.utils.logging.set_verbosity_error()
-    transformers.utils.logging.disable_progress_bar()
-    return transformers
+    """Import transformers (MissingDependencyError without the `detector` extra); returns the module.
+
+    Sets nothing process-wide: loading stays offline because every `from_pretrained` call here names a local
+    folder with `local_files_only=True`, and `hf_quiet()` silences transformers only around those calls.
+    """
+    return require("transformers", "detector")
+
+
+@contextlib.contextmanager
+def hf_quiet() -> Iterator[None]:
+    """Transformers' info logs and progress bars off inside the block, restored after it."""
+    logging = quiet_transformers().utils.logging
+    verbosity, bars = logging.get_verbosity(), logging.is_progress_bar_enabled()
+    logging.set_verbosity_error()
+    logging.disable_progress_bar()
+    try:
+        yield
+    finally:
+        logging.set_verbosity(verbosity)
+        if bars:
+            logging.enable_progress_bar()
 
 
 def positive_map_from_offsets(offsets: torch.Tensor, spans: tuple[tuple[int, int], ...]) -> torch.Tensor:
@@ -76,8 +91,9 @@ class MiniLMText(nn.Module):
         transformers = quiet_transformers()
         path = Path(model_dir) if model_dir is not None else minilm_dir()
         try:
-            self.tokenizer = transformers.AutoTokenizer.from_pretrained(str(path), local_files_only=True)
-            self.bert = transformers.AutoModel.from_pretrained(str(path), local_files_only=True)
+            with hf_quiet():
+                self.tokenizer = transformers.AutoTokenizer.from_pretrained(str(path), local_files_only=True)
+                self.bert = transformers.AutoModel.from_pretrained(str(path), local_files_only=True)
         except (OSError, ValueError) as exc:
             raise ModelError(f"{path}: cannot load the MiniLM text encoder ({exc})") from None
         self.trainable = trainable

@@ -25,7 +25,7 @@ def load_hf_folder(weights: str | Path, model_type: str, model_class: str, devic
     The folder must hold `config.json` of `model_type`, weights, and the processor files (`save_pretrained` of the
     model and of its processor into one folder).
     """
-    from pointglip_data.detector.text import quiet_transformers
+    from pointglip_data.detector.text import hf_quiet, quiet_transformers
 
     torch = require("torch", "detector")
     transformers = quiet_transformers()
@@ -43,8 +43,9 @@ def load_hf_folder(weights: str | Path, model_type: str, model_class: str, devic
         raise ModelError(f"{folder}: holds a {found!r} model, but this backend needs {model_type!r}")
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     try:
-        model = getattr(transformers, model_class).from_pretrained(str(folder), local_files_only=True)
-        processor = transformers.AutoProcessor.from_pretrained(str(folder), local_files_only=True)
+        with hf_quiet():
+            model = getattr(transformers, model_class).from_pretrained(str(folder), local_files_only=True)
+            processor = transformers.AutoProcessor.from_pretrained(str(folder), local_files_only=True)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ModelError(
             f"{folder}: cannot load the {model_type} model or its processor offline "
