@@ -19,12 +19,15 @@ filter over a template point cloud (distance, curvature and HSV colour criteria)
 A demo on a synthetic frame (render writes the frame, its ground truth and a scene.pcd):
   pointglip pose render --object l_block --out demo
   pointglip pose template --mesh demo/mesh.ply --out tpl.npz
-  pointglip pose estimate --color demo/color.png --depth demo/depth.png --intrinsics demo/intrinsics.json --box demo/box.json --template tpl.npz --out pose.json
+  pointglip pose estimate --color demo/color.png --depth demo/depth.png
+      --intrinsics demo/intrinsics.json --box demo/box.json
+      --template tpl.npz --out pose.json
   pointglip pose score pose.json demo/gt_pose.json
 
 \b
 The same frame as a point cloud (intrinsics recovered from it):
-  pointglip pose estimate --cloud demo/scene.pcd --box demo/box.json --template tpl.npz --out pose.json --overwrite
+  pointglip pose estimate --cloud demo/scene.pcd --box demo/box.json
+      --template tpl.npz --out pose.json --overwrite
 """
 
 TEMPLATE_HELP = """Build a template point cloud (points, colours, normals, curvature, keypoints) from a coloured mesh or
@@ -86,10 +89,14 @@ def register(app: typer.Typer) -> None:
         add_completion=False,
         context_settings={"help_option_names": ["-h", "--help"]},
     )
-    pose_app.command("template", help=TEMPLATE_HELP, no_args_is_help=True)(template_command)
-    pose_app.command("estimate", help=ESTIMATE_HELP, no_args_is_help=True)(estimate_command)
-    pose_app.command("render", help=RENDER_HELP, no_args_is_help=True)(render_command)
-    pose_app.command("score", help=SCORE_HELP, no_args_is_help=True)(score_command)
+    commands = [
+        ("template", TEMPLATE_HELP, "Build a template from a coloured mesh or from coloured scans.", template_command),
+        ("estimate", ESTIMATE_HELP, "Estimate a template's pose in an RGB-D frame or point cloud.", estimate_command),
+        ("render", RENDER_HELP, "Render a synthetic frame with its ground-truth pose.", render_command),
+        ("score", SCORE_HELP, "Score a pose.json against a ground-truth pose.", score_command),
+    ]
+    for name, text, short, function in commands:
+        pose_app.command(name, help=text, short_help=short, no_args_is_help=True)(function)
     app.add_typer(pose_app, name="pose")
 
 
