@@ -2,8 +2,9 @@
 
 The folder (built once, copied per block so blocks cannot see each other's files) holds a tiny synthetic dataroot
 `data/` (v1.0-synth), its conversion `conv/` (alias `out/`; --classes detection, --format both, quarter scale), a
-10-shot split `splits/instances_10shot_seed0.json` (only for the docs in SPLITS_FOR), and `dets.json`, detections made from the validation ground truth
-(jittered boxes). A few blocks name things a test cannot have (a real dataroot, a training run of minutes): the
+10-shot split `splits/instances_10shot_seed0.json`, `dets.json` (detections made from the validation ground truth,
+jittered boxes) and `boxes3d.json` (those lifted to 3D); a doc whose examples write one of these gets a copy without
+it (WRITES). A few blocks name things a test cannot have (a real dataroot, a training run of minutes): the
 replacements below say exactly what is swapped, and nothing else is.
 """
 
@@ -31,7 +32,7 @@ REPLACE: dict[tuple[str, int], list[tuple[str, str]]] = {
     ],
 }
 NEEDS = {"detector.md": "torch", "pose.md": "open3d"}  # the extra a doc's examples need
-SPLITS_FOR = {"detector.md"}  # docs whose examples start from a written split (fewshot.md's writes its own)
+WRITES = {"fewshot.md": ("splits",), "lift.md": ("boxes3d.json",)}  # what a doc's examples write themselves
 SKIP = {
     "pose.md": "needs an RGB-D frame and a template on disk (c.png, d.png, k.json, tpl.npz); the pose example is "
     "exercised by tests/pose",
@@ -74,6 +75,9 @@ def doc_folder(tmp_path_factory) -> Path:
         box = [x + jitter[0], y + jitter[1], max(w + jitter[2], 1.0), max(h + jitter[3], 1.0)]
         dets.append({"image_id": a["image_id"], "category_id": a["category_id"], "bbox": box, "score": 0.5})
     (root / "dets.json").write_text(json.dumps(dets))
+    from pointglip_data.lift import lift_dataset  # boxes3d.json: those detections lifted, for evaluate3d's example
+
+    lift_dataset(root / "data", "v1.0-synth", root / "conv", root / "dets.json", root / "boxes3d.json", split="val")
     return root
 
 
@@ -93,8 +97,7 @@ def test_doc_snippet_runs(doc, index, code, doc_folder, tmp_path, monkeypatch):
     for old, new in REPLACE.get((doc, index), []):
         code = code.replace(old, new)
     work = tmp_path / "work"
-    ignore = None if doc in SPLITS_FOR else shutil.ignore_patterns("splits")
-    shutil.copytree(doc_folder, work, symlinks=True, ignore=ignore)
+    shutil.copytree(doc_folder, work, symlinks=True, ignore=shutil.ignore_patterns(*WRITES.get(doc, ())))
     monkeypatch.chdir(work)
     exec(compile(code, f"docs/{doc}#{index}", "exec"), {"__name__": f"docs_{doc[:-3]}_{index}"})  # noqa: S102
 
