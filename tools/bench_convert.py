@@ -216,23 +216,30 @@ print(json.dumps(out))
 """
 
 
-def baseline_rates(rev: str, root: Path, version: str, repeat: int, fmt: str) -> dict | None:
-    """Compute and end-to-end CPU seconds per keyframe of the package at git revision `rev` (one process)."""
+def baseline_rates(rev: str, root: Path, version: str, repeat: int, fmt: str) -> tuple[dict, dict] | None:
+    """Compute and end-to-end CPU seconds per keyframe (one process) of the package at git revision `rev` and of
+    this working tree, run at the same time in two subprocesses so that both see the same machine load."""
     with tempfile.TemporaryDirectory() as tmp:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "pointglip_data"], capture_output=True)
         if archive.returncode:
             print(archive.stderr.decode(), file=sys.stderr)
             return None
         subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
-        proc = subprocess.run(
-            [sys.executable, "-c", BASELINE_SCRIPT, tmp, str(root), version, str(repeat), fmt],
-            capture_output=True,
-            text=True,
-        )
-    if proc.returncode:
-        print(proc.stderr, file=sys.stderr)
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", BASELINE_SCRIPT, code, str(root), version, str(repeat), fmt],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for code in (tmp, str(ROOT))
+        ]
+        outs = [p.communicate() for p in procs]
+    if any(p.returncode for p in procs):
+        print(*(e for _, e in outs), file=sys.stderr)
         return None
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    before, after = (json.loads(o.strip().splitlines()[-1]) for o, _ in outs)
+    return before, after
 
 
 TRAINVAL_KEYFRAMES = 34_149
@@ -399,13 +406,15 @@ def main() -> None:
             r["compute_k0"] = c0 = compute_rate(root, version, reduced, args.repeat)
             r["compute_2"] = c2 = compute_rate_workers(root, version, full, 2, args.repeat)
         if "baseline" in sections and args.baseline:
-            r["baseline"] = base = baseline_rates(args.baseline, root, version, args.repeat, "png")
-            if base and "compute" in sections:
-                cb = base["compute_cpu_per_kf"]
-                print(
-                    f"| {name} | compute, 1 process, K=5, CPU | {_rate(c1, 'cpu_per_kf')} | "
-                    f"{1 / cb:.1f} kf/s ({args.baseline}) | **{cb / c1['cpu_per_kf']:.1f}x** |"
-                )
+            pair = r["baseline"] = baseline_rates(args.baseline, root, version, args.repeat, "png")
+            if pair:
+                before, after = pair
+                for key, label in (("compute_cpu_per_kf", "compute, K=5"), ("e2e_cpu_per_kf", "end to end, defaults")):
+                    print(
+                        f"| {name} | {label}, 1 process, CPU, run at the same time as {args.baseline} "
+                        f"| {1 / after[key]:.1f} kf/s | {1 / before[key]:.1f} kf/s ({args.baseline}) "
+                        f"| **{before[key] / after[key]:.1f}x** |"
+                    )
         if "compute" in sections:
             print(f"| {name} | compute, 1 process, K=5 | {_rate(c1)} wall, {_rate(c1, 'cpu_per_kf')} cpu | | |")
             print(f"| {name} | compute, 1 process, K=0 | {_rate(c0)} wall, {_rate(c0, 'cpu_per_kf')} cpu | | |")
@@ -431,7 +440,7 @@ def main() -> None:
                     1,
                 ),
             }
-            base = r.get("baseline")
+            base = r.get("baseline")[0] if r.get("baseline") else None
             for key, (label, cfg, workers) in jobs.items():
                 e = r[key] = end_to_end_rate(root, version, cfg, workers, args.repeat)
                 cell = f"{_rate(e)} wall, {_rate(e, 'cpu_per_kf')} per CPU-s, {e['bytes_per_kf'] / 1024:.0f} KiB/kf"

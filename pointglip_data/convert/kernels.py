@@ -219,7 +219,25 @@ def _emit(
 
 @njit(cache=True, nogil=True)
 def project_densify(
-    points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, uv_q, depth_q, max_depth
+    points,
+    i0,
+    i1,
+    i2,
+    i3,
+    W,
+    R,
+    t,
+    K,
+    min_depth,
+    width,
+    height,
+    margin_x,
+    margin_y,
+    uv_q,
+    depth_q,
+    max_depth,
+    scratch,
+    iscratch,
 ):  # noqa: ANN001, ANN201, PLR0913
     """One camera: lidar-frame points (N, 3) and the Catmull-Rom points between ring pairs (i0..i3, weights
     W (k, 4)) -> camera (R, t) -> pixels (K) -> quantised. Returns uv (n, 2), depth (n,), row index (n,).
@@ -234,10 +252,18 @@ def project_densify(
     new points get row index N + pair * k + j.
     """
     n = points.shape[0]
-    pc = np.empty((n, 3), dtype=np.float64)
+    k = W.shape[0]
+    cap = n + k * i1.shape[0]
+    # working memory from the caller (float64 8 n + 3 cap, int64 cap) when big enough: fresh multi-megabyte
+    # arrays for every camera come back from the allocator as new pages, which fault in on first write
+    if scratch.shape[0] < 8 * n + 3 * cap:
+        scratch = np.empty(8 * n + 3 * cap, dtype=np.float64)
+    if iscratch.shape[0] < cap:
+        iscratch = np.empty(cap, dtype=np.int64)
+    pc = scratch[: 3 * n].reshape((n, 3))
     # Per point, the five half-space margins of the view (depth >= min_depth, u >= -mx, u < W + mx, v >= -my,
     # v < H + my), each linear in the point's camera coordinates.
-    lim = np.empty((n, 5), dtype=np.float64)
+    lim = scratch[3 * n : 8 * n].reshape((n, 5))
     for i in range(n):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         xc = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
@@ -254,11 +280,9 @@ def project_densify(
         lim[i, 2] = (width + margin_x) * w - uw
         lim[i, 3] = vw + margin_y * w
         lim[i, 4] = (height + margin_y) * w - vw
-    k = W.shape[0]
-    cap = n + k * i1.shape[0]
-    out_uv = np.empty((cap, 2), dtype=np.float64)
-    out_d = np.empty(cap, dtype=np.float64)
-    out_i = np.empty(cap, dtype=np.int64)
+    out_uv = scratch[8 * n : 8 * n + 2 * cap].reshape((cap, 2))
+    out_d = scratch[8 * n + 2 * cap : 8 * n + 3 * cap]
+    out_i = iscratch[:cap]
     m = 0
     for q in range(n):
         zc = pc[q, 2]
@@ -322,13 +346,16 @@ def project_densify_splat_into(
     acc,
     touched,
     out,
+    scratch,
+    iscratch,
 ):  # noqa: ANN001, ANN201, PLR0913
-    """`project_densify`, then `splat_into` the map `out` (H * W float32 zeros) with the accumulator `acc`
-    (2 * H * W float32 zeros, left zero) and `touched` (H * W int32). Returns uv, depth, row index (as
-    `project_densify`) and the number of pixels written (touched[:n])."""
+    """`project_densify` (with the working memory `scratch`, `iscratch`), then `splat_into` the map `out`
+    (H * W float32 zeros) with the accumulator `acc` (2 * H * W float32 zeros, left zero) and `touched` (H * W
+    int32). Returns uv, depth, row index (as `project_densify`) and the number of pixels written (touched[:n])."""
     uv, d, idx = project_densify(
-        points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, uv_q, depth_q, max_depth
-    )
+        points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, uv_q, depth_q, max_depth,
+        scratch, iscratch,
+    )  # fmt: skip
     nt = splat_into(uv[:, 0], uv[:, 1], d, width, height, sx, sy, mode, acc, touched, out)
     return uv, d, idx, nt
 
@@ -387,6 +414,8 @@ def project_densify_splat(
         acc,
         touched,
         out,
+        np.empty(0, dtype=np.float64),
+        np.empty(0, dtype=np.int64),
     )
     return uv, d, idx
 

@@ -196,6 +196,7 @@ class DepthBuffers:
         self._maps: dict[str, np.ndarray] = {}
         self._written: dict[str, np.ndarray] = {}
         self._acc: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._work = (np.empty(0), np.empty(0, dtype=np.int64))
 
     def depth_map(self, camera: str, height: int, width: int) -> np.ndarray:
         """(height, width) float32 zeros for `camera`."""
@@ -210,6 +211,13 @@ class DepthBuffers:
     def written(self, camera: str, pixels: np.ndarray) -> None:
         """Record the flat pixel indices written into `camera`'s map (cleared before its next use)."""
         self._written[camera] = pixels
+
+    def working_memory(self, n: int, cap: int) -> tuple[np.ndarray, np.ndarray]:
+        """float64 (>= 8 n + 3 cap) and int64 (>= cap) scratch for `project_densify` (n points, cap outputs)."""
+        f, i = self._work
+        if len(f) < 8 * n + 3 * cap or len(i) < cap:
+            f, i = self._work = (np.empty(int(1.25 * (8 * n + 3 * cap))), np.empty(int(1.25 * cap), dtype=np.int64))
+        return f, i
 
     def accumulator(self, size: int) -> tuple[np.ndarray, np.ndarray]:
         """(2 * size) float32 zeros (weight, weighted depth per pixel; the splat leaves it zero) and (size,) int32
@@ -268,10 +276,11 @@ def process_keyframe(
         T, T_cam_from_global = chain.to(data)
         depth_map = buffers.depth_map(cam, height, width)
         acc, touched = buffers.accumulator(depth_map.size)
+        work = buffers.working_memory(len(xyz), len(xyz) + len(weights) * len(pairs[1]))
         uv, depth, index, n_written = project_densify_splat_into(
             xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
             config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, mode,
-            1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, acc, touched, depth_map.reshape(-1),
+            1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, acc, touched, depth_map.reshape(-1), *work,
         )  # fmt: skip
         buffers.written(cam, touched[:n_written].copy())
         views.append(CameraView(cam, data, width, height, K, uv, depth, depth_map))
