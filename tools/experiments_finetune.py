@@ -23,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -127,9 +128,10 @@ def run_one(args, conv: Path, weights: Path, split: Path, run: Path) -> dict:
     ]
     if args.freeze:
         cli += ["--freeze", args.freeze]
-    t0 = time.perf_counter()
-    summary = json.loads(pointglip(args, *cli, nproc=args.nproc).stdout.strip().splitlines()[-1])
-    seconds = time.perf_counter() - t0
+    t0, cpu0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
+    summary = json.loads(pointglip(args, *cli, nproc=args.nproc).stdout)
+    seconds, cpu1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+    train_cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
     dets = run / "val_detections.json"
     pointglip(
         args,
@@ -162,8 +164,14 @@ def run_one(args, conv: Path, weights: Path, split: Path, run: Path) -> dict:
         "epochs_run": summary["epochs_run"],
         "stopped": summary["stopped"],
         "seconds": round(seconds, 1),
+        "train_cpu_seconds": round(train_cpu, 1),  # every process of the run, start-up and validation included
         "epoch_train_seconds": float(np.median([e["train_seconds"] for e in epochs])),
         "epoch_val_seconds": float(np.median([e["val_seconds"] for e in epochs])),
+        "steps_per_epoch": max(
+            -(-metrics["train_images"] // (args.batch * args.accumulate)), metrics["config"]["min_steps_per_epoch"]
+        ),
+        "gpu_memory_mb": max((e.get("gpu_memory_mb", 0.0) for e in epochs), default=0.0) or None,
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, 1),
         "config": metrics["config"],
     }
 
@@ -171,17 +179,20 @@ def run_one(args, conv: Path, weights: Path, split: Path, run: Path) -> dict:
 def summarize(results: dict, args) -> str:
     lines = [
         f"Grounding DINO fine-tuning, {args.nproc} process(es), amp {args.amp}, tune {args.tune}, batch {args.batch}"
-        f" x accumulate {args.accumulate}, patience {args.patience}; machine {platform.node()}",
+        f" x accumulate {args.accumulate}, patience {args.patience}; machine {platform.node()},"
+        f" {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end",
         "",
-        "| split | train images | AP | AP50 | AP75 | best epoch / run | s per epoch (train + val) |",
-        "| --- | ---: | ---: | ---: | ---: | --- | ---: |",
+        "| split | train images | AP | AP50 | AP75 | best epoch / run | s per epoch (train + val) | steps / epoch"
+        " | run CPU s | GPU MB | RSS MB |",
+        "| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     for key in sorted(results, key=lambda k: (int(k.split("-")[0]), int(k.split("-")[1]))):
         r = results[key]
         lines.append(
             f"| {r['split']} | {r['train_images']} | {100 * r['AP']:.2f} | {100 * r['AP50']:.2f} | {100 * r['AP75']:.2f}"
             f" | {r['best_epoch']} / {r['epochs_run']} ({r['stopped']}) | {r['epoch_train_seconds']:.1f} +"
-            f" {r['epoch_val_seconds']:.1f} |"
+            f" {r['epoch_val_seconds']:.1f} | {r['steps_per_epoch']} | {r['train_cpu_seconds']}"
+            f" | {r.get('gpu_memory_mb') or '-'} | {r.get('peak_rss_mb', '-')} |"
         )
     by_k: dict[int, list[float]] = {}
     for key, r in results.items():

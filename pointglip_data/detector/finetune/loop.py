@@ -300,6 +300,8 @@ def _run_epochs(run: _Run, on_plan, on_step, on_epoch) -> TrainResult:  # noqa: 
             "val_seconds": round(time.perf_counter() - t1, 3),
             "best": improved,
         }
+        if run.device.type == "cuda":  # this process's peak, for the memory column of the experiments
+            record["gpu_memory_mb"] = round(torch.cuda.max_memory_allocated(run.device) / 2**20, 1)
         run.metrics.append(record)
         if dist.main:
             _save(run, epoch, ap50, improved)
