@@ -30,3 +30,19 @@ def read_image(path: str | os.PathLike[str], flags: int | None = None) -> np.nda
 
     with quiet_opencv():
         return cv2.imread(os.fspath(path), cv2.IMREAD_COLOR if flags is None else flags)
+
+
+def encode_image(ext: str, image: np.ndarray, params: list[int] | None = None, *, where: str = "image") -> bytes:
+    """cv2.imencode(ext, image, params) as bytes; an encoder refusal (bad shape or dtype for the format) raises
+    OutputError naming `where` instead of writing a broken file."""
+    import cv2
+
+    from pointglip_data.errors import OutputError
+
+    try:
+        ok, buf = cv2.imencode(ext, image, params or [])
+    except cv2.error:  # OpenCV raises for some refusals (an empty image) and returns False for others
+        ok = False
+    if not ok:
+        raise OutputError(f"{where}: cannot encode a {image.dtype} {tuple(image.shape)} array as {ext}")
+    return buf.tobytes()

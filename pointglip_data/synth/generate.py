@@ -37,6 +37,7 @@ from pointglip_data.geometry.transforms import (
     yaw_to_quaternion,
 )
 from pointglip_data.io.atomic import atomic_write_bytes
+from pointglip_data.io.images import encode_image
 from pointglip_data.io.jsonio import dumps_json, write_json
 from pointglip_data.nuscenes.pcd import encode_pcd_bin
 from pointglip_data.synth import rig
@@ -456,8 +457,8 @@ def _keyframe(
         filename = f"samples/{spec.channel}/{logfile}__{spec.channel}__{cam_ts}.jpg"
         if config.camera_images:
             img = render_camera(world_cam, roads, T_global_from_cam, K, rig.IMAGE_WIDTH, rig.IMAGE_HEIGHT)
-            ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality])
-            atomic_write_bytes(out / filename, buf.tobytes(), fsync=False)
+            jpeg = encode_image(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality], where=filename)
+            atomic_write_bytes(out / filename, jpeg, fsync=False)
         cast = cast_camera(world_cam, T_global_from_cam, K, rig.IMAGE_WIDTH, rig.IMAGE_HEIGHT, config.visibility_stride)
         vis_c, unocc_c = visible_fraction(cast, world_cam.num_actors)
         visible += vis_c
@@ -553,8 +554,7 @@ def _map_png(layout: SceneLayout, resolution: float = 0.1) -> bytes:
     outline = np.concatenate([left, right[::-1]])
     px = np.stack([outline[:, 0] / resolution, h - outline[:, 1] / resolution], axis=1)
     cv2.fillPoly(mask, [np.round(px).astype(np.int32)], 255)
-    ok, buf = cv2.imencode(".png", mask, [cv2.IMWRITE_PNG_COMPRESSION, 3])
-    return buf.tobytes()
+    return encode_image(".png", mask, [cv2.IMWRITE_PNG_COMPRESSION, 3], where="map mask")
 
 
 # ---------------------------------------------------------------------------------------------------- dataset

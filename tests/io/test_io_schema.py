@@ -38,3 +38,15 @@ def test_unknown_schema_names_the_known_ones():
 def test_pyproject_ships_the_schema_folder():
     text = (ROOT / "pyproject.toml").read_text()
     assert '"schemas/*.schema.json"' in text
+
+
+def test_encode_image_checks_the_encoder():
+    import numpy as np
+
+    from pointglip_data.errors import OutputError
+    from pointglip_data.io.images import encode_image
+
+    png = encode_image(".png", np.zeros((4, 5), np.uint8))
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(OutputError, match=r"frame\.jpg: cannot encode"):
+        encode_image(".jpg", np.zeros((0, 5), np.uint8), where="frame.jpg")
