@@ -75,8 +75,12 @@ def sizes(data: Path) -> dict:
     """Samples and predictions, counted without parsing the results file (the generator writes one
     "sample_token" key per box): this process stays small."""
     samples = len(json.loads((data / VERSION / "sample.json").read_text()))
+    key, boxes, tail = b'"sample_token"', 0, b""
     with open(data / "results.json", "rb") as fh:
-        boxes = sum(chunk.count(b'"sample_token"') for chunk in iter(lambda: fh.read(1 << 24), b""))
+        for chunk in iter(lambda: fh.read(1 << 24), b""):
+            text = tail + chunk  # a key cut by the chunk boundary is counted once, in the joined text
+            boxes += text.count(key) - tail.count(key)
+            tail = text[-(len(key) - 1) :]
     return {"samples": samples, "predictions": boxes}
 
 
