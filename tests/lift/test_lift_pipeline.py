@@ -164,3 +164,42 @@ def test_class_names():
     assert detection_name("child", "human.pedestrian.child") == "pedestrian"
     assert detection_name("stroller", "human.pedestrian.stroller") == "stroller"
     assert detection_name("lorry") == "lorry"
+
+
+def test_velocity_follows_moving_objects(lift_data, oracle_result):
+    """Against the devkit-rule ground-truth velocity, on keyframes with an earlier sweep (a scene's first has none:
+    [0, 0] there, by the documented rule): moving objects get a velocity of the right direction and roughly the
+    right speed more often than not; most parked ones stay below 1 m/s (measured: 5 of 7 moving right, 10 of 17
+    parked slow; the centroid of a parked object moves with the faces each sweep sees, see docs/lift.md)."""
+    from pointglip_data.evaluate3d import load_ground_truth, resolve_split
+
+    _, results, _ = oracle_result
+    reader = open_dataset(lift_data.root, lift_data.version)
+    gt = load_ground_truth(reader, resolve_split(reader, "synth_val"))
+    good = moving = still = slow = 0
+    for s, token in enumerate(gt.sample_tokens):
+        preds = [b for b in results["results"].get(token, []) if not b["pointglip"]["from_prior"]]
+        if not preds or not reader.keyframe(token).lidar.prev:
+            if preds:  # no earlier sweep: every velocity is [0, 0]
+                assert all(b["velocity"] == [0.0, 0.0] for b in preds)
+            continue
+        p = np.array([b["translation"][:2] for b in preds])
+        v = np.array([b["velocity"] for b in preds])
+        for i in np.flatnonzero(gt.box_sample == s):
+            if not np.isfinite(gt.velocity[i]).all():
+                continue
+            d = np.hypot(*(p - gt.translation[i, :2]).T)
+            j = int(d.argmin())
+            if d[j] > 1.0:
+                continue
+            speed = np.hypot(*gt.velocity[i])
+            if speed > 3.0:
+                moving += 1
+                cos = v[j] @ gt.velocity[i] / (np.hypot(*v[j]) * speed + 1e-9)
+                good += bool(cos > 0.8 and 0.5 * speed < np.hypot(*v[j]) < 1.5 * speed)
+            elif speed < 0.1:
+                still += 1
+                slow += bool(np.hypot(*v[j]) < 1.0)
+    assert moving >= 5 and still >= 5, (moving, still)
+    assert good / moving > 0.5, (good, moving)
+    assert slow / still > 0.5, (slow, still)
