@@ -31,6 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=12, help="timed detections (after 2 warm-up ones)")
     p.add_argument("--top", type=int, default=18, help="functions listed by own CPU time")
     p.add_argument("--no-profile", action="store_true", help="times only (no cProfile pass)")
+    p.add_argument("--sort", default="tottime", help="cProfile order: tottime (own time) or cumulative")
     p.add_argument("--backend", default=None, help="scoring backend (default: the library's)")
     args = p.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
@@ -108,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
             detect(i)
         prof.disable()
         text = io.StringIO()
-        pstats.Stats(prof, stream=text).sort_stats("tottime").print_stats(args.top)
+        pstats.Stats(prof, stream=text).sort_stats(args.sort).print_stats(args.top)
         print(f"cProfile (process time, {args.repeats} detections; per detection = column / {args.repeats}):")
         print("\n".join(line for line in text.getvalue().splitlines() if line.strip()))
     return 0
