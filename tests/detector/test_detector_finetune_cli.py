@@ -113,11 +113,15 @@ def test_log_without_a_terminal_prints_the_plan_and_an_eta(cli, toy_data, tmp_pa
     args = [a for a in train_args(toy_data, tmp_path / "r", gd_dir) if a != "--json"]
     res = cli(*args, "--epochs", "2")
     assert res.code == 0, res.err
-    lines = res.err.strip().splitlines()
-    assert lines[0].startswith("plan: at most 2 epochs (early stop after 8 without a better val AP50) x 3 steps x 4")
-    assert "12 training images, 6 val images scored per epoch; cpu, 1 thread" in lines[0]
-    assert lines[1].startswith("epoch 1/2: loss ") and "ETA " in lines[1] and "for 1 more at most" in lines[1]
-    assert lines[2].startswith("epoch 2/2: ") and "ETA" not in lines[2]
+    lines = [line for line in res.err.splitlines() if line.strip()]
+    plan = [line for line in lines if line.startswith("plan: ")]
+    epochs = [line for line in lines if line.startswith("epoch ")]
+    assert len(plan) == 1 and lines.index(plan[0]) < lines.index(epochs[0]), res.err  # the plan comes first
+    assert plan[0].startswith("plan: at most 2 epochs (early stop after 8 without a better val AP50) x 3 steps x 4")
+    assert "12 training images, 6 val images scored per epoch; cpu, 1 thread" in plan[0]
+    assert len(epochs) == 2, res.err
+    assert epochs[0].startswith("epoch 1/2: loss ") and "ETA " in epochs[0] and "for 1 more at most" in epochs[0]
+    assert epochs[1].startswith("epoch 2/2: ") and "ETA" not in epochs[1]
 
 
 @pytest.mark.parametrize(
