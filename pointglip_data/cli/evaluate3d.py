@@ -17,7 +17,7 @@ detection metric with the detection_cvpr_2019 settings, number for number what n
 ATE / ASE / AOE / AVE / AAE at 2 m, NDS).
 
 \b
-  --results  the official results file ({meta, results: {sample_token: [box]}}), e.g. from `pointglip lift`;
+  --results  the official results file ({meta, results: {sample_token: \\[box]}}), e.g. from `pointglip lift`;
              it must list every sample of the split (an empty list where there are no boxes), nothing else
   --split    an official split (val, mini_val, ...) or a split of DATAROOT/VERSION/splits.json
              (`pointglip synth` writes synth_train and synth_val there)
