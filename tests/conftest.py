@@ -34,9 +34,44 @@ def cli(capsys):
 
 REPORTS = pytest.StashKey[list]()
 
+# Tests that train, run a whole pipeline, call the devkit venv or measure at scale: marked `slow` here in one place
+# (as well as any `@pytest.mark.slow` in the files), so `pytest -m "not slow"` is the fast subset (under a minute on
+# two idle cores). CI runs everything. Entries are node-id prefixes relative to the repository root.
+SLOW = (
+    "tests/detector/test_detector_floor.py",
+    "tests/detector/test_detector_demo.py",
+    "tests/detector/test_detector_train.py",
+    "tests/detector/test_detector_cli.py",
+    "tests/detector/test_detector_backends.py",
+    "tests/detector/test_detector_finetune.py",
+    "tests/detector/test_detector_finetune_cli.py",
+    "tests/interop/",
+    "tests/pose/test_pose_benchmark.py",
+    "tests/convert/test_convert_interrupt.py",
+    "tests/convert/test_convert_runs.py::test_kill_9_then_rerun_gives_identical_bytes",
+    "tests/convert/test_convert_runs.py::test_rerun_skips_finished_keyframes_and_settings_must_match",
+    "tests/convert/test_convert_geometry.py::test_occlusion_culling_against_synthetic_truth",
+    "tests/convert/test_convert_geometry.py::test_multisweep_and_elevation_rings_add_points",
+    "tests/evaluate/test_evaluate_differential.py::test_evaluate_random_cases_match_pycocotools",
+    "tests/evaluate/test_evaluate_differential.py::test_evaluate_property_tiny_adversarial_cases",
+    "tests/evaluate/test_evaluate_cli.py::test_evaluate_cli_on_the_coco_file_convert_writes",
+    "tests/synth/test_synth.py::test_default_dataset_covers_every_category",
+    "tests/synth/test_synth.py::test_same_arguments_give_identical_bytes",
+    "tests/fewshot/test_fewshot_convert.py::test_on_real_convert_output",
+    "tests/docs/test_docs_snippets.py",
+    "tests/detector/test_detector_model.py::test_loss_decreases_when_fitting_one_image",
+    "tests/pose/test_pose_cli.py::test_no_third_party_noise_on_stderr",
+)
+
 
 def pytest_configure(config):
     config.stash[REPORTS] = []
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.nodeid.startswith(SLOW):
+            item.add_marker(pytest.mark.slow)
 
 
 def pytest_terminal_summary(terminalreporter, config):

@@ -4,6 +4,7 @@ package's import graph has no cycles, counting the imports inside functions that
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "pointglip_data"
@@ -26,6 +27,7 @@ def _type_checking_nodes(tree: ast.AST) -> set[int]:
     return skip
 
 
+@functools.cache
 def import_graph() -> dict[str, set[str]]:
     """Module -> the package modules it imports anywhere in its body (top level or inside functions)."""
     files = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
