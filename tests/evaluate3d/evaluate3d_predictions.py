@@ -137,6 +137,15 @@ def make_results(root: Path, version: str, sample_tokens: list[str], kind: str, 
                 boxes = []  # a sample with no predictions
         results[token] = boxes
     keys = list(results)
+    out = {"meta": META, "results": results}
     if kind == "adversarial":
         rng.shuffle(keys)  # file order differs from the table order
-    return {"meta": META, "results": {k: results[k] for k in keys}}
+        out["results"] = {k: results[k] for k in keys}
+        # the toolkit's extensions, which the devkit must ignore: per-box extras, open-vocabulary boxes
+        for boxes in results.values():
+            for b in boxes[::3]:
+                b["pointglip"] = {"score_2d": b["detection_score"], "quality": 1.0}
+        first = keys[0]
+        extra = {**(results[first][0] if results[first] else {}), "detection_name": "stroller", "attribute_name": ""}
+        out["open_vocabulary_results"] = {first: [extra]} if results[first] else {}
+    return out
