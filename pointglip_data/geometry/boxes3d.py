@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pointglip_data.geometry.transforms import apply_matrix, quaternion_to_matrix
+from pointglip_data.geometry.transforms import apply_matrix, apply_transform, matrix_to_quaternion, quaternion_to_matrix
 
 # Corner order of the nuScenes devkit's Box.corners(): the first four face forward (+x), the last four backward.
 CORNER_SIGNS = np.array(
@@ -25,6 +25,22 @@ def box_corners(center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray) 
     local = CORNER_SIGNS[None, :, :] * half_lwh[:, None, :]  # (M, 8, 3)
     rot = quaternion_to_matrix(np.asarray(rotation, dtype=np.float64).reshape(-1, 4))
     return np.einsum("mij,mkj->mki", rot, local) + center[:, None, :]
+
+
+def transform_boxes(
+    T_dst_from_src: np.ndarray, center_src: np.ndarray, rotation_src: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes moved into another frame: `center_src` (M, 3) and `rotation_src` (M, 4) (w, x, y, z) in frame src, by
+    the 4x4 rigid `T_dst_from_src` -> (centre (M, 3), rotation (M, 4)) in frame dst. Sizes do not change.
+
+    What the devkit's `Box.translate` / `Box.rotate` chain does per box, for all boxes at once; M = 0 is fine.
+    """
+    T = np.asarray(T_dst_from_src, dtype=np.float64)
+    center = np.asarray(center_src, dtype=np.float64).reshape(-1, 3)
+    rotation = np.asarray(rotation_src, dtype=np.float64).reshape(-1, 4)
+    if len(center) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 4))
+    return apply_transform(T, center), matrix_to_quaternion(T[:3, :3][None] @ quaternion_to_matrix(rotation))
 
 
 def points_in_boxes(points: np.ndarray, center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray) -> np.ndarray:

@@ -27,13 +27,12 @@ import numpy as np
 
 from pointglip_data import __version__
 from pointglip_data.errors import OutputError, UsageError
-from pointglip_data.geometry.boxes3d import points_in_boxes
+from pointglip_data.geometry.boxes3d import points_in_boxes, transform_boxes
 from pointglip_data.geometry.transforms import (
     apply_transform,
     invert_transform,
     make_transform,
     matrix_to_quaternion,
-    quaternion_to_matrix,
     yaw_to_quaternion,
 )
 from pointglip_data.io.atomic import atomic_write_bytes
@@ -492,12 +491,7 @@ def _keyframe(
     sizes = np.array([a.size_wlh for a in actors]).reshape(-1, 3)
     rot_global = yaw_to_quaternion(yaws).reshape(-1, 4)
     T_lidar_from_global = invert_transform(T_global_from_lidar)
-    centers_l = apply_transform(T_lidar_from_global, centers) if len(actors) else centers
-    rot_l = (
-        matrix_to_quaternion(T_lidar_from_global[:3, :3][None] @ quaternion_to_matrix(rot_global))
-        if len(actors)
-        else rot_global
-    )
+    centers_l, rot_l = transform_boxes(T_lidar_from_global, centers, rot_global)
     counts = points_in_boxes(points[:, :3], centers_l, sizes, rot_l).sum(axis=1) if len(actors) else np.zeros(0, int)
     near = np.linalg.norm(centers[:, :2] - ego_xy, axis=1) <= ANNOTATION_RANGE if len(actors) else np.zeros(0, bool)
     attr_tokens = {name: token(seed, "attribute", name) for name, _ in ATTRIBUTES}
