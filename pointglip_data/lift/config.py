@@ -28,6 +28,7 @@ class LiftConfig:
     coverage_grid: int = 8  # the box is split into grid x grid cells; coverage = cells holding a cluster's point
     tie_ratio: float = 0.5  # clusters covering >= tie_ratio x the best coverage tie; the nearest of them wins
     min_cluster_points: int = 3
+    exclusive: bool = True  # within a camera, a point chosen by two boxes goes to the one it explains best
     fit_criterion: str = "closeness"  # rectangle fit in bird's-eye view: closeness (L-shape) or area (min-area)
     fit_step_deg: float = 1.0
     max_fit_points: int = 128  # points per cluster used by the rectangle search (evenly strided)

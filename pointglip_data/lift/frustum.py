@@ -85,7 +85,12 @@ def frustum_pairs(
 
 
 def choose_clusters(
-    pairs: FrustumPairs, points_ego: np.ndarray, xyxy: np.ndarray, num_dets: int, config: LiftConfig
+    pairs: FrustumPairs,
+    points_ego: np.ndarray,
+    xyxy: np.ndarray,
+    num_dets: int,
+    config: LiftConfig,
+    camera: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The cluster that best explains each box: selected (P,) bool over the pairs, coverage (D,), points (D,).
 
@@ -94,7 +99,10 @@ def choose_clusters(
     no cluster of that box has as many. Every cluster with coverage >= tie_ratio x the best one ties, and the
     nearest of the tied (smallest mean camera depth) wins: an occluder in front covers the box too, a wall behind it
     as well, and the object is the nearest thing that explains the box. Without clustering, all of a box's points
-    are its cluster.
+    are its cluster. With `camera` (D,), a second pass makes the choice exclusive within each camera: a point that
+    several boxes of one camera chose belongs to the box its cluster covers best, and a box whose choice is mostly
+    other boxes' points chooses again among its remaining clusters (an occluded object no longer takes its
+    occluder); a box left with no cluster keeps its first choice.
     """
     det = pairs.det
     if config.clustering and len(det):
@@ -115,20 +123,49 @@ def choose_clusters(
     mean_depth = np.bincount(labels, weights=pairs.depth, minlength=n_labels) / np.maximum(count, 1)
     most = group_reduce(count, label_det, num_dets, "max", fill=0.0)
     eligible = (count > 0) & (count >= np.minimum(config.min_cluster_points, most[label_det]))
-    best = group_reduce(np.where(eligible, coverage, -1.0), label_det, num_dets, "max", fill=-1.0)
-    tied = eligible & (coverage >= config.tie_ratio * best[label_det])
-    order = np.lexsort((mean_depth, ~tied, label_det))
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = label_det[order][1:] != label_det[order][:-1]
-    winners = order[first & tied[order]]
-    chosen = np.full(num_dets, -1, dtype=np.int64)
-    chosen[label_det[winners]] = winners
+    chosen = _pick(eligible, coverage, mean_depth, label_det, num_dets, config.tie_ratio)
+    if camera is not None and config.clustering and len(det):
+        # ownership of each chosen (point, camera): the box whose chosen cluster covers its box best
+        cam = camera[det]
+        mine = labels == chosen[det]
+        key = pairs.row * len(CAMERAS) + cam
+        cov_chosen = coverage[np.maximum(chosen[det], 0)]
+        cand = np.flatnonzero(mine)
+        order = cand[np.lexsort((det[cand], -cov_chosen[cand], key[cand]))]
+        head = np.ones(len(order), dtype=bool)
+        head[1:] = key[order][1:] != key[order][:-1]
+        owned_keys, owner = key[order][head], det[order][head]
+        at = np.minimum(np.searchsorted(owned_keys, key), max(len(owned_keys) - 1, 0))
+        taken = (owned_keys[at] == key) & (owner[at] != det) if len(owned_keys) else np.zeros(len(det), bool)
+        taken_frac = np.bincount(labels, weights=taken, minlength=n_labels) / np.maximum(count, 1)
+        again = _pick(eligible & (taken_frac <= 0.5), coverage, mean_depth, label_det, num_dets, config.tie_ratio)
+        chosen = np.where(again >= 0, again, chosen)
     cov = np.zeros(num_dets)
     pts = np.zeros(num_dets, dtype=np.int64)
     has = chosen >= 0
     cov[has] = coverage[chosen[has]]
     pts[has] = count[chosen[has]]
     return labels == chosen[det], cov, pts
+
+
+def _pick(
+    eligible: np.ndarray,
+    coverage: np.ndarray,
+    mean_depth: np.ndarray,
+    label_det: np.ndarray,
+    num_dets: int,
+    tie_ratio: float,
+) -> np.ndarray:
+    """Chosen label per detection (D,), -1 where none is eligible: the nearest of the clusters tied with the best."""
+    best = group_reduce(np.where(eligible, coverage, -1.0), label_det, num_dets, "max", fill=-1.0)
+    tied = eligible & (coverage >= tie_ratio * best[label_det])
+    order = np.lexsort((mean_depth, ~tied, label_det))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = label_det[order][1:] != label_det[order][:-1]
+    winners = order[first & tied[order]]
+    chosen = np.full(num_dets, -1, dtype=np.int64)
+    chosen[label_det[winners]] = winners
+    return chosen
 
 
 def fit_boxes(
@@ -263,7 +300,7 @@ def lift_boxes(
         yaw = np.zeros(D)
         ok = has & prior_known
     else:
-        sel, cov, num = choose_clusters(pairs, points_ego, xyxy, D, config)
+        sel, cov, num = choose_clusters(pairs, points_ego, xyxy, D, config, camera if config.exclusive else None)
         sensor_xy = T_ego_from_lidar[:2, 3]
         center, size, yaw, ok = fit_boxes(
             points_ego[pairs.row[sel]], pairs.det[sel], D, plane, prior_wlh, prior_known, sensor_xy, config
