@@ -33,9 +33,8 @@ REPLACE: dict[tuple[str, int], list[tuple[str, str]]] = {
 }
 NEEDS = {"detector.md": "torch", "pose.md": "open3d"}  # the extra a doc's examples need
 WRITES = {"fewshot.md": ("splits",), "lift.md": ("boxes3d.json",)}  # what a doc's examples write themselves
-SKIP = {
-    "pose.md": "needs an RGB-D frame and a template on disk (c.png, d.png, k.json, tpl.npz); the pose example is "
-    "exercised by tests/pose",
+SKIP = {  # docs whose examples another test runs, on inputs it builds
+    "pose.md": "runs in tests/pose/test_pose_docs.py, on a rendered RGB-D frame and its template",
 }
 
 
