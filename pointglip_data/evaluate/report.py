@@ -359,7 +359,9 @@ def _provenance_lines(report: EvalReport) -> list[str]:
             "- Produced by: unknown (no `pointglip detect` record `<results>.meta.json` beside the results file)"
         )
     else:
-        produced = f"- Produced by: `pointglip detect` (pointglip-data {record['toolkit_version']}), backend `{record['backend']}`"
+        produced = (
+            f"- Produced by: detection with pointglip-data {record['toolkit_version']}, backend `{record['backend']}`"
+        )
         if record.get("checkpoint"):
             produced += f", checkpoint `{record['checkpoint']}`"
         if record.get("weights"):
