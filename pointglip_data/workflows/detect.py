@@ -6,9 +6,10 @@ it as a table or as JSON).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,14 +41,22 @@ class DetectSummary:
         }
 
 
-def set_threads(threads: int) -> None:
-    """Torch's intra-op threads for this process (0: all cores the process may use)."""
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Torch's intra-op threads inside the block (0: all cores the process may use); the process-wide count is
+    restored after it."""
     from pointglip_data.detector.config import machine_cores
     from pointglip_data.errors import require
 
     if threads < 0:
         raise UsageError(f"threads must be 0 (all cores) or more, got {threads}")
-    require("torch", "detector").set_num_threads(threads or machine_cores())
+    torch = require("torch", "detector")
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads or machine_cores())
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def detect_to_file(
@@ -108,12 +117,12 @@ def detect_to_file(
     category_ids = resolve_categories(names, coco.categories)
     absent = any(cid not in coco.categories for cid in category_ids)
     t0 = time.perf_counter()
-    set_threads(threads)
     if on_start is not None:
         on_start(len(coco.images))
-    results = run_detect(
-        model, coco.images, names, category_ids, settings, on_batch=on_batch, with_names=with_names or absent
-    )
+    with torch_threads(threads):
+        results = run_detect(
+            model, coco.images, names, category_ids, settings, on_batch=on_batch, with_names=with_names or absent
+        )
     # A results list that breaks its own schema is a bug: fail before writing anything.
     validate(results, "detections")
     write_json(out, results, indent=False)
