@@ -334,6 +334,18 @@ def encoders(root: Path, version: str) -> list[tuple[str, float, float]]:
     raw = lines.tobytes()
     bench("16-bit rows only (quantise + Sub filter, compiled)", lambda: (_depth_rows(depth, lines), raw)[1])
     bench("deflate of those rows: zlib level 1", lambda: zlib.compress(raw, 1))
+    be = q.astype(">u2").view(np.uint8).reshape(q.shape[0], -1)
+    for fname, ftype, filtered in (
+        ("None", 0, be),
+        ("Up", 2, np.concatenate([be[:1], be[1:] - be[:-1]])),
+    ):  # the other PNG filters, on the same rows (Sub is what png.py writes)
+        other = np.concatenate([np.full((be.shape[0], 1), ftype, np.uint8), filtered], axis=1).tobytes()
+        try:
+            from isal import isal_zlib
+
+            bench(f"deflate (ISA-L level 1) of the rows with filter {fname}", lambda o=other: isal_zlib.compress(o, 1))
+        except ImportError:
+            pass
     for name, module, call in (
         ("ISA-L (isal) level 1", "isal.isal_zlib", lambda m: m.compress(raw, 1)),
         ("ISA-L (isal) level 3", "isal.isal_zlib", lambda m: m.compress(raw, 3)),
