@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import functools
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from operator import itemgetter
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import orjson
@@ -311,81 +311,111 @@ def _column(path: Path, table: str, f: Field, records: list[dict], offset: int) 
             return None
         i = next(i for i, r in enumerate(records) if f.name not in r)
         raise DatasetFormatError(f"{path}: {_where(table, records, i, offset)} has no field '{f.name}'") from None
+    return _COLUMN_OF_KIND[f.kind](_Site(path, table, f, records, offset), values)
 
-    def bad(allowed: tuple[type, ...], what: str) -> None:
-        i = next(i for i, v in enumerate(values) if type(v) not in allowed)
-        raise DatasetFormatError(
-            f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be {what}, got {values[i]!r}"
-        )
 
-    kind = f.kind
-    if kind in ("token", "ref", "str"):
-        if set(map(type, values)) - {str}:
-            bad((str,), "a string")
-        try:
-            # a fixed width per column (32 for tokens; else the chunk's longest, rounded up to 16) makes the
-            # chunks' arrays the same dtype, so joining them is a copy, not a conversion
-            longest = max(map(len, values), default=1)
-            width = 32 if kind != "str" and longest <= 32 else -(-max(longest, 1) // 16) * 16
-            return np.array(values, dtype=f"S{width}") if values else np.zeros(0, "S32")
-        except UnicodeEncodeError:
-            if kind == "str":
-                return np.array(values, dtype=object)
-            i = next(i for i, v in enumerate(values) if not v.isascii())
-            raise DatasetFormatError(
-                f"{path}: {_where(table, records, i, offset)} field '{f.name}' is not an ASCII token"
-            ) from None
-    if kind == "text":
-        if set(map(type, values)) - {str}:
-            bad((str,), "a string")
-        return values
-    if kind == "int":
-        if set(map(type, values)) - {int}:
-            bad((int,), "an integer")
-        return np.fromiter(values, dtype=np.int64, count=len(values))
-    if kind == "float":
-        if set(map(type, values)) - {int, float}:
-            bad((int, float), "a number")
-        return np.array(values, dtype=np.float64)
-    if kind == "bool":
-        if set(map(type, values)) - {bool}:
-            bad((bool,), "true or false")
-        return np.array(values, dtype=bool)
-    if kind in ("vec3", "vec4"):
-        width = 3 if kind == "vec3" else 4
-        arr = _fixed_vectors(values, width)
-        if arr is None:
-            i = next((i for i, v in enumerate(values) if not _is_numbers(v, width)), 0)
-            raise DatasetFormatError(
-                f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be {width} numbers, got {values[i]!r}"
-            )
-        return arr
-    if kind == "refs":
-        if set(map(type, values)) - {list}:
-            bad((list,), "a list of tokens")
-        flat = [t for v in values for t in v]
-        if set(map(type, flat)) - {str}:
-            i = next(i for i, v in enumerate(values) if any(type(t) is not str for t in v))
-            raise DatasetFormatError(
-                f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be a list of tokens, got {values[i]!r}"
-            )
-        sizes = np.fromiter(map(len, values), dtype=np.int64, count=len(values))
-        return TokenLists(
-            np.array(flat, dtype="S") if flat else np.zeros(0, "S32"),
-            np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
-        )
-    if kind == "intrinsic":
-        out = np.full((len(values), 3, 3), np.nan)
-        for i, v in enumerate(values):
-            if v == []:
-                continue
-            if not (type(v) is list and len(v) == 3 and all(_is_numbers(row, 3) for row in v)):
-                raise DatasetFormatError(
-                    f"{path}: {_where(table, records, i, offset)} field '{f.name}' should be [] or a 3x3 matrix, got {v!r}"
-                )
-            out[i] = v
-        return out
-    raise AssertionError(kind)
+@dataclass(frozen=True)
+class _Site:
+    """Where a column comes from, to name the record and field of a bad value."""
+
+    path: Path
+    table: str
+    field: Field
+    records: list[dict]
+    offset: int
+
+    def fail(self, i: int, problem: str) -> NoReturn:
+        where = _where(self.table, self.records, i, self.offset)
+        raise DatasetFormatError(f"{self.path}: {where} field '{self.field.name}' {problem}")
+
+    def check_types(self, values: list, allowed: tuple[type, ...], what: str) -> None:
+        if set(map(type, values)) - set(allowed):
+            i = next(i for i, v in enumerate(values) if type(v) not in allowed)
+            self.fail(i, f"should be {what}, got {values[i]!r}")
+
+
+def _strings(site: _Site, values: list) -> np.ndarray:
+    site.check_types(values, (str,), "a string")
+    kind = site.field.kind
+    try:
+        # a fixed width per column (32 for tokens; else the chunk's longest, rounded up to 16) makes the
+        # chunks' arrays the same dtype, so joining them is a copy, not a conversion
+        longest = max(map(len, values), default=1)
+        width = 32 if kind != "str" and longest <= 32 else -(-max(longest, 1) // 16) * 16
+        return np.array(values, dtype=f"S{width}") if values else np.zeros(0, "S32")
+    except UnicodeEncodeError:
+        if kind == "str":
+            return np.array(values, dtype=object)
+        site.fail(next(i for i, v in enumerate(values) if not v.isascii()), "is not an ASCII token")
+
+
+def _text(site: _Site, values: list) -> list:
+    site.check_types(values, (str,), "a string")
+    return values
+
+
+def _ints(site: _Site, values: list) -> np.ndarray:
+    site.check_types(values, (int,), "an integer")
+    return np.fromiter(values, dtype=np.int64, count=len(values))
+
+
+def _floats(site: _Site, values: list) -> np.ndarray:
+    site.check_types(values, (int, float), "a number")
+    return np.array(values, dtype=np.float64)
+
+
+def _bools(site: _Site, values: list) -> np.ndarray:
+    site.check_types(values, (bool,), "true or false")
+    return np.array(values, dtype=bool)
+
+
+def _vectors(site: _Site, values: list) -> np.ndarray:
+    width = 3 if site.field.kind == "vec3" else 4
+    arr = _fixed_vectors(values, width)
+    if arr is None:
+        i = next((i for i, v in enumerate(values) if not _is_numbers(v, width)), 0)
+        site.fail(i, f"should be {width} numbers, got {values[i]!r}")
+    return arr
+
+
+def _token_lists(site: _Site, values: list) -> TokenLists:
+    site.check_types(values, (list,), "a list of tokens")
+    flat = [t for v in values for t in v]
+    if set(map(type, flat)) - {str}:
+        i = next(i for i, v in enumerate(values) if any(type(t) is not str for t in v))
+        site.fail(i, f"should be a list of tokens, got {values[i]!r}")
+    sizes = np.fromiter(map(len, values), dtype=np.int64, count=len(values))
+    return TokenLists(
+        np.array(flat, dtype="S") if flat else np.zeros(0, "S32"),
+        np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+    )
+
+
+def _intrinsics(site: _Site, values: list) -> np.ndarray:
+    out = np.full((len(values), 3, 3), np.nan)
+    for i, v in enumerate(values):
+        if v == []:
+            continue
+        if not (type(v) is list and len(v) == 3 and all(_is_numbers(row, 3) for row in v)):
+            site.fail(i, f"should be [] or a 3x3 matrix, got {v!r}")
+        out[i] = v
+    return out
+
+
+# One converter per field kind (see `Field.kind`); each checks the chunk's values and names the first bad one.
+_COLUMN_OF_KIND: dict[str, Callable[[_Site, list], Any]] = {
+    "token": _strings,
+    "ref": _strings,
+    "str": _strings,
+    "text": _text,
+    "int": _ints,
+    "float": _floats,
+    "bool": _bools,
+    "vec3": _vectors,
+    "vec4": _vectors,
+    "refs": _token_lists,
+    "intrinsic": _intrinsics,
+}
 
 
 def _fixed_vectors(values: list, width: int) -> np.ndarray | None:
