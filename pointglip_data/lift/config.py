@@ -28,7 +28,9 @@ class LiftConfig:
     coverage_grid: int = 8  # the box is split into grid x grid cells; coverage = cells holding a cluster's point
     tie_ratio: float = 0.5  # clusters covering >= tie_ratio x the best coverage tie; the nearest of them wins
     min_cluster_points: int = 3
-    exclusive: bool = True  # within a camera, a point chosen by two boxes goes to the one it explains best
+    exclusive: bool = True  # within a camera, a point chosen by two boxes goes to the better-scored one
+    exclusive_per_class: bool = False  # compete only with boxes of the same class
+    duplicate_iou: float = 0.5  # boxes overlapping this much in 2D are one object: they never compete
     fit_criterion: str = "closeness"  # rectangle fit in bird's-eye view: closeness (L-shape) or area (min-area)
     fit_step_deg: float = 1.0
     max_fit_points: int = 128  # points per cluster used by the rectangle search (evenly strided)

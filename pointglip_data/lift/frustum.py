@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pointglip_data.convert.keyframe import output_camera, project_to_camera
+from pointglip_data.geometry.boxes2d import box_iou
 from pointglip_data.geometry.clustering import voxel_connected_components
 from pointglip_data.geometry.planes import PlaneFit, plane_distance, plane_height_at
 from pointglip_data.geometry.rectangles import fit_rectangles
@@ -90,7 +91,8 @@ def choose_clusters(
     xyxy: np.ndarray,
     num_dets: int,
     config: LiftConfig,
-    camera: np.ndarray | None = None,
+    exclusive_group: np.ndarray | None = None,
+    score: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The cluster that best explains each box: selected (P,) bool over the pairs, coverage (D,), points (D,).
 
@@ -99,10 +101,11 @@ def choose_clusters(
     no cluster of that box has as many. Every cluster with coverage >= tie_ratio x the best one ties, and the
     nearest of the tied (smallest mean camera depth) wins: an occluder in front covers the box too, a wall behind it
     as well, and the object is the nearest thing that explains the box. Without clustering, all of a box's points
-    are its cluster. With `camera` (D,), a second pass makes the choice exclusive within each camera: a point that
-    several boxes of one camera chose belongs to the box its cluster covers best, and a box whose choice is mostly
-    other boxes' points chooses again among its remaining clusters (an occluded object no longer takes its
-    occluder); a box left with no cluster keeps its first choice.
+    are its cluster. With `exclusive_group` (D,) (one id per camera and class), a second pass makes the choice
+    exclusive within each group: a point that several boxes of one camera and class chose belongs to the box its
+    cluster covers best, and a box whose choice is mostly other boxes' points chooses again among its remaining
+    clusters (an occluded car no longer takes the car in front of it); a box left with no cluster keeps its first
+    choice. Boxes of different classes never compete: a detector's car and truck boxes on one object both keep it.
     """
     det = pairs.det
     if config.clustering and len(det):
@@ -124,19 +127,25 @@ def choose_clusters(
     most = group_reduce(count, label_det, num_dets, "max", fill=0.0)
     eligible = (count > 0) & (count >= np.minimum(config.min_cluster_points, most[label_det]))
     chosen = _pick(eligible, coverage, mean_depth, label_det, num_dets, config.tie_ratio)
-    if camera is not None and config.clustering and len(det):
-        # ownership of each chosen (point, camera): the box whose chosen cluster covers its box best
-        cam = camera[det]
+    if exclusive_group is not None and config.clustering and len(det):
+        # ownership of each chosen (point, group): the box whose chosen cluster covers its box best
+        cam = exclusive_group[det]
         mine = labels == chosen[det]
-        key = pairs.row * len(CAMERAS) + cam
+        key = pairs.row * (int(exclusive_group.max()) + 1) + cam
         cov_chosen = coverage[np.maximum(chosen[det], 0)]
         cand = np.flatnonzero(mine)
-        order = cand[np.lexsort((det[cand], -cov_chosen[cand], key[cand]))]
+        rank = np.zeros(len(det)) if score is None else -score[det]
+        order = cand[np.lexsort((det[cand], -cov_chosen[cand], rank[cand], key[cand]))]
         head = np.ones(len(order), dtype=bool)
         head[1:] = key[order][1:] != key[order][:-1]
         owned_keys, owner = key[order][head], det[order][head]
         at = np.minimum(np.searchsorted(owned_keys, key), max(len(owned_keys) - 1, 0))
-        taken = (owned_keys[at] == key) & (owner[at] != det) if len(owned_keys) else np.zeros(len(det), bool)
+        taken = np.zeros(len(det), dtype=bool)
+        if len(owned_keys):
+            other = owner[at]
+            # two boxes over one object (a detector's car and truck, duplicates) do not compete; different objects do
+            iou = box_iou(xyxy, xyxy)
+            taken = (owned_keys[at] == key) & (other != det) & (iou[det, other] < config.duplicate_iou)
         taken_frac = np.bincount(labels, weights=taken, minlength=n_labels) / np.maximum(count, 1)
         again = _pick(eligible & (taken_frac <= 0.5), coverage, mean_depth, label_det, num_dets, config.tie_ratio)
         chosen = np.where(again >= 0, again, chosen)
@@ -276,8 +285,11 @@ def lift_boxes(
     scale: float,
     min_depth: float,
     config: LiftConfig,
+    class_id: np.ndarray | None = None,
+    score_2d: np.ndarray | None = None,
 ) -> EgoBoxes:
-    """The per-keyframe computation: one ego-frame box per detection (or `ok` False: no point and no prior)."""
+    """The per-keyframe computation: one ego-frame box per detection (or `ok` False: no point and no prior).
+    class_id (D,) int: the detections' classes, for the exclusive cluster choice (None: no exclusivity)."""
     D = len(camera)
     T_ego_from_lidar = keyframe.lidar.calibration.T_ego_from_sensor
     T_ego_from_global = invert_transform(keyframe.lidar.ego_pose.T_global_from_ego)
@@ -300,7 +312,10 @@ def lift_boxes(
         yaw = np.zeros(D)
         ok = has & prior_known
     else:
-        sel, cov, num = choose_clusters(pairs, points_ego, xyxy, D, config, camera if config.exclusive else None)
+        group = None
+        if class_id is not None and len(camera) and config.exclusive:
+            group = camera * (int(class_id.max()) + 1) + class_id if config.exclusive_per_class else camera.copy()
+        sel, cov, num = choose_clusters(pairs, points_ego, xyxy, D, config, group, score_2d)
         sensor_xy = T_ego_from_lidar[:2, 3]
         center, size, yaw, ok = fit_boxes(
             points_ego[pairs.row[sel]], pairs.det[sel], D, plane, prior_wlh, prior_known, sensor_xy, config

@@ -103,6 +103,8 @@ def run_job(job: LiftJob) -> dict[str, Any]:
     boxes = lift_boxes(
         kf, points, plane, job.camera, job.xyxy, job.prior_wlh, job.prior_known,
         job.convert.scale, job.convert.min_depth, cfg,
+        class_id=np.unique(np.asarray(job.names, dtype=object), return_inverse=True)[1].reshape(-1).astype(np.int64),
+        score_2d=job.score,
     )  # fmt: skip
     velocity = np.zeros((D, 2))
     if cfg.velocity and cfg.method == "cluster" and job.earlier is not None:
