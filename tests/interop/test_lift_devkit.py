@@ -68,7 +68,7 @@ def test_synthetic_lift_loads_and_scores_in_devkit(tmp_path):
     out, summary = oracle_lift(root, "v1.0-synth", conv, "val", tmp_path)
     assert summary["open_vocabulary_boxes"] == 1
     metrics = check(root, "v1.0-synth", out, "synth_val", tmp_path)
-    assert metrics["mean_ap"] > 0.3  # the oracle lift on synthetic data: measured 0.5 (docs/lift.md)
+    assert metrics["mean_ap"] > 0.3  # the oracle lift on synthetic data (docs/lift.md: 0.6-0.7 on larger splits)
 
 
 @pytest.mark.interop
