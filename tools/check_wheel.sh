@@ -12,7 +12,8 @@ ROOT=$PWD
 PY=${PYTHON:-python3}
 CORE_ONLY=0; [ "${1:-}" = "--core-only" ] && CORE_ONLY=1
 WORK=$(mktemp -d "${TMPDIR:-/tmp}/pointglip-wheel.XXXXXX")
-trap 'rm -rf "$WORK"' EXIT
+# Removing two venvs (torch included) takes minutes on a busy disk: do it in the background, not on CI's clock.
+trap '( rm -rf "$WORK" >/dev/null 2>&1 & )' EXIT
 VENVS=${CHECK_WHEEL_KEEP:-$WORK}
 t0=$SECONDS
 step() { echo "check_wheel [$((SECONDS - t0))s]: $*"; }
@@ -51,6 +52,11 @@ make_venv() {  # make_venv NAME REQUIREMENT: a venv with the wheel installed as 
     "$VENVS/$1/bin/python" -m pip install -q --no-compile -c constraints.txt "$2" 2>&1 | { grep -v "^WARNING: Location" || true; }
   fi
 }
+# The full install (torch, transformers, open3d: mostly disk work) runs beside the core checks.
+if [ "$CORE_ONLY" -eq 0 ]; then
+  make_venv full "${WHEEL}[pose,detector]" >"$WORK/full-install.log" 2>&1 &
+  FULL_PID=$!
+fi
 make_venv core "$WHEEL"
 cd "$WORK"  # away from the source tree: only the installed package is importable
 P="$VENVS/core/bin/pointglip"
@@ -89,7 +95,7 @@ cd "$ROOT"
 
 # --- every extra ---
 step "full venv (pose, detector)"
-make_venv full "${WHEEL}[pose,detector]"
+wait "$FULL_PID" || { cat "$WORK/full-install.log" >&2; echo "the full install failed" >&2; exit 1; }
 "$VENVS/full/bin/python" -c "import torch; assert torch.__version__.startswith('2.13.0') and not torch.version.cuda, torch.__version__"
 cd "$WORK"
 P="$VENVS/full/bin/pointglip"
@@ -101,7 +107,7 @@ SPLIT=$(ls "$WORK"/splits/*shot*.json | head -1)
 "$P" evaluate --gt "$WORK/conv/coco_val.json" --results "$WORK/d.json" --json >/dev/null
 "$P" pose render --out "$WORK/frame" -q
 "$P" pose template --mesh "$WORK/frame/mesh.ply" --out "$WORK/tpl.npz" -q
-"$P" pose estimate --template "$WORK/tpl.npz" --color "$WORK/frame/color.png" --depth "$WORK/frame/depth.png" \
+"$P" pose estimate --particles 600 --iterations 4 --template "$WORK/tpl.npz" --color "$WORK/frame/color.png" --depth "$WORK/frame/depth.png" \
   --intrinsics "$WORK/frame/intrinsics.json" --box "$WORK/frame/box.json" --out "$WORK/pose.json" -q
 [ -s "$WORK/pose.json" ]
 cd "$ROOT"
