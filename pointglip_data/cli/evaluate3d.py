@@ -8,8 +8,7 @@ from pathlib import Path
 import typer
 
 from pointglip_data.cli import options
-from pointglip_data.cli.console import make_table, progress_bar, stdout
-from pointglip_data.errors import UsageError
+from pointglip_data.cli.console import make_table, progress_bar, resolve_version, stdout
 
 HELP = """Score a nuScenes detection results file (3D boxes) on a split of a nuScenes-format dataroot: the nuScenes
 detection metric with the detection_cvpr_2019 settings, number for number what nuscenes-devkit's DetectionEval gives
@@ -77,16 +76,6 @@ def evaluate3d_command(
         sys.stdout.write(dumps_devkit(ev.summary()) + "\n")
     elif not quiet:
         print_tables(ev, files.summary.parent if files else None)
-
-
-def resolve_version(dataroot: Path, version: str | None) -> str:
-    """--version if given, else the only folder of the dataroot holding a sample.json (v1.0-synth for synth's)."""
-    if version is not None:
-        return version
-    found = sorted(d.name for d in dataroot.iterdir() if (d / "sample.json").is_file()) if dataroot.is_dir() else []
-    if len(found) > 1:
-        raise UsageError(f"{dataroot}: holds several table folders ({', '.join(found)}); pick one with --version")
-    return found[0] if found else "v1.0-mini"  # none: the reader names what is missing
 
 
 def default_split(version: str) -> str:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import typer
 
-from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
-from pointglip_data.nuscenes.reader import DEFAULT_VERSION
+from pointglip_data.cli import options
+from pointglip_data.cli.console import make_table, print_json, progress_bar, resolve_version, stdout
 
 HELP = """Lift 2D detections to oriented 3D boxes with the keyframe's lidar points, and write the official nuScenes
 detection results file (it loads in the devkit's load_prediction unchanged; `pointglip evaluate3d` scores it).
@@ -31,7 +31,15 @@ def register(app: typer.Typer) -> None:
 
 def lift_command(
     dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot the convert folder was made from."),
-    version: str = typer.Option(DEFAULT_VERSION, "--version", "-v", help="Table folder, e.g. v1.0-mini, v1.0-synth."),
+    version: str | None = typer.Option(
+        None,
+        "--version",
+        "-V",
+        help="Table folder inside the dataroot, e.g. v1.0-trainval, v1.0-synth (default: the only one there; "
+        "-v is its old spelling).",
+        show_default=False,
+    ),
+    old_version: str | None = typer.Option(None, "-v", hidden=True, show_default=False),
     convert: Path = typer.Option(..., "--convert", help="Output folder of `pointglip convert`.", show_default=False),
     detections: Path = typer.Option(
         ..., "--detections", help="COCO detections on the convert folder's images.", show_default=False
@@ -54,14 +62,15 @@ def lift_command(
     velocity: bool = typer.Option(True, "--velocity/--no-velocity", help="Velocity from an earlier sweep."),
     fit: str = typer.Option("closeness", "--fit", help="Bird's-eye rectangle fit: closeness (L-shape) or area."),
     max_boxes: int = typer.Option(500, "--max-boxes", help="Boxes per sample (the devkit allows 500)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the RANSAC triples."),
-    workers: int = typer.Option(1, "--workers", "-j", help="Keyframes lifted in parallel processes."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing results file."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or tables."),
+    seed: int = options.seed("Seed of the RANSAC triples."),
+    workers: int = options.workers("Keyframes lifted in parallel processes."),
+    overwrite: bool = options.overwrite("Replace an existing results file."),
+    as_json: bool = options.json_out("Print the summary as JSON."),
+    quiet: bool = options.quiet("No progress bar or tables."),
 ) -> int:
     from pointglip_data.lift import LiftConfig, lift_dataset
 
+    version = resolve_version(dataroot, version, old_version)
     config = LiftConfig(
         method=method,
         ground_removal=ground,
