@@ -59,7 +59,10 @@ SLOW = (
     "tests/synth/test_synth.py::test_same_arguments_give_identical_bytes",
     "tests/fewshot/test_fewshot_convert.py::test_on_real_convert_output",
     "tests/docs/test_docs_snippets.py",
-    "tests/detector/test_detector_model.py::test_loss_decreases_when_fitting_one_image",
+    "tests/detector/test_detector_model.py",
+    "tests/pose/test_pose_real.py",
+    "tests/pose/test_pose_filter.py::test_known_pose_recovery_on_rendered_scenes",
+    "tests/evaluate3d/test_evaluate3d.py::test_synth_writes_custom_splits_the_devkit_does_not_predefine",
     "tests/pose/test_pose_cli.py::test_no_third_party_noise_on_stderr",
 )
 
