@@ -7,6 +7,7 @@ from pathlib import Path
 
 from pointglip_data.errors import UsageError
 from pointglip_data.io.jsonio import read_json
+from pointglip_data.nuscenes.detection import CATEGORY_TO_DETECTION, DETECTION_NAMES
 
 # The 23 object categories of nuScenes v1.0 and how to say them in a text prompt.
 RAW_PROMPT_NAMES: dict[str, str] = {
@@ -35,27 +36,9 @@ RAW_PROMPT_NAMES: dict[str, str] = {
     "static_object.bicycle_rack": "bicycle rack",
 }
 
-# nuscenes-devkit's category_to_detection_name (nuscenes/eval/detection/utils.py): the 10 detection classes, in
-# the order mmdetection3d uses.
-DETECTION_CLASSES: tuple[str, ...] = (
-    "car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle", "traffic_cone", "barrier",
-)  # fmt: skip
-DETECTION_MAPPING: dict[str, str] = {
-    "movable_object.barrier": "barrier",
-    "vehicle.bicycle": "bicycle",
-    "vehicle.bus.bendy": "bus",
-    "vehicle.bus.rigid": "bus",
-    "vehicle.car": "car",
-    "vehicle.construction": "construction_vehicle",
-    "vehicle.motorcycle": "motorcycle",
-    "human.pedestrian.adult": "pedestrian",
-    "human.pedestrian.child": "pedestrian",
-    "human.pedestrian.construction_worker": "pedestrian",
-    "human.pedestrian.police_officer": "pedestrian",
-    "movable_object.trafficcone": "traffic_cone",
-    "vehicle.trailer": "trailer",
-    "vehicle.truck": "truck",
-}
+# nuscenes-devkit's category_to_detection_name: the 10 detection classes, in the order mmdetection3d uses.
+DETECTION_CLASSES: tuple[str, ...] = DETECTION_NAMES
+DETECTION_MAPPING: dict[str, str] = CATEGORY_TO_DETECTION
 
 
 @dataclass(frozen=True)

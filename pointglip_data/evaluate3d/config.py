@@ -8,18 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-DETECTION_NAMES: tuple[str, ...] = (
-    "car",
-    "truck",
-    "bus",
-    "trailer",
-    "construction_vehicle",
-    "pedestrian",
-    "motorcycle",
-    "bicycle",
-    "traffic_cone",
-    "barrier",
-)
+from pointglip_data.nuscenes.detection import CATEGORY_TO_DETECTION, DETECTION_NAMES  # noqa: F401 - re-exported
 
 ATTRIBUTE_NAMES: tuple[str, ...] = (
     "pedestrian.moving",
@@ -34,24 +23,6 @@ ATTRIBUTE_NAMES: tuple[str, ...] = (
 
 TP_METRICS: tuple[str, ...] = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
 TP_METRIC_SHORT = {"trans_err": "ATE", "scale_err": "ASE", "orient_err": "AOE", "vel_err": "AVE", "attr_err": "AAE"}
-
-# nuScenes category -> detection class; every other category (animal, wheelchair, stroller, ...) is not evaluated.
-CATEGORY_TO_DETECTION: dict[str, str] = {
-    "movable_object.barrier": "barrier",
-    "vehicle.bicycle": "bicycle",
-    "vehicle.bus.bendy": "bus",
-    "vehicle.bus.rigid": "bus",
-    "vehicle.car": "car",
-    "vehicle.construction": "construction_vehicle",
-    "vehicle.motorcycle": "motorcycle",
-    "human.pedestrian.adult": "pedestrian",
-    "human.pedestrian.child": "pedestrian",
-    "human.pedestrian.construction_worker": "pedestrian",
-    "human.pedestrian.police_officer": "pedestrian",
-    "movable_object.trafficcone": "traffic_cone",
-    "vehicle.trailer": "trailer",
-    "vehicle.truck": "truck",
-}
 
 BIKE_RACK_CATEGORY = "static_object.bicycle_rack"
 BIKE_RACK_FILTERED: tuple[str, ...] = ("bicycle", "motorcycle")  # boxes of these classes inside a rack are dropped

@@ -11,23 +11,7 @@ from pointglip_data.evaluate3d import load_results
 from pointglip_data.lift import LiftConfig, lift_dataset
 from pointglip_data.lift.priors import detection_name
 from pointglip_data.nuscenes import open_dataset
-
-DETECTION_MAPPING = {
-    "movable_object.barrier": "barrier",
-    "vehicle.bicycle": "bicycle",
-    "vehicle.bus.bendy": "bus",
-    "vehicle.bus.rigid": "bus",
-    "vehicle.car": "car",
-    "vehicle.construction": "construction_vehicle",
-    "vehicle.motorcycle": "motorcycle",
-    "human.pedestrian.adult": "pedestrian",
-    "human.pedestrian.child": "pedestrian",
-    "human.pedestrian.construction_worker": "pedestrian",
-    "human.pedestrian.police_officer": "pedestrian",
-    "movable_object.trafficcone": "traffic_cone",
-    "vehicle.trailer": "trailer",
-    "vehicle.truck": "truck",
-}
+from pointglip_data.nuscenes.detection import CATEGORY_TO_DETECTION as DETECTION_MAPPING
 
 
 def val_tokens(data) -> list[str]:
