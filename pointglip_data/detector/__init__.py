@@ -1,7 +1,10 @@
 """The grounding detector: GLIP's design at CPU scale, its training loop, inference, baselines and adapters.
 
-Importing this package needs no torch; the modules that run the network import it through
-`errors.require("torch", "detector")`, so a missing extra is one clear error.
+The names below are the public API; each is imported on first access (PEP 562), so `import pointglip_data.detector`
+needs no torch; the modules that run the network import it through `errors.require("torch", "detector")`, so a
+missing extra is one clear error:
+
+    from pointglip_data.detector import TrainConfig, train, open_backend, detect, DetectSettings
 
     from pointglip_data.detector.config import ModelConfig, TrainConfig
     from pointglip_data.detector.train import train             # train(cfg, split.json, val.json, images_root, run_dir)
@@ -14,3 +17,74 @@ fusion (bidirectional cross-attention), head (region-word alignment, boxes, cent
 boxes (box ops, NMS), data (COCO loading, augmentation), depthgeom (height above the road, hha input), model,
 train, infer, checkpoint, scoring (AP for validation), baselines, records (leaf records: CocoImage, Detections), backends/ (Hugging Face adapters).
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# name -> module (relative to this package) that defines it
+_EXPORTS = {
+    # settings
+    "ModelConfig": "config",
+    "TrainConfig": "config",
+    "FinetuneConfig": "finetune.config",
+    "DetectSettings": "infer",
+    # records and the backend protocol
+    "CocoImage": "records",
+    "Detections": "records",
+    "DetectorBackend": "records",
+    # data
+    "load_coco": "data",
+    # training
+    "train": "train",
+    "TrainResult": "train",
+    "read_metrics": "train",
+    "finetune": "finetune.loop",
+    # inference
+    "open_backend": "infer",
+    "detect": "infer",
+    "resolve_categories": "infer",
+}
+
+__all__ = [
+    "CocoImage",
+    "DetectSettings",
+    "DetectorBackend",
+    "Detections",
+    "FinetuneConfig",
+    "ModelConfig",
+    "TrainConfig",
+    "TrainResult",
+    "detect",
+    "finetune",
+    "load_coco",
+    "open_backend",
+    "read_metrics",
+    "resolve_categories",
+    "train",
+]
+assert set(__all__) == set(_EXPORTS)  # one list for the checkers, one map for the loader
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from pointglip_data.detector.config import ModelConfig, TrainConfig
+    from pointglip_data.detector.data import load_coco
+    from pointglip_data.detector.finetune.config import FinetuneConfig
+    from pointglip_data.detector.finetune.loop import finetune
+    from pointglip_data.detector.infer import DetectSettings, detect, open_backend, resolve_categories
+    from pointglip_data.detector.records import CocoImage, Detections, DetectorBackend
+    from pointglip_data.detector.train import TrainResult, read_metrics, train

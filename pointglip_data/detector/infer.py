@@ -16,7 +16,7 @@ import numpy as np
 
 from pointglip_data.detector.data import CocoImage, ImageBoxes, ImageCache, canvas_size, make_sample
 from pointglip_data.detector.prompt import build_caption, normalize_name
-from pointglip_data.detector.records import Detections  # re-exported: the leaf module holds it
+from pointglip_data.detector.records import Detections, DetectorBackend  # re-exported: the leaf module holds them
 from pointglip_data.errors import ModelError, PointglipWarning, UsageError, require
 
 PRE_NMS_TOPK = 1000
@@ -102,7 +102,7 @@ def to_coco_results(
 
 
 def detect(
-    backend: Any,
+    backend: DetectorBackend,
     images: Sequence[CocoImage],
     names: Sequence[str],
     category_ids: Sequence[int],
@@ -124,7 +124,7 @@ def detect(
     return results
 
 
-def checked_names(backend: Any, names: Sequence[str]) -> list[str]:
+def checked_names(backend: DetectorBackend, names: Sequence[str]) -> list[str]:
     """The prompt names the backend can score; unknown ones are dropped with a warning; none known is an error."""
     known = backend.known_names(list(names))
     if not known:
@@ -214,7 +214,7 @@ def open_backend(
     device: str | None = None,
     seed: int = 0,
     train_json: str | None = None,
-) -> Any:
+) -> DetectorBackend:
     """Build the backend `name` from a checkpoint (builtin), a weights folder (hf-*), or nothing (baselines)."""
     if name == "builtin":
         if weights is not None:

@@ -2,13 +2,15 @@
 
 This module imports nothing from the rest of the detector, so every other module can import it at top level
 without a cycle: `CocoImage` (one image of a COCO file), `Detections` (one image's candidate boxes) and
-`read_image_rgb` (the one image decoder).
+`read_image_rgb` (the one image decoder), and `DetectorBackend`, the protocol every backend (built-in model,
+Hugging Face adapters, baselines) implements so that `infer.detect` runs them all the same way.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -50,3 +52,19 @@ def read_image_rgb(path: Path) -> np.ndarray:
     if img is None:
         raise UsageError(f"{path}: cannot read image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+@runtime_checkable
+class DetectorBackend(Protocol):
+    """What `infer.detect` needs of a backend: a name, the prompt names it can score, and candidates per image."""
+
+    name: str  # the --backend value, e.g. "builtin", "hf-grounding-dino", "depth-blob"
+    class_names: list[str] | None  # the closed set a checkpoint was trained on; None for open vocabulary
+
+    def known_names(self, names: list[str]) -> list[str]:
+        """The subset of `names` this backend can score (all of them for open-vocabulary backends)."""
+        ...
+
+    def predict(self, images: list[CocoImage], names: list[str]) -> list[Detections]:
+        """Candidate boxes per image (image pixels, labels index `names`), before thresholds and NMS."""
+        ...
