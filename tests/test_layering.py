@@ -114,12 +114,7 @@ def test_library_code_never_imports_the_cli():
 
 # Cycles reported to their stage's owner and not yet broken. Each entry must still be a cycle (the test below fails
 # once it is gone, so the list cannot go stale); add nothing here: break the cycle instead.
-KNOWN_CYCLES = [
-    # pose.io imports template.check_mesh at top level; template and cloud import io.open3d_quiet / check_ply_magic
-    # inside functions, io imports cloud.load_point_cloud inside one: a leaf module for open3d_quiet / check_ply_magic
-    # / check_mesh breaks it.
-    ["pointglip_data.pose.cloud", "pointglip_data.pose.io", "pointglip_data.pose.template"],
-]
+KNOWN_CYCLES: list[list[str]] = []  # none today; an entry must name why it cannot be broken yet
 
 
 def test_the_package_has_no_import_cycles():

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from pointglip_data.errors import PoseInputError, require
+from pointglip_data.pose.checks import check_ply_magic, open3d_quiet
 from pointglip_data.pose.pcd import PointCloud, read_pcd
 from pointglip_data.pose.records import RGBDFrame, check_intrinsic
 
@@ -39,7 +40,6 @@ def load_point_cloud(path: str | os.PathLike[str], require_color: bool = True) -
         return read_pcd(p, require_color)
     if not p.is_file():
         raise PoseInputError(f"{p}: point cloud not found" if not p.exists() else f"{p}: expected a file")
-    from pointglip_data.pose.io import check_ply_magic, open3d_quiet
 
     check_ply_magic(p)
     o3d = require("open3d", "pose")

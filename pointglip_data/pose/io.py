@@ -15,8 +15,6 @@ import os
 import warnings
 import zipfile
 import zlib
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -27,30 +25,12 @@ import orjson
 from pointglip_data.errors import PointglipWarning, PoseInputError, UsageError, require
 from pointglip_data.io.atomic import atomic_path
 from pointglip_data.io.jsonio import dumps_json, read_json
+from pointglip_data.pose.checks import check_mesh, check_ply_magic, open3d_quiet  # noqa: F401 - also importable from io
 from pointglip_data.pose.records import Template, check_intrinsic
 from pointglip_data.pose.scenes import SYMMETRIES, ColoredMesh
-from pointglip_data.pose.template import check_mesh
 
 TEMPLATE_FORMAT = "pointglip-pose-template"
 TEMPLATE_VERSION = 1
-
-
-@contextmanager
-def open3d_quiet() -> Iterator[None]:
-    """Open3D's own warnings off for the calls inside (we check the files ourselves and say what is wrong); the
-    previous verbosity is restored after, so nothing process-global changes."""
-    o3d = require("open3d", "pose")
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        yield
-
-
-def check_ply_magic(path: Path) -> None:
-    """PoseInputError unless the file starts like a PLY file (Open3D's PLY reader prints its own error line
-    before failing: the check comes first)."""
-    with open(path, "rb") as fh:
-        head = fh.read(4)
-    if head not in (b"ply\n", b"ply\r"):
-        raise PoseInputError(f"{path}: not a PLY file (it does not start with 'ply')")
 
 
 def _existing(path: str | os.PathLike[str], what: str) -> Path:

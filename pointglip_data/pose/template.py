@@ -11,30 +11,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pointglip_data.errors import PoseInputError, require
+from pointglip_data.pose.checks import check_mesh, open3d_quiet
 from pointglip_data.pose.config import TemplateSettings
 from pointglip_data.pose.features import farthest_point_sampling, normals_and_curvature, voxel_filter
 from pointglip_data.pose.records import Template
-
-
-def check_mesh(vertices: np.ndarray, triangles: np.ndarray, where: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V, 3) float64 and triangles (F, 3) int64 of a usable mesh, or PoseInputError naming `where`:
-    no triangles, indices out of range, non-finite vertices, or zero total area."""
-    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-    if len(triangles) == 0 or len(vertices) < 3:
-        raise PoseInputError(f"{where}: mesh is empty ({len(vertices)} vertices, {len(triangles)} triangles)")
-    if not np.all(np.isfinite(vertices)):
-        raise PoseInputError(f"{where}: mesh has non-finite vertex coordinates")
-    if triangles.min() < 0 or triangles.max() >= len(vertices):
-        raise PoseInputError(f"{where}: triangle indices out of range 0..{len(vertices) - 1}")
-    a, b, c = (vertices[triangles[:, i]] for i in range(3))
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum()
-    extent = vertices[triangles.reshape(-1)].max(axis=0) - vertices[triangles.reshape(-1)].min(axis=0)
-    if area <= 1e-12 or np.sort(extent)[1] <= 1e-9:
-        raise PoseInputError(
-            f"{where}: mesh is degenerate (total area {area:.3g} m^2, extent {np.round(extent, 6).tolist()} m)"
-        )
-    return vertices, triangles
 
 
 def sample_mesh(
@@ -208,7 +188,6 @@ def register_scans(
     names it. Returns T_first_from_scan (S, 4, 4) and the pairwise fitness."""
     o3d = require("open3d", "pose")
     reg = o3d.pipelines.registration
-    from pointglip_data.pose.io import open3d_quiet
 
     clouds = [_o3d_cloud(*scan) for scan in scans]
     inits = [np.asarray(T, dtype=np.float64) for T in T_first_from_scan_init]
