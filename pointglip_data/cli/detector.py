@@ -66,7 +66,10 @@ def train(
     ),
     out: Path = typer.Option(..., "--out", help="Run folder for checkpoints and metrics.", show_default=False),
     model: str = typer.Option(
-        "builtin", "--model", help="builtin (trained from scratch) or hf-grounding-dino (fine-tunes --weights)."
+        "builtin",
+        "--model",
+        metavar="[builtin|hf-grounding-dino]",
+        help="builtin (trained from scratch) or hf-grounding-dino (fine-tunes --weights).",
     ),
     weights: Path | None = typer.Option(
         None, "--weights", help="hf-grounding-dino: a saved Hugging Face model folder.", show_default=False
@@ -87,9 +90,18 @@ def train(
     lr_prompt: float = typer.Option(1e-2, "--lr-prompt", help="hf --tune prompt: the prompt offset's learning rate."),
     accumulate: int = typer.Option(1, "--accumulate", help="hf: forward passes per optimiser step."),
     freeze: str = typer.Option("", "--freeze", help="hf: parts kept fixed, a comma list of backbone, text."),
-    tune: str = typer.Option("all", "--tune", help="hf: all, or prompt (only a learned offset on the prompt)."),
-    device: str = typer.Option("auto", "--device", help="hf: auto (CUDA when present), cpu or cuda."),
-    amp: str = typer.Option("auto", "--amp", help="hf: mixed precision auto (bf16 on CUDA), off, bf16 or fp16."),
+    tune: str = typer.Option(
+        "all", "--tune", metavar="[all|prompt]", help="hf: all, or prompt (only a learned offset on the prompt)."
+    ),
+    device: str = typer.Option(
+        "auto", "--device", metavar="[auto|cpu|cuda]", help="hf: auto (CUDA when present), cpu or cuda."
+    ),
+    amp: str = typer.Option(
+        "auto",
+        "--amp",
+        metavar="[auto|off|bf16|fp16]",
+        help="hf: mixed precision auto (bf16 on CUDA), off, bf16 or fp16.",
+    ),
     tf32: bool = typer.Option(True, "--tf32/--no-tf32", help="hf on CUDA: TF32 matrix products."),
     seed: int = options.seed("Seed of weights, data order and augmentation."),
     image_size: int | None = typer.Option(
@@ -101,12 +113,14 @@ def train(
     image_field: str = typer.Option(
         "file_name",
         "--image-field",
+        metavar="[file_name|camera_file_name]",
         help="Image field to train on: file_name (depth) or camera_file_name (camera "
         "images; validation stays on depth: the paper's transfer setting).",
     ),
     input_encoding: str = typer.Option(
         "auto",
         "--input",
+        metavar="[auto|rendering|hha]",
         help="rendering (the 8-bit depth image, as the paper), "
         "hha (rendering, height above the road, gap-closed inverse depth; needs "
         "convert's depth_file and cam_intrinsic), or auto (hha where possible).",
@@ -114,6 +128,7 @@ def train(
     text_encoder: str | None = typer.Option(
         None,
         "--text-encoder",
+        metavar="[minilm|class-embedding]",
         help="builtin: minilm (pretrained, open vocabulary; default) or class-embedding (closed set).",
         show_default=False,
     ),
@@ -130,7 +145,11 @@ def train(
         show_default=False,
     ),
     backbone: str | None = typer.Option(
-        None, "--backbone", help="builtin: small (from scratch; default) or resnet18.", show_default=False
+        None,
+        "--backbone",
+        metavar="[small|resnet18]",
+        help="builtin: small (from scratch; default) or resnet18.",
+        show_default=False,
     ),
     backbone_weights: Path | None = typer.Option(
         None,
@@ -446,7 +465,10 @@ def detect(
         None, "--checkpoint", help="builtin: best.pt / last.pt or a run folder.", show_default=False
     ),
     backend: str = typer.Option(
-        "builtin", "--backend", help="builtin, hf-grounding-dino, hf-owlv2, random-boxes or depth-blob."
+        "builtin",
+        "--backend",
+        metavar="[builtin|hf-grounding-dino|hf-owlv2|random-boxes|depth-blob]",
+        help="builtin, hf-grounding-dino, hf-owlv2, random-boxes or depth-blob.",
     ),
     weights: Path | None = typer.Option(
         None, "--weights", help="hf-* backends: a saved model folder.", show_default=False
@@ -460,14 +482,19 @@ def detect(
         help="Folder the file names are relative to; default: the COCO file's folder.",
         show_default=False,
     ),
-    image_field: str = typer.Option("file_name", "--image-field", help="file_name (depth) or camera_file_name."),
+    image_field: str = typer.Option(
+        "file_name",
+        "--image-field",
+        metavar="[file_name|camera_file_name]",
+        help="file_name (depth) or camera_file_name.",
+    ),
     score_threshold: float = options.score_threshold("Drop detections scoring below this.", 0.05),
     score_thr: float | None = options.hidden_alias("--score-thr"),
     nms_iou: float = typer.Option(0.6, "--nms-iou", help="Per-class NMS IoU threshold."),
     max_dets: int = typer.Option(100, "--max-dets", help="Keep at most this many detections per image."),
     batch: int = typer.Option(4, "--batch", help="Images per forward pass."),
     device: str | None = typer.Option(
-        None, "--device", help="cpu or cuda (default: cuda when present).", show_default=False
+        None, "--device", metavar="[cpu|cuda]", help="cpu or cuda (default: cuda when present).", show_default=False
     ),
     threads: int = typer.Option(0, "--threads", help="Torch threads on CPU; 0 = all cores."),
     seed: int = options.seed("random-boxes: seed of the boxes."),

@@ -35,6 +35,7 @@ def fewshot(
     count: str | None = typer.Option(
         None,
         "--count",
+        metavar="[instances|images]",
         help="K-shot protocol: 'instances' (TFA/DeFRCN, default) or 'images' (GLIP/ODinW).",
         show_default=False,
     ),
@@ -51,6 +52,7 @@ def fewshot(
     multi_class: str | None = typer.Option(
         None,
         "--multi-class",
+        metavar="[union|target-only]",
         help="instances only: 'union' (DeFRCN, default: an image taken for several classes carries all their taken "
         "boxes) or 'target-only' (TFA: one image entry per (image, class), other classes left out).",
         show_default=False,

@@ -54,13 +54,20 @@ def lift_command(
         help="Split of the convert folder to cover (default: the detections' split).",
         show_default=False,
     ),
-    method: str = typer.Option("cluster", "--method", help="cluster (the method) or baseline (median depth + prior)."),
+    method: str = typer.Option(
+        "cluster",
+        "--method",
+        metavar="[cluster|baseline]",
+        help="cluster (the method) or baseline (median depth + prior).",
+    ),
     ground: bool = typer.Option(True, "--ground/--no-ground", help="Remove a RANSAC ground plane per keyframe."),
     cluster: bool = typer.Option(True, "--cluster/--no-cluster", help="Cluster each frustum (off: all its points)."),
     priors: bool = typer.Option(True, "--priors/--no-priors", help="Blend sizes with the class priors."),
     merge: bool = typer.Option(True, "--merge/--no-merge", help="Merge one object's boxes from two cameras."),
     velocity: bool = typer.Option(True, "--velocity/--no-velocity", help="Velocity from an earlier sweep."),
-    fit: str = typer.Option("closeness", "--fit", help="Bird's-eye rectangle fit: closeness (L-shape) or area."),
+    fit: str = typer.Option(
+        "closeness", "--fit", metavar="[closeness|area]", help="Bird's-eye rectangle fit: closeness (L-shape) or area."
+    ),
     max_boxes: int = typer.Option(500, "--max-boxes", help="Boxes per sample (the devkit allows 500)."),
     seed: int = options.seed("Seed of the RANSAC triples."),
     workers: int = options.workers("Keyframes lifted in parallel processes."),

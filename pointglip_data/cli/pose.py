@@ -135,7 +135,10 @@ def template_command(
     radius: float = typer.Option(0.012, "--radius", help="Neighbourhood radius (m) for normals and curvature."),
     keypoints: int = typer.Option(256, "--keypoints", help="Keypoints picked by farthest point sampling."),
     symmetry: str = typer.Option(
-        "none", "--symmetry", help="Object symmetry for the metrics: none, axis_z, axis_z_flip."
+        "none",
+        "--symmetry",
+        metavar="[none|axis_z|axis_z_flip]",
+        help="Object symmetry for the metrics: none, axis_z, axis_z_flip.",
     ),
     name: str | None = typer.Option(
         None, "--name", help="Template name recorded in pose.json (default: the file's stem).", show_default=False
@@ -210,8 +213,15 @@ def estimate_command(
     no_distance: bool = typer.Option(False, "--no-distance", help="Switch off the distance criterion (gate only)."),
     no_curvature: bool = typer.Option(False, "--no-curvature", help="Switch off the curvature criterion."),
     no_hsv: bool = typer.Option(False, "--no-hsv", help="Switch off the HSV colour criterion."),
-    cluster: str = typer.Option("iou", "--cluster", help="Cluster to keep: iou (fills the box), centre, largest."),
-    backend: str = typer.Option("numba", "--backend", help="Scoring backend: numba (compiled), numpy or torch."),
+    cluster: str = typer.Option(
+        "iou",
+        "--cluster",
+        metavar="[iou|centre|largest]",
+        help="Cluster to keep: iou (fills the box), centre, largest.",
+    ),
+    backend: str = typer.Option(
+        "numba", "--backend", metavar="[numba|numpy|torch]", help="Scoring backend: numba (compiled), numpy or torch."
+    ),
     prior: Path | None = typer.Option(
         None, "--prior", help="Previous pose.json: track from it instead of searching.", show_default=False
     ),
@@ -326,7 +336,11 @@ def score_command(
         ..., help="Ground truth: gt_pose.json from `pointglip pose render`.", show_default=False
     ),
     symmetry: str | None = typer.Option(
-        None, "--symmetry", help="Override the truth's symmetry: none, axis_z, axis_z_flip.", show_default=False
+        None,
+        "--symmetry",
+        metavar="[none|axis_z|axis_z_flip]",
+        help="Override the truth's symmetry: none, axis_z, axis_z_flip.",
+        show_default=False,
     ),
     json_out: bool = typer.Option(False, "--json", help="Print the scores as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but warnings and errors."),

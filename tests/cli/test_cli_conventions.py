@@ -12,13 +12,24 @@ import pytest
 from pointglip_data.convert import ConvertConfig, convert_dataset
 
 
-def test_help_shows_choices_and_no_bool_metavar(cli):
+def test_help_shows_choices_and_no_bool_metavar(cli, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "200")  # the widest choice list fits on one line
     r = cli("convert", "--help")
     assert r.code == 0
     assert "<bool>" not in r.out and "[png|sparse|both]" in r.out and "[weighted|zbuffer]" in r.out
     assert "-V" in r.out  # the table folder's short name
     r = cli("evaluate", "--help")
     assert r.code == 0 and "<bool>" not in r.out and "--prompted-only" in r.out
+    # options whose values the library checks itself (its messages name them) show their choices too
+    for command, choices in [
+        (("train",), "[builtin|hf-grounding-dino]"),
+        (("detect",), "[builtin|hf-grounding-dino|hf-owlv2|random-boxes|depth-blob]"),
+        (("fewshot",), "[instances|images]"),
+        (("lift",), "[cluster|baseline]"),
+        (("pose", "estimate"), "[iou|centre|largest]"),
+    ]:
+        r = cli(*command, "--help")
+        assert r.code == 0 and choices in r.out, (command, r.out[-400:])
 
 
 def test_info_and_convert_find_the_only_table_folder(cli, tiny_synth, tmp_path):
