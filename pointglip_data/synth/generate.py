@@ -14,6 +14,7 @@ arguments always give byte-identical files.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import os
 from collections.abc import Callable
@@ -247,45 +248,12 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
     duration = (n - 1) / rig.KEYFRAME_RATE_HZ
     layout = make_scene(layout_rng, index, duration, config.objects_per_scene, must)
     layout = clear_line_of_sight(layout, np.linspace(0.0, duration, min(n, 4)))
-    name = scene_name(index)
-    logfile = f"synth{seed}-{name}"
-    log_token = token(seed, "log", index)
-    scene_token = token(seed, "scene", index)
-    map_token = token(seed, "map", index)
+    logfile = f"synth{seed}-{scene_name(index)}"
     start_us = SCENE_START_US + index * 1_000_000_000
-    rows: dict[str, list[dict[str, Any]]] = {
-        k: []
-        for k in (
-            "calibrated_sensor",
-            "ego_pose",
-            "sample",
-            "sample_data",
-            "sample_annotation",
-            "instance",
-            "log",
-            "scene",
-            "map",
-        )
-    }
-    cs_tokens = {}
-    for spec in (rig.LIDAR_SPEC, *rig.CAMERA_SPECS):
-        cs_tokens[spec.channel] = token(seed, "calibrated_sensor", index, spec.channel)
-        rows["calibrated_sensor"].append(
-            {
-                "token": cs_tokens[spec.channel],
-                "sensor_token": spec.token,
-                "translation": list(spec.translation),
-                "rotation": list(spec.rotation),
-                "camera_intrinsic": [list(r) for r in spec.intrinsic] if spec.intrinsic else [],
-            }
-        )
+    rows: dict[str, list[dict[str, Any]]] = {k: [] for k in _SCENE_TABLES}
+    rows["calibrated_sensor"], cs_tokens = _calibrated_sensor_rows(seed, index)
     T_ego_from_lidar = make_transform(rig.LIDAR_SPEC.rotation, rig.LIDAR_SPEC.translation)
-    T_lidar_from_ego = invert_transform(T_ego_from_lidar)
-    ego_body = (
-        apply_transform(T_lidar_from_ego, np.array([rig.EGO_BODY_CENTER]))[0],
-        0.5 * np.array(rig.EGO_BODY_SIZE_LWH),
-        T_lidar_from_ego[:3, :3],
-    )
+    ego_body = _ego_body_in_lidar(invert_transform(T_ego_from_lidar))
     roads = road_polygons(layout)
     steps_per_key = rig.LIDAR_RATE_HZ // rig.KEYFRAME_RATE_HZ if config.sweeps else 1
     n_sweeps = (n - 1) * steps_per_key + 1
@@ -294,22 +262,11 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
     lidar_sd: list[dict[str, Any]] = []
     ann_by_actor: dict[int, list[dict[str, Any]]] = {}
     vis_rows: list[dict[str, Any]] = []
-
-    def add_ego_pose(tok: str, ts: int, T: np.ndarray) -> None:
-        rows["ego_pose"].append(
-            {
-                "token": tok,
-                "timestamp": ts,
-                "rotation": matrix_to_quaternion(T[:3, :3]).tolist(),
-                "translation": T[:3, 3].tolist(),
-            }
-        )
-
+    add_ego_pose = functools.partial(_append_ego_pose, rows["ego_pose"])
     for j in range(n_sweeps):
         is_key = j % steps_per_key == 0
         k = j // steps_per_key if is_key else None
-        t = j / (steps_per_key * rig.KEYFRAME_RATE_HZ)
-        ts = start_us + round(t * 1e6) + (0 if is_key or j == 0 else int(jitter_rng.integers(-400, 401)))
+        ts = _sweep_timestamp(j, steps_per_key, start_us, is_key, jitter_rng)
         t = (ts - start_us) * 1e-6
         T_global_from_ego = ego_transform(layout, t)
         T_global_from_lidar = T_global_from_ego @ T_ego_from_lidar
@@ -322,20 +279,7 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
         add_ego_pose(sd_token, ts, T_global_from_ego)
         nearest_key = min(round(j / steps_per_key), n - 1)
         lidar_sd.append(
-            {
-                "token": sd_token,
-                "sample_token": sample_tokens[nearest_key],
-                "ego_pose_token": sd_token,
-                "calibrated_sensor_token": cs_tokens["LIDAR_TOP"],
-                "timestamp": ts,
-                "fileformat": "pcd",
-                "is_key_frame": is_key,
-                "height": 0,
-                "width": 0,
-                "filename": filename,
-                "prev": "",
-                "next": "",
-            }
+            _lidar_sample_data_row(sd_token, sample_tokens[nearest_key], cs_tokens["LIDAR_TOP"], ts, is_key, filename)
         )
         if not is_key:
             continue
@@ -364,23 +308,119 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
         )
     _link(lidar_sd)
     rows["sample_data"] = lidar_sd + rows["sample_data"]
-    for k, tok in enumerate(sample_tokens):
-        rows["sample"].append(
+    rows["sample"] = _sample_rows(sample_tokens, sample_ts, token(seed, "scene", index))
+    rows["sample_annotation"], rows["instance"] = _annotation_and_instance_rows(layout, ann_by_actor)
+    _add_log_scene_map(config, index, layout, sample_tokens, len(ann_by_actor), rows, out)
+    return SceneRows(rows, vis_rows)
+
+
+# the per-scene tables, in the order generate_scene fills them
+_SCENE_TABLES = (
+    "calibrated_sensor",
+    "ego_pose",
+    "sample",
+    "sample_data",
+    "sample_annotation",
+    "instance",
+    "log",
+    "scene",
+    "map",
+)
+
+
+def _calibrated_sensor_rows(seed: int, index: int) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """Scene `index`'s calibrated_sensor rows (lidar, then the cameras) and their tokens by channel."""
+    cs_rows = []
+    cs_tokens = {}
+    for spec in (rig.LIDAR_SPEC, *rig.CAMERA_SPECS):
+        cs_tokens[spec.channel] = token(seed, "calibrated_sensor", index, spec.channel)
+        cs_rows.append(
             {
-                "token": tok,
-                "timestamp": sample_ts[k],
-                "prev": sample_tokens[k - 1] if k > 0 else "",
-                "next": sample_tokens[k + 1] if k + 1 < n else "",
-                "scene_token": scene_token,
+                "token": cs_tokens[spec.channel],
+                "sensor_token": spec.token,
+                "translation": list(spec.translation),
+                "rotation": list(spec.rotation),
+                "camera_intrinsic": [list(r) for r in spec.intrinsic] if spec.intrinsic else [],
             }
         )
+    return cs_rows, cs_tokens
+
+
+def _ego_body_in_lidar(T_lidar_from_ego: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ego's own body as a box in the lidar frame: (centre (3,), half-size lwh (3,), rotation (3, 3))."""
+    return (
+        apply_transform(T_lidar_from_ego, np.array([rig.EGO_BODY_CENTER]))[0],
+        0.5 * np.array(rig.EGO_BODY_SIZE_LWH),
+        T_lidar_from_ego[:3, :3],
+    )
+
+
+def _append_ego_pose(ego_rows: list[dict[str, Any]], tok: str, ts: int, T: np.ndarray) -> None:
+    """Append the ego_pose row `tok` at `ts` (us) for T_global_from_ego `T` (4, 4)."""
+    ego_rows.append(
+        {
+            "token": tok,
+            "timestamp": ts,
+            "rotation": matrix_to_quaternion(T[:3, :3]).tolist(),
+            "translation": T[:3, 3].tolist(),
+        }
+    )
+
+
+def _sweep_timestamp(j: int, steps_per_key: int, start_us: int, is_key: bool, jitter_rng: np.random.Generator) -> int:
+    """Timestamp (us) of sweep j: on the lidar clock, jittered by +-400 us (one draw) unless a keyframe or the first."""
+    t = j / (steps_per_key * rig.KEYFRAME_RATE_HZ)
+    return start_us + round(t * 1e6) + (0 if is_key or j == 0 else int(jitter_rng.integers(-400, 401)))
+
+
+def _lidar_sample_data_row(
+    sd_token: str, sample_token: str, cs_token: str, ts: int, is_key: bool, filename: str
+) -> dict[str, Any]:
+    """The sample_data row of one lidar sweep (prev/next are linked later)."""
+    return {
+        "token": sd_token,
+        "sample_token": sample_token,
+        "ego_pose_token": sd_token,
+        "calibrated_sensor_token": cs_token,
+        "timestamp": ts,
+        "fileformat": "pcd",
+        "is_key_frame": is_key,
+        "height": 0,
+        "width": 0,
+        "filename": filename,
+        "prev": "",
+        "next": "",
+    }
+
+
+def _sample_rows(sample_tokens: list[str], sample_ts: list[int], scene_token: str) -> list[dict[str, Any]]:
+    """The scene's sample rows, linked prev/next in time order."""
+    n = len(sample_tokens)
+    return [
+        {
+            "token": tok,
+            "timestamp": sample_ts[k],
+            "prev": sample_tokens[k - 1] if k > 0 else "",
+            "next": sample_tokens[k + 1] if k + 1 < n else "",
+            "scene_token": scene_token,
+        }
+        for k, tok in enumerate(sample_tokens)
+    ]
+
+
+def _annotation_and_instance_rows(
+    layout: SceneLayout, ann_by_actor: dict[int, list[dict[str, Any]]]
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """(sample_annotation rows linked per instance, instance rows), in actor order; unannotated actors are skipped."""
+    annotations: list[dict[str, Any]] = []
+    instances: list[dict[str, Any]] = []
     for a in layout.actors:
         anns = ann_by_actor.get(a.index)
         if not anns:
             continue
         _link(anns)
-        rows["sample_annotation"] += anns
-        rows["instance"].append(
+        annotations += anns
+        instances.append(
             {
                 "token": anns[0]["instance_token"],
                 "category_token": a.category.token,
@@ -389,10 +429,27 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
                 "last_annotation_token": anns[-1]["token"],
             }
         )
+    return annotations, instances
+
+
+def _add_log_scene_map(
+    config: SynthConfig,
+    index: int,
+    layout: SceneLayout,
+    sample_tokens: list[str],
+    n_annotated: int,
+    rows: dict[str, list[dict[str, Any]]],
+    out: Path,
+) -> None:
+    """Append scene `index`'s log, scene and map rows, and write its map mask PNG under `out`."""
+    seed = config.seed
+    name = scene_name(index)
+    log_token = token(seed, "log", index)
+    map_token = token(seed, "map", index)
     rows["log"].append(
         {
             "token": log_token,
-            "logfile": logfile,
+            "logfile": f"synth{seed}-{name}",
             "vehicle": "synth",
             "date_captured": "2020-09-13",
             "location": "synth-city",
@@ -400,13 +457,13 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
     )
     rows["scene"].append(
         {
-            "token": scene_token,
+            "token": token(seed, "scene", index),
             "log_token": log_token,
-            "nbr_samples": n,
+            "nbr_samples": config.samples_per_scene,
             "first_sample_token": sample_tokens[0],
             "last_sample_token": sample_tokens[-1],
             "name": name,
-            "description": f"synthetic drive, {len(ann_by_actor)} annotated objects, ego {layout.ego_speed:.1f} m/s",
+            "description": f"synthetic drive, {n_annotated} annotated objects, ego {layout.ego_speed:.1f} m/s",
         }
     )
     map_file = f"maps/{map_token}.png"
@@ -414,7 +471,6 @@ def generate_scene(config: SynthConfig, index: int, out: Path) -> SceneRows:
     rows["map"].append(
         {"token": map_token, "log_tokens": [log_token], "category": "semantic_prior", "filename": map_file}
     )
-    return SceneRows(rows, vis_rows)
 
 
 def _keyframe(
@@ -440,51 +496,88 @@ def _keyframe(
     out,
 ) -> None:  # noqa: ANN001, PLR0913
     """Cameras, visibility and annotations of keyframe k (lidar already simulated at `ts`)."""
-    seed = config.seed
-    ego_xy = T_global_from_ego[:2, 3]
-    actors = layout.actors
-    visible = np.zeros(len(actors), dtype=np.int64)
-    unoccluded = np.zeros(len(actors), dtype=np.int64)
+    n_actors = len(layout.actors)
+    visible = np.zeros(n_actors, dtype=np.int64)
+    unoccluded = np.zeros(n_actors, dtype=np.int64)
     per_camera: list[tuple[str, np.ndarray, np.ndarray]] = []
     for spec in rig.CAMERA_SPECS:
-        cam_ts = ts + spec.time_offset_us + int(jitter_rng.integers(-800, 801))
-        t_cam = (cam_ts - start_us) * 1e-6
-        T_ego_cam = ego_transform(layout, t_cam)
-        T_global_from_cam = T_ego_cam @ make_transform(spec.rotation, spec.translation)
-        world_cam = world_at(layout, t_cam)
-        K = spec.K
-        filename = f"samples/{spec.channel}/{logfile}__{spec.channel}__{cam_ts}.jpg"
-        if config.camera_images:
-            img = render_camera(world_cam, roads, T_global_from_cam, K, rig.IMAGE_WIDTH, rig.IMAGE_HEIGHT)
-            jpeg = encode_image(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality], where=filename)
-            atomic_write_bytes(out / filename, jpeg, fsync=False)
-        cast = cast_camera(world_cam, T_global_from_cam, K, rig.IMAGE_WIDTH, rig.IMAGE_HEIGHT, config.visibility_stride)
-        vis_c, unocc_c = visible_fraction(cast, world_cam.num_actors)
+        cam_ts, T_ego_cam, filename, vis_c, unocc_c = _camera_frame(
+            config, layout, spec, ts, start_us, roads, logfile, jitter_rng, out
+        )
         visible += vis_c
         unoccluded += unocc_c
         per_camera.append((spec.channel, vis_c, unocc_c))
-        sd_token = token(seed, "sample_data", index, spec.channel, k)
+        sd_token = token(config.seed, "sample_data", index, spec.channel, k)
         add_ego_pose(sd_token, cam_ts, T_ego_cam)
         rows["sample_data"].append(
-            {
-                "token": sd_token,
-                "sample_token": sample_token,
-                "ego_pose_token": sd_token,
-                "calibrated_sensor_token": cs_tokens[spec.channel],
-                "timestamp": cam_ts,
-                "fileformat": "jpg",
-                "is_key_frame": True,
-                "height": rig.IMAGE_HEIGHT,
-                "width": rig.IMAGE_WIDTH,
-                "filename": filename,
-                "prev": token(seed, "sample_data", index, spec.channel, k - 1) if k > 0 else "",
-                "next": token(seed, "sample_data", index, spec.channel, k + 1)
-                if k + 1 < config.samples_per_scene
-                else "",
-            }
+            _camera_sample_data_row(config, index, k, spec.channel, sd_token, sample_token, cs_tokens, cam_ts, filename)
         )
     # annotations at the lidar (sample) timestamp
-    t = (ts - start_us) * 1e-6
+    boxes = _sample_boxes(layout, (ts - start_us) * 1e-6, points, T_global_from_lidar, T_global_from_ego[:2, 3])
+    _annotate(config, layout, index, k, sample_token, boxes, visible, unoccluded, per_camera, ann_by_actor, vis_rows)
+
+
+def _camera_frame(
+    config, layout, spec, ts, start_us, roads, logfile, jitter_rng, out
+) -> tuple[int, np.ndarray, str, np.ndarray, np.ndarray]:  # noqa: ANN001, PLR0913
+    """Render (and write) one camera of a keyframe; return (timestamp, T_global_from_ego, filename, visible, unoccluded).
+
+    Draws the camera's timestamp jitter from `jitter_rng` (one draw per call, in rig order).
+    """
+    cam_ts = ts + spec.time_offset_us + int(jitter_rng.integers(-800, 801))
+    t_cam = (cam_ts - start_us) * 1e-6
+    T_ego_cam = ego_transform(layout, t_cam)
+    T_global_from_cam = T_ego_cam @ make_transform(spec.rotation, spec.translation)
+    world_cam = world_at(layout, t_cam)
+    K = spec.K
+    filename = f"samples/{spec.channel}/{logfile}__{spec.channel}__{cam_ts}.jpg"
+    if config.camera_images:
+        img = render_camera(world_cam, roads, T_global_from_cam, K, rig.IMAGE_WIDTH, rig.IMAGE_HEIGHT)
+        jpeg = encode_image(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality], where=filename)
+        atomic_write_bytes(out / filename, jpeg, fsync=False)
+    cast = cast_camera(world_cam, T_global_from_cam, K, rig.IMAGE_WIDTH, rig.IMAGE_HEIGHT, config.visibility_stride)
+    vis_c, unocc_c = visible_fraction(cast, world_cam.num_actors)
+    return cam_ts, T_ego_cam, filename, vis_c, unocc_c
+
+
+def _camera_sample_data_row(
+    config, index, k, channel, sd_token, sample_token, cs_tokens, cam_ts, filename
+) -> dict[str, Any]:  # noqa: ANN001, PLR0913
+    """The sample_data row of camera `channel` at keyframe k (prev/next tokens are the neighbouring keyframes')."""
+    seed = config.seed
+    return {
+        "token": sd_token,
+        "sample_token": sample_token,
+        "ego_pose_token": sd_token,
+        "calibrated_sensor_token": cs_tokens[channel],
+        "timestamp": cam_ts,
+        "fileformat": "jpg",
+        "is_key_frame": True,
+        "height": rig.IMAGE_HEIGHT,
+        "width": rig.IMAGE_WIDTH,
+        "filename": filename,
+        "prev": token(seed, "sample_data", index, channel, k - 1) if k > 0 else "",
+        "next": token(seed, "sample_data", index, channel, k + 1) if k + 1 < config.samples_per_scene else "",
+    }
+
+
+@dataclass(frozen=True)
+class _SampleBoxes:
+    """Every actor's box at a sample time: global centres (A, 3), sizes wlh (A, 3), global quaternions (A, 4), lidar
+    point counts (A,) and whether it lies within ANNOTATION_RANGE of the ego (A,)."""
+
+    centers: np.ndarray
+    sizes: np.ndarray
+    rot_global: np.ndarray
+    counts: np.ndarray
+    near: np.ndarray
+
+
+def _sample_boxes(
+    layout: SceneLayout, t: float, points: np.ndarray, T_global_from_lidar: np.ndarray, ego_xy: np.ndarray
+) -> _SampleBoxes:
+    """The actors' boxes at scene time `t` (s), counted against the sweep `points` (N, >=3) in the lidar frame."""
+    actors = layout.actors
     poses = [a.pose(layout.path, t) for a in actors]
     centers = np.array([p[0][0] for p in poses]).reshape(-1, 3)
     yaws = np.array([p[1][0] for p in poses])
@@ -494,10 +587,18 @@ def _keyframe(
     centers_l, rot_l = transform_boxes(T_lidar_from_global, centers, rot_global)
     counts = points_in_boxes(points[:, :3], centers_l, sizes, rot_l).sum(axis=1) if len(actors) else np.zeros(0, int)
     near = np.linalg.norm(centers[:, :2] - ego_xy, axis=1) <= ANNOTATION_RANGE if len(actors) else np.zeros(0, bool)
+    return _SampleBoxes(centers, sizes, rot_global, counts, near)
+
+
+def _annotate(
+    config, layout, index, k, sample_token, boxes, visible, unoccluded, per_camera, ann_by_actor, vis_rows
+) -> None:  # noqa: ANN001, PLR0913
+    """Append an annotation (and its per-camera visibility rows) for each near actor seen by lidar or a camera."""
+    seed = config.seed
     attr_tokens = {name: token(seed, "attribute", name) for name, _ in ATTRIBUTES}
-    for a in actors:
+    for a in layout.actors:
         i = a.index
-        if not near[i] or (counts[i] == 0 and visible[i] == 0):
+        if not boxes.near[i] or (boxes.counts[i] == 0 and visible[i] == 0):
             continue
         frac = visible[i] / unoccluded[i] if unoccluded[i] else 0.0
         vis_token = next(tok for tok, _, _, upper in VISIBILITY_LEVELS if frac <= upper + 1e-12)
@@ -509,26 +610,33 @@ def _keyframe(
                 "instance_token": token(seed, "instance", index, i),
                 "visibility_token": vis_token,
                 "attribute_tokens": [attr_tokens[a.attribute]] if a.attribute else [],
-                "translation": centers[i].tolist(),
-                "size": [float(v) for v in sizes[i]],
-                "rotation": rot_global[i].tolist(),
+                "translation": boxes.centers[i].tolist(),
+                "size": [float(v) for v in boxes.sizes[i]],
+                "rotation": boxes.rot_global[i].tolist(),
                 "prev": "",
                 "next": "",
-                "num_lidar_pts": int(counts[i]),
+                "num_lidar_pts": int(boxes.counts[i]),
                 "num_radar_pts": 0,
             }
         )
-        for channel, vis_c, unocc_c in per_camera:
-            vis_rows.append(
-                {
-                    "sample_token": sample_token,
-                    "camera": channel,
-                    "sample_annotation_token": ann_token,
-                    "visible_rays": int(vis_c[i]),
-                    "unoccluded_rays": int(unocc_c[i]),
-                    "visible_fraction": float(vis_c[i] / unocc_c[i]) if unocc_c[i] else 0.0,
-                }
-            )
+        vis_rows.extend(_visibility_rows(sample_token, ann_token, i, per_camera))
+
+
+def _visibility_rows(
+    sample_token: str, ann_token: str, i: int, per_camera: list[tuple[str, np.ndarray, np.ndarray]]
+) -> list[dict[str, Any]]:
+    """One visibility row per camera for actor `i`: its visible / unoccluded ray counts and their ratio."""
+    return [
+        {
+            "sample_token": sample_token,
+            "camera": channel,
+            "sample_annotation_token": ann_token,
+            "visible_rays": int(vis_c[i]),
+            "unoccluded_rays": int(unocc_c[i]),
+            "visible_fraction": float(vis_c[i] / unocc_c[i]) if unocc_c[i] else 0.0,
+        }
+        for channel, vis_c, unocc_c in per_camera
+    ]
 
 
 def _link(rows: list[dict[str, Any]]) -> None:
@@ -577,6 +685,18 @@ def generate(
     config.validate()
     root = Path(out)
     table_root = root / config.version
+    _prepare_output(root, table_root, overwrite)
+    results = _generate_scenes(config, root, workers, on_scene)
+    tables = _merge_tables(config, results)
+    for name, records in tables.items():
+        atomic_write_bytes(table_root / f"{name}.json", dumps_json(records), fsync=False)
+    _write_visibility(root / "synthetic" / "visibility.parquet", [r for res in results for r in res.visibility])
+    _write_splits_and_config(config, root, table_root)
+    return _summary(config, root, tables)
+
+
+def _prepare_output(root: Path, table_root: Path, overwrite: bool) -> None:
+    """Refuse an existing dataset unless `overwrite`; create `root` and check it is writable (OutputError)."""
     if table_root.exists() and any(table_root.iterdir()) and not overwrite:
         raise OutputError(f"{table_root}: a dataset is already there (use --overwrite to replace it)")
     try:
@@ -585,6 +705,12 @@ def generate(
         raise OutputError(f"{root}: cannot create output folder ({exc.strerror or exc})") from None
     if not os.access(root, os.W_OK):
         raise OutputError(f"{root}: output folder is not writable")
+
+
+def _generate_scenes(
+    config: SynthConfig, root: Path, workers: int, on_scene: Callable[[int], None] | None
+) -> list[SceneRows]:
+    """Every scene's rows in scene order (in a process pool when `workers` > 1); `on_scene(i)` after each."""
     results: list[SceneRows] = []
     if workers > 1 and config.scenes > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -598,6 +724,11 @@ def generate(
             results.append(generate_scene(config, i, root))
             if on_scene:
                 on_scene(i)
+    return results
+
+
+def _merge_tables(config: SynthConfig, results: list[SceneRows]) -> dict[str, list[dict[str, Any]]]:
+    """The 13 tables: the static ones, then each per-scene table concatenated in scene order."""
     tables = static_tables(config)
     for name in (
         "calibrated_sensor",
@@ -611,9 +742,11 @@ def generate(
         "map",
     ):
         tables[name] = [r for res in results for r in res.tables[name]]
-    for name, records in tables.items():
-        atomic_write_bytes(table_root / f"{name}.json", dumps_json(records), fsync=False)
-    _write_visibility(root / "synthetic" / "visibility.parquet", [r for res in results for r in res.visibility])
+    return tables
+
+
+def _write_splits_and_config(config: SynthConfig, root: Path, table_root: Path) -> None:
+    """Write synthetic/splits.json, the devkit's VERSION/splits.json and synthetic/config.json."""
     n_val = config.num_val_scenes
     names = [scene_name(i) for i in range(config.scenes)]
     write_json(
@@ -626,6 +759,10 @@ def generate(
         root / "synthetic" / "config.json",
         {"generator": "pointglip-data synth", "toolkit_version": __version__, "config": asdict(config)},
     )
+
+
+def _summary(config: SynthConfig, root: Path, tables: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """What `generate` returns: counts of scenes, keyframes, sweeps, images, annotations and annotations per category."""
     per_cat: dict[str, int] = {}
     cat_name = {c.token: c.name for c in CATEGORIES}
     inst_cat = {r["token"]: cat_name[r["category_token"]] for r in tables["instance"]}
