@@ -244,8 +244,39 @@ def process_keyframe(
     pts = prepare_points(points, config, keyframe.token)
     if len(pts) == 0:
         raise DatasetFormatError(f"{keyframe.path(keyframe.lidar)}: empty lidar sweep (sample {keyframe.token})")
-    n_orig = len(pts)
     xyz = np.ascontiguousarray(pts[:, :3])
+    pairs, weights = _interpolation_plan(pts, config)
+    ann = keyframe.annotations
+    cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
+    converted = np.flatnonzero(cls >= 0)
+    chain = SensorChain(keyframe.lidar)
+    translation = ann.translation[converted]  # (M, 3) global box centres of the converted annotations
+    boxes = _lidar_boxes(translation, ann.size[converted], ann.rotation[converted], chain)
+    boxes3d = np.concatenate(
+        [boxes.centers, boxes.sizes, boxes.rotations, (cls[converted] + 1)[:, None].astype(np.float64)], axis=1
+    )
+    views: list[CameraView] = []
+    boxes2d: list[Box2D] = []
+    culled = dict.fromkeys(CULL_REASONS, 0)
+    decisions: list[tuple[str, int, bool, float]] = []
+    for cam in CAMERAS:
+        view, T_cam_from_global, index = _render_view(
+            cam, keyframe.cameras[cam], xyz, pairs, weights, chain, config, buffers
+        )
+        views.append(view)
+        if len(converted) == 0:
+            continue
+        cam_boxes = _camera_boxes(view, T_cam_from_global, translation, boxes, xyz, index, len(pts), config, culled)
+        if cam_boxes is None:
+            continue
+        rows = converted[cam_boxes.seen]
+        decisions += zip([cam] * len(rows), rows.tolist(), cam_boxes.kept.tolist(), cam_boxes.fractions.tolist())
+        boxes2d += _kept_boxes(cam, cam_boxes, rows, cls, view.intrinsic, boxes.sizes)
+    return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
+
+
+def _interpolation_plan(pts: np.ndarray, config: ConvertConfig) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """(the four ring-neighbour index arrays of each interpolated gap, Catmull-Rom weights (k, 4)); empty if k = 0."""
     k = config.interp_points
     pairs = (
         ring_pair_indices(pts, ring_groups(pts), config.max_gap)
@@ -253,90 +284,146 @@ def process_keyframe(
         else tuple(np.zeros(0, np.int64) for _ in range(4))
     )
     weights = catmull_rom_weights(k) if k > 0 else np.zeros((0, 4))
-    ann = keyframe.annotations
-    cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
-    converted = np.flatnonzero(cls >= 0)
-    # 3D boxes in the lidar frame of the keyframe (the 11-parameter form)
-    chain = SensorChain(keyframe.lidar)
+    return pairs, weights
+
+
+@dataclass(frozen=True, eq=False)
+class _LidarBoxes:
+    """The converted annotations' boxes in the keyframe's lidar frame, with what every camera reuses."""
+
+    R_global: np.ndarray  # (M, 3, 3) box rotations, global frame
+    centers: np.ndarray  # (M, 3) lidar frame
+    sizes: np.ndarray  # (M, 3) w l h
+    rotations: np.ndarray  # (M, 4) quaternion wxyz, lidar frame
+    test: tuple[np.ndarray, ...]  # `_box_test` of the lidar-frame boxes
+
+
+def _lidar_boxes(translation: np.ndarray, size: np.ndarray, rotation: np.ndarray, chain: SensorChain) -> _LidarBoxes:
+    """Global boxes (M, 3) centres, (M, 3) sizes, (M, 4) quaternions -> the lidar frame of `chain`'s source."""
     T_lidar_from_global = chain.T_src_from_global
-    R_boxes = quaternion_to_matrix(ann.rotation[converted]) if len(converted) else np.zeros((0, 3, 3))
-    centers_l = apply_transform(T_lidar_from_global, ann.translation[converted]) if len(converted) else np.zeros((0, 3))
-    rot_l = matrix_to_quaternion(T_lidar_from_global[:3, :3][None] @ R_boxes) if len(converted) else np.zeros((0, 4))
-    sizes = ann.size[converted]
-    boxes3d = np.concatenate([centers_l, sizes, rot_l, (cls[converted] + 1)[:, None].astype(np.float64)], axis=1)
-    box_test = _box_test(centers_l, sizes, rot_l)
-    mode = MODES[config.splat]
-    views: list[CameraView] = []
-    boxes2d: list[Box2D] = []
-    culled = dict.fromkeys(CULL_REASONS, 0)
-    decisions: list[tuple[str, int, bool, float]] = []
-    for cam in CAMERAS:
-        data = keyframe.cameras[cam]
-        width, height, K = output_camera(data, config.scale)
-        T, T_cam_from_global = chain.to(data)
-        depth_map = buffers.depth_map(cam, height, width)
-        acc, touched = buffers.accumulator(depth_map.size)
-        work = buffers.working_memory(len(xyz), len(xyz) + len(weights) * len(pairs[1]))
-        uv, depth, index, n_written = project_densify_splat_into(
-            xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
-            config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, mode,
-            1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, acc, touched, depth_map.reshape(-1), *work,
-        )  # fmt: skip
-        buffers.written(cam, touched[:n_written].copy())
-        views.append(CameraView(cam, data, width, height, K, uv, depth, depth_map))
-        if len(converted) == 0:
-            continue
-        # boxes: global -> this camera, through the camera's own ego pose (the devkit / mmdetection3d recipe)
-        centers_c = apply_transform(T_cam_from_global, ann.translation[converted])
-        rot_c = matrix_to_quaternion(T_cam_from_global[:3, :3][None] @ R_boxes)
-        corners = box_corners(centers_c, sizes, rot_c)
-        outline, valid, outline_z = project_box_outline(corners, K, config.box_mode)
-        xyxy, ok = image_bounds(outline, valid, width, height)
-        area_ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
-        behind = ~valid.any(axis=1)
-        culled["behind_camera"] += int(behind.sum())
-        culled["outside_image"] += int((~behind & ~area_ok).sum())
-        seen = np.flatnonzero(area_ok)  # boxes whose image meets the frame: only these are measured
-        if len(seen) == 0:
-            continue
-        near_z = np.where(valid[seen], outline_z[seen], np.inf).min(axis=1)
-        in_view_orig = index[index < n_orig]
-        counts = count_points_in_boxes(xyz, *(a[seen] for a in box_test), in_view_orig)
-        fractions = visible_fractions(
-            np.ascontiguousarray(uv[:, 0]),
-            np.ascontiguousarray(uv[:, 1]),
-            depth,
-            np.ascontiguousarray(xyxy[seen]),
-            near_z,
-            config.occlusion_margin,
-            np.ones(len(seen), dtype=np.bool_),
-        )
-        kept = (fractions >= config.min_visibility) & (counts >= config.min_points)
-        occluded = fractions < config.min_visibility
-        culled["occluded"] += int(occluded.sum())
-        culled["too_few_points"] += int((~occluded & (counts < config.min_points)).sum())
-        rows = converted[seen]
-        decisions += zip([cam] * len(seen), rows.tolist(), kept.tolist(), fractions.tolist())
-        if not kept.any():
-            continue
-        proj_c = apply_matrix(K, centers_c[seen])
-        for i in np.flatnonzero(kept).tolist():
-            j, row = seen[i], int(rows[i])
-            center_2d = proj_c[i, :2] / proj_c[i, 2] if proj_c[i, 2] > 0 else np.array([np.nan, np.nan])
-            boxes2d.append(
-                Box2D(
-                    camera=cam,
-                    annotation=row,
-                    class_index=int(cls[row]),
-                    xyxy=xyxy[j].copy(),
-                    visible_fraction=float(fractions[i]),
-                    num_points=int(counts[i]),
-                    depth=float(centers_c[j, 2]),
-                    center_2d=center_2d,
-                    box3d_cam=np.concatenate([centers_c[j], sizes[j], rot_c[j]]),
-                )
+    m = len(translation)
+    R_boxes = quaternion_to_matrix(rotation) if m else np.zeros((0, 3, 3))
+    centers_l = apply_transform(T_lidar_from_global, translation) if m else np.zeros((0, 3))
+    rot_l = matrix_to_quaternion(T_lidar_from_global[:3, :3][None] @ R_boxes) if m else np.zeros((0, 4))
+    return _LidarBoxes(R_boxes, centers_l, size, rot_l, _box_test(centers_l, size, rot_l))
+
+
+def _render_view(
+    cam: str,
+    data: SensorData,
+    xyz: np.ndarray,
+    pairs: tuple[np.ndarray, ...],
+    weights: np.ndarray,
+    chain: SensorChain,
+    config: ConvertConfig,
+    buffers: DepthBuffers,
+) -> tuple[CameraView, np.ndarray, np.ndarray]:
+    """Project, densify and splat the lidar points `xyz` (N, 3) into camera `cam`.
+
+    Returns (the view, T_cam_from_global (4, 4), the point row of each projected point (n,): rows >= N are
+    interpolated points).
+    """
+    width, height, K = output_camera(data, config.scale)
+    T, T_cam_from_global = chain.to(data)
+    depth_map = buffers.depth_map(cam, height, width)
+    acc, touched = buffers.accumulator(depth_map.size)
+    work = buffers.working_memory(len(xyz), len(xyz) + len(weights) * len(pairs[1]))
+    uv, depth, index, n_written = project_densify_splat_into(
+        xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
+        config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, MODES[config.splat],
+        1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, acc, touched, depth_map.reshape(-1), *work,
+    )  # fmt: skip
+    buffers.written(cam, touched[:n_written].copy())
+    return CameraView(cam, data, width, height, K, uv, depth, depth_map), T_cam_from_global, index
+
+
+@dataclass(frozen=True, eq=False)
+class _CameraBoxes:
+    """The converted boxes of one camera and the measurements of those whose image meets the frame (`seen`)."""
+
+    centers: np.ndarray  # (M, 3) camera frame
+    rotations: np.ndarray  # (M, 4) quaternion wxyz, camera frame
+    xyxy: np.ndarray  # (M, 4) pixels
+    seen: np.ndarray  # (S,) rows into the M boxes
+    counts: np.ndarray  # (S,) lidar points in each seen box
+    fractions: np.ndarray  # (S,) estimated visible fraction
+    kept: np.ndarray  # (S,) bool: passes --min-visibility and --min-points
+
+
+def _camera_boxes(
+    view: CameraView,
+    T_cam_from_global: np.ndarray,
+    translation: np.ndarray,
+    boxes: _LidarBoxes,
+    xyz: np.ndarray,
+    index: np.ndarray,
+    n_orig: int,
+    config: ConvertConfig,
+    culled: dict[str, int],
+) -> _CameraBoxes | None:
+    """Project the boxes (global centres `translation` (M, 3)) into `view`, measure and cull them; None if none seen.
+
+    Adds each culled box to its reason in `culled`. `index`: the point row of each projected point of the view;
+    rows below `n_orig` are original (not interpolated) points.
+    """
+    K, width, height = view.intrinsic, view.width, view.height
+    # boxes: global -> this camera, through the camera's own ego pose (the devkit / mmdetection3d recipe)
+    centers_c = apply_transform(T_cam_from_global, translation)
+    rot_c = matrix_to_quaternion(T_cam_from_global[:3, :3][None] @ boxes.R_global)
+    corners = box_corners(centers_c, boxes.sizes, rot_c)
+    outline, valid, outline_z = project_box_outline(corners, K, config.box_mode)
+    xyxy, ok = image_bounds(outline, valid, width, height)
+    area_ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
+    behind = ~valid.any(axis=1)
+    culled["behind_camera"] += int(behind.sum())
+    culled["outside_image"] += int((~behind & ~area_ok).sum())
+    seen = np.flatnonzero(area_ok)  # boxes whose image meets the frame: only these are measured
+    if len(seen) == 0:
+        return None
+    near_z = np.where(valid[seen], outline_z[seen], np.inf).min(axis=1)
+    in_view_orig = index[index < n_orig]
+    counts = count_points_in_boxes(xyz, *(a[seen] for a in boxes.test), in_view_orig)
+    fractions = visible_fractions(
+        np.ascontiguousarray(view.uv[:, 0]),
+        np.ascontiguousarray(view.uv[:, 1]),
+        view.depth,
+        np.ascontiguousarray(xyxy[seen]),
+        near_z,
+        config.occlusion_margin,
+        np.ones(len(seen), dtype=np.bool_),
+    )
+    kept = (fractions >= config.min_visibility) & (counts >= config.min_points)
+    occluded = fractions < config.min_visibility
+    culled["occluded"] += int(occluded.sum())
+    culled["too_few_points"] += int((~occluded & (counts < config.min_points)).sum())
+    return _CameraBoxes(centers_c, rot_c, xyxy, seen, counts, fractions, kept)
+
+
+def _kept_boxes(
+    cam: str, cb: _CameraBoxes, rows: np.ndarray, cls: np.ndarray, K: np.ndarray, sizes: np.ndarray
+) -> list[Box2D]:
+    """A Box2D for each kept box of camera `cam` (`rows`: the annotation row of each seen box)."""
+    if not cb.kept.any():
+        return []
+    proj_c = apply_matrix(K, cb.centers[cb.seen])
+    out: list[Box2D] = []
+    for i in np.flatnonzero(cb.kept).tolist():
+        j, row = cb.seen[i], int(rows[i])
+        center_2d = proj_c[i, :2] / proj_c[i, 2] if proj_c[i, 2] > 0 else np.array([np.nan, np.nan])
+        out.append(
+            Box2D(
+                camera=cam,
+                annotation=row,
+                class_index=int(cls[row]),
+                xyxy=cb.xyxy[j].copy(),
+                visible_fraction=float(cb.fractions[i]),
+                num_points=int(cb.counts[i]),
+                depth=float(cb.centers[j, 2]),
+                center_2d=center_2d,
+                box3d_cam=np.concatenate([cb.centers[j], sizes[j], cb.rotations[j]]),
             )
-    return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
+        )
+    return out
 
 
 def image_bounds(points_uv: np.ndarray, valid: np.ndarray, width: float, height: float) -> tuple[np.ndarray, ...]:
