@@ -279,13 +279,7 @@ def convert_dataset(
     prepare_output(out, settings, overwrite)
     gt = load_gt_visibility(reader)
     order = [(name, t) for name, tokens in split_tokens.items() for t in tokens]
-    done: dict[str, dict[str, Any]] = {}
-    for _, token in order:
-        path = record_path(out, token)
-        if path.exists():
-            rec = read_json(path, error=OutputError, what="keyframe record")
-            if rec.get("status") == "done":
-                done[token] = rec
+    done = _finished_records(out, [t for _, t in order])
     todo = [(name, t) for name, t in order if t not in done]
     if on_start:
         on_start(len(order), len(order) - len(todo))
@@ -313,6 +307,34 @@ def convert_dataset(
         if on_keyframe:
             on_keyframe(token, "done" if record is not None else "failed")
 
+    _run_jobs(todo, make_job, finished, workers)
+    manifest = assemble(out, reader, split_tokens, done, failures, classes, config, settings)
+    return manifest
+
+
+def _finished_records(out: Path, tokens: list[str]) -> dict[str, dict[str, Any]]:
+    """token -> record of each keyframe in `tokens` that an earlier run under `out` finished (status "done")."""
+    done: dict[str, dict[str, Any]] = {}
+    for token in tokens:
+        path = record_path(out, token)
+        if path.exists():
+            rec = read_json(path, error=OutputError, what="keyframe record")
+            if rec.get("status") == "done":
+                done[token] = rec
+    return done
+
+
+def _run_jobs(
+    todo: list[tuple[str, str]],
+    make_job: Callable[[str, str], Job],
+    finished: Callable[[str, dict[str, Any] | None, PointglipError | None], None],
+    workers: int,
+) -> None:
+    """Run the (split, token) jobs of `todo`, in order or in a pool of `workers` processes (in completion order).
+
+    `finished(token, record, None)` or `finished(token, None, error)` is called for each; if it raises, no further
+    job starts (pending pool jobs are cancelled) and the error propagates.
+    """
     if workers <= 1:
         for name, token in todo:
             try:
@@ -333,8 +355,6 @@ def convert_dataset(
                 for f in futures:
                     f.cancel()
                 raise
-    manifest = assemble(out, reader, split_tokens, done, failures, classes, config, settings)
-    return manifest
 
 
 def _worker_init() -> None:
@@ -405,51 +425,11 @@ def assemble(
     """Write coco_<split>.json, boxes.parquet and manifest.json from the keyframe records."""
     categories = classes.coco_categories()
     counts: dict[str, Any] = {}
-    culled = dict.fromkeys(CULL_REASONS, 0)
-    kept = 0
     image_id = 0
     all_tokens = [t for tokens in split_tokens.values() for t in tokens]
     for split, tokens in split_tokens.items():
-        images, annotations = [], []
-        per_class = dict.fromkeys(classes.names, 0)
-        for token in tokens:
-            rec = done.get(token)
-            if rec is None:
-                image_id += len(CAMERAS)
-                continue
-            ids = {}
-            for cam_i, img in enumerate(rec["images"]):
-                ids[img["camera"]] = image_id + cam_i + 1
-                images.append(
-                    {
-                        "id": ids[img["camera"]],
-                        **_image_fields(img),
-                        "sample_token": token,
-                        "scene_name": rec["scene_name"],
-                    }
-                )
-            image_id += len(CAMERAS)
-            for a in rec["annotations"]:
-                fields = {k: v for k, v in a.items() if k != "camera"}
-                annotations.append({"id": len(annotations) + 1, "image_id": ids[a["camera"]], "iscrowd": 0, **fields})
-                per_class[classes.names[a["category_id"] - 1]] += 1
-            for k, v in rec["culled"].items():
-                culled[k] += v
-            kept += len(rec["annotations"])
-        coco = {
-            "info": {
-                "description": f"pointglip-data convert: {settings['version']} split {split}",
-                "version": __version__,
-                "pointglip": {"dataroot": settings["dataroot"], "version": settings["version"], "split": split},
-            },
-            "licenses": [],
-            "images": images,
-            "annotations": annotations,
-            "categories": categories,
-        }
-        # The file every later stage reads: held to the shared COCO layer's rules before it is written.
-        load_dataset(coco, name=f"coco_{split}.json")
-        atomic_write_bytes(out / f"coco_{split}.json", dumps_json(coco))
+        images, annotations, per_class, image_id = _split_images_and_annotations(tokens, done, classes, image_id)
+        _write_coco(out, split, settings, images, annotations, categories)
         counts[split] = {
             "keyframes": sum(1 for t in tokens if t in done),
             "images": len(images),
@@ -458,8 +438,100 @@ def assemble(
         }
     converted = [t for t in all_tokens if t in done]
     tensor_info = write_tensors(out, converted, done, config.max_boxes, classes.names)
-    score = culling_score(done.values(), config.min_visibility)
-    manifest = {
+    culling = {
+        **_culling_totals(done[t] for t in converted),
+        "score": culling_score(done.values(), config.min_visibility),
+    }
+    manifest = _manifest(split_tokens, done, failures, config, settings, categories, counts, culling, tensor_info)
+    write_json(out / "manifest.json", manifest)
+    return manifest
+
+
+def _split_images_and_annotations(
+    tokens: list[str], done: dict[str, dict[str, Any]], classes: ClassMap, image_id: int
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, int], int]:
+    """One split's COCO images and annotations from its keyframe records, in keyframe order.
+
+    Image ids continue from `image_id` and every keyframe, converted or not, takes one per camera (so ids do not
+    depend on which keyframes failed). Returns (images, annotations, annotations per class, the next image id).
+    """
+    images: list[dict[str, Any]] = []
+    annotations: list[dict[str, Any]] = []
+    per_class = dict.fromkeys(classes.names, 0)
+    for token in tokens:
+        rec = done.get(token)
+        if rec is None:
+            image_id += len(CAMERAS)
+            continue
+        ids = {}
+        for cam_i, img in enumerate(rec["images"]):
+            ids[img["camera"]] = image_id + cam_i + 1
+            images.append(
+                {
+                    "id": ids[img["camera"]],
+                    **_image_fields(img),
+                    "sample_token": token,
+                    "scene_name": rec["scene_name"],
+                }
+            )
+        image_id += len(CAMERAS)
+        for a in rec["annotations"]:
+            fields = {k: v for k, v in a.items() if k != "camera"}
+            annotations.append({"id": len(annotations) + 1, "image_id": ids[a["camera"]], "iscrowd": 0, **fields})
+            per_class[classes.names[a["category_id"] - 1]] += 1
+    return images, annotations, per_class, image_id
+
+
+def _culling_totals(records) -> dict[str, Any]:  # noqa: ANN001
+    """{"kept": boxes kept, "culled": {reason: boxes culled}} summed over keyframe records."""
+    culled = dict.fromkeys(CULL_REASONS, 0)
+    kept = 0
+    for rec in records:
+        for k, v in rec["culled"].items():
+            culled[k] += v
+        kept += len(rec["annotations"])
+    return {"kept": kept, "culled": culled}
+
+
+def _write_coco(
+    out: Path,
+    split: str,
+    settings: dict[str, Any],
+    images: list[dict[str, Any]],
+    annotations: list[dict[str, Any]],
+    categories: list[dict[str, Any]],
+) -> None:
+    """Check one split's COCO document against the shared COCO layer and write it to OUT/coco_<split>.json."""
+    coco = {
+        "info": {
+            "description": f"pointglip-data convert: {settings['version']} split {split}",
+            "version": __version__,
+            "pointglip": {"dataroot": settings["dataroot"], "version": settings["version"], "split": split},
+        },
+        "licenses": [],
+        "images": images,
+        "annotations": annotations,
+        "categories": categories,
+    }
+    # The file every later stage reads: held to the shared COCO layer's rules before it is written.
+    load_dataset(coco, name=f"coco_{split}.json")
+    atomic_write_bytes(out / f"coco_{split}.json", dumps_json(coco))
+
+
+def _manifest(
+    split_tokens: dict[str, list[str]],
+    done: dict[str, dict[str, Any]],
+    failures: dict[str, str],
+    config: ConvertConfig,
+    settings: dict[str, Any],
+    categories: list[dict[str, Any]],
+    counts: dict[str, Any],
+    culling: dict[str, Any],
+    tensor_info: dict[str, Any],
+) -> dict[str, Any]:
+    """The manifest document: inputs, settings, splits, counts, culling, file layout and every keyframe's status."""
+    all_tokens = [t for tokens in split_tokens.values() for t in tokens]
+    return {
         "format": "pointglip-convert-manifest/1",
         "toolkit": {"name": "pointglip-data", "version": __version__},
         "input": {"dataroot": settings["dataroot"], "version": settings["version"]},
@@ -467,7 +539,7 @@ def assemble(
         "splits": {k: sorted({done[t]["scene_name"] for t in v if t in done}) for k, v in split_tokens.items()},
         "categories": categories,
         "counts": counts,
-        "culling": {"kept": kept, "culled": culled, "score": score},
+        "culling": culling,
         "box_tensors": tensor_info,
         "files": {
             "coco": {split: f"coco_{split}.json" for split in split_tokens},
@@ -487,8 +559,6 @@ def assemble(
             for t in all_tokens
         },
     }
-    write_json(out / "manifest.json", manifest)
-    return manifest
 
 
 def _image_fields(img: dict[str, Any]) -> dict[str, Any]:
