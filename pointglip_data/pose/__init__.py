@@ -10,8 +10,9 @@ loads nothing heavy, and Open3D (the `pose` extra) is imported only by the funct
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from pointglip_data.lazy import lazy_exports
 
 # name -> module (relative to this package) that defines it
 _EXPORTS = {
@@ -96,21 +97,7 @@ __all__ = [
     "template_to_file",
     "write_pcd",
 ]
-assert set(__all__) == set(_EXPORTS)  # one list for the checkers, one map for the loader
-
-
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value  # later lookups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
-
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS, __all__)
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from pointglip_data.pose.cloud import (
