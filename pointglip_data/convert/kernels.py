@@ -13,14 +13,26 @@ from numba import njit
 WEIGHTED, ZBUFFER = 0, 1
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _splat_point(acc, touched, nt, wx, u, v, d, width, height, sx, sy, mode):  # noqa: ANN001, ANN202
-    """Add one point to the interleaved accumulator `acc` (2 * H * W float32: weight, weighted depth per pixel).
+BAND_ROWS = 32  # image rows splatted at a time: a band's accumulator (2 x 32 x 1600 x 4 B = 400 KiB) stays in L2
+TILE = 32  # pixels per row tile: the splat marks the tiles it writes, and finishing and clearing visit only those
 
-    A pixel whose weight leaves 0 is appended to `touched` (its first touch: weights are > 0), so finishing and
-    clearing visit only the ~10 % of pixels a sparse map covers. `wx` (>= sx float64) is scratch for the
-    column weights, computed once per point rather than once per pixel (divisions dominated the splat).
-    Returns the new count of touched pixels.
+
+@njit(cache=True, nogil=True, inline="always")
+def _mark(lit, r, x0, sx, width):  # noqa: ANN001, ANN202
+    """Mark the tiles of band row `r` that the window columns [x0, x0 + sx) meet within the image."""
+    for t in range(max(x0, 0) // TILE, (min(x0 + sx, width) - 1) // TILE + 1):
+        lit[r, t] = 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _splat_point(acc_w, acc_d, lit, wx, u, v, d, width, y_lo, y_hi, sx, sy, mode):  # noqa: ANN001, ANN202
+    """Add one point's window rows in [y_lo, y_hi) to the band accumulators (weight `acc_w`, weighted depth
+    `acc_d`: (y_hi - y_lo) * width float32, row 0 = image row y_lo) and mark them in `lit`.
+
+    Weights are > 0 (the window's farthest pixel centre is sx / 2 < rx from the point), so a pixel was written
+    iff its weight is not 0; a z-buffer keeps weight 1 and the nearest depth. `wx` (>= sx float64) is scratch
+    for the column weights, computed once per point rather than once per pixel. The window must meet the image's
+    columns.
     """
     x0 = int(np.floor(u - sx / 2.0 + 0.5))
     y0 = int(np.floor(v - sy / 2.0 + 0.5))
@@ -32,52 +44,20 @@ def _splat_point(acc, touched, nt, wx, u, v, d, width, height, sx, sy, mode):  #
     if mode == WEIGHTED:
         for jx in range(ja, jb):
             wx[jx] = 1.0 - abs(x0 + jx + 0.5 - u) / rx
-    for jy in range(sy):
+    for jy in range(max(0, y_lo - y0), min(sy, y_hi - y0)):
         y = y0 + jy
-        if y < 0 or y >= height:
-            continue
         wy = 1.0 - abs(y + 0.5 - v) / ry
-        row = y * width + x0
+        _mark(lit, y - y_lo, x0, sx, width)
+        row = (y - y_lo) * width + x0
         for jx in range(ja, jb):
             k = row + jx
-            k2 = 2 * k
             if mode == WEIGHTED:
                 w = np.float32(wy * wx[jx])
-                if acc[k2] == 0.0 and w > 0.0:
-                    touched[nt] = k
-                    nt += 1
-                acc[k2] += w
-                acc[k2 + 1] += w * df
-            elif acc[k2] == 0.0:
-                touched[nt] = k
-                nt += 1
-                acc[k2] = 1.0
-                acc[k2 + 1] = df
-            elif df < acc[k2 + 1]:
-                acc[k2 + 1] = df
-    return nt
-
-
-@njit(cache=True, nogil=True)
-def _finish(acc, touched, nt, out, mode):  # noqa: ANN001, ANN202
-    """Touched pixels into `out` (the weighted mean, or the nearest depth); clears them in `acc` for the next map."""
-    for t in range(nt):
-        k = touched[t]
-        w = acc[2 * k]
-        if mode == WEIGHTED:
-            if w > 0.0:
-                out[k] = acc[2 * k + 1] / w
-        else:
-            out[k] = acc[2 * k + 1]
-        acc[2 * k] = 0.0
-        acc[2 * k + 1] = 0.0
-
-
-@njit(cache=True, nogil=True)
-def clear_pixels(out, touched):  # noqa: ANN001, ANN201
-    """Zero out[touched]: a reused map is cleared where it was written instead of over all its pixels."""
-    for t in range(touched.shape[0]):
-        out[touched[t]] = 0.0
+                acc_w[k] += w
+                acc_d[k] += w * df
+            elif acc_w[k] == 0.0 or df < acc_d[k]:
+                acc_w[k] = 1.0
+                acc_d[k] = df
 
 
 GRID = 32  # uv on the converter's 1/32 px grid: the splat's weights take 32 x 32 values, looked up from a table
@@ -108,8 +88,8 @@ def _weight_table(sx, sy):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _splat_table(acc, touched, nt, table, u, v, d, width, height, sx, sy):  # noqa: ANN001, ANN202
-    """`_splat_point` (weighted) for a point on the grid; returns the new touched count, or -1 if off the grid."""
+def _grid_cell(u, v, sx, sy):  # noqa: ANN001, ANN202
+    """(x0, y0, fx, fy): a point's window origin (pixels) and its offset on the 1/GRID grid; fx = -1 if off it."""
     gx = u - sx / 2.0 + 0.5
     gy = v - sy / 2.0 + 0.5
     x0 = np.floor(gx)
@@ -119,58 +99,183 @@ def _splat_table(acc, touched, nt, table, u, v, d, width, height, sx, sy):  # no
     ix = int(fx)
     iy = int(fy)
     if ix != fx or iy != fy:
-        return -1
-    xi = int(x0)
-    yi = int(y0)
-    df = np.float32(d)
-    ja = max(0, -xi)
-    jb = min(sx, width - xi)
-    for jy in range(sy):
-        y = yi + jy
-        if y < 0 or y >= height:
+        ix = -1
+    return int(x0), int(y0), ix, iy
+
+
+@njit(cache=True, nogil=True)
+def _splat_band(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi, sx, sy, mode):  # noqa: ANN001, ANN202
+    """Splat the points `idx` (in order) into the band of image rows [y_lo, y_hi) (see `_splat_point`); with a
+    weight `table`, points on its grid look their weights up."""
+    use_table = table.shape[2] == sy and table.shape[3] == sx
+    for s in range(idx.shape[0]):
+        i = idx[s]
+        if use_table:
+            x0, y0, fx, fy = _grid_cell(u[i], v[i], sx, sy)
+            if fx >= 0:
+                df = np.float32(depth[i])
+                ja = max(0, -x0)
+                jb = min(sx, width - x0)
+                for jy in range(max(0, y_lo - y0), min(sy, y_hi - y0)):
+                    r = y0 + jy - y_lo
+                    _mark(lit, r, x0, sx, width)
+                    for jx in range(ja, jb):
+                        w = table[fy, fx, jy, jx]
+                        acc_w[r * width + x0 + jx] += w
+                        acc_d[r * width + x0 + jx] += w * df
+                continue
+        _splat_point(acc_w, acc_d, lit, wx, u[i], v[i], depth[i], width, y_lo, y_hi, sx, sy, mode)
+
+
+@njit(cache=True, nogil=True)
+def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi):  # noqa: ANN001, ANN202
+    """`_splat_band` for the default 4 x 4 window with a table: fixed loop bounds, so the compiler unrolls the
+    window; points whose window leaves the band or the image columns, or off the grid, take the general path."""
+    for s in range(idx.shape[0]):
+        i = idx[s]
+        x0, y0, fx, fy = _grid_cell(u[i], v[i], 4, 4)
+        if fx < 0 or x0 < 0 or x0 + 4 > width or y0 < y_lo or y0 + 4 > y_hi:
+            _splat_band(acc_w, acc_d, lit, table, wx, idx[s : s + 1], u, v, depth, width, y_lo, y_hi, 4, 4, WEIGHTED)
             continue
-        row = y * width + xi
-        for jx in range(ja, jb):
-            w = table[iy, ix, jy, jx]
-            k = row + jx
-            k2 = 2 * k
-            if acc[k2] == 0.0 and w > 0.0:
-                touched[nt] = k
-                nt += 1
-            acc[k2] += w
-            acc[k2 + 1] += w * df
+        df = np.float32(depth[i])
+        r0 = y0 - y_lo
+        t0 = x0 // TILE
+        t1 = (x0 + 3) // TILE
+        for jy in range(4):
+            lit[r0 + jy, t0] = 1
+            lit[r0 + jy, t1] = 1
+            k = (r0 + jy) * width + x0
+            for jx in range(4):
+                w = table[fy, fx, jy, jx]
+                acc_w[k + jx] += w
+                acc_d[k + jx] += w * df
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _finish_run(acc_w, acc_d, out):  # noqa: ANN001, ANN202
+    """out = acc_d / acc_w where acc_w != 0 (else 0) over one tile, which is left zero in the accumulators.
+    Branch-free (IEEE division, 0 / 0 discarded), so the compiler can vectorise it."""
+    for x in range(acc_w.shape[0]):
+        w = acc_w[x]
+        q = acc_d[x] / w
+        out[x] = q if w != 0.0 else np.float32(0.0)
+        acc_w[x] = 0.0
+        acc_d[x] = 0.0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _finish(acc_w, acc_d, lit, y_lo, rows, width, out, tiles, nt):  # noqa: ANN001, ANN202
+    """The marked tiles of the band of `rows` rows from image row `y_lo` into `out` (the weighted mean; a
+    z-buffer's weight is 1, so its depth; pixels no point fell on stay 0, as `out` is there), cleared in the
+    accumulators and `lit` for the next band; each tile's image index (row * tiles per row + tile) is appended to
+    `tiles`. Returns the new count."""
+    per_row = lit.shape[1]
+    start = y_lo * width
+    for r in range(rows):
+        for t in range(per_row):
+            if lit[r, t] == 0:
+                continue
+            lit[r, t] = 0
+            tiles[nt] = (y_lo + r) * per_row + t
+            nt += 1
+            a = r * width + t * TILE
+            e = min(a + TILE, (r + 1) * width)
+            _finish_run(acc_w[a:e], acc_d[a:e], out[start + a : start + e])
     return nt
 
 
 @njit(cache=True, nogil=True)
-def splat_into(u, v, depth, width, height, sx, sy, mode, acc, touched, out):  # noqa: ANN001, ANN201
+def clear_tiles(out, tiles, width):  # noqa: ANN001, ANN201
+    """Zero the row tiles `tiles` (`splat_into`'s list) of the (H * W) map `out`: a reused map is cleared where
+    it was written instead of over all its pixels."""
+    per_row = (width + TILE - 1) // TILE
+    for i in range(tiles.shape[0]):
+        y = tiles[i] // per_row
+        a = y * width + (tiles[i] - y * per_row) * TILE
+        out[a : min(a + TILE, (y + 1) * width)] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _band_order(u, v, width, height, sx, sy, band):  # noqa: ANN001, ANN202
+    """The points of each band of `band` image rows that their windows meet, in input order: (start (B + 1,),
+    order) with band b's points order[start[b]:start[b + 1]]; points whose window misses the image are in none."""
+    n = u.shape[0]
+    nb = (height + band - 1) // band
+    first = np.empty(n, dtype=np.int32)
+    last = np.empty(n, dtype=np.int32)
+    start = np.zeros(nb + 1, dtype=np.int64)
+    for i in range(n):
+        x0 = int(np.floor(u[i] - sx / 2.0 + 0.5))
+        y0 = int(np.floor(v[i] - sy / 2.0 + 0.5))
+        ya = max(y0, 0)
+        yb = min(y0 + sy, height)
+        if ya >= yb or x0 >= width or x0 + sx <= 0:
+            first[i] = 0
+            last[i] = -1
+            continue
+        first[i] = ya // band
+        last[i] = (yb - 1) // band
+        for b in range(first[i], last[i] + 1):
+            start[b + 1] += 1
+    for b in range(nb):
+        start[b + 1] += start[b]
+    fill = start[:nb].copy()
+    order = np.empty(start[nb], dtype=np.int32)
+    for i in range(n):
+        for b in range(first[i], last[i] + 1):
+            order[fill[b]] = i
+            fill[b] += 1
+    return start, order
+
+
+@njit(cache=True, nogil=True)
+def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out):  # noqa: ANN001, ANN201
     """Splat points u, v (pixels), depth (metres) into `out` (H * W float32, zeros: the map, 0 = empty).
 
-    `acc` (2 * H * W float32 zeros, left zero) accumulates; `touched` (H * W int32) receives the written pixels.
-    Returns how many pixels were written (touched[:n])."""
-    nt = 0
+    `acc` (>= `accumulator_size` float32 zeros, left zero) accumulates one band of rows at a time; `tiles`
+    (>= `tiles_size` int32) receives the row tiles written (see `clear_tiles`). Returns how many (tiles[:n]).
+
+    Bands keep the accumulator in cache (a whole-image one is 11 MB at 1600x900, and the splat was bound by its
+    misses); each band takes its points in input order, so every pixel sums the same terms in the same order as
+    one pass over the points would: the maps do not depend on the banding, bit for bit."""
+    band = min(BAND_ROWS, height)
+    start, order = _band_order(u, v, width, height, sx, sy, band)
+    lit = np.zeros((band, (width + TILE - 1) // TILE), dtype=np.uint8)
+    acc_w = acc[: band * width]
+    acc_d = acc[band * width : 2 * band * width]
     wx = np.empty(sx, dtype=np.float64)
     use_table = mode == WEIGHTED and sx * sy <= _TABLE_MAX and u.shape[0] > 4 * GRID * GRID
-    table = _weight_table(sx, sy) if use_table else np.zeros((1, 1, 1, 1), dtype=np.float32)
-    for i in range(u.shape[0]):
-        if use_table:
-            r = _splat_table(acc, touched, nt, table, u[i], v[i], depth[i], width, height, sx, sy)
-            if r >= 0:
-                nt = r
-                continue
-        nt = _splat_point(acc, touched, nt, wx, u[i], v[i], depth[i], width, height, sx, sy, mode)
-    _finish(acc, touched, nt, out, mode)
+    table = _weight_table(sx, sy) if use_table else np.zeros((1, 1, 0, 0), dtype=np.float32)
+    nt = 0
+    for b in range(start.shape[0] - 1):
+        y_lo = b * band
+        y_hi = min(y_lo + band, height)
+        idx = order[start[b] : start[b + 1]]
+        if use_table and sx == 4 and sy == 4:
+            _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi)
+        else:
+            _splat_band(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi, sx, sy, mode)
+        nt = _finish(acc_w, acc_d, lit, y_lo, y_hi - y_lo, width, out, tiles, nt)
     return nt
+
+
+def tiles_size(width: int, height: int) -> int:
+    """int32 elements `splat_into` needs for its list of written tiles."""
+    return height * ((width + TILE - 1) // TILE)
+
+
+def accumulator_size(width: int, height: int) -> int:
+    """float32 elements `splat_into` needs in its accumulator for a width x height map."""
+    return 2 * min(BAND_ROWS, height) * width
 
 
 @njit(cache=True, nogil=True)
 def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa: ANN001, ANN201
     """Splat points u, v (pixels), depth (metres) into `out` (H * W float32 zeros: the map, 0 = empty); `acc_w`
     (H * W float32) is unused scratch kept for the signature (see `splat_into`, which reuses its accumulator)."""
-    n = width * height
-    acc = np.zeros(2 * n, dtype=np.float32)
-    touched = np.empty(n, dtype=np.int32)
-    splat_into(u, v, depth, width, height, sx, sy, mode, acc, touched, out)
+    acc = np.zeros(2 * min(BAND_ROWS, height) * width, dtype=np.float32)
+    tiles = np.empty(height * ((width + TILE - 1) // TILE), dtype=np.int32)
+    splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -344,19 +449,19 @@ def project_densify_splat_into(
     depth_q,
     max_depth,
     acc,
-    touched,
+    tiles,
     out,
     scratch,
     iscratch,
 ):  # noqa: ANN001, ANN201, PLR0913
     """`project_densify` (with the working memory `scratch`, `iscratch`), then `splat_into` the map `out`
-    (H * W float32 zeros) with the accumulator `acc` (2 * H * W float32 zeros, left zero) and `touched` (H * W
-    int32). Returns uv, depth, row index (as `project_densify`) and the number of pixels written (touched[:n])."""
+    (H * W float32 zeros) with the accumulator `acc` and the tile list `tiles` (see `splat_into`). Returns uv,
+    depth, row index (as `project_densify`) and the number of tiles written (tiles[:n])."""
     uv, d, idx = project_densify(
         points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, uv_q, depth_q, max_depth,
         scratch, iscratch,
     )  # fmt: skip
-    nt = splat_into(uv[:, 0], uv[:, 1], d, width, height, sx, sy, mode, acc, touched, out)
+    nt = splat_into(uv[:, 0], uv[:, 1], d, width, height, sx, sy, mode, acc, tiles, out)
     return uv, d, idx, nt
 
 
@@ -387,9 +492,8 @@ def project_densify_splat(
 ):  # noqa: ANN001, ANN201, PLR0913
     """`project_densify_splat_into` with fresh accumulators; `acc_w` (H * W float32) is unused, kept for the
     signature. Returns uv, depth and row index of the kept points."""
-    n = width * height
-    acc = np.zeros(2 * n, dtype=np.float32)
-    touched = np.empty(n, dtype=np.int32)
+    acc = np.zeros(2 * min(BAND_ROWS, height) * width, dtype=np.float32)
+    tiles = np.empty(height * ((width + TILE - 1) // TILE), dtype=np.int32)
     uv, d, idx, _ = project_densify_splat_into(
         points,
         i0,
@@ -412,7 +516,7 @@ def project_densify_splat(
         depth_q,
         max_depth,
         acc,
-        touched,
+        tiles,
         out,
         np.empty(0, dtype=np.float64),
         np.empty(0, dtype=np.int64),

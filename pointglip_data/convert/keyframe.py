@@ -22,9 +22,11 @@ from pointglip_data.convert.densify import (
     rings_from_elevation,
 )
 from pointglip_data.convert.kernels import (
-    clear_pixels,
+    accumulator_size,
+    clear_tiles,
     count_points_in_boxes,
     project_densify_splat_into,
+    tiles_size,
     visible_fractions,
 )
 from pointglip_data.convert.splat import MODES
@@ -187,7 +189,7 @@ class DepthBuffers:
 
     A fresh 1600x900 map costs about a millisecond of page faults when first written, and clearing one costs
     ~0.7 ms of memory traffic; a map covers ~10 % of its pixels, so each camera's map is reused and cleared only
-    where the previous keyframe wrote it, and one accumulator per size is kept zero by the splat itself. The maps
+    in the row tiles the previous keyframe wrote, and one band accumulator per size is kept zero by the splat. The maps
     of a result made with buffers are only valid, and must be left unmodified, until the next call that uses the
     same buffers.
     """
@@ -195,7 +197,7 @@ class DepthBuffers:
     def __init__(self) -> None:
         self._maps: dict[str, np.ndarray] = {}
         self._written: dict[str, np.ndarray] = {}
-        self._acc: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._acc: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._work = (np.empty(0), np.empty(0, dtype=np.int64))
 
     def depth_map(self, camera: str, height: int, width: int) -> np.ndarray:
@@ -204,13 +206,13 @@ class DepthBuffers:
         if m is None or m.shape != (height, width):
             m = self._maps[camera] = np.zeros((height, width), dtype=np.float32)
         else:
-            clear_pixels(m.reshape(-1), self._written.pop(camera, np.zeros(0, np.int32)))
+            clear_tiles(m.reshape(-1), self._written.pop(camera, np.zeros(0, np.int32)), width)
         self._written.pop(camera, None)
         return m
 
-    def written(self, camera: str, pixels: np.ndarray) -> None:
-        """Record the flat pixel indices written into `camera`'s map (cleared before its next use)."""
-        self._written[camera] = pixels
+    def written(self, camera: str, tiles: np.ndarray) -> None:
+        """Record the row tiles written into `camera`'s map (`splat_into`'s list; cleared before its next use)."""
+        self._written[camera] = tiles
 
     def working_memory(self, n: int, cap: int) -> tuple[np.ndarray, np.ndarray]:
         """float64 (>= 8 n + 3 cap) and int64 (>= cap) scratch for `project_densify` (n points, cap outputs)."""
@@ -219,12 +221,15 @@ class DepthBuffers:
             f, i = self._work = (np.empty(int(1.25 * (8 * n + 3 * cap))), np.empty(int(1.25 * cap), dtype=np.int64))
         return f, i
 
-    def accumulator(self, size: int) -> tuple[np.ndarray, np.ndarray]:
-        """(2 * size) float32 zeros (weight, weighted depth per pixel; the splat leaves it zero) and (size,) int32
-        scratch for the written pixels."""
-        a = self._acc.get(size)
+    def accumulator(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        """`splat_into`'s float32 zeros (weight, weighted depth per pixel of a band of rows; the splat leaves it
+        zero) and int32 scratch for the row tiles it writes."""
+        a = self._acc.get((width, height))
         if a is None:
-            a = self._acc[size] = (np.zeros(2 * size, dtype=np.float32), np.empty(size, dtype=np.int32))
+            a = self._acc[(width, height)] = (
+                np.zeros(accumulator_size(width, height), dtype=np.float32),
+                np.empty(tiles_size(width, height), dtype=np.int32),
+            )
         return a
 
 
@@ -326,14 +331,14 @@ def _render_view(
     width, height, K = output_camera(data, config.scale)
     T, T_cam_from_global = chain.to(data)
     depth_map = buffers.depth_map(cam, height, width)
-    acc, touched = buffers.accumulator(depth_map.size)
+    acc, tiles = buffers.accumulator(width, height)
     work = buffers.working_memory(len(xyz), len(xyz) + len(weights) * len(pairs[1]))
-    uv, depth, index, n_written = project_densify_splat_into(
+    uv, depth, index, n_tiles = project_densify_splat_into(
         xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
         config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, MODES[config.splat],
-        1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, acc, touched, depth_map.reshape(-1), *work,
+        1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, acc, tiles, depth_map.reshape(-1), *work,
     )  # fmt: skip
-    buffers.written(cam, touched[:n_written].copy())
+    buffers.written(cam, tiles[:n_tiles].copy())
     return CameraView(cam, data, width, height, K, uv, depth, depth_map), T_cam_from_global, index
 
 

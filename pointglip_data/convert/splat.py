@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pointglip_data.convert.kernels import WEIGHTED, ZBUFFER, splat_into
+from pointglip_data.convert.kernels import WEIGHTED, ZBUFFER, accumulator_size, splat_into, tiles_size
 
 MODES = {"weighted": WEIGHTED, "zbuffer": ZBUFFER}
 
@@ -26,7 +26,7 @@ def splat_depth(
     v = np.ascontiguousarray(uv[:, 1], dtype=np.float64)
     d = np.ascontiguousarray(depth, dtype=np.float64)
     out = np.zeros((int(height), int(width)), dtype=np.float32)
-    acc = np.zeros(2 * out.size, dtype=np.float32)
-    touched = np.empty(out.size, dtype=np.int32)
-    splat_into(u, v, d, int(width), int(height), int(size_x), int(size_y), MODES[mode], acc, touched, out.reshape(-1))
+    acc = np.zeros(accumulator_size(int(width), int(height)), dtype=np.float32)
+    tiles = np.empty(tiles_size(int(width), int(height)), dtype=np.int32)
+    splat_into(u, v, d, int(width), int(height), int(size_x), int(size_y), MODES[mode], acc, tiles, out.reshape(-1))
     return out
