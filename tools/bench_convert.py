@@ -46,8 +46,11 @@ sys.path.insert(0, str(ROOT))
 from pointglip_data.convert import ConvertConfig, class_map, convert_dataset  # noqa: E402
 from pointglip_data.convert.encode import (  # noqa: E402
     PNG_PARAMS,
-    _depth_rows,
+    PngRows,
+    _colours,
+    _tile_rows,
     encode_depth_png,
+    encode_depth_pngs,
     encode_rendering_png,
     quantise_depth,
     render_depth,
@@ -328,11 +331,28 @@ def encoders(root: Path, version: str) -> list[tuple[str, float, float]]:
         "8-bit 3-channel rendering + PNG as written (encode_rendering_png)",
         lambda: encode_rendering_png(depth, "inverse", 2.0, 80.0),
     )
+    view = res.views[0]
+    png_rows = PngRows()
+    bench(
+        "both PNGs of a camera as convert writes them (encode_depth_pngs, only the splat's written tiles)",
+        lambda: b"".join(
+            encode_depth_pngs(view.depth_map, None, ("inverse", 2.0, 80.0), view.tiles, 32, png_rows)  # type: ignore[arg-type]
+        ),
+    )
     bench("8-bit 3-channel PNG only, OpenCV level 1", lambda: cv2.imencode(".png", img, PNG_PARAMS)[1])
-    lines = np.empty((q.shape[0], 1 + 2 * q.shape[1]), np.uint8)
-    _depth_rows(depth, lines)
+    lines = png_rows.get(q.shape[0], q.shape[1], 2)
+    colour = _colours("inverse", 2.0, 80.0)
+    no_rendering = np.zeros((0, 1), np.uint8)
+    _tile_rows(depth, view.tiles, 32, False, lines, no_rendering, colour)
     raw = lines.tobytes()
-    bench("16-bit rows only (quantise + Sub filter, compiled)", lambda: (_depth_rows(depth, lines), raw)[1])
+    _tile_rows(depth, view.tiles, 32, True, lines, no_rendering, colour)
+
+    def depth_rows() -> bytes:
+        _tile_rows(depth, view.tiles, 32, False, lines, no_rendering, colour)
+        _tile_rows(depth, view.tiles, 32, True, lines, no_rendering, colour)
+        return raw
+
+    bench("16-bit rows only (quantise + Sub filter of the written tiles, compiled; and clearing them)", depth_rows)
     bench("deflate of those rows: zlib level 1", lambda: zlib.compress(raw, 1))
     be = q.astype(">u2").view(np.uint8).reshape(q.shape[0], -1)
     for fname, ftype, filtered in (

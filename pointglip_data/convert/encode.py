@@ -8,12 +8,13 @@ rendering settings in a tEXt chunk (RENDER_KEY). Writing goes through `png.py` (
 from __future__ import annotations
 
 import json
+import threading
 
 import cv2
 import numpy as np
 from numba import njit
 
-from pointglip_data.convert.png import encode_png_bgr8, png_bytes, read_text
+from pointglip_data.convert.png import SUB, encode_png_bgr8, png_bytes, read_text
 
 DEPTH_SCALE = 256.0  # KITTI depth PNG convention: value = round(depth_m * 256); max 255.996 m
 # OpenCV's settings, for writers other than ours (the benchmark's reference): zlib level 1.
@@ -37,67 +38,162 @@ def _quantise1(d):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def _depth_rows(depth, out):  # noqa: ANN001, ANN202
-    """(H, W) float32 metres -> quantised, Sub-filtered big-endian 16-bit PNG scanlines (H, 1 + 2W)."""
-    h, w = depth.shape
-    for y in range(h):
-        out[y, 0] = 1
-        hi_prev = 0
-        lo_prev = 0
-        for x in range(w):
-            q = _quantise1(depth[y, x])
-            hi = np.int64(q) >> 8
-            lo = np.int64(q) & 0xFF
-            out[y, 1 + 2 * x] = (hi - hi_prev) & 0xFF
-            out[y, 2 + 2 * x] = (lo - lo_prev) & 0xFF
-            hi_prev = hi
-            lo_prev = lo
+def _grey_lut(linear, c0, c1):  # noqa: ANN001, ANN202
+    """(65536,) uint8: the rendering's grey level of each 16-bit depth value (0 = no return stays 0).
+
+    inverse: value = (1/d - c0) / c1 with c0 = 1/max, c1 = 1/min - 1/max; linear: value = 1 - (d - c0) / c1
+    with c0 = min, c1 = max - min; all float32, as numpy computes `render_depth`."""
+    one = np.float32(1.0)
+    lut = np.zeros(65536, dtype=np.uint8)
+    for q in range(1, 65536):
+        d = np.float32(q) / np.float32(DEPTH_SCALE)
+        if linear:
+            value = one - (d - c0) / c1
+        else:
+            value = (one / d - c0) / c1
+        value = min(max(value, np.float32(0.0)), one)
+        lut[q] = int(np.rint(value * np.float32(254.0) + one))
+    return lut
+
+
+_COLOURS: dict[tuple[str, float, float], np.ndarray] = {}
 
 
 @njit(cache=True, nogil=True)
-def _rendering_rows(depth, linear, c0, c1, lut, out):  # noqa: ANN001, ANN202
-    """(H, W) float32 metres -> Sub-filtered RGB scanlines (H, 1 + 3W) of `render_depth` of the quantised map.
+def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # noqa: ANN001, ANN202
+    """Sub-filtered PNG scanlines of the row tiles `tiles` (row * tiles per row + tile, each `tile` px) of the
+    (H, W) float32 depth map: 16-bit big-endian into `depth_rows` (H, 1 + 2W) and, if `render_rows` has rows,
+    the rendering's RGB (`colour[q]` of the 16-bit value q: r | g << 8 | b << 16, see `_colours`) into
+    `render_rows` (H, 1 + 3W); with `clear`, zero those bytes instead.
 
-    inverse: value = (1/d - c0) / c1 with c0 = 1/max, c1 = 1/min - 1/max; linear: value = 1 - (d - c0) / c1
-    with c0 = min, c1 = max - min; all float32, as numpy computes `render_depth`. lut (256, 3) BGR: grey -> colour.
-    """
+    Both buffers hold zeros outside the tiles (and filter bytes), and so does the map: a zero pixel after a zero
+    pixel filters to zero bytes, so only the tiles and the pixel after each (back to zero) are written."""
     h, w = depth.shape
-    one = np.float32(1.0)
-    for y in range(h):
-        out[y, 0] = 1
-        r0 = 0
-        g0 = 0
-        b0 = 0
-        for x in range(w):
-            q = _quantise1(depth[y, x])
-            grey = 0
-            if q > 0:
-                d = np.float32(q) / np.float32(DEPTH_SCALE)
-                if linear:
-                    value = one - (d - c0) / c1
-                else:
-                    value = (one / d - c0) / c1
-                value = min(max(value, np.float32(0.0)), one)
-                grey = int(np.rint(value * np.float32(254.0) + one))
-            if grey == 0:
-                b, g, r = 0, 0, 0
-            else:
-                b, g, r = lut[grey, 0], lut[grey, 1], lut[grey, 2]
-            out[y, 1 + 3 * x] = (r - r0) & 0xFF
-            out[y, 2 + 3 * x] = (g - g0) & 0xFF
-            out[y, 3 + 3 * x] = (b - b0) & 0xFF
-            r0 = r
-            g0 = g
-            b0 = b
+    per_row = (w + tile - 1) // tile
+    render = render_rows.shape[0] == h
+    flat = depth.reshape(-1)
+    drow = depth_rows.reshape(-1)
+    rrow = render_rows.reshape(-1)
+    dstride = 1 + 2 * w
+    rstride = 1 + 3 * w
+    for i in range(tiles.shape[0]):
+        y = np.int64(tiles[i]) // per_row
+        a = (np.int64(tiles[i]) - y * per_row) * tile
+        e = min(a + tile + 1, w)  # the pixel after the tile returns the filter to zero
+        d0 = y * dstride + 1
+        r0 = y * rstride + 1
+        if clear:
+            for j in range(np.uint64(d0 + 2 * a), np.uint64(d0 + 2 * e)):
+                drow[j] = 0
+            if render:
+                for j in range(np.uint64(r0 + 3 * a), np.uint64(r0 + 3 * e)):
+                    rrow[j] = 0
+            continue
+        p = y * w
+        q0 = np.int64(_quantise1(flat[p + a - 1])) if a > 0 else np.int64(0)
+        for xi in range(a, e):
+            x = np.uint64(xi)
+            q = np.int64(_quantise1(flat[np.uint64(p) + x]))
+            j = np.uint64(d0) + np.uint64(2) * x
+            drow[j] = ((q >> 8) - (q0 >> 8)) & 0xFF
+            drow[j + np.uint64(1)] = ((q & 0xFF) - (q0 & 0xFF)) & 0xFF
+            q0 = q
+        if not render:
+            continue
+        c0 = np.int64(colour[_quantise1(flat[p + a - 1])]) if a > 0 else np.int64(0)
+        for xi in range(a, e):
+            x = np.uint64(xi)
+            c = np.int64(colour[_quantise1(flat[np.uint64(p) + x])])
+            k = np.uint64(r0) + np.uint64(3) * x
+            rrow[k] = ((c & 0xFF) - (c0 & 0xFF)) & 0xFF
+            rrow[k + np.uint64(1)] = (((c >> 8) & 0xFF) - ((c0 >> 8) & 0xFF)) & 0xFF
+            rrow[k + np.uint64(2)] = ((c >> 16) - (c0 >> 16)) & 0xFF
+            c0 = c
+
+
+class PngRows:
+    """Reusable scanline buffers for one map size (one process encoding many maps), kept zero between uses."""
+
+    def __init__(self) -> None:
+        self._bufs: dict[tuple[int, int, bool], np.ndarray] = {}
+
+    def get(self, h: int, w: int, channels: int) -> np.ndarray:
+        key = (h, w, channels == 3)
+        rows = self._bufs.get(key)
+        if rows is None:
+            rows = self._bufs[key] = np.zeros((h, 1 + channels * w), dtype=np.uint8)
+            rows[:, 0] = SUB
+        return rows
+
+
+_THREAD = threading.local()  # each thread's PngRows for calls that bring none
+
+
+def _default_rows() -> PngRows:
+    rows = getattr(_THREAD, "rows", None)
+    if rows is None:
+        rows = _THREAD.rows = PngRows()
+    return rows
+
+
+def _all_tiles(h: int, w: int, tile: int) -> np.ndarray:
+    return np.arange(h * ((w + tile - 1) // tile), dtype=np.int32)
+
+
+def _colours(mode: str, min_depth: float, max_depth: float) -> np.ndarray:
+    """(65536,) uint32: the rendering's colour of each 16-bit depth value, r | g << 8 | b << 16 (0: black)."""
+    if mode not in _MODES:
+        raise ValueError(f"unknown image mode {mode!r}")
+    key = (mode, float(min_depth), float(max_depth))
+    colour = _COLOURS.get(key)
+    if colour is None:
+        if mode == "linear":
+            c0, c1 = np.float32(min_depth), np.float32(max_depth - min_depth)
+        else:
+            c0, c1 = np.float32(1.0 / max_depth), np.float32(1.0 / min_depth - 1.0 / max_depth)
+        bgr = _colour_lut(mode).astype(np.uint32)
+        packed = bgr[:, 2] | (bgr[:, 1] << 8) | (bgr[:, 0] << 16)
+        packed[0] = 0  # grey 0 (no return) is black in every mode
+        colour = _COLOURS[key] = packed[_grey_lut(mode == "linear", c0, c1)]
+    return colour
+
+
+def encode_depth_pngs(
+    depth_m: np.ndarray,
+    text: dict[str, str] | None = None,
+    rendering: tuple[str, float, float] | None = None,
+    tiles: np.ndarray | None = None,
+    tile: int = 32,
+    buffers: PngRows | None = None,
+) -> tuple[bytes, bytes | None]:
+    """(16-bit depth PNG bytes, 8-bit rendering PNG bytes or None) of a depth map (H, W) float metres.
+
+    The depth PNG holds `quantise_depth` of the map; the rendering (`rendering` = (mode, min, max) depth) is
+    `render_depth` of the map that PNG holds. Both come from one compiled pass. `tiles` (the splat's list of
+    written row tiles of `tile` px) lets the pass visit only where the map is not zero; None: everywhere."""
+    d = np.ascontiguousarray(depth_m, dtype=np.float32)
+    h, w = d.shape
+    buffers = buffers or _default_rows()
+    if tiles is None:
+        tiles = _all_tiles(h, w, tile)
+    depth_rows = buffers.get(h, w, 2)
+    if rendering is not None:
+        colour = _colours(*rendering)
+        render_rows = buffers.get(h, w, 3)
+    else:
+        colour, render_rows = np.zeros(65536, dtype=np.uint32), np.zeros((0, 1), dtype=np.uint8)
+    _tile_rows(d, tiles, tile, False, depth_rows, render_rows, colour)
+    try:
+        depth_png = png_bytes(depth_rows, w, h, 16, 0, text)
+        render_png = png_bytes(render_rows, w, h, 8, 2, None) if rendering is not None else None
+    finally:
+        _tile_rows(d, tiles, tile, True, depth_rows, render_rows, colour)
+    return depth_png, render_png
 
 
 def encode_depth_png(depth_m: np.ndarray, text: dict[str, str] | None = None) -> bytes:
     """16-bit PNG bytes of a depth map (H, W) float metres: `quantise_depth`, then png.py's writer."""
-    d = np.ascontiguousarray(depth_m, dtype=np.float32)
-    h, w = d.shape
-    rows = np.empty((h, 1 + 2 * w), dtype=np.uint8)
-    _depth_rows(d, rows)
-    return png_bytes(rows, w, h, 16, 0, text)
+    return encode_depth_pngs(depth_m, text)[0]
 
 
 def _colour_lut(mode: str) -> np.ndarray:
@@ -111,17 +207,9 @@ def _colour_lut(mode: str) -> np.ndarray:
 def encode_rendering_png(depth_m: np.ndarray, mode: str, min_depth: float, max_depth: float) -> bytes:
     """8-bit RGB PNG bytes of `render_depth(dequantised depth)`: the rendering of the map the 16-bit PNG holds,
     made in one compiled pass (equal to `encode_png(render_depth(decode_depth_png(encode_depth_png(d)), ...))`)."""
-    if mode not in _MODES:
-        raise ValueError(f"unknown image mode {mode!r}")
-    d = np.ascontiguousarray(depth_m, dtype=np.float32)
-    h, w = d.shape
-    if mode == "linear":
-        c0, c1 = np.float32(min_depth), np.float32(max_depth - min_depth)
-    else:
-        c0, c1 = np.float32(1.0 / max_depth), np.float32(1.0 / min_depth - 1.0 / max_depth)
-    rows = np.empty((h, 1 + 3 * w), dtype=np.uint8)
-    _rendering_rows(d, mode == "linear", c0, c1, _colour_lut(mode), rows)
-    return png_bytes(rows, w, h, 8, 2, None)
+    png = encode_depth_pngs(depth_m, None, (mode, min_depth, max_depth))[1]
+    assert png is not None
+    return png
 
 
 def decode_depth_png(data: bytes | np.ndarray) -> np.ndarray:

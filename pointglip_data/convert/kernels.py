@@ -192,7 +192,8 @@ def clear_tiles(out, tiles, width):  # noqa: ANN001, ANN201
     for i in range(tiles.shape[0]):
         y = tiles[i] // per_row
         a = y * width + (tiles[i] - y * per_row) * TILE
-        out[a : min(a + TILE, (y + 1) * width)] = 0.0
+        for k in range(a, min(a + TILE, (y + 1) * width)):
+            out[k] = 0.0
 
 
 @njit(cache=True, nogil=True)

@@ -60,6 +60,8 @@ class CameraView:
     uv: np.ndarray  # (n, 2) float64 pixels of the densified points in view (on the 1/32 px grid)
     depth: np.ndarray  # (n,) float64 metres (on the 1/256 m grid)
     depth_map: np.ndarray  # (height, width) float32 metres, 0 = no return
+    # (T,) int32 row tiles of TILE px (row * ceil(width / TILE) + tile) outside which depth_map is 0; None: unknown
+    tiles: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -338,8 +340,9 @@ def _render_view(
         config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, MODES[config.splat],
         1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, acc, tiles, depth_map.reshape(-1), *work,
     )  # fmt: skip
-    buffers.written(cam, tiles[:n_tiles].copy())
-    return CameraView(cam, data, width, height, K, uv, depth, depth_map), T_cam_from_global, index
+    written = tiles[:n_tiles].copy()
+    buffers.written(cam, written)
+    return CameraView(cam, data, width, height, K, uv, depth, depth_map, written), T_cam_from_global, index
 
 
 @dataclass(frozen=True, eq=False)

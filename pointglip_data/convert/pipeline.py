@@ -31,7 +31,8 @@ from pointglip_data import __version__
 from pointglip_data.coco import load_dataset
 from pointglip_data.convert.classes import ClassMap, class_map
 from pointglip_data.convert.config import ConvertConfig
-from pointglip_data.convert.encode import RENDER_KEY, encode_depth_png, encode_rendering_png
+from pointglip_data.convert.encode import RENDER_KEY, PngRows, encode_depth_pngs
+from pointglip_data.convert.kernels import TILE
 from pointglip_data.convert.keyframe import CULL_REASONS, DepthBuffers, KeyframeResult, process_keyframe
 from pointglip_data.convert.sparse import encode_sparse
 from pointglip_data.convert.tensors import BoxTensors, pad_boxes, write_box_tensors, write_boxes2d_table
@@ -110,6 +111,7 @@ def keyframe_paths(token: str, camera: str) -> dict[str, str]:
 
 
 _BUFFERS = DepthBuffers()  # per process: jobs run one at a time in each process
+_PNG_ROWS = PngRows()
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -134,13 +136,14 @@ def write_keyframe_files(result: KeyframeResult, job: Job) -> dict[str, dict[str
         entry: dict[str, str] = {}
         if config.writes_png:
             text = {RENDER_KEY: json.dumps(rendering_settings(config), sort_keys=True)}
-            atomic_write_bytes(out / paths["depth_file"], encode_depth_png(view.depth_map, text), fsync=False)
+            rendering = (config.image_mode, config.render_min_depth, config.render_max_depth)
+            depth_png, render_png = encode_depth_pngs(
+                view.depth_map, text, rendering if config.writes_renderings else None, view.tiles, TILE, _PNG_ROWS
+            )
+            atomic_write_bytes(out / paths["depth_file"], depth_png, fsync=False)
             entry["depth_file"] = paths["depth_file"]
-            if config.writes_renderings:
-                png = encode_rendering_png(
-                    view.depth_map, config.image_mode, config.render_min_depth, config.render_max_depth
-                )
-                atomic_write_bytes(out / paths["file_name"], png, fsync=False)
+            if render_png is not None:
+                atomic_write_bytes(out / paths["file_name"], render_png, fsync=False)
                 entry["file_name"] = paths["file_name"]
         if config.writes_sparse:
             entry["sparse_file"] = paths["sparse_file"]

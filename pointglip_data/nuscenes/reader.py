@@ -89,9 +89,10 @@ def aggregate_sweeps(dataroot: Path, chain: list[SensorData], *, min_distance: f
     for i, data in enumerate(chain):
         pts = load_pcd_bin(dataroot / data.filename, context=f"sample {ref.sample_token}")
         keep = ~((np.abs(pts[:, 0]) < min_distance) & (np.abs(pts[:, 1]) < min_distance))
-        pts = pts[keep]
-        out = pts.copy()
-        out[:, :3] = apply_transform(transform_sensor_to_sensor(data, ref), pts[:, :3]).astype(np.float32)
+        out = pts[keep] if not keep.all() else pts
+        if i > 0:  # the reference is in its own frame: its round trip through the global frame would only add noise
+            out = out.copy()
+            out[:, :3] = apply_transform(transform_sensor_to_sensor(data, ref), out[:, :3]).astype(np.float32)
         clouds.append(out)
         lags.append(np.full(len(out), 1e-6 * (ref.timestamp - data.timestamp), dtype=np.float32))
         index.append(np.full(len(out), i, dtype=np.int64))
