@@ -130,7 +130,15 @@ def _splat_band(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_h
 @njit(cache=True, nogil=True)
 def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi):  # noqa: ANN001, ANN202
     """`_splat_band` for the default 4 x 4 window with a table: fixed loop bounds, so the compiler unrolls the
-    window; points whose window leaves the band or the image columns, or off the grid, take the general path."""
+    window; points whose window leaves the band or the image columns, or off the grid, take the general path.
+
+    Indices are unsigned (no negative-index wrap-around code) and each row of four is loaded before it is stored
+    (acc_w and acc_d never overlap), so the compiler moves a row as one vector."""
+    flat_table = table.reshape(-1)
+    flat_lit = lit.reshape(-1)
+    per_row = np.uint64(lit.shape[1])
+    w_ = np.uint64(width)
+    c1, c2, c3, c4 = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
     for s in range(idx.shape[0]):
         i = idx[s]
         x0, y0, fx, fy = _grid_cell(u[i], v[i], 4, 4)
@@ -138,24 +146,37 @@ def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo,
             _splat_band(acc_w, acc_d, lit, table, wx, idx[s : s + 1], u, v, depth, width, y_lo, y_hi, 4, 4, WEIGHTED)
             continue
         df = np.float32(depth[i])
-        r0 = y0 - y_lo
-        t0 = x0 // TILE
-        t1 = (x0 + 3) // TILE
+        r0 = np.uint64(y0 - y_lo)
+        x = np.uint64(x0)
+        t0 = x // np.uint64(TILE)
+        t1 = (x + c3) // np.uint64(TILE)
+        t = np.uint64((fy * GRID + fx) * 16)
         for jy in range(4):
-            lit[r0 + jy, t0] = 1
-            lit[r0 + jy, t1] = 1
-            k = (r0 + jy) * width + x0
-            for jx in range(4):
-                w = table[fy, fx, jy, jx]
-                acc_w[k + jx] += w
-                acc_d[k + jx] += w * df
+            r = r0 + np.uint64(jy)
+            flat_lit[r * per_row + t0] = 1
+            flat_lit[r * per_row + t1] = 1
+            k = r * w_ + x
+            tj = t + np.uint64(4 * jy)
+            w0, w1, w2, w3 = flat_table[tj], flat_table[tj + c1], flat_table[tj + c2], flat_table[tj + c3]
+            a0, a1, a2, a3 = acc_w[k], acc_w[k + c1], acc_w[k + c2], acc_w[k + c3]
+            b0, b1, b2, b3 = acc_d[k], acc_d[k + c1], acc_d[k + c2], acc_d[k + c3]
+            acc_w[k] = a0 + w0
+            acc_w[k + c1] = a1 + w1
+            acc_w[k + c2] = a2 + w2
+            acc_w[k + c3] = a3 + w3
+            acc_d[k] = b0 + w0 * df
+            acc_d[k + c1] = b1 + w1 * df
+            acc_d[k + c2] = b2 + w2 * df
+            acc_d[k + c3] = b3 + w3 * df
+    return c4
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _finish_run(acc_w, acc_d, out):  # noqa: ANN001, ANN202
     """out = acc_d / acc_w where acc_w != 0 (else 0) over one tile, which is left zero in the accumulators.
     Branch-free (IEEE division, 0 / 0 discarded), so the compiler can vectorise it."""
-    for x in range(acc_w.shape[0]):
+    for xi in range(acc_w.shape[0]):
+        x = np.uint64(xi)
         w = acc_w[x]
         q = acc_d[x] / w
         out[x] = q if w != 0.0 else np.float32(0.0)
@@ -184,16 +205,39 @@ def _finish(acc_w, acc_d, lit, y_lo, rows, width, out, tiles, nt):  # noqa: ANN0
     return nt
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _clear_tile(out, tile, per_row, width):  # noqa: ANN001, ANN202
+    y = tile // per_row
+    a = y * width + (tile - y * per_row) * TILE
+    for k in range(np.uint64(a), np.uint64(min(a + TILE, (y + 1) * width))):
+        out[k] = 0.0
+
+
 @njit(cache=True, nogil=True)
 def clear_tiles(out, tiles, width):  # noqa: ANN001, ANN201
     """Zero the row tiles `tiles` (`splat_into`'s list) of the (H * W) map `out`: a reused map is cleared where
     it was written instead of over all its pixels."""
     per_row = (width + TILE - 1) // TILE
     for i in range(tiles.shape[0]):
-        y = tiles[i] // per_row
-        a = y * width + (tiles[i] - y * per_row) * TILE
-        for k in range(a, min(a + TILE, (y + 1) * width)):
-            out[k] = 0.0
+        _clear_tile(out, tiles[i], per_row, width)
+
+
+@njit(cache=True, nogil=True)
+def clear_tiles_not_in(out, old, new, width):  # noqa: ANN001, ANN201
+    """Zero the row tiles of `old` that are not in `new` (both ascending, as `splat_into` lists them) of the
+    (H * W) map `out`; all of `old` if `new` is not ascending."""
+    per_row = (width + TILE - 1) // TILE
+    for j in range(1, new.shape[0]):
+        if new[j] <= new[j - 1]:
+            clear_tiles(out, old, width)
+            return
+    j = 0
+    for i in range(old.shape[0]):
+        while j < new.shape[0] and new[j] < old[i]:
+            j += 1
+        if j < new.shape[0] and new[j] == old[i]:
+            continue
+        _clear_tile(out, old[i], per_row, width)
 
 
 @njit(cache=True, nogil=True)
@@ -231,7 +275,8 @@ def _band_order(u, v, width, height, sx, sy, band):  # noqa: ANN001, ANN202
 
 @njit(cache=True, nogil=True)
 def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out):  # noqa: ANN001, ANN201
-    """Splat points u, v (pixels), depth (metres) into `out` (H * W float32, zeros: the map, 0 = empty).
+    """Splat points u, v (pixels), depth (metres) into `out` (H * W float32: the map, 0 = empty; zeros, except
+    that row tiles the splat writes may hold anything: they are written whole).
 
     `acc` (>= `accumulator_size` float32 zeros, left zero) accumulates one band of rows at a time; `tiles`
     (>= `tiles_size` int32) receives the row tiles written (see `clear_tiles`). Returns how many (tiles[:n]).

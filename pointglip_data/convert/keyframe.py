@@ -23,7 +23,7 @@ from pointglip_data.convert.densify import (
 )
 from pointglip_data.convert.kernels import (
     accumulator_size,
-    clear_tiles,
+    clear_tiles_not_in,
     count_points_in_boxes,
     project_densify_splat_into,
     tiles_size,
@@ -191,7 +191,8 @@ class DepthBuffers:
 
     A fresh 1600x900 map costs about a millisecond of page faults when first written, and clearing one costs
     ~0.7 ms of memory traffic; a map covers ~10 % of its pixels, so each camera's map is reused and cleared only
-    in the row tiles the previous keyframe wrote, and one band accumulator per size is kept zero by the splat. The maps
+    in the row tiles the previous keyframe wrote and this one did not (the splat writes its tiles whole), and one
+    band accumulator per size is kept zero by the splat. The maps
     of a result made with buffers are only valid, and must be left unmodified, until the next call that uses the
     same buffers.
     """
@@ -203,17 +204,22 @@ class DepthBuffers:
         self._work = (np.empty(0), np.empty(0, dtype=np.int64))
 
     def depth_map(self, camera: str, height: int, width: int) -> np.ndarray:
-        """(height, width) float32 zeros for `camera`."""
+        """(height, width) float32 map for `camera`: zero except in the row tiles the previous keyframe wrote,
+        which the splat overwrites in full or `written` clears."""
         m = self._maps.get(camera)
         if m is None or m.shape != (height, width):
             m = self._maps[camera] = np.zeros((height, width), dtype=np.float32)
-        else:
-            clear_tiles(m.reshape(-1), self._written.pop(camera, np.zeros(0, np.int32)), width)
-        self._written.pop(camera, None)
+            self._written.pop(camera, None)
         return m
 
     def written(self, camera: str, tiles: np.ndarray) -> None:
-        """Record the row tiles written into `camera`'s map (`splat_into`'s list; cleared before its next use)."""
+        """Record the row tiles the splat wrote into `camera`'s map (`splat_into`'s list) and clear the previous
+        keyframe's tiles it did not write: the map is then zero outside `tiles`. Consecutive keyframes light mostly
+        the same tiles, so this clears a fraction of what clearing every written tile first would."""
+        m = self._maps[camera]
+        previous = self._written.get(camera)
+        if previous is not None:
+            clear_tiles_not_in(m.reshape(-1), previous, tiles, m.shape[1])
         self._written[camera] = tiles
 
     def working_memory(self, n: int, cap: int) -> tuple[np.ndarray, np.ndarray]:
