@@ -268,18 +268,18 @@ def process_keyframe(
     boxes3d = np.concatenate(
         [boxes.centers, boxes.sizes, boxes.rotations, (cls[converted] + 1)[:, None].astype(np.float64)], axis=1
     )
-    views: list[CameraView] = []
     boxes2d: list[Box2D] = []
     culled = dict.fromkeys(CULL_REASONS, 0)
     decisions: list[tuple[str, int, bool, float]] = []
-    for cam in CAMERAS:
-        view, T_cam_from_global, index = _render_view(
-            cam, keyframe.cameras[cam], xyz, pairs, weights, chain, config, buffers
-        )
-        views.append(view)
-        if len(converted) == 0:
-            continue
-        cam_boxes = _camera_boxes(view, T_cam_from_global, translation, boxes, xyz, index, len(pts), config, culled)
+    rendered = [
+        _render_view(cam, keyframe.cameras[cam], xyz, pairs, weights, chain, config, buffers) for cam in CAMERAS
+    ]
+    views = [view for view, _, _ in rendered]
+    if len(converted) == 0:
+        return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
+    images = _box_images(views, [T for _, T, _ in rendered], translation, boxes, config)
+    for cam, (view, _, index), image in zip(CAMERAS, rendered, images):
+        cam_boxes = _camera_boxes(view, image, boxes, xyz, index, len(pts), config, culled)
         if cam_boxes is None:
             continue
         rows = converted[cam_boxes.seen]
@@ -352,6 +352,57 @@ def _render_view(
 
 
 @dataclass(frozen=True, eq=False)
+class _BoxImage:
+    """The converted boxes in one camera: camera-frame poses and their images, before measuring."""
+
+    centers: np.ndarray  # (M, 3) camera frame
+    rotations: np.ndarray  # (M, 4) quaternion wxyz, camera frame
+    xyxy: np.ndarray  # (M, 4) pixels, image-clipped bounds
+    ok: np.ndarray  # (M,) bool: the image meets the frame with a positive area
+    behind: np.ndarray  # (M,) bool: no part of the box is in front of the camera
+    near_z: np.ndarray  # (M,) nearest depth of the box's clipped outline (inf where behind)
+
+
+def _box_images(
+    views: list[CameraView],
+    T_cam_from_global: list[np.ndarray],
+    translation: np.ndarray,
+    boxes: _LidarBoxes,
+    config: ConvertConfig,
+) -> list[_BoxImage]:
+    """Project the boxes (global centres `translation` (M, 3)) into every view at once; one `_BoxImage` each.
+
+    Boxes go global -> camera through each camera's own ego pose (the devkit / mmdetection3d recipe). The
+    cameras are stacked so that the element-wise geometry runs once for all of them; the products that go
+    through matmul stay per camera, so every value is the one a per-camera pass computes, bit for bit."""
+    c, m = len(views), len(translation)
+    R = np.stack([T[:3, :3] for T in T_cam_from_global])  # (C, 3, 3)
+    t = np.stack([T[:3, 3] for T in T_cam_from_global])
+    p = translation[None]
+    # apply_transform, for all cameras: the same element-wise operations in the same order
+    centers = (p[..., 0:1] * R[:, None, :, 0] + p[..., 1:2] * R[:, None, :, 1] + p[..., 2:3] * R[:, None, :, 2]) + t[
+        :, None
+    ]
+    rotations = matrix_to_quaternion(np.concatenate([Ri[None] @ boxes.R_global for Ri in R])).reshape(c, m, 4)
+    corners = box_corners(centers.reshape(-1, 3), np.tile(boxes.sizes, (c, 1)), rotations.reshape(-1, 4))
+    outline, valid, outline_z = project_box_outline(
+        corners.reshape(c, m, 8, 3), np.stack([v.intrinsic for v in views]), config.box_mode
+    )
+    k = outline.shape[2]
+    widths = np.repeat([float(v.width) for v in views], m)
+    heights = np.repeat([float(v.height) for v in views], m)
+    xyxy, ok = image_bounds(outline.reshape(c * m, k, 2), valid.reshape(c * m, k), widths, heights)
+    ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
+    behind = ~valid.reshape(c * m, k).any(axis=1)
+    near_z = np.where(valid, outline_z, np.inf).min(axis=2).reshape(-1)
+    return [
+        _BoxImage(centers[i], rotations[i], xyxy[i * m : (i + 1) * m], ok[i * m : (i + 1) * m],
+                  behind[i * m : (i + 1) * m], near_z[i * m : (i + 1) * m])
+        for i in range(c)
+    ]  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
 class _CameraBoxes:
     """The converted boxes of one camera and the measurements of those whose image meets the frame (`seen`)."""
 
@@ -366,8 +417,7 @@ class _CameraBoxes:
 
 def _camera_boxes(
     view: CameraView,
-    T_cam_from_global: np.ndarray,
-    translation: np.ndarray,
+    image: _BoxImage,
     boxes: _LidarBoxes,
     xyz: np.ndarray,
     index: np.ndarray,
@@ -375,34 +425,24 @@ def _camera_boxes(
     config: ConvertConfig,
     culled: dict[str, int],
 ) -> _CameraBoxes | None:
-    """Project the boxes (global centres `translation` (M, 3)) into `view`, measure and cull them; None if none seen.
+    """Measure and cull the boxes of `view` (their `image` there); None if none is seen.
 
     Adds each culled box to its reason in `culled`. `index`: the point row of each projected point of the view;
     rows below `n_orig` are original (not interpolated) points.
     """
-    K, width, height = view.intrinsic, view.width, view.height
-    # boxes: global -> this camera, through the camera's own ego pose (the devkit / mmdetection3d recipe)
-    centers_c = apply_transform(T_cam_from_global, translation)
-    rot_c = matrix_to_quaternion(T_cam_from_global[:3, :3][None] @ boxes.R_global)
-    corners = box_corners(centers_c, boxes.sizes, rot_c)
-    outline, valid, outline_z = project_box_outline(corners, K, config.box_mode)
-    xyxy, ok = image_bounds(outline, valid, width, height)
-    area_ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
-    behind = ~valid.any(axis=1)
-    culled["behind_camera"] += int(behind.sum())
-    culled["outside_image"] += int((~behind & ~area_ok).sum())
-    seen = np.flatnonzero(area_ok)  # boxes whose image meets the frame: only these are measured
+    culled["behind_camera"] += int(image.behind.sum())
+    culled["outside_image"] += int((~image.behind & ~image.ok).sum())
+    seen = np.flatnonzero(image.ok)  # boxes whose image meets the frame: only these are measured
     if len(seen) == 0:
         return None
-    near_z = np.where(valid[seen], outline_z[seen], np.inf).min(axis=1)
     in_view_orig = index[index < n_orig]
     counts = count_points_in_boxes(xyz, *(a[seen] for a in boxes.test), in_view_orig)
     fractions = visible_fractions(
         np.ascontiguousarray(view.uv[:, 0]),
         np.ascontiguousarray(view.uv[:, 1]),
         view.depth,
-        np.ascontiguousarray(xyxy[seen]),
-        near_z,
+        np.ascontiguousarray(image.xyxy[seen]),
+        image.near_z[seen],
         config.occlusion_margin,
         np.ones(len(seen), dtype=np.bool_),
     )
@@ -410,7 +450,7 @@ def _camera_boxes(
     occluded = fractions < config.min_visibility
     culled["occluded"] += int(occluded.sum())
     culled["too_few_points"] += int((~occluded & (counts < config.min_points)).sum())
-    return _CameraBoxes(centers_c, rot_c, xyxy, seen, counts, fractions, kept)
+    return _CameraBoxes(image.centers, image.rotations, image.xyxy, seen, counts, fractions, kept)
 
 
 def _kept_boxes(
@@ -440,17 +480,22 @@ def _kept_boxes(
     return out
 
 
-def image_bounds(points_uv: np.ndarray, valid: np.ndarray, width: float, height: float) -> tuple[np.ndarray, ...]:
+def image_bounds(
+    points_uv: np.ndarray, valid: np.ndarray, width: float | np.ndarray, height: float | np.ndarray
+) -> tuple[np.ndarray, ...]:
     """`convex_bounds_in_image` (boxes_xyxy (M, 4), ok (M,)), solved only for the point sets that need it.
 
     A set whose valid points all lie in the image has its own bounds (its hull is inside); a set wholly beyond
     one image border misses the image. Only the rest (straddling a border) go through the chord computation.
+    width, height: one image size, or one per set (M,).
     """
     m = valid.shape[0]
     boxes = np.zeros((m, 4))
     ok = np.zeros(m, dtype=bool)
     u, v = points_uv[..., 0], points_uv[..., 1]
-    inside = valid & (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
+    w = np.broadcast_to(np.asarray(width, dtype=np.float64), (m,))
+    h = np.broadcast_to(np.asarray(height, dtype=np.float64), (m,))
+    inside = valid & (u >= 0) & (u <= w[:, None]) & (v >= 0) & (v <= h[:, None])
     n_valid = valid.sum(axis=1)
     whole = (n_valid > 0) & (inside.sum(axis=1) == n_valid)
     if whole.any():
@@ -461,13 +506,13 @@ def image_bounds(points_uv: np.ndarray, valid: np.ndarray, width: float, height:
         ok[whole] = True
     beyond = (
         (valid & (u < 0)).sum(axis=1) == n_valid,
-        (valid & (u > width)).sum(axis=1) == n_valid,
+        (valid & (u > w[:, None])).sum(axis=1) == n_valid,
         (valid & (v < 0)).sum(axis=1) == n_valid,
-        (valid & (v > height)).sum(axis=1) == n_valid,
+        (valid & (v > h[:, None])).sum(axis=1) == n_valid,
     )
     rest = np.flatnonzero((n_valid > 0) & ~whole & ~(beyond[0] | beyond[1] | beyond[2] | beyond[3]))
     if len(rest):
-        boxes[rest], ok[rest] = convex_bounds_in_image(points_uv[rest], valid[rest], width, height)
+        boxes[rest], ok[rest] = convex_bounds_in_image(points_uv[rest], valid[rest], w[rest], h[rest])
     return boxes, ok
 
 

@@ -13,11 +13,12 @@ _PAIRS = np.array([(i, j) for i in range(20) for j in range(i + 1, 20)], dtype=n
 
 
 def convex_bounds_in_image(
-    points_uv: np.ndarray, valid: np.ndarray, width: float, height: float
+    points_uv: np.ndarray, valid: np.ndarray, width: float | np.ndarray, height: float | np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of (convex hull of each point set) intersected with the image [0, width] x [0, height].
 
-    points_uv: (M, k, 2) float64 pixels; valid: (M, k) bool marks the points of each set. Returns boxes_xyxy
+    points_uv: (M, k, 2) float64 pixels; valid: (M, k) bool marks the points of each set; width, height: one
+    image size, or one per set (M,). Returns boxes_xyxy
     (M, 4) and ok (M,) (False where the hull misses the image or there are no valid points). This is what the
     devkit's `post_process_coords` computes with shapely, done for all boxes at once, and it never fails on a
     degenerate hull (one or two points, or collinear ones), where shapely's hull has no exterior.
@@ -30,7 +31,9 @@ def convex_bounds_in_image(
     valid = np.asarray(valid, dtype=bool)
     m, k = valid.shape
     inf = np.inf
-    inside = valid & (pts[..., 0] >= 0) & (pts[..., 0] <= width) & (pts[..., 1] >= 0) & (pts[..., 1] <= height)
+    w = np.broadcast_to(np.asarray(width, dtype=np.float64), (m,))
+    h = np.broadcast_to(np.asarray(height, dtype=np.float64), (m,))
+    inside = valid & (pts[..., 0] >= 0) & (pts[..., 0] <= w[:, None]) & (pts[..., 1] >= 0) & (pts[..., 1] <= h[:, None])
     lo = np.where(inside[..., None], pts, inf).min(axis=1)  # (M, 2)
     hi = np.where(inside[..., None], pts, -inf).max(axis=1)
     pairs = _PAIRS[(_PAIRS[:, 0] < k) & (_PAIRS[:, 1] < k)]
@@ -40,10 +43,11 @@ def convex_bounds_in_image(
     a = np.concatenate([a, pts], axis=1)
     b = np.concatenate([b, pts], axis=1)
     pv = np.concatenate([pv, valid], axis=1)
-    for axis, value, span in ((0, 0.0, height), (0, width, height), (1, 0.0, width), (1, height, width)):
+    zero = np.zeros(m)
+    for axis, value, span in ((0, zero, h), (0, w, h), (1, zero, w), (1, h, w)):
         other = 1 - axis
-        da = a[..., axis] - value
-        db = b[..., axis] - value
+        da = a[..., axis] - value[:, None]
+        db = b[..., axis] - value[:, None]
         crosses = pv & (da * db <= 0)
         denom = a[..., axis] - b[..., axis]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -73,22 +77,31 @@ def project_box_outline(
     corners_cam: np.ndarray, intrinsic: np.ndarray, mode: str, z_near: float = 0.1
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Projected outline points (M, k, 2), validity (M, k) and depth (M, k) of boxes with corners (M, 8, 3),
-    camera frame.
+    camera frame; or, with one intrinsic per camera (C, 3, 3), of corners (C, M, 8, 3) -> (C, M, k, ...).
 
     mode "devkit": the corners with z > 0, projected (the nuScenes / mmdetection3d recipe; boxes that straddle
     the image plane come out shrunken or wrong). mode "clip": the box's edges clipped at the near plane z_near
     first, so the projection bounds the box's true image.
     """
     corners_cam = np.asarray(corners_cam, dtype=np.float64)
+    lead = corners_cam.shape[:-2]
+    flat: np.ndarray = corners_cam.reshape(-1, 8, 3)
+    points: np.ndarray
+    valid: np.ndarray
     if mode == "devkit":
-        points, valid = corners_cam, corners_cam[..., 2] > 0
+        points, valid = flat, flat[..., 2] > 0
     elif mode == "clip":
-        points, valid = clip_box_edges_near(corners_cam, z_near)
+        points, valid = clip_box_edges_near(flat, z_near)
     else:
         raise ValueError(f"unknown box mode {mode!r}")
+    points = points.reshape(lead + points.shape[1:])
+    valid = valid.reshape(lead + valid.shape[1:])
     K = np.asarray(intrinsic, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
-        uvw = points @ K.T
+        if K.ndim == 2:
+            uvw = points @ K.T
+        else:  # one intrinsic per camera: (C, M, 8, 3) corners, the same product per camera
+            uvw = np.stack([p @ Ki.T for p, Ki in zip(points, K)]) if len(K) else points.copy()
         uv = uvw[..., :2] / uvw[..., 2:3]
     valid = valid & np.isfinite(uv).all(axis=-1)
     return np.where(valid[..., None], uv, 0.0), valid, points[..., 2]
