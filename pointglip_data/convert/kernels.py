@@ -619,6 +619,36 @@ def ring_order(g, a):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
+def clean_points(raw):  # noqa: ANN001, ANN201
+    """`valid_rows` and the copy of those rows as float64 (N', C) in one pass over raw (N, C) points (float32 or
+    float64), with what `ring_column_usable` needs of column 4 of the kept rows: (rows, all whole, min, max)."""
+    n, c = raw.shape
+    out = np.empty((n, c), dtype=np.float64)
+    m = 0
+    whole = True
+    lo = np.inf
+    hi = -np.inf
+    for i in range(n):
+        ok = True
+        for j in range(c):
+            if not np.isfinite(np.float64(raw[i, j])):
+                ok = False
+                break
+        x, y, z = np.float64(raw[i, 0]), np.float64(raw[i, 1]), np.float64(raw[i, 2])
+        if not (ok and np.sqrt(x * x + y * y + z * z) >= 0.1):
+            continue
+        for j in range(c):
+            out[m, j] = raw[i, j]
+        if c >= 5:
+            r = out[m, 4]
+            whole = whole and r == np.floor(r)
+            lo = min(lo, r)
+            hi = max(hi, r)
+        m += 1
+    return out[:m], whole, lo, hi
+
+
+@njit(cache=True, nogil=True)
 def valid_rows(points):  # noqa: ANN001, ANN201
     """(N,) bool: rows of (N, C) points that are finite with range sqrt(x^2 + y^2 + z^2) >= min_range (0.1 m)."""
     n, c = points.shape

@@ -23,6 +23,7 @@ from pointglip_data.convert.densify import (
 )
 from pointglip_data.convert.kernels import (
     accumulator_size,
+    clean_points,
     clear_tiles_not_in,
     count_points_in_boxes,
     project_densify_splat_into,
@@ -93,10 +94,16 @@ class KeyframeResult:
 
 def prepare_points(raw: np.ndarray, config: ConvertConfig, key: str) -> np.ndarray:
     """Sweep points (N, C>=5) -> cleaned, capped, with a ring column; float64 (N', C)."""
-    pts = drop_invalid(np.asarray(raw, dtype=np.float64))
-    pts = cap_points(pts, config.max_points, config.seed, key)
-    use_column = config.rings == "column" or (config.rings == "auto" and ring_column_usable(pts))
-    if config.rings == "column" and not ring_column_usable(pts):
+    if raw.ndim == 2 and raw.shape[1] >= 5 and raw.dtype in (np.float32, np.float64):
+        # one compiled pass: drop_invalid, the float64 copy and the ring column's statistics
+        cleaned, whole, lo, hi = clean_points(raw)
+        pts = cap_points(cleaned, config.max_points, config.seed, key)
+        usable = bool(whole and lo >= 0 and hi > lo) if pts is cleaned else ring_column_usable(pts)
+    else:
+        pts = cap_points(drop_invalid(np.asarray(raw, dtype=np.float64)), config.max_points, config.seed, key)
+        usable = ring_column_usable(pts)
+    use_column = config.rings == "column" or (config.rings == "auto" and usable)
+    if config.rings == "column" and not usable:
         raise DatasetFormatError(f"sample {key}: --rings column, but the lidar data has no usable ring column")
     if not use_column:
         pts = pts.copy()
