@@ -67,6 +67,22 @@ class ResultsFormatError(PointglipError, ValueError):
     exit_code = 9
 
 
+def caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether `exc` is a KeyboardInterrupt or was raised because of one.
+
+    A Ctrl-C that lands while numba's dispatcher runs Python code (loading a cached kernel, unpickling a
+    constant) surfaces as `SystemError: ... returned a result with an exception set`, with the KeyboardInterrupt
+    as its cause: that is an interrupt too."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
 def require(module: str, extra: str):
     """Import an optional dependency, or raise MissingDependencyError naming the extra that provides it."""
     import importlib

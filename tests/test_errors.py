@@ -44,3 +44,18 @@ def test_exit_codes_are_distinct():
 def test_require_names_the_extra():
     with pytest.raises(ImportError, match=r"install the 'pose' extra"):
         errors.require("no_such_module_pointglip", "pose")
+
+
+def test_an_interrupt_inside_a_compiled_call_counts_as_an_interrupt():
+    from pointglip_data.errors import caused_by_interrupt
+
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as inner:
+            raise SystemError("<function _numba_unpickle> returned a result with an exception set") from inner
+    except SystemError as exc:
+        assert caused_by_interrupt(exc)
+    assert caused_by_interrupt(KeyboardInterrupt())
+    assert not caused_by_interrupt(SystemError("something else"))
+    assert not caused_by_interrupt(ValueError("bad"))

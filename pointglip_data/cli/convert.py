@@ -15,7 +15,7 @@ from pointglip_data.cli.console import make_table, print_json, progress_bar, res
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.pipeline import convert_dataset
 from pointglip_data.convert.preview import write_preview
-from pointglip_data.errors import OutputError
+from pointglip_data.errors import OutputError, caused_by_interrupt
 
 VERSION_HELP = (
     "Table folder inside the dataroot, e.g. v1.0-mini, v1.0-trainval, v1.0-synth "
@@ -39,7 +39,9 @@ def _resumable(command: Callable[..., int]) -> Callable[..., int]:
             raise OutputError(f"{out}: exists and is not a folder (--out names the output folder)")
         try:
             return command(*args, **kwargs)
-        except KeyboardInterrupt:
+        except BaseException as exc:
+            if not caused_by_interrupt(exc):
+                raise
             typer.echo(
                 f"error: convert interrupted; the keyframes finished so far are kept in {out}, "
                 "run the same command again to resume",

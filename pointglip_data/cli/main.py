@@ -12,7 +12,7 @@ import typer
 
 from pointglip_data import __version__
 from pointglip_data.cli.console import tidy_help_types
-from pointglip_data.errors import PointglipError
+from pointglip_data.errors import PointglipError, caused_by_interrupt
 
 # One module per command group; each defines `register(app: typer.Typer) -> None`.
 COMMAND_MODULES = (
@@ -83,6 +83,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except (click.exceptions.Exit, typer.Exit) as exc:
         return exc.exit_code
+    except SystemError as exc:  # an interrupt inside a compiled call (see caused_by_interrupt)
+        if not caused_by_interrupt(exc):
+            raise
+        sys.stderr.write("error: interrupted\n")
+        return 130
     return rv if isinstance(rv, int) else 0
 
 
