@@ -64,24 +64,13 @@ def catmull_rom_weights(k: int) -> np.ndarray:
 
 def ring_pair_indices(points: np.ndarray, groups: np.ndarray, max_gap: float) -> tuple[np.ndarray, ...]:
     """Rows (i0, i1, i2, i3) of `points` controlling each Catmull-Rom segment that `densify_rings` would fill."""
-    from pointglip_data.convert.kernels import ring_order, ring_pairs
+    from pointglip_data.convert.kernels import ring_plan
 
-    empty = tuple(np.zeros(0, dtype=np.int64) for _ in range(4))
     if len(points) < 2:
-        return empty
-    xyz = np.asarray(points[:, :3], dtype=np.float64)
-    az = np.arctan2(xyz[:, 1], xyz[:, 0])
-    rng_ = np.sqrt(xyz[:, 0] ** 2 + xyz[:, 1] ** 2 + xyz[:, 2] ** 2)
-    order = ring_order(np.ascontiguousarray(groups, dtype=np.int64), az)  # np.lexsort((az, groups)), faster
-    g, a = groups[order].astype(np.int64), az[order]
-    same = g[1:] == g[:-1]
-    d_az = np.diff(a)
-    steps = d_az[same & (d_az > 0)]
-    if steps.size == 0:
-        return empty
-    nominal = float(np.median(steps))  # the rings' typical angular step, robust to gaps
-    pairs = ring_pairs(np.ascontiguousarray(rng_[order]), np.ascontiguousarray(a), g, nominal, float(max_gap))
-    return tuple(order[p] for p in pairs)
+        return tuple(np.zeros(0, dtype=np.int64) for _ in range(4))
+    xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
+    az = np.arctan2(xyz[:, 1], xyz[:, 0])  # numpy's arctan2 (the compiled one may differ in the last bit)
+    return ring_plan(xyz, np.ascontiguousarray(groups, dtype=np.int64), az, float(max_gap))
 
 
 def densify_rings(points: np.ndarray, groups: np.ndarray, k: int, max_gap: float) -> np.ndarray:

@@ -707,6 +707,37 @@ def ring_pairs(r, a, g, nominal, max_gap):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
+def ring_plan(xyz, groups, az, max_gap):  # noqa: ANN001, ANN201
+    """`ring_pairs` for points xyz (N, 3) with ring groups (N,) int64 and azimuths az (N,): rows (i0, i1, i2,
+    i3) of every bridged pair. Sorts by (group, azimuth), takes the rings' nominal step as the median of the
+    positive steps within rings and maps the pairs back to rows, all in one compiled pass (`densify`)."""
+    n = xyz.shape[0]
+    order = ring_order(groups, az)
+    g = np.empty(n, dtype=np.int64)
+    a = np.empty(n, dtype=np.float64)
+    r = np.empty(n, dtype=np.float64)
+    for s in range(n):
+        i = order[s]
+        g[s] = groups[i]
+        a[s] = az[i]
+        x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+        r[s] = np.sqrt(x * x + y * y + z * z)
+    steps = np.empty(max(n - 1, 0), dtype=np.float64)
+    m = 0
+    for s in range(n - 1):
+        d = a[s + 1] - a[s]
+        if g[s + 1] == g[s] and d > 0:
+            steps[m] = d
+            m += 1
+    if m == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e.copy(), e.copy(), e.copy()
+    nominal = np.median(steps[:m])  # the rings' typical angular step, robust to gaps
+    p0, p1, p2, p3 = ring_pairs(r, a, g, nominal, max_gap)
+    return order[p0], order[p1], order[p2], order[p3]
+
+
+@njit(cache=True, nogil=True)
 def count_points_in_boxes(points, p1, axes, sq, centre, radius, rows):  # noqa: ANN001, ANN201
     """Per box: how many of points[rows] pass the devkit's corner-vector test (see geometry.points_in_boxes)."""
     m = p1.shape[0]
