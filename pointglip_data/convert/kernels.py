@@ -571,14 +571,16 @@ def project_densify_splat(
 
 
 @njit(cache=True, nogil=True)
-def visible_fractions(u, v, depth, boxes, near_z, margin, ok):  # noqa: ANN001, ANN201
-    """Per box (M, 4 xyxy): the share of points inside it not nearer than near_z - margin; 0 with no points."""
+def visible_fractions(uv, depth, boxes, near_z, margin, ok):  # noqa: ANN001, ANN201
+    """Per box (M, 4 xyxy): the share of the points uv (n, 2) pixels, depth (n,) inside it not nearer than
+    near_z - margin; 0 with no points."""
     m = boxes.shape[0]
     inside = np.zeros(m, dtype=np.int64)
     visible = np.zeros(m, dtype=np.int64)
-    for i in range(u.shape[0]):
+    for i in range(uv.shape[0]):
+        u, v = uv[i, 0], uv[i, 1]
         for j in range(m):
-            if ok[j] and boxes[j, 0] <= u[i] <= boxes[j, 2] and boxes[j, 1] <= v[i] <= boxes[j, 3]:
+            if ok[j] and boxes[j, 0] <= u <= boxes[j, 2] and boxes[j, 1] <= v <= boxes[j, 3]:
                 inside[j] += 1
                 if depth[i] >= near_z[j] - margin:
                     visible[j] += 1

@@ -445,8 +445,7 @@ def _camera_boxes(
     in_view_orig = index[index < n_orig]
     counts = count_points_in_boxes(xyz, *(a[seen] for a in boxes.test), in_view_orig)
     fractions = visible_fractions(
-        np.ascontiguousarray(view.uv[:, 0]),
-        np.ascontiguousarray(view.uv[:, 1]),
+        view.uv,
         view.depth,
         np.ascontiguousarray(image.xyxy[seen]),
         image.near_z[seen],
