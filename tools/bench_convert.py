@@ -248,12 +248,12 @@ def baseline_rates(rev: str, root: Path, version: str, repeat: int, fmt: str) ->
 TRAINVAL_KEYFRAMES = 34_149
 
 
-def dataset_rate(root: Path, version: str) -> dict:
-    """One end-to-end conversion of a whole dataset with the default settings, one process."""
+def dataset_rate(root: Path, version: str, workers: int = 1) -> dict:
+    """One end-to-end conversion of a whole dataset with the default settings, with `workers` processes."""
     with tempfile.TemporaryDirectory() as tmp:
         # includes start-up (reading the tables, loading the cached compiled kernels), as a user would see it
         t0, c0 = time.perf_counter(), _cpu_all()
-        m = convert_dataset(root, version, Path(tmp) / "out", ConvertConfig(), workers=1)
+        m = convert_dataset(root, version, Path(tmp) / "out", ConvertConfig(), workers=workers)
         wall, cpu = time.perf_counter() - t0, _cpu_all() - c0
     n = sum(1 for k in m["keyframes"].values() if k["status"] == "done")
     return {"keyframes": n, "wall_s": wall, "cpu_s": cpu}
@@ -510,6 +510,15 @@ def main() -> None:
         )
         for cores in (1, 8, 32):
             print(f"  {cores:>2} cores: {TRAINVAL_KEYFRAMES / (per_core * cores) / 60:.1f} min")
+        # the same conversion with one worker per core of this machine: the scaling with --workers, in wall time
+        cores = os.cpu_count() or 1
+        if cores > 1:
+            d2 = results["dataset_workers"] = dataset_rate(args.dataset, "v1.0-synth", workers=cores)
+            print(
+                f"  with --workers {cores} here: {d2['keyframes'] / d2['wall_s']:.1f} kf/s wall"
+                f" ({d['wall_s'] / d2['wall_s']:.2f}x one process; {d2['keyframes'] / d2['cpu_s']:.1f} kf/s per"
+                f" CPU-second, load average {os.getloadavg()[0]:.1f})"
+            )
     if "profile" in sections:
         print("\nwhere the time goes (synthetic, compute, ms per keyframe, cProfile):\n")
         print("| stage | ms |\n|---|---|")
