@@ -413,8 +413,9 @@ def project_densify(
         iscratch = np.empty(cap, dtype=np.int64)
     pc = scratch[: 3 * n].reshape((n, 3))
     # Per point, the five half-space margins of the view (depth >= min_depth, u >= -mx, u < W + mx, v >= -my,
-    # v < H + my), each linear in the point's camera coordinates.
-    lim = scratch[3 * n : 8 * n].reshape((n, 5))
+    # v < H + my), each linear in the point's camera coordinates; kept as float32 (see the pair test below), so
+    # that they and the camera coordinates stay in cache together.
+    lim = scratch[3 * n : 3 * n + (5 * n + 1) // 2].view(np.float32)[: 5 * n].reshape((n, 5))
     for i in range(n):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         xc = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
@@ -426,11 +427,11 @@ def project_densify(
         w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
         uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
         vw = K[1, 0] * xc + K[1, 1] * yc + K[1, 2] * zc
-        lim[i, 0] = zc - min_depth
-        lim[i, 1] = uw + margin_x * w
-        lim[i, 2] = (width + margin_x) * w - uw
-        lim[i, 3] = vw + margin_y * w
-        lim[i, 4] = (height + margin_y) * w - vw
+        lim[i, 0] = np.float32(zc - min_depth)
+        lim[i, 1] = np.float32(uw + margin_x * w)
+        lim[i, 2] = np.float32((width + margin_x) * w - uw)
+        lim[i, 3] = np.float32(vw + margin_y * w)
+        lim[i, 4] = np.float32((height + margin_y) * w - vw)
     out_uv = scratch[8 * n : 8 * n + 2 * cap].reshape((cap, 2))
     out_d = scratch[8 * n + 2 * cap : 8 * n + 3 * cap]
     out_i = iscratch[:cap]
@@ -445,15 +446,16 @@ def project_densify(
     # A Catmull-Rom point's margin is the same combination of its control points' margins; with weights summing
     # to 1 and negative weights summing to at most 1/8 (t (1 - t) / 2), it is at most 1.125 max - 0.125 min of
     # them. Pairs failing that bound for any half-space have no point in view and are skipped without
-    # interpolating.
+    # interpolating. Skipping only saves work (a pair's points are each tested exactly when emitted), so the
+    # float32 margins do: a pair is skipped only if the bound fails by more than their rounding (2^-24 relative).
     for p in range(i1.shape[0]):
         a0, a1, a2, a3 = i0[p], i1[p], i2[p], i3[p]
         skip = False
         for c in range(5):
             l0, l1, l2, l3 = lim[a0, c], lim[a1, c], lim[a2, c], lim[a3, c]
-            hi = max(max(l0, l1), max(l2, l3))
-            lo = min(min(l0, l1), min(l2, l3))
-            if 1.125 * hi - 0.125 * lo < 0.0:
+            hi = np.float64(max(max(l0, l1), max(l2, l3)))
+            lo = np.float64(min(min(l0, l1), min(l2, l3)))
+            if 1.125 * hi - 0.125 * lo < -1e-6 * (abs(hi) + abs(lo)):
                 skip = True
                 break
         if skip:
