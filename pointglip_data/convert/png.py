@@ -3,7 +3,7 @@
 Measured in tools/bench_convert.py (encoders): OpenCV's libpng + zlib level 1 spends ~20 ms on a 1600x900
 16-bit map; most of it is zlib on 2.8 MB of mostly zero rows. ISA-L's deflate (the `isal` package, a zlib
 stream any inflater reads) does the same rows in ~1 ms at a few percent more size, and the rows are built
-(quantised, byte-swapped, filtered) in one compiled pass. Every row uses the Sub filter (type 1), which is
+(quantised, byte-swapped, filtered) in one compiled pass (`encode._tile_rows`). Every row uses the Sub filter (type 1), which is
 both the smallest and among the fastest here. Without `isal` installed, zlib level 1 is used: the same pixels,
 other bytes. A tEXt chunk may carry key/value text (convert records how to render a depth PNG).
 """
@@ -46,24 +46,6 @@ def png_bytes(rows: np.ndarray, width: int, height: int, bit_depth: int, colour_
 
 
 @njit(cache=True, nogil=True)
-def _rows_u16(img, out):  # noqa: ANN001, ANN202
-    """(H, W) uint16 -> Sub-filtered big-endian scanlines (H, 1 + 2W)."""
-    h, w = img.shape
-    for y in range(h):
-        out[y, 0] = SUB
-        hi_prev = 0
-        lo_prev = 0
-        for x in range(w):
-            q = img[y, x]
-            hi = (q >> 8) & 0xFF
-            lo = q & 0xFF
-            out[y, 1 + 2 * x] = (hi - hi_prev) & 0xFF
-            out[y, 2 + 2 * x] = (lo - lo_prev) & 0xFF
-            hi_prev = hi
-            lo_prev = lo
-
-
-@njit(cache=True, nogil=True)
 def _rows_bgr8(img, out):  # noqa: ANN001, ANN202
     """(H, W, 3) uint8 BGR -> Sub-filtered RGB scanlines (H, 1 + 3W)."""
     h, w, _ = img.shape
@@ -82,15 +64,6 @@ def _rows_bgr8(img, out):  # noqa: ANN001, ANN202
             r0 = r
             g0 = g
             b0 = b
-
-
-def encode_png_u16(img: np.ndarray, text: dict | None = None) -> bytes:
-    """PNG bytes of a (H, W) uint16 image (16-bit greyscale)."""
-    img = np.ascontiguousarray(img, dtype=np.uint16)
-    h, w = img.shape
-    rows = np.empty((h, 1 + 2 * w), dtype=np.uint8)
-    _rows_u16(img, rows)
-    return png_bytes(rows, w, h, 16, 0, text)
 
 
 def encode_png_bgr8(img: np.ndarray, text: dict | None = None) -> bytes:
