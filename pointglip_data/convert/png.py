@@ -3,8 +3,8 @@
 Measured in tools/bench_convert.py (encoders): OpenCV's libpng + zlib level 1 spends ~20 ms on a 1600x900
 16-bit map; most of it is zlib on 2.8 MB of mostly zero rows. ISA-L's deflate (the `isal` package, a zlib
 stream any inflater reads) does the same rows in ~1 ms at a few percent more size, and the rows are built
-(quantised, byte-swapped, filtered) in one compiled pass (`encode._tile_rows`). Every row uses the Sub filter (type 1), which is
-both the smallest and among the fastest here. Without `isal` installed, zlib level 1 is used: the same pixels,
+(quantised, byte-swapped, filtered) in one compiled pass (`encode._tile_rows`). Every row uses the Sub filter
+(type 1), which is both the smallest and among the fastest here. Without `isal` installed, zlib level 1 is used: the same pixels,
 other bytes. A tEXt chunk may carry key/value text (convert records how to render a depth PNG).
 """
 
