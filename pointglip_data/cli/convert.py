@@ -17,11 +17,6 @@ from pointglip_data.convert.pipeline import convert_dataset
 from pointglip_data.convert.preview import write_preview
 from pointglip_data.errors import OutputError, caused_by_interrupt
 
-VERSION_HELP = (
-    "Table folder inside the dataroot, e.g. v1.0-mini, v1.0-trainval, v1.0-synth "
-    "(default: the only one there; -v is its old spelling)."
-)
-
 
 def register(app: typer.Typer) -> None:
     app.command("convert")(_resumable(convert))
@@ -54,8 +49,8 @@ def _resumable(command: Callable[..., int]) -> Callable[..., int]:
 
 def convert(
     dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot (real, or made by `pointglip synth`)."),
-    version: str | None = typer.Option(None, "--version", "-V", help=VERSION_HELP, show_default=False),
-    old_version: str | None = typer.Option(None, "-v", hidden=True, show_default=False),
+    version: str | None = options.dataset_version(),
+    old_version: str | None = options.hidden_alias("-v"),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (depth maps, COCO files, box tensors, manifest)."),
     split: str = typer.Option(
         None,

@@ -36,12 +36,8 @@ def register(app: typer.Typer) -> None:
 
 def evaluate3d_command(
     dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot (holds VERSION/*.json).", show_default=False),
-    version: str | None = typer.Option(
-        None,
-        "--version",
-        "-V",
-        help="Table folder inside the dataroot, e.g. v1.0-trainval, v1.0-synth (default: the only one there).",
-        show_default=False,
+    version: str | None = options.dataset_version(
+        "Table folder inside the dataroot, e.g. v1.0-mini, v1.0-trainval, v1.0-synth (default: the only one there)."
     ),
     results: Path = typer.Option(..., "--results", help="nuScenes detection results file.", show_default=False),
     split: str | None = typer.Option(

@@ -18,15 +18,8 @@ def register(app: typer.Typer) -> None:
 
 def info(
     dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot (holds VERSION/*.json, samples/, sweeps/)."),
-    version: str | None = typer.Option(
-        None,
-        "--version",
-        "-V",
-        help="Table folder inside the dataroot, e.g. v1.0-trainval, v1.0-synth (default: the only one there; "
-        "-v is its old spelling).",
-        show_default=False,
-    ),
-    old_version: str | None = typer.Option(None, "-v", hidden=True, show_default=False),
+    version: str | None = options.dataset_version(),
+    old_version: str | None = options.hidden_alias("-v"),
     check_files: bool = typer.Option(
         True,
         "--check-files/--no-check-files",

@@ -31,15 +31,8 @@ def register(app: typer.Typer) -> None:
 
 def lift_command(
     dataroot: Path = typer.Argument(..., help="nuScenes-format dataroot the convert folder was made from."),
-    version: str | None = typer.Option(
-        None,
-        "--version",
-        "-V",
-        help="Table folder inside the dataroot, e.g. v1.0-trainval, v1.0-synth (default: the only one there; "
-        "-v is its old spelling).",
-        show_default=False,
-    ),
-    old_version: str | None = typer.Option(None, "-v", hidden=True, show_default=False),
+    version: str | None = options.dataset_version(),
+    old_version: str | None = options.hidden_alias("-v"),
     convert: Path = typer.Option(..., "--convert", help="Output folder of `pointglip convert`.", show_default=False),
     detections: Path = typer.Option(
         ..., "--detections", help="COCO detections on the convert folder's images.", show_default=False

@@ -18,6 +18,11 @@ OVERWRITE_FLAG = "--overwrite"
 WORKERS_FLAGS = ("--workers", "-j")
 SEED_FLAG = "--seed"
 SCORE_THRESHOLD_FLAG = "--score-threshold"
+VERSION_FLAGS = ("--version", "-V")
+VERSION_HELP = (
+    "Table folder inside the dataroot, e.g. v1.0-mini, v1.0-trainval, v1.0-synth "
+    "(default: the only one there; -v is its old spelling)."
+)
 
 
 def json_out(help: str = "Print the result as JSON on stdout (no tables).") -> Any:
@@ -42,6 +47,11 @@ def seed(help: str = "Random seed; the same seed and inputs give the same output
 
 def score_threshold(help: str, default: float) -> Any:
     return typer.Option(default, SCORE_THRESHOLD_FLAG, help=help)
+
+
+def dataset_version(help: str = VERSION_HELP) -> Any:
+    """The dataroot's table folder (`--version` / `-V`; None: the only one there)."""
+    return typer.Option(None, *VERSION_FLAGS, help=help, show_default=False)
 
 
 def hidden_alias(flag: str, kind_default: Any = None) -> Any:

@@ -30,7 +30,7 @@ def synth(
         None, "--val-scenes", help="Scenes put in the val split (default: 1 in 5, at least 1)."
     ),
     version: str = typer.Option(DEFAULT_VERSION, "--version", "-V", help="Name of the table folder."),
-    old_version: str | None = typer.Option(None, "-v", hidden=True, show_default=False),
+    old_version: str | None = options.hidden_alias("-v"),
     workers: int = options.workers("Scenes simulated in parallel processes.", default=1),
     overwrite: bool = options.overwrite("Replace a dataset already in OUT."),
     as_json: bool = options.json_out("Print the summary as JSON."),
