@@ -15,10 +15,10 @@ MIN_RANGE = 0.1  # metres: nuScenes stores rays without a return as points at (a
 
 def drop_invalid(points: np.ndarray) -> np.ndarray:
     """Remove no-return points (range < 0.1 m) and non-finite rows from (N, C) points."""
-    from pointglip_data.convert.kernels import valid_rows
+    from pointglip_data.convert.kernels import clean_points
 
     if points.ndim == 2 and points.shape[1] >= 3 and points.dtype == np.float64 and MIN_RANGE == 0.1:
-        return points[valid_rows(points)]  # one compiled pass instead of four numpy ones
+        return clean_points(points)[0]  # one compiled pass instead of four numpy ones
     r = np.linalg.norm(points[:, :3], axis=1)
     return points[(r >= MIN_RANGE) & np.isfinite(points).all(axis=1)]
 

@@ -624,8 +624,9 @@ def ring_order(g, a):  # noqa: ANN001, ANN201
 
 @njit(cache=True, nogil=True)
 def clean_points(raw):  # noqa: ANN001, ANN201
-    """`valid_rows` and the copy of those rows as float64 (N', C) in one pass over raw (N, C) points (float32 or
-    float64), with what `ring_column_usable` needs of column 4 of the kept rows: (rows, all whole, min, max)."""
+    """The rows of raw (N, C >= 3) points (float32 or float64) that are finite with range sqrt(x^2 + y^2 + z^2)
+    >= 0.1 m, copied as float64 (N', C), in one pass, with what `ring_column_usable` needs of column 4 of the
+    kept rows (C >= 5): (rows, all whole, min, max)."""
     n, c = raw.shape
     out = np.empty((n, c), dtype=np.float64)
     m = 0
@@ -650,22 +651,6 @@ def clean_points(raw):  # noqa: ANN001, ANN201
             hi = max(hi, r)
         m += 1
     return out[:m], whole, lo, hi
-
-
-@njit(cache=True, nogil=True)
-def valid_rows(points):  # noqa: ANN001, ANN201
-    """(N,) bool: rows of (N, C) points that are finite with range sqrt(x^2 + y^2 + z^2) >= min_range (0.1 m)."""
-    n, c = points.shape
-    keep = np.empty(n, dtype=np.bool_)
-    for i in range(n):
-        ok = True
-        for j in range(c):
-            if not np.isfinite(points[i, j]):
-                ok = False
-                break
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        keep[i] = ok and np.sqrt(x * x + y * y + z * z) >= 0.1
-    return keep
 
 
 @njit(cache=True, nogil=True)

@@ -199,9 +199,8 @@ class DepthBuffers:
     A fresh 1600x900 map costs about a millisecond of page faults when first written, and clearing one costs
     ~0.7 ms of memory traffic; a map covers ~10 % of its pixels, so each camera's map is reused and cleared only
     in the row tiles the previous keyframe wrote and this one did not (the splat writes its tiles whole), and one
-    band accumulator per size is kept zero by the splat. The maps
-    of a result made with buffers are only valid, and must be left unmodified, until the next call that uses the
-    same buffers.
+    band accumulator per size is kept zero by the splat. The maps of a result made with buffers are only valid, and
+    must be left unmodified, until the next call that uses the same buffers.
     """
 
     def __init__(self) -> None:
