@@ -56,6 +56,7 @@ from pointglip_data.convert.encode import (  # noqa: E402
     render_depth,
 )
 from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe  # noqa: E402
+from pointglip_data.convert.png import LEVEL, _deflater  # noqa: E402
 from pointglip_data.convert.sparse import encode_sparse  # noqa: E402
 from pointglip_data.nuscenes import open_dataset  # noqa: E402
 
@@ -321,7 +322,7 @@ def encoders(root: Path, version: str) -> list[tuple[str, float, float]]:
         )[1],
     )
     bench(
-        "16-bit PNG as written (encode_depth_png: png.py, ISA-L level 1, Sub filter)", lambda: encode_depth_png(depth)
+        "16-bit PNG as written (encode_depth_png: png.py, zlib-ng level 2, Sub filter)", lambda: encode_depth_png(depth)
     )
     img = render_depth(depth, "inverse", 2.0, 80.0)
     bench(
@@ -361,18 +362,16 @@ def encoders(root: Path, version: str) -> list[tuple[str, float, float]]:
         ("Up", 2, np.concatenate([be[:1], be[1:] - be[:-1]])),
     ):  # the other PNG filters, on the same rows (Sub is what png.py writes)
         other = np.concatenate([np.full((be.shape[0], 1), ftype, np.uint8), filtered], axis=1).tobytes()
-        try:
-            from isal import isal_zlib
-
-            bench(f"deflate (ISA-L level 1) of the rows with filter {fname}", lambda o=other: isal_zlib.compress(o, 1))
-        except ImportError:
-            pass
+        bench(
+            f"deflate (zlib-ng level 2) of the rows with filter {fname}", lambda o=other: _deflater.compress(o, LEVEL)
+        )
     for name, module, call in (
         ("ISA-L (isal) level 1", "isal.isal_zlib", lambda m: m.compress(raw, 1)),
         ("ISA-L (isal) level 3", "isal.isal_zlib", lambda m: m.compress(raw, 3)),
         ("libdeflate (deflate) level 1", "deflate", lambda m: m.zlib_compress(raw, 1)),
         ("libdeflate (deflate) level 6", "deflate", lambda m: m.zlib_compress(raw, 6)),
         ("zlib-ng (zlib_ng) level 1", "zlib_ng.zlib_ng", lambda m: m.compress(raw, 1)),
+        ("zlib-ng (zlib_ng) level 2 (used)", "zlib_ng.zlib_ng", lambda m: m.compress(raw, 2)),
     ):
         try:
             mod = importlib.import_module(module)

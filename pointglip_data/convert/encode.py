@@ -2,7 +2,7 @@
 
 The converter renders the 8-bit image from the 16-bit map as written (metres on the 1/256 m grid), so a reader
 holding only the 16-bit PNG renders the same pixels (`rendering_from_depth_png`); the depth PNG records the
-rendering settings in a tEXt chunk (RENDER_KEY). Writing goes through `png.py` (ISA-L deflate, Sub filter).
+rendering settings in a tEXt chunk (RENDER_KEY). Writing goes through `png.py` (zlib-ng deflate, Sub filter).
 """
 
 from __future__ import annotations

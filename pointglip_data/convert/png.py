@@ -1,11 +1,15 @@
-"""A minimal standard PNG writer for depth maps: 16-bit grey and 8-bit RGB, one IDAT, deflated with ISA-L.
+"""A minimal standard PNG writer for depth maps: 16-bit grey and 8-bit RGB, one IDAT, deflated with zlib-ng.
 
 Measured in tools/bench_convert.py (encoders): OpenCV's libpng + zlib level 1 spends ~20 ms on a 1600x900
-16-bit map; most of it is zlib on 2.8 MB of mostly zero rows. ISA-L's deflate (the `isal` package, a zlib
-stream any inflater reads) does the same rows in ~1 ms at a few percent more size, and the rows are built
-(quantised, byte-swapped, filtered) in one compiled pass (`encode._tile_rows`). Every row uses the Sub filter
-(type 1), which is both the smallest and among the fastest here. Without `isal` installed, zlib level 1 is used: the same pixels,
-other bytes. A tEXt chunk may carry key/value text (convert records how to render a depth PNG).
+16-bit map; most of it is zlib on 2.8 MB of mostly zero rows. zlib-ng's level 2 (the `zlib-ng` package, a zlib
+stream any inflater reads) does the same rows several times faster and smaller, and the rows are built (quantised,
+byte-swapped, filtered) in one compiled pass (`encode._tile_rows`). Every row uses the Sub filter (type 1), which
+is both the smallest and among the fastest here. A tEXt chunk may carry key/value text (convert records how to
+render a depth PNG).
+
+The deflater must be a function of its input alone: a rerun of convert must give the same bytes. ISA-L (faster on
+these rows) is not: in some processes it picks other, equally valid matches for a few buffers in a few hundred
+(tools/check_deflate_determinism.py), so it is not used.
 """
 
 from __future__ import annotations
@@ -15,16 +19,9 @@ import zlib
 
 import numpy as np
 from numba import njit
+from zlib_ng import zlib_ng as _deflater
 
-try:
-    from isal import isal_zlib as _deflater
-
-    DEFLATE = "isal"
-    _LEVEL = 1
-except ImportError:  # pragma: no cover - isal is a dependency; zlib keeps the writer working without it
-    _deflater = zlib
-    DEFLATE = "zlib"
-    _LEVEL = 1
+LEVEL = 2  # deflate_fast with dynamic Huffman codes: smaller than level 1 here, and ~2.5x zlib's level 1 speed
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SUB = 1
@@ -40,7 +37,7 @@ def png_bytes(rows: np.ndarray, width: int, height: int, bit_depth: int, colour_
     parts = [SIGNATURE, _chunk(b"IHDR", header)]
     for key, value in (text or {}).items():
         parts.append(_chunk(b"tEXt", key.encode("latin-1") + b"\0" + value.encode("latin-1")))
-    parts.append(_chunk(b"IDAT", _deflater.compress(rows, _LEVEL)))
+    parts.append(_chunk(b"IDAT", _deflater.compress(rows, LEVEL)))
     parts.append(_chunk(b"IEND", b""))
     return b"".join(parts)
 

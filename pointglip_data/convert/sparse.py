@@ -7,7 +7,7 @@ offset so that points just outside the image stay non-negative), `CAM/depth` hol
 
 Format 2 (written now) stores each of those integer arrays as its differences from the previous value (modulo
 2^16, in the converter's point order: rings are runs of neighbouring pixels and depths), bytes regrouped
-(all high bytes, then all low bytes: `(itemsize, n)` uint8) and deflated (zip method 8, ISA-L): 6 bytes a
+(all high bytes, then all low bytes: `(itemsize, n)` uint8) and deflated (zip method 8, zlib-ng): 6 bytes a
 point become ~2 (tools/bench_convert.py), about a third of the keyframe's 16-bit PNGs. Format 1 files (the
 plain arrays, stored) still load. Either is a standard .npz: `np.load` opens it.
 """
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pointglip_data.convert.png import _deflater
+from pointglip_data.convert.png import LEVEL, _deflater
 from pointglip_data.convert.splat import splat_depth
 
 FORMAT_1 = "pointglip-sparse-depth/1"
@@ -87,7 +87,7 @@ def _zip(members: dict[str, bytes]) -> bytes:
     offset = 0
     for name, data in members.items():
         raw = name.encode()
-        body = _deflater.compress(data, 1, -15)
+        body = _deflater.compress(data, LEVEL, -15)
         crc = zlib.crc32(data)
         header = struct.pack("<IHHHHHIIIHH", 0x04034B50, 20, 0, 8, 0, 0x21, crc, len(body), len(data), len(raw), 0)
         central.append(
