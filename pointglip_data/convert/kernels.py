@@ -127,10 +127,31 @@ def _splat_band(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_h
         _splat_point(acc_w, acc_d, lit, wx, u[i], v[i], depth[i], width, y_lo, y_hi, sx, sy, mode)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _add_row4(acc_w, acc_d, flat_lit, flat_table, k, tj, df, lit_at0, lit_at1):  # noqa: ANN001, ANN202
+    """One window row of the 4 x 4 splat: four table weights `flat_table[tj:tj + 4]` into acc_w[k:k + 4] and
+    times `df` into acc_d, and the row's tiles marked (unsigned indices; each row loaded before it is stored)."""
+    c1, c2, c3 = np.uint64(1), np.uint64(2), np.uint64(3)
+    flat_lit[lit_at0] = 1
+    flat_lit[lit_at1] = 1
+    w0, w1, w2, w3 = flat_table[tj], flat_table[tj + c1], flat_table[tj + c2], flat_table[tj + c3]
+    a0, a1, a2, a3 = acc_w[k], acc_w[k + c1], acc_w[k + c2], acc_w[k + c3]
+    b0, b1, b2, b3 = acc_d[k], acc_d[k + c1], acc_d[k + c2], acc_d[k + c3]
+    acc_w[k] = a0 + w0
+    acc_w[k + c1] = a1 + w1
+    acc_w[k + c2] = a2 + w2
+    acc_w[k + c3] = a3 + w3
+    acc_d[k] = b0 + w0 * df
+    acc_d[k + c1] = b1 + w1 * df
+    acc_d[k + c2] = b2 + w2 * df
+    acc_d[k + c3] = b3 + w3 * df
+
+
 @njit(cache=True, nogil=True)
 def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi):  # noqa: ANN001, ANN202
-    """`_splat_band` for the default 4 x 4 window with a table: fixed loop bounds, so the compiler unrolls the
-    window; points whose window leaves the band or the image columns, or off the grid, take the general path.
+    """`_splat_band` for the default 4 x 4 window with a table: fixed column bounds, so the compiler unrolls the
+    window's rows; a window that crosses the band's edge adds only its rows inside the band (the same terms as
+    `_splat_band`); windows that leave the image's columns, or off the grid, take the general path.
 
     Indices are unsigned (no negative-index wrap-around code) and each row of four is loaded before it is stored
     (acc_w and acc_d never overlap), so the compiler moves a row as one vector."""
@@ -138,37 +159,29 @@ def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo,
     flat_lit = lit.reshape(-1)
     per_row = np.uint64(lit.shape[1])
     w_ = np.uint64(width)
-    c1, c2, c3, c4 = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
     for s in range(idx.shape[0]):
         i = idx[s]
         x0, y0, fx, fy = _grid_cell(u[i], v[i], 4, 4)
-        if fx < 0 or x0 < 0 or x0 + 4 > width or y0 < y_lo or y0 + 4 > y_hi:
+        if fx < 0 or x0 < 0 or x0 + 4 > width:
             _splat_band(acc_w, acc_d, lit, table, wx, idx[s : s + 1], u, v, depth, width, y_lo, y_hi, 4, 4, WEIGHTED)
             continue
         df = np.float32(depth[i])
-        r0 = np.uint64(y0 - y_lo)
         x = np.uint64(x0)
         t0 = x // np.uint64(TILE)
-        t1 = (x + c3) // np.uint64(TILE)
+        t1 = (x + np.uint64(3)) // np.uint64(TILE)
         t = np.uint64((fy * GRID + fx) * 16)
-        for jy in range(4):
-            r = r0 + np.uint64(jy)
-            flat_lit[r * per_row + t0] = 1
-            flat_lit[r * per_row + t1] = 1
-            k = r * w_ + x
-            tj = t + np.uint64(4 * jy)
-            w0, w1, w2, w3 = flat_table[tj], flat_table[tj + c1], flat_table[tj + c2], flat_table[tj + c3]
-            a0, a1, a2, a3 = acc_w[k], acc_w[k + c1], acc_w[k + c2], acc_w[k + c3]
-            b0, b1, b2, b3 = acc_d[k], acc_d[k + c1], acc_d[k + c2], acc_d[k + c3]
-            acc_w[k] = a0 + w0
-            acc_w[k + c1] = a1 + w1
-            acc_w[k + c2] = a2 + w2
-            acc_w[k + c3] = a3 + w3
-            acc_d[k] = b0 + w0 * df
-            acc_d[k + c1] = b1 + w1 * df
-            acc_d[k + c2] = b2 + w2 * df
-            acc_d[k + c3] = b3 + w3 * df
-    return c4
+        if y0 >= y_lo and y0 + 4 <= y_hi:
+            r0 = np.uint64(y0 - y_lo)
+            for jy in range(4):
+                r = r0 + np.uint64(jy)
+                _add_row4(acc_w, acc_d, flat_lit, flat_table, r * w_ + x, t + np.uint64(4 * jy), df,
+                          r * per_row + t0, r * per_row + t1)  # fmt: skip
+        else:
+            for jy in range(max(0, y_lo - y0), min(4, y_hi - y0)):
+                r = np.uint64(y0 + jy - y_lo)
+                _add_row4(acc_w, acc_d, flat_lit, flat_table, r * w_ + x, t + np.uint64(4 * jy), df,
+                          r * per_row + t0, r * per_row + t1)  # fmt: skip
+    return 4
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
