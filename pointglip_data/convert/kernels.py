@@ -418,17 +418,20 @@ def project_densify(
     n = points.shape[0]
     k = W.shape[0]
     cap = n + k * i1.shape[0]
-    # working memory from the caller (float64 8 n + 3 cap, int64 cap) when big enough: fresh multi-megabyte
+    # working memory from the caller (float64 4 n + 3 cap, int64 cap) when big enough: fresh multi-megabyte
     # arrays for every camera come back from the allocator as new pages, which fault in on first write
-    if scratch.shape[0] < 8 * n + 3 * cap:
-        scratch = np.empty(8 * n + 3 * cap, dtype=np.float64)
+    if scratch.shape[0] < 4 * n + 3 * cap:
+        scratch = np.empty(4 * n + 3 * cap, dtype=np.float64)
     if iscratch.shape[0] < cap:
         iscratch = np.empty(cap, dtype=np.int64)
     pc = scratch[: 3 * n].reshape((n, 3))
-    # Per point, the five half-space margins of the view (depth >= min_depth, u >= -mx, u < W + mx, v >= -my,
-    # v < H + my), each linear in the point's camera coordinates; kept as float32 (see the pair test below), so
-    # that they and the camera coordinates stay in cache together.
-    lim = scratch[3 * n : 3 * n + (5 * n + 1) // 2].view(np.float32)[: 5 * n].reshape((n, 5))
+    # Per point, the margins of the view's two column half-spaces (u >= -mx, u < W + mx), each linear in the
+    # point's camera coordinates; kept as float32 (see the pair test below), so that they and the camera
+    # coordinates stay in cache together. A point behind the camera (w < 0) fails one of them (their sum is
+    # (W + 2 mx) w), so depth needs no test of its own here; the rows are left to the exact test of each point:
+    # testing them too skipped few more pairs and cost more than it saved (six projections 5.5 ms a keyframe
+    # with the columns alone, 6.2 with all five half-spaces, side by side).
+    lim = scratch[3 * n : 4 * n].view(np.float32)[: 2 * n].reshape((n, 2))
     for i in range(n):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         xc = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
@@ -439,14 +442,10 @@ def project_densify(
         pc[i, 2] = zc
         w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
         uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
-        vw = K[1, 0] * xc + K[1, 1] * yc + K[1, 2] * zc
-        lim[i, 0] = np.float32(zc - min_depth)
-        lim[i, 1] = np.float32(uw + margin_x * w)
-        lim[i, 2] = np.float32((width + margin_x) * w - uw)
-        lim[i, 3] = np.float32(vw + margin_y * w)
-        lim[i, 4] = np.float32((height + margin_y) * w - vw)
-    out_uv = scratch[8 * n : 8 * n + 2 * cap].reshape((cap, 2))
-    out_d = scratch[8 * n + 2 * cap : 8 * n + 3 * cap]
+        lim[i, 0] = np.float32(uw + margin_x * w)
+        lim[i, 1] = np.float32((width + margin_x) * w - uw)
+    out_uv = scratch[4 * n : 4 * n + 2 * cap].reshape((cap, 2))
+    out_d = scratch[4 * n + 2 * cap : 4 * n + 3 * cap]
     out_i = iscratch[:cap]
     m = 0
     for q in range(n):
@@ -464,7 +463,7 @@ def project_densify(
     for p in range(i1.shape[0]):
         a0, a1, a2, a3 = i0[p], i1[p], i2[p], i3[p]
         skip = False
-        for c in range(5):
+        for c in range(2):
             l0, l1, l2, l3 = lim[a0, c], lim[a1, c], lim[a2, c], lim[a3, c]
             hi = np.float64(max(max(l0, l1), max(l2, l3)))
             lo = np.float64(min(min(l0, l1), min(l2, l3)))

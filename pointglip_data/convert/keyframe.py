@@ -229,10 +229,10 @@ class DepthBuffers:
         self._written[camera] = tiles
 
     def working_memory(self, n: int, cap: int) -> tuple[np.ndarray, np.ndarray]:
-        """float64 (>= 8 n + 3 cap) and int64 (>= cap) scratch for `project_densify` (n points, cap outputs)."""
+        """float64 (>= 4 n + 3 cap) and int64 (>= cap) scratch for `project_densify` (n points, cap outputs)."""
         f, i = self._work
-        if len(f) < 8 * n + 3 * cap or len(i) < cap:
-            f, i = self._work = (np.empty(int(1.25 * (8 * n + 3 * cap))), np.empty(int(1.25 * cap), dtype=np.int64))
+        if len(f) < 4 * n + 3 * cap or len(i) < cap:
+            f, i = self._work = (np.empty(int(1.25 * (4 * n + 3 * cap))), np.empty(int(1.25 * cap), dtype=np.int64))
         return f, i
 
     def accumulator(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
