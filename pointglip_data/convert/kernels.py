@@ -271,8 +271,12 @@ def _band_order(u, v, width, height, sx, sy, band):  # noqa: ANN001, ANN202
             first[i] = 0
             last[i] = -1
             continue
-        first[i] = ya // band
-        last[i] = (yb - 1) // band
+        if band == BAND_ROWS:  # a constant divisor is a shift; a variable one costs tens of cycles a point
+            first[i] = ya // BAND_ROWS
+            last[i] = (yb - 1) // BAND_ROWS
+        else:
+            first[i] = ya // band
+            last[i] = (yb - 1) // band
         for b in range(first[i], last[i] + 1):
             start[b + 1] += 1
     for b in range(nb):
