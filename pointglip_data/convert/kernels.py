@@ -591,21 +591,31 @@ def project_densify_splat(
 @njit(cache=True, nogil=True)
 def visible_fractions(uv, depth, boxes, near_z, margin, ok):  # noqa: ANN001, ANN201
     """Per box (M, 4 xyxy): the share of the points uv (n, 2) pixels, depth (n,) inside it not nearer than
-    near_z - margin; 0 with no points."""
+    near_z - margin; 0 with no points (or where not `ok`).
+
+    A few boxes against many points: each box counts over all points without a branch (the tests are summed as
+    integers), which the compiler vectorises; a branch per point and box mispredicted most of the time."""
     m = boxes.shape[0]
-    inside = np.zeros(m, dtype=np.int64)
-    visible = np.zeros(m, dtype=np.int64)
-    for i in range(uv.shape[0]):
-        u, v = uv[i, 0], uv[i, 1]
-        for j in range(m):
-            if ok[j] and boxes[j, 0] <= u <= boxes[j, 2] and boxes[j, 1] <= v <= boxes[j, 3]:
-                inside[j] += 1
-                if depth[i] >= near_z[j] - margin:
-                    visible[j] += 1
+    n = uv.shape[0]
+    u = np.empty(n)
+    v = np.empty(n)
+    for i in range(n):
+        u[i] = uv[i, 0]
+        v[i] = uv[i, 1]
     out = np.zeros(m)
     for j in range(m):
-        if inside[j] > 0:
-            out[j] = visible[j] / inside[j]
+        if not ok[j]:
+            continue
+        x1, y1, x2, y2 = boxes[j, 0], boxes[j, 1], boxes[j, 2], boxes[j, 3]
+        near = near_z[j] - margin
+        inside = 0
+        visible = 0
+        for i in range(n):
+            hit = np.int64((x1 <= u[i]) & (u[i] <= x2) & (y1 <= v[i]) & (v[i] <= y2))
+            inside += hit
+            visible += hit & np.int64(depth[i] >= near)
+        if inside > 0:
+            out[j] = visible / inside
     return out
 
 

@@ -137,3 +137,31 @@ def test_multisweep_and_elevation_rings_add_points(tmp_path):
     elev = process_keyframe(kf, reader.load_lidar(kf.lidar), ConvertConfig(scale=0.25, rings="elevation"), classes)
     n_one, n_elev = sum(len(v.uv) for v in one.views), sum(len(v.uv) for v in elev.views)
     assert abs(n_elev - n_one) < 0.05 * n_one  # rings recovered from angles densify about as the ring column does
+
+
+def test_visible_fractions_equal_a_plain_count_per_box():
+    # The kernel counts without branches; it must give the shares a direct per-box count gives, edges included
+    # (closed intervals), with boxes not `ok` or with NaN rows scoring 0.
+    from pointglip_data.convert.kernels import visible_fractions
+
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        n, m = int(rng.integers(0, 300)), int(rng.integers(0, 9))
+        uv = np.round(rng.uniform(-5, 105, (n, 2)), 0)  # on the integer grid: many points on box edges
+        depth = rng.uniform(0, 50, n)
+        lo, hi = np.sort(np.round(rng.uniform(0, 100, (2, m, 2)), 0), axis=0)
+        boxes = np.column_stack([lo, hi])  # x1, y1, x2, y2
+        if m and trial % 4 == 0:
+            boxes[0, 1] = np.nan
+        near_z, ok = rng.uniform(0, 50, m), rng.random(m) < 0.8
+        want = np.zeros(m)
+        for j in range(m):
+            inside = (
+                (boxes[j, 0] <= uv[:, 0])
+                & (uv[:, 0] <= boxes[j, 2])
+                & (boxes[j, 1] <= uv[:, 1])
+                & (uv[:, 1] <= boxes[j, 3])
+            )
+            if ok[j] and inside.any():
+                want[j] = (inside & (depth >= near_z[j] - 0.5)).sum() / inside.sum()
+        assert np.array_equal(visible_fractions(uv, depth, boxes, near_z, 0.5, ok), want)
