@@ -149,8 +149,8 @@ def _add_row4(acc_w, acc_d, flat_lit, flat_table, k, tj, df, lit_at0, lit_at1): 
 
 @njit(cache=True, nogil=True)
 def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi):  # noqa: ANN001, ANN202
-    """`_splat_band` for the default 4 x 4 window with a table: fixed column bounds, so the compiler unrolls the
-    window's rows; a window that crosses the band's edge adds only its rows inside the band (the same terms as
+    """`_splat_band` for the default 4 x 4 window with a table: fixed column bounds, so the compiler unrolls each
+    row; a window that crosses the band's edge adds only its rows inside the band (the same terms as
     `_splat_band`); windows that leave the image's columns, or off the grid, take the general path.
 
     Indices are unsigned (no negative-index wrap-around code) and each row of four is loaded before it is stored
@@ -170,18 +170,10 @@ def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo,
         t0 = x // np.uint64(TILE)
         t1 = (x + np.uint64(3)) // np.uint64(TILE)
         t = np.uint64((fy * GRID + fx) * 16)
-        if y0 >= y_lo and y0 + 4 <= y_hi:
-            r0 = np.uint64(y0 - y_lo)
-            for jy in range(4):
-                r = r0 + np.uint64(jy)
-                _add_row4(acc_w, acc_d, flat_lit, flat_table, r * w_ + x, t + np.uint64(4 * jy), df,
-                          r * per_row + t0, r * per_row + t1)  # fmt: skip
-        else:
-            for jy in range(max(0, y_lo - y0), min(4, y_hi - y0)):
-                r = np.uint64(y0 + jy - y_lo)
-                _add_row4(acc_w, acc_d, flat_lit, flat_table, r * w_ + x, t + np.uint64(4 * jy), df,
-                          r * per_row + t0, r * per_row + t1)  # fmt: skip
-    return 4
+        for jy in range(max(0, y_lo - y0), min(4, y_hi - y0)):
+            r = np.uint64(y0 + jy - y_lo)
+            _add_row4(acc_w, acc_d, flat_lit, flat_table, r * w_ + x, t + np.uint64(4 * jy), df,
+                      r * per_row + t0, r * per_row + t1)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -322,11 +314,13 @@ def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out):  # no
     return nt
 
 
+@njit(cache=True)
 def tiles_size(width: int, height: int) -> int:
     """int32 elements `splat_into` needs for its list of written tiles."""
     return height * ((width + TILE - 1) // TILE)
 
 
+@njit(cache=True)
 def accumulator_size(width: int, height: int) -> int:
     """float32 elements `splat_into` needs in its accumulator for a width x height map."""
     return 2 * min(BAND_ROWS, height) * width
@@ -336,8 +330,8 @@ def accumulator_size(width: int, height: int) -> int:
 def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa: ANN001, ANN201
     """Splat points u, v (pixels), depth (metres) into `out` (H * W float32 zeros: the map, 0 = empty); `acc_w`
     (H * W float32) is unused scratch kept for the signature (see `splat_into`, which reuses its accumulator)."""
-    acc = np.zeros(2 * min(BAND_ROWS, height) * width, dtype=np.float32)
-    tiles = np.empty(height * ((width + TILE - 1) // TILE), dtype=np.int32)
+    acc = np.zeros(accumulator_size(width, height), dtype=np.float32)
+    tiles = np.empty(tiles_size(width, height), dtype=np.int32)
     splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out)
 
 
@@ -556,8 +550,8 @@ def project_densify_splat(
 ):  # noqa: ANN001, ANN201, PLR0913
     """`project_densify_splat_into` with fresh accumulators; `acc_w` (H * W float32) is unused, kept for the
     signature. Returns uv, depth and row index of the kept points."""
-    acc = np.zeros(2 * min(BAND_ROWS, height) * width, dtype=np.float32)
-    tiles = np.empty(height * ((width + TILE - 1) // TILE), dtype=np.int32)
+    acc = np.zeros(accumulator_size(width, height), dtype=np.float32)
+    tiles = np.empty(tiles_size(width, height), dtype=np.int32)
     uv, d, idx, _ = project_densify_splat_into(
         points,
         i0,
