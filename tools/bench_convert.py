@@ -275,7 +275,7 @@ def stage_profile(root: Path, version: str, config: ConvertConfig) -> list[tuple
     wanted = {
         "load_pcd_bin": "read .pcd.bin",
         "prepare_points": "clean + cap points",
-        "ring_pair_indices": "ring neighbours for densification (sort + pairs)",
+        "ring_neighbours": "ring neighbours for densification (sort + pairs)",
         "project_densify_splat_into": "per camera: transform, densify (K=5), project, splat 4x4 (compiled)",
         "written": "per camera: clear the previous keyframe's tiles this one did not write",
         "_box_images": "box poses, outlines and image bounds, six cameras at once",

@@ -64,13 +64,27 @@ def catmull_rom_weights(k: int) -> np.ndarray:
 
 def ring_pair_indices(points: np.ndarray, groups: np.ndarray, max_gap: float) -> tuple[np.ndarray, ...]:
     """Rows (i0, i1, i2, i3) of `points` controlling each Catmull-Rom segment that `densify_rings` would fill."""
-    from pointglip_data.convert.kernels import ring_plan
+    return ring_neighbours(points, groups, max_gap)[1]
+
+
+def ring_neighbours(
+    points: np.ndarray, groups: np.ndarray, max_gap: float
+) -> tuple[np.ndarray, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray]]:
+    """(every row of `points` in ring order: by group, then azimuth; `ring_pair_indices`; the bounds of blocks
+    of points and of pairs in that order, as `kernels.block_bounds` gives them)."""
+    from pointglip_data.convert.kernels import block_bounds, ring_plan
 
     if len(points) < 2:
-        return tuple(np.zeros(0, dtype=np.int64) for _ in range(4))
+        none = np.zeros(0, dtype=np.int64)
+        rows = np.arange(len(points))
+        xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
+        return rows, (none, none, none, none), block_bounds(xyz, rows, none, none, none, none)
     xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
     az = np.arctan2(xyz[:, 1], xyz[:, 0])  # numpy's arctan2 (the compiled one may differ in the last bit)
-    return ring_plan(xyz, np.ascontiguousarray(groups, dtype=np.int64), az, float(max_gap))
+    order, i0, i1, i2, i3, point_box, pair_box = ring_plan(
+        xyz, np.ascontiguousarray(groups, dtype=np.int64), az, float(max_gap)
+    )
+    return order, (i0, i1, i2, i3), (point_box, pair_box)
 
 
 def densify_rings(points: np.ndarray, groups: np.ndarray, k: int, max_gap: float) -> np.ndarray:

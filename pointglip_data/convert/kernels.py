@@ -379,6 +379,137 @@ def _emit(
     return m + 1
 
 
+POINT_BLOCK = 32  # points (consecutive in ring order: an arc of one ring) bounded together
+PAIR_BLOCK = 32  # consecutive ring pairs (an arc of one ring) bounded together
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _grow(box, points, i, c, s):  # noqa: ANN001, ANN202
+    """`box` (x', y', z lo, then hi) grown to hold points[i] in the frame turned by (cos, sin) = (c, s) about z."""
+    x, y, z = points[i, 0], points[i, 1], points[i, 2]
+    xr = c * x + s * y
+    yr = c * y - s * x
+    return (min(box[0], xr), min(box[1], yr), min(box[2], z), max(box[3], xr), max(box[4], yr), max(box[5], z))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _store_box(out, b, box, c, s):  # noqa: ANN001, ANN202
+    out[b, 0] = c
+    out[b, 1] = s
+    for j in range(6):
+        out[b, 2 + j] = box[j]
+
+
+@njit(cache=True, nogil=True)
+def block_bounds(points, rows, i0, i1, i2, i3):  # noqa: ANN001, ANN201
+    """Bounds, lidar frame, of the points (N, 3) of each block of POINT_BLOCK of `rows` (N,) (all the rows, in
+    ring order: consecutive ones are an arc of a ring): (ceil(N / POINT_BLOCK), 8); and of the control points
+    i0..i3 of each block of PAIR_BLOCK pairs (consecutive pairs of a ring): (ceil(P / PAIR_BLOCK), 8). Made once
+    a keyframe; each camera tests them against its view (`_box_outside`).
+
+    A row is a box aligned with the frame turned about z towards the block's first point: (cos, sin) of that
+    turn, then x', y', z lo and x', y', z hi. Turned so, the box of a short arc is thin, where the lidar frame's
+    axes would give an arc at a diagonal a box as wide as it is long."""
+    n = points.shape[0]
+    empty = (np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf)
+    nb = (n + POINT_BLOCK - 1) // POINT_BLOCK
+    point_box = np.empty((nb, 8))
+    for b in range(nb):
+        c, s = _turn(points, rows[b * POINT_BLOCK])
+        box = empty
+        for i in range(b * POINT_BLOCK, min((b + 1) * POINT_BLOCK, n)):
+            box = _grow(box, points, rows[i], c, s)
+        _store_box(point_box, b, box, c, s)
+    m = i1.shape[0]
+    npb = (m + PAIR_BLOCK - 1) // PAIR_BLOCK
+    pair_box = np.empty((npb, 8))
+    for b in range(npb):
+        c, s = _turn(points, i1[b * PAIR_BLOCK])
+        box = empty
+        for p in range(b * PAIR_BLOCK, min((b + 1) * PAIR_BLOCK, m)):
+            box = _grow(_grow(box, points, i0[p], c, s), points, i1[p], c, s)
+            box = _grow(_grow(box, points, i2[p], c, s), points, i3[p], c, s)
+        _store_box(pair_box, b, box, c, s)
+    return point_box, pair_box
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _turn(points, i):  # noqa: ANN001, ANN202
+    """(cos, sin) of the azimuth of points[i] ((1, 0) at the z axis)."""
+    x, y = points[i, 0], points[i, 1]
+    r = np.sqrt(x * x + y * y)
+    if r == 0.0:
+        return 1.0, 0.0
+    return x / r, y / r
+
+
+@njit(cache=True, nogil=True)
+def _view_halfspaces(R, t, K, width, height, margin_x, margin_y, min_depth, max_depth):  # noqa: ANN001, ANN202
+    """(6, 4) the half-spaces a . p + b >= 0, lidar frame p, that every point `_emit` keeps lies in (up to
+    rounding): u >= -mx and u < W + mx (as uw + mx w and (W + mx) w - uw), the same for v, and
+    min_depth <= z < max_depth. Rows: a (3), b."""
+    g = np.zeros((6, 4))  # camera frame: g[:3] . c + g[3]
+    for j in range(3):
+        g[0, j] = K[0, j] + margin_x * K[2, j]
+        g[1, j] = (width + margin_x) * K[2, j] - K[0, j]
+        g[2, j] = K[1, j] + margin_y * K[2, j]
+        g[3, j] = (height + margin_y) * K[2, j] - K[1, j]
+    g[4, 2] = 1.0
+    g[4, 3] = -min_depth
+    g[5, 2] = -1.0
+    g[5, 3] = max_depth
+    out = np.zeros((6, 4))
+    for f in range(6):
+        for j in range(3):
+            out[f, j] = g[f, 0] * R[0, j] + g[f, 1] * R[1, j] + g[f, 2] * R[2, j]
+        out[f, 3] = g[f, 0] * t[0] + g[f, 1] * t[1] + g[f, 2] * t[2] + g[f, 3]
+    return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _box_outside(box, H, overshoot):  # noqa: ANN001, ANN202
+    """True if no point of the box `box` (a `block_bounds` row) lies in one of the half-spaces H (6, 4), or,
+    with `overshoot`, no Catmull-Rom point of control points in it (at most 1.125 max - 0.125 min of theirs).
+
+    Skipping only saves work (every point that is not skipped is tested exactly), so a box is ruled out only
+    by far more than the rounding of these sums and of the turned coordinates (relative 1e-7 of the terms'
+    magnitude at the box's largest coordinate)."""
+    c, s = box[0], box[1]
+    extent = 0.0
+    for j in range(6):
+        extent = max(extent, abs(box[2 + j]))
+    for f in range(H.shape[0]):
+        ax, ay, az = H[f, 0], H[f, 1], H[f, 2]
+        a = (c * ax + s * ay, c * ay - s * ax, az)  # the half-space's normal in the box's turned frame
+        hi = H[f, 3]
+        lo = H[f, 3]
+        for j in range(3):
+            x = a[j] * box[2 + j]
+            y = a[j] * box[5 + j]
+            hi += max(x, y)
+            lo += min(x, y)
+        bound = 1.125 * hi - 0.125 * lo if overshoot else hi
+        if bound < -1e-7 * (abs(H[f, 3]) + (abs(ax) + abs(ay) + abs(az)) * extent):
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _to_camera(points, i, R, t, K, width, margin_x, pc, lim):  # noqa: ANN001, ANN202
+    """Point i into the camera frame (pc[i]) with its two column margins (lim[i], float32)."""
+    px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+    xc = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+    yc = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+    zc = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+    pc[i, 0] = xc
+    pc[i, 1] = yc
+    pc[i, 2] = zc
+    w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
+    uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
+    lim[i, 0] = np.float32(uw + margin_x * w)
+    lim[i, 1] = np.float32((width + margin_x) * w - uw)
+
+
 @njit(cache=True, nogil=True)
 def project_densify(
     points,
@@ -398,6 +529,9 @@ def project_densify(
     uv_q,
     depth_q,
     max_depth,
+    rows,
+    point_box,
+    pair_box,
     scratch,
     iscratch,
 ):  # noqa: ANN001, ANN201, PLR0913
@@ -412,6 +546,9 @@ def project_densify(
     the transformed control points: each camera transforms the N original points once instead of all N + k * pairs
     densified ones. Output order: kept original points (row order), then kept new points (pair order, k per pair);
     new points get row index N + pair * k + j.
+
+    `rows`, `point_box`, `pair_box`: blocks of the points and of the pairs with their bounds (`block_bounds`,
+    point blocks over `rows`); blocks wholly outside the view are skipped, which changes only the work done.
     """
     n = points.shape[0]
     k = W.shape[0]
@@ -426,27 +563,28 @@ def project_densify(
     # Per point, the margins of the view's two column half-spaces (u >= -mx, u < W + mx), each linear in the
     # point's camera coordinates; kept as float32 (see the pair test below), so that they and the camera
     # coordinates stay in cache together. A point behind the camera (w < 0) fails one of them (their sum is
-    # (W + 2 mx) w), so depth needs no test of its own here; the rows are left to the exact test of each point:
-    # testing them too skipped few more pairs and cost more than it saved (six projections 5.5 ms a keyframe
-    # with the columns alone, 6.2 with all five half-spaces, side by side).
+    # (W + 2 mx) w), so depth needs no test of its own here; the rows are left to the block test and the exact
+    # test of each point: testing them per pair too skipped few more pairs and cost more than it saved (six
+    # projections 5.5 ms a keyframe with the columns alone, 6.2 with all five half-spaces, side by side).
     lim = scratch[3 * n : 4 * n].view(np.float32)[: 2 * n].reshape((n, 2))
-    for i in range(n):
-        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        xc = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
-        yc = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
-        zc = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
-        pc[i, 0] = xc
-        pc[i, 1] = yc
-        pc[i, 2] = zc
-        w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
-        uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
-        lim[i, 0] = np.float32(uw + margin_x * w)
-        lim[i, 1] = np.float32((width + margin_x) * w - uw)
     out_uv = scratch[4 * n : 4 * n + 2 * cap].reshape((cap, 2))
     out_d = scratch[4 * n + 2 * cap : 4 * n + 3 * cap]
     out_i = iscratch[:cap]
+    # Blocks of points and of pairs (`block_bounds`) wholly outside one of the view's half-spaces are skipped:
+    # a camera sees a quarter of the sweep or less. A point is moved into the camera frame when its block is
+    # in view or a pair in view needs it (`ready`), with the same arithmetic either way.
+    H = _view_halfspaces(R, t, K, width, height, margin_x, margin_y, min_depth, max_depth)
+    ready = np.zeros(n, dtype=np.uint8)
     m = 0
-    for q in range(n):
+    for b in range(point_box.shape[0]):
+        if _box_outside(point_box[b], H, False):
+            continue
+        for j in range(b * POINT_BLOCK, min((b + 1) * POINT_BLOCK, n)):
+            _to_camera(points, rows[j], R, t, K, width, margin_x, pc, lim)
+            ready[rows[j]] = 1
+    for q in range(n):  # the original points in row order
+        if ready[q] == 0:
+            continue
         zc = pc[q, 2]
         if min_depth <= zc < max_depth:
             m = _emit(
@@ -458,29 +596,36 @@ def project_densify(
     # them. Pairs failing that bound for any half-space have no point in view and are skipped without
     # interpolating. Skipping only saves work (a pair's points are each tested exactly when emitted), so the
     # float32 margins do: a pair is skipped only if the bound fails by more than their rounding (2^-24 relative).
-    for p in range(i1.shape[0]):
-        a0, a1, a2, a3 = i0[p], i1[p], i2[p], i3[p]
-        skip = False
-        for c in range(2):
-            l0, l1, l2, l3 = lim[a0, c], lim[a1, c], lim[a2, c], lim[a3, c]
-            hi = np.float64(max(max(l0, l1), max(l2, l3)))
-            lo = np.float64(min(min(l0, l1), min(l2, l3)))
-            if 1.125 * hi - 0.125 * lo < -1e-6 * (abs(hi) + abs(lo)):
-                skip = True
-                break
-        if skip:
+    for pb in range(pair_box.shape[0]):
+        if _box_outside(pair_box[pb], H, True):
             continue
-        z0, z1, z2, z3 = pc[a0, 2], pc[a1, 2], pc[a2, 2], pc[a3, 2]
-        for j in range(k):
-            zc = W[j, 0] * z0 + W[j, 1] * z1 + W[j, 2] * z2 + W[j, 3] * z3
-            if zc < min_depth or zc >= max_depth:
+        for p in range(pb * PAIR_BLOCK, min((pb + 1) * PAIR_BLOCK, i1.shape[0])):
+            a0, a1, a2, a3 = i0[p], i1[p], i2[p], i3[p]
+            for a in (a0, a1, a2, a3):
+                if ready[a] == 0:
+                    _to_camera(points, a, R, t, K, width, margin_x, pc, lim)
+                    ready[a] = 1
+            skip = False
+            for c in range(2):
+                l0, l1, l2, l3 = lim[a0, c], lim[a1, c], lim[a2, c], lim[a3, c]
+                hi = np.float64(max(max(l0, l1), max(l2, l3)))
+                lo = np.float64(min(min(l0, l1), min(l2, l3)))
+                if 1.125 * hi - 0.125 * lo < -1e-6 * (abs(hi) + abs(lo)):
+                    skip = True
+                    break
+            if skip:
                 continue
-            xc = W[j, 0] * pc[a0, 0] + W[j, 1] * pc[a1, 0] + W[j, 2] * pc[a2, 0] + W[j, 3] * pc[a3, 0]
-            yc = W[j, 0] * pc[a0, 1] + W[j, 1] * pc[a1, 1] + W[j, 2] * pc[a2, 1] + W[j, 3] * pc[a3, 1]
-            m = _emit(
-                xc, yc, zc, n + p * k + j, K, width, height, margin_x, margin_y, uv_q, depth_q, out_uv, out_d,
-                out_i, m,
-            )  # fmt: skip
+            z0, z1, z2, z3 = pc[a0, 2], pc[a1, 2], pc[a2, 2], pc[a3, 2]
+            for j in range(k):
+                zc = W[j, 0] * z0 + W[j, 1] * z1 + W[j, 2] * z2 + W[j, 3] * z3
+                if zc < min_depth or zc >= max_depth:
+                    continue
+                xc = W[j, 0] * pc[a0, 0] + W[j, 1] * pc[a1, 0] + W[j, 2] * pc[a2, 0] + W[j, 3] * pc[a3, 0]
+                yc = W[j, 0] * pc[a0, 1] + W[j, 1] * pc[a1, 1] + W[j, 2] * pc[a2, 1] + W[j, 3] * pc[a3, 1]
+                m = _emit(
+                    xc, yc, zc, n + p * k + j, K, width, height, margin_x, margin_y, uv_q, depth_q, out_uv, out_d,
+                    out_i, m,
+                )  # fmt: skip
     return out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
 
 
@@ -506,18 +651,22 @@ def project_densify_splat_into(
     uv_q,
     depth_q,
     max_depth,
+    rows,
+    point_box,
+    pair_box,
     acc,
     tiles,
     out,
     scratch,
     iscratch,
 ):  # noqa: ANN001, ANN201, PLR0913
-    """`project_densify` (with the working memory `scratch`, `iscratch`), then `splat_into` the map `out`
-    (H * W float32 zeros) with the accumulator `acc` and the tile list `tiles` (see `splat_into`). Returns uv,
-    depth, row index (as `project_densify`) and the number of tiles written (tiles[:n])."""
+    """`project_densify` (with the blocks `rows`, `point_box`, `pair_box` of `block_bounds` and the working
+    memory `scratch`, `iscratch`), then `splat_into` the map `out` (H * W float32 zeros) with the accumulator
+    `acc` and the tile list `tiles` (see `splat_into`). Returns uv, depth, row index (as `project_densify`) and
+    the number of tiles written (tiles[:n])."""
     uv, d, idx = project_densify(
         points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, uv_q, depth_q, max_depth,
-        scratch, iscratch,
+        rows, point_box, pair_box, scratch, iscratch,
     )  # fmt: skip
     nt = splat_into(uv[:, 0], uv[:, 1], d, width, height, sx, sy, mode, acc, tiles, out)
     return uv, d, idx, nt
@@ -552,6 +701,8 @@ def project_densify_splat(
     signature. Returns uv, depth and row index of the kept points."""
     acc = np.zeros(accumulator_size(width, height), dtype=np.float32)
     tiles = np.empty(tiles_size(width, height), dtype=np.int32)
+    rows = np.arange(points.shape[0])
+    point_box, pair_box = block_bounds(points, rows, i0, i1, i2, i3)
     uv, d, idx, _ = project_densify_splat_into(
         points,
         i0,
@@ -573,6 +724,9 @@ def project_densify_splat(
         uv_q,
         depth_q,
         max_depth,
+        rows,
+        point_box,
+        pair_box,
         acc,
         tiles,
         out,
@@ -613,10 +767,58 @@ def visible_fractions(uv, depth, boxes, near_z, margin, ok):  # noqa: ANN001, AN
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _before(a, x, y):  # noqa: ANN001, ANN202
+    """Row x sorts before row y: by a, ties by row."""
+    return a[x] < a[y] or (a[x] == a[y] and x < y)
+
+
+@njit(cache=True, nogil=True)
+def _sort_group(seg, a, lo, hi, work, count):  # noqa: ANN001, ANN202
+    """Sort the rows `seg` (ascending) in place by (a, row), a in [lo, hi]: a counting sort into as many
+    buckets as rows (a bucket is a monotone function of a, so the buckets are in order and each keeps its rows
+    ascending), then a sort of each bucket: an insertion sort for the few rows a bucket holds when a is spread
+    out (a lidar ring's azimuths), numpy's stable merge sort for a crowded one."""
+    n = seg.shape[0]
+    if n < 2:
+        return
+    span = hi - lo
+    scale = (n - 1) / span if span > 0 else 0.0
+    count[: n + 1] = 0
+    for s in range(n):
+        b = min(max(int((a[seg[s]] - lo) * scale), 0), n - 1)
+        count[b + 1] += 1
+    for b in range(n):
+        count[b + 1] += count[b]
+    for s in range(n):
+        b = min(max(int((a[seg[s]] - lo) * scale), 0), n - 1)
+        work[count[b]] = seg[s]
+        count[b] += 1
+    # count[b] is now the end of bucket b, and the start of bucket b + 1
+    start = 0
+    for b in range(n):
+        end = count[b]
+        if end - start > 32:
+            part = work[start:end]
+            o = np.argsort(a[part], kind="mergesort")
+            for k in range(end - start):
+                seg[start + k] = part[o[k]]
+        else:
+            for s in range(start, end):
+                x = work[s]
+                j = s
+                while j > start and _before(a, x, seg[j - 1]):
+                    seg[j] = seg[j - 1]
+                    j -= 1
+                seg[j] = x
+        start = end
+
+
 @njit(cache=True, nogil=True)
 def ring_order(g, a):  # noqa: ANN001, ANN201
     """Rows sorted by (g, a), ties in row order: `np.lexsort((a, g))` for integer groups g (N,) and finite
-    a (N,), as a counting sort by group and a stable sort of each group (a few thousand rows, cache-resident)."""
+    a (N,), as a counting sort by group, then a sort of each group by a that is linear for azimuths (see
+    `_sort_group`; a lidar ring's azimuths are spread over a full turn)."""
     n = g.shape[0]
     out = np.empty(n, dtype=np.int64)
     if n == 0:
@@ -628,17 +830,22 @@ def ring_order(g, a):  # noqa: ANN001, ANN201
     for b in range(1, cnt.shape[0]):
         cnt[b] += cnt[b - 1]
     start = cnt.copy()
-    by_group = np.empty(n, dtype=np.int64)
     for i in range(n):
         b = g[i] - lo
-        by_group[cnt[b]] = i
+        out[cnt[b]] = i
         cnt[b] += 1
+    work = np.empty(n, dtype=np.int64)
+    count = np.empty(n + 1, dtype=np.int64)
     for b in range(start.shape[0] - 1):
         s, e = start[b], start[b + 1]
-        seg = by_group[s:e]
-        o = np.argsort(a[seg], kind="mergesort")
-        for j in range(e - s):
-            out[s + j] = seg[o[j]]
+        if e - s < 2:
+            continue
+        a_lo = np.inf
+        a_hi = -np.inf
+        for j in range(s, e):
+            a_lo = min(a_lo, a[out[j]])
+            a_hi = max(a_hi, a[out[j]])
+        _sort_group(out[s:e], a, a_lo, a_hi, work, count)
     return out
 
 
@@ -717,19 +924,25 @@ def ring_pairs(r, a, g, nominal, max_gap):  # noqa: ANN001, ANN201
 
 @njit(cache=True, nogil=True)
 def ring_plan(xyz, groups, az, max_gap):  # noqa: ANN001, ANN201
-    """`ring_pairs` for points xyz (N, 3) with ring groups (N,) int64 and azimuths az (N,): rows (i0, i1, i2,
-    i3) of every bridged pair. Sorts by (group, azimuth), takes the rings' nominal step as the median of the
-    positive steps within rings and maps the pairs back to rows, all in one compiled pass (`densify`)."""
+    """`ring_pairs` for points xyz (N, 3) with ring groups (N,) int64 and azimuths az (N,): (the rows in ring
+    order (`ring_order`), the rows i0, i1, i2, i3 of every bridged pair, and `block_bounds` of the points in
+    ring order and of the pairs). Sorts by (group, azimuth), takes the rings' nominal step as the median of the
+    positive steps within rings and maps the pairs back to rows, all in one compiled pass (`densify`); the
+    bounds come from the points gathered in ring order, so they read memory in sequence."""
     n = xyz.shape[0]
     order = ring_order(groups, az)
     g = np.empty(n, dtype=np.int64)
     a = np.empty(n, dtype=np.float64)
     r = np.empty(n, dtype=np.float64)
+    xs = np.empty((n, 3), dtype=np.float64)
     for s in range(n):
         i = order[s]
         g[s] = groups[i]
         a[s] = az[i]
         x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+        xs[s, 0] = x
+        xs[s, 1] = y
+        xs[s, 2] = z
         r[s] = np.sqrt(x * x + y * y + z * z)
     steps = np.empty(max(n - 1, 0), dtype=np.float64)
     m = 0
@@ -740,10 +953,12 @@ def ring_plan(xyz, groups, az, max_gap):  # noqa: ANN001, ANN201
             m += 1
     if m == 0:
         e = np.zeros(0, dtype=np.int64)
-        return e, e.copy(), e.copy(), e.copy()
+        point_box, pair_box = block_bounds(xs, np.arange(n), e, e, e, e)
+        return order, e, e.copy(), e.copy(), e.copy(), point_box, pair_box
     nominal = np.median(steps[:m])  # the rings' typical angular step, robust to gaps
     p0, p1, p2, p3 = ring_pairs(r, a, g, nominal, max_gap)
-    return order[p0], order[p1], order[p2], order[p3]
+    point_box, pair_box = block_bounds(xs, np.arange(n), p0, p1, p2, p3)
+    return order, order[p0], order[p1], order[p2], order[p3], point_box, pair_box
 
 
 @njit(cache=True, nogil=True)

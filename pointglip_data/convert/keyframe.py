@@ -18,11 +18,12 @@ from pointglip_data.convert.densify import (
     densify_rings,
     drop_invalid,
     ring_column_usable,
-    ring_pair_indices,
+    ring_neighbours,
     rings_from_elevation,
 )
 from pointglip_data.convert.kernels import (
     accumulator_size,
+    block_bounds,
     clean_points,
     clear_tiles_not_in,
     count_points_in_boxes,
@@ -264,7 +265,7 @@ def process_keyframe(
     if len(pts) == 0:
         raise DatasetFormatError(f"{keyframe.path(keyframe.lidar)}: empty lidar sweep (sample {keyframe.token})")
     xyz = np.ascontiguousarray(pts[:, :3])
-    pairs, weights = _interpolation_plan(pts, config)
+    pairs, weights, blocks = _interpolation_plan(xyz, pts, config)
     ann = keyframe.annotations
     cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
     converted = np.flatnonzero(cls >= 0)
@@ -278,7 +279,7 @@ def process_keyframe(
     culled = dict.fromkeys(CULL_REASONS, 0)
     decisions: list[tuple[str, int, bool, float]] = []
     rendered = [
-        _render_view(cam, keyframe.cameras[cam], xyz, pairs, weights, chain, config, buffers) for cam in CAMERAS
+        _render_view(cam, keyframe.cameras[cam], xyz, pairs, weights, blocks, chain, config, buffers) for cam in CAMERAS
     ]
     views = [view for view, _, _ in rendered]
     if len(converted) == 0:
@@ -294,16 +295,19 @@ def process_keyframe(
     return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
 
 
-def _interpolation_plan(pts: np.ndarray, config: ConvertConfig) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
-    """(the four ring-neighbour index arrays of each interpolated gap, Catmull-Rom weights (k, 4)); empty if k = 0."""
+def _interpolation_plan(
+    xyz: np.ndarray, pts: np.ndarray, config: ConvertConfig
+) -> tuple[tuple[np.ndarray, ...], np.ndarray, tuple[np.ndarray, ...]]:
+    """(the four ring-neighbour index arrays of each interpolated gap, Catmull-Rom weights (k, 4), the blocks
+    `project_densify` culls by: rows in ring order (in row order if k = 0) and `block_bounds`); no gaps if
+    k = 0. `xyz`: pts[:, :3], contiguous."""
     k = config.interp_points
-    pairs = (
-        ring_pair_indices(pts, ring_groups(pts), config.max_gap)
-        if k > 0
-        else tuple(np.zeros(0, np.int64) for _ in range(4))
-    )
-    weights = catmull_rom_weights(k) if k > 0 else np.zeros((0, 4))
-    return pairs, weights
+    if k == 0:
+        none = np.zeros(0, np.int64)
+        rows = np.arange(len(pts))
+        return (none, none, none, none), np.zeros((0, 4)), (rows, *block_bounds(xyz, rows, none, none, none, none))
+    rows, pairs, bounds = ring_neighbours(pts, ring_groups(pts), config.max_gap)
+    return pairs, catmull_rom_weights(k), (rows, *bounds)
 
 
 @dataclass(frozen=True, eq=False)
@@ -333,11 +337,13 @@ def _render_view(
     xyz: np.ndarray,
     pairs: tuple[np.ndarray, ...],
     weights: np.ndarray,
+    blocks: tuple[np.ndarray, np.ndarray, np.ndarray],
     chain: SensorChain,
     config: ConvertConfig,
     buffers: DepthBuffers,
 ) -> tuple[CameraView, np.ndarray, np.ndarray]:
-    """Project, densify and splat the lidar points `xyz` (N, 3) into camera `cam`.
+    """Project, densify and splat the lidar points `xyz` (N, 3) into camera `cam` (`blocks`: the rows in
+    ring order and their `block_bounds`).
 
     Returns (the view, T_cam_from_global (4, 4), the point row of each projected point (n,): rows >= N are
     interpolated points).
@@ -350,7 +356,7 @@ def _render_view(
     uv, depth, index, n_tiles = project_densify_splat_into(
         xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
         config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, MODES[config.splat],
-        1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, acc, tiles, depth_map.reshape(-1), *work,
+        1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, *blocks, acc, tiles, depth_map.reshape(-1), *work,
     )  # fmt: skip
     written = tiles[:n_tiles].copy()
     buffers.written(cam, written)

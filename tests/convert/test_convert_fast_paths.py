@@ -1,5 +1,6 @@
 """The fast paths of convert hold the reference results: the splat against its per-pixel formula, buffer reuse,
-the PNG writer against OpenCV and PIL, renderings made on the fly, the compressed sparse format."""
+the ring sort against numpy's, the projection's block culling against no culling, the PNG writer against OpenCV
+and PIL, renderings made on the fly, the compressed sparse format."""
 
 from __future__ import annotations
 
@@ -21,7 +22,15 @@ from pointglip_data.convert.encode import (
     quantise_depth,
     render_depth,
 )
-from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
+from pointglip_data.convert.kernels import _box_outside, _view_halfspaces, block_bounds, project_densify, ring_order
+from pointglip_data.convert.keyframe import (
+    DepthBuffers,
+    SensorChain,
+    _interpolation_plan,
+    output_camera,
+    prepare_points,
+    process_keyframe,
+)
 from pointglip_data.convert.render import read_rendering
 from pointglip_data.convert.sparse import FORMAT_1, encode_sparse
 from pointglip_data.convert.splat import splat_depth
@@ -80,6 +89,65 @@ def test_reused_buffers_give_the_maps_of_fresh_ones(tiny_synth):
         for a, b in zip(reused.views, fresh.views):
             np.testing.assert_array_equal(a.depth_map, b.depth_map)
             np.testing.assert_array_equal(a.uv, b.uv)
+
+
+@pytest.mark.parametrize("kind", ["spread", "ties", "descending", "rotated", "clustered"])
+def test_ring_order_is_numpys_lexsort(kind):
+    rng = np.random.default_rng(len(kind))
+    for n in (0, 1, 2, 33, 2500):
+        groups = rng.integers(0, 40, n).astype(np.int64) * 3 - 7
+        a = {
+            "spread": rng.uniform(-np.pi, np.pi, n),
+            "ties": rng.integers(0, 5, n).astype(np.float64),
+            "descending": -np.sort(rng.uniform(-np.pi, np.pi, n)),
+            "rotated": np.roll(np.sort(rng.uniform(-np.pi, np.pi, n)), n // 3),
+            # most of a group within 1e-9 rad: crowded buckets take the merge sort
+            "clustered": np.where(rng.random(n) < 0.7, rng.uniform(0, 1e-9, n), rng.uniform(-3, 3, n)),
+        }[kind]
+        np.testing.assert_array_equal(ring_order(groups, a), np.lexsort((a, groups)))
+
+
+def test_block_culling_only_saves_work(tiny_synth):
+    """The projection skips blocks of points and of gaps wholly outside a view; with blocks that nothing can
+    rule out it must give the same points, bit for bit, for every camera and for cameras turned at random."""
+    reader = open_dataset(tiny_synth, "v1.0-synth")
+    config = ConvertConfig()
+    rng = np.random.default_rng(0)
+    for kf in list(reader.keyframes())[:2]:
+        pts = prepare_points(reader.load_lidar(kf.lidar), config, kf.token)
+        xyz = np.ascontiguousarray(pts[:, :3])
+        pairs, weights, (rows, point_box, pair_box) = _interpolation_plan(xyz, pts, config)
+        assert np.array_equal(np.sort(rows), np.arange(len(xyz)))
+        # every point lies in its block's box, every control point in its pair block's
+        for box, members in (
+            (point_box, [rows[b * 32 : (b + 1) * 32] for b in range(len(point_box))]),
+            (pair_box, [np.concatenate([p[b * 32 : (b + 1) * 32] for p in pairs]) for b in range(len(pair_box))]),
+        ):
+            for row, idx in zip(box, members):
+                c, s = row[0], row[1]
+                q = np.stack([c * xyz[idx, 0] + s * xyz[idx, 1], c * xyz[idx, 1] - s * xyz[idx, 0], xyz[idx, 2]], 1)
+                assert (q >= row[2:5]).all() and (q <= row[5:8]).all()
+        open_points = np.tile([1.0, 0.0, -1e6, -1e6, -1e6, 1e6, 1e6, 1e6], (len(point_box), 1))
+        open_pairs = np.tile([1.0, 0.0, -1e6, -1e6, -1e6, 1e6, 1e6, 1e6], (len(pair_box), 1))
+        chain = SensorChain(kf.lidar)
+        culled = 0
+        for cam in CAMERAS:
+            width, height, K = output_camera(kf.cameras[cam], 1.0)
+            T, _ = chain.to(kf.cameras[cam])
+            turns = [T[:3, :3]] + [np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(2)]
+            for R in turns:
+                R = np.ascontiguousarray(R)
+                t = np.ascontiguousarray(T[:3, 3])
+                common = (xyz, *pairs, weights, R, t, K, 1.0, width, height, 3.0, 3.0, 32.0, 256.0, 255.99, rows)
+                scratch = (np.empty(0), np.empty(0, dtype=np.int64))
+                got = project_densify(*common, point_box, pair_box, *scratch)
+                want = project_densify(*common, open_points, open_pairs, *scratch)
+                for g, w in zip(got, want):
+                    np.testing.assert_array_equal(g, w)
+                H = _view_halfspaces(R, t, K, width, height, 3.0, 3.0, 1.0, 255.99)
+                culled += sum(_box_outside(box, H, True) for box in pair_box)
+        assert culled > 0  # blocks were skipped: the comparison tested the culling
+        assert len(block_bounds(xyz, rows, *pairs)[0]) == len(point_box)
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (7, 3), (37, 53), (225, 400)])
