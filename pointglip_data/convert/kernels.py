@@ -736,6 +736,85 @@ def project_densify_splat(
     return uv, d, idx
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _border_chord(pts, valid, i, axis, value, span):  # noqa: ANN001, ANN202
+    """(lo, hi) of the chord of set i's hull along the image border pts[..., axis] = value, clipped to
+    [0, span]: the crossings of every segment between two valid points (and of each point with itself) with it.
+    Empty if lo > hi."""
+    other = 1 - axis
+    k = valid.shape[1]
+    t_min = np.inf
+    t_max = -np.inf
+    for j1 in range(k):
+        if not valid[i, j1]:
+            continue
+        for j2 in range(j1, k):
+            if not valid[i, j2]:
+                continue
+            a, b = pts[i, j1], pts[i, j2]
+            da = a[axis] - value
+            db = b[axis] - value
+            if not da * db <= 0:
+                continue
+            denom = a[axis] - b[axis]
+            if abs(denom) > 0:  # crosses the line once
+                c = a[other] + (da / denom) * (b[other] - a[other])
+                t_min = min(t_min, c)
+                t_max = max(t_max, c)
+            else:  # lies on the line (or is one point on it): both ends
+                t_min = min(t_min, min(a[other], b[other]))
+                t_max = max(t_max, max(a[other], b[other]))
+    return max(t_min, 0.0), min(t_max, span)
+
+
+@njit(cache=True, nogil=True)
+def image_bounds(points_uv, valid, width, height):  # noqa: ANN001, ANN201
+    """`geometry.boxes2d.convex_bounds_in_image` (boxes_xyxy (M, 4), ok (M,)) of point sets (M, k, 2) with
+    `valid` (M, k) in images width (M,) x height (M,), compiled: the same arithmetic, one set at a time.
+
+    A set whose valid points all lie in the image has their bounds (its hull is inside); a set wholly beyond one
+    image border misses it; only the sets that straddle a border take the chords of their hull along the
+    borders."""
+    m, k = valid.shape
+    boxes = np.zeros((m, 4))
+    ok = np.zeros(m, dtype=np.bool_)
+    for i in range(m):
+        w, h = width[i], height[i]
+        n_valid = 0
+        n_inside = 0
+        beyond = np.zeros(4, dtype=np.int64)
+        lo_u, lo_v, hi_u, hi_v = np.inf, np.inf, -np.inf, -np.inf
+        for j in range(k):
+            if not valid[i, j]:
+                continue
+            u, v = points_uv[i, j, 0], points_uv[i, j, 1]
+            n_valid += 1
+            if u >= 0 and u <= w and v >= 0 and v <= h:
+                n_inside += 1
+                lo_u, lo_v, hi_u, hi_v = min(lo_u, u), min(lo_v, v), max(hi_u, u), max(hi_v, v)
+            beyond[0] += u < 0
+            beyond[1] += u > w
+            beyond[2] += v < 0
+            beyond[3] += v > h
+        if n_valid == 0 or (beyond == n_valid).any():
+            continue
+        if n_inside < n_valid:
+            for axis, value, span in ((0, 0.0, h), (0, w, h), (1, 0.0, w), (1, h, w)):
+                t_min, t_max = _border_chord(points_uv, valid, i, axis, value, span)
+                if t_max >= t_min:
+                    if axis == 0:
+                        lo_u, hi_u = min(lo_u, value), max(hi_u, value)
+                        lo_v, hi_v = min(lo_v, t_min), max(hi_v, t_max)
+                    else:
+                        lo_v, hi_v = min(lo_v, value), max(hi_v, value)
+                        lo_u, hi_u = min(lo_u, t_min), max(hi_u, t_max)
+            if not (np.isfinite(lo_u) and np.isfinite(lo_v)):
+                continue
+        boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3] = lo_u, lo_v, hi_u, hi_v
+        ok[i] = True
+    return boxes, ok
+
+
 @njit(cache=True, nogil=True)
 def visible_fractions(uv, depth, boxes, near_z, margin, ok):  # noqa: ANN001, ANN201
     """Per box (M, 4 xyxy): the share of the points uv (n, 2) pixels, depth (n,) inside it not nearer than

@@ -27,13 +27,14 @@ from pointglip_data.convert.kernels import (
     clean_points,
     clear_tiles_not_in,
     count_points_in_boxes,
+    image_bounds,
     project_densify_splat_into,
     tiles_size,
     visible_fractions,
 )
 from pointglip_data.convert.splat import MODES
 from pointglip_data.errors import DatasetFormatError
-from pointglip_data.geometry.boxes2d import convex_bounds_in_image, project_box_outline
+from pointglip_data.geometry.boxes2d import project_box_outline
 from pointglip_data.geometry.boxes3d import box_corners
 from pointglip_data.geometry.transforms import (
     apply_matrix,
@@ -403,7 +404,12 @@ def _box_images(
     k = outline.shape[2]
     widths = np.repeat([float(v.width) for v in views], m)
     heights = np.repeat([float(v.height) for v in views], m)
-    xyxy, ok = image_bounds(outline.reshape(c * m, k, 2), valid.reshape(c * m, k), widths, heights)
+    xyxy, ok = image_bounds(
+        np.ascontiguousarray(outline.reshape(c * m, k, 2)),
+        np.ascontiguousarray(valid.reshape(c * m, k)),
+        widths,
+        heights,
+    )
     ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
     behind = ~valid.reshape(c * m, k).any(axis=1)
     near_z = np.where(valid, outline_z, np.inf).min(axis=2).reshape(-1)
@@ -447,7 +453,8 @@ def _camera_boxes(
     seen = np.flatnonzero(image.ok)  # boxes whose image meets the frame: only these are measured
     if len(seen) == 0:
         return None
-    in_view_orig = index[index < n_orig]
+    # `index` ascends (the kept original rows, then the new points' rows, which are >= n_orig): a prefix
+    in_view_orig = index[: np.searchsorted(index, n_orig)]
     counts = count_points_in_boxes(xyz, *(a[seen] for a in boxes.test), in_view_orig)
     fractions = visible_fractions(
         view.uv,
@@ -468,63 +475,33 @@ def _kept_boxes(
     cam: str, cb: _CameraBoxes, rows: np.ndarray, cls: np.ndarray, K: np.ndarray, sizes: np.ndarray
 ) -> list[Box2D]:
     """A Box2D for each kept box of camera `cam` (`rows`: the annotation row of each seen box)."""
-    if not cb.kept.any():
+    kept = np.flatnonzero(cb.kept)
+    if len(kept) == 0:
         return []
-    proj_c = apply_matrix(K, cb.centers[cb.seen])
-    out: list[Box2D] = []
-    for i in np.flatnonzero(cb.kept).tolist():
-        j, row = cb.seen[i], int(rows[i])
-        center_2d = proj_c[i, :2] / proj_c[i, 2] if proj_c[i, 2] > 0 else np.array([np.nan, np.nan])
-        out.append(
-            Box2D(
-                camera=cam,
-                annotation=row,
-                class_index=int(cls[row]),
-                xyxy=cb.xyxy[j].copy(),
-                visible_fraction=float(cb.fractions[i]),
-                num_points=int(cb.counts[i]),
-                depth=float(cb.centers[j, 2]),
-                center_2d=center_2d,
-                box3d_cam=np.concatenate([cb.centers[j], sizes[j], cb.rotations[j]]),
-            )
+    j = cb.seen[kept]
+    proj_c = apply_matrix(K, cb.centers[j])
+    front = proj_c[:, 2] > 0
+    centers_2d = np.full((len(j), 2), np.nan)
+    centers_2d[front] = proj_c[front, :2] / proj_c[front, 2:3]
+    boxes3d_cam = np.concatenate([cb.centers[j], sizes[j], cb.rotations[j]], axis=1)
+    xyxy = cb.xyxy[j]
+    row_of = rows[kept].tolist()
+    return [
+        Box2D(
+            camera=cam,
+            annotation=row,
+            class_index=int(cls[row]),
+            xyxy=xyxy[n],
+            visible_fraction=fraction,
+            num_points=count,
+            depth=depth,
+            center_2d=centers_2d[n],
+            box3d_cam=boxes3d_cam[n],
         )
-    return out
-
-
-def image_bounds(
-    points_uv: np.ndarray, valid: np.ndarray, width: float | np.ndarray, height: float | np.ndarray
-) -> tuple[np.ndarray, ...]:
-    """`convex_bounds_in_image` (boxes_xyxy (M, 4), ok (M,)), solved only for the point sets that need it.
-
-    A set whose valid points all lie in the image has its own bounds (its hull is inside); a set wholly beyond
-    one image border misses the image. Only the rest (straddling a border) go through the chord computation.
-    width, height: one image size, or one per set (M,).
-    """
-    m = valid.shape[0]
-    boxes = np.zeros((m, 4))
-    ok = np.zeros(m, dtype=bool)
-    u, v = points_uv[..., 0], points_uv[..., 1]
-    w = np.broadcast_to(np.asarray(width, dtype=np.float64), (m,))
-    h = np.broadcast_to(np.asarray(height, dtype=np.float64), (m,))
-    inside = valid & (u >= 0) & (u <= w[:, None]) & (v >= 0) & (v <= h[:, None])
-    n_valid = valid.sum(axis=1)
-    whole = (n_valid > 0) & (inside.sum(axis=1) == n_valid)
-    if whole.any():
-        boxes[whole, 0] = np.where(valid[whole], u[whole], np.inf).min(axis=1)
-        boxes[whole, 1] = np.where(valid[whole], v[whole], np.inf).min(axis=1)
-        boxes[whole, 2] = np.where(valid[whole], u[whole], -np.inf).max(axis=1)
-        boxes[whole, 3] = np.where(valid[whole], v[whole], -np.inf).max(axis=1)
-        ok[whole] = True
-    beyond = (
-        (valid & (u < 0)).sum(axis=1) == n_valid,
-        (valid & (u > w[:, None])).sum(axis=1) == n_valid,
-        (valid & (v < 0)).sum(axis=1) == n_valid,
-        (valid & (v > h[:, None])).sum(axis=1) == n_valid,
-    )
-    rest = np.flatnonzero((n_valid > 0) & ~whole & ~(beyond[0] | beyond[1] | beyond[2] | beyond[3]))
-    if len(rest):
-        boxes[rest], ok[rest] = convex_bounds_in_image(points_uv[rest], valid[rest], w[rest], h[rest])
-    return boxes, ok
+        for n, (row, fraction, count, depth) in enumerate(
+            zip(row_of, cb.fractions[kept].tolist(), cb.counts[kept].tolist(), cb.centers[j, 2].tolist())
+        )
+    ]
 
 
 def _box_test(centers: np.ndarray, sizes: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -9,6 +9,7 @@ import pytest
 
 from pointglip_data.convert import ConvertConfig, class_map, convert_dataset
 from pointglip_data.convert.densify import catmull_rom_weights, densify_rings, rings_from_elevation
+from pointglip_data.convert.kernels import image_bounds
 from pointglip_data.convert.keyframe import process_keyframe
 from pointglip_data.convert.splat import splat_depth
 from pointglip_data.geometry.boxes2d import box_iou, convex_bounds_in_image, project_box_outline
@@ -101,6 +102,28 @@ def test_clip_mode_is_tight_where_devkit_shrinks_and_degenerate_hulls_never_cras
     valid = np.array([[True] + [False] * 7, [True] * 8])
     boxes, ok = convex_bounds_in_image(pts, valid, 1600, 900)
     assert ok.all() and boxes[0, 2] == boxes[0, 0] and boxes[1, 3] == boxes[1, 1]
+
+
+def test_compiled_image_bounds_equal_convex_bounds_in_image():
+    """convert's compiled 2D bounds against the numpy reference, on sets inside, straddling, beyond the borders,
+    with points on the borders and degenerate (coincident) sets."""
+    rng = np.random.default_rng(1)
+    seen = np.zeros(2, dtype=np.int64)
+    for trial in range(200):
+        m, k = int(rng.integers(1, 40)), int(rng.choice([8, 10, 16]))
+        pts = rng.uniform(-800, 2400, (m, k, 2))
+        if trial % 3 == 0:
+            pts = np.round(pts / 100) * 100  # many points on the borders and on the same lines
+        if trial % 7 == 0:
+            pts[:, 1:] = pts[:, :1]
+        valid = rng.random((m, k)) < 0.8
+        w, h = np.full(m, 1600.0), rng.choice([900.0, 450.0], m)
+        got, got_ok = image_bounds(pts, valid, w, h)
+        want, want_ok = convex_bounds_in_image(pts, valid, w, h)
+        np.testing.assert_array_equal(got_ok, want_ok)
+        np.testing.assert_array_equal(got, want)
+        seen += [want_ok.sum(), (~want_ok).sum()]
+    assert (seen > 100).all()  # both hits and misses were compared
 
 
 def test_occlusion_culling_against_synthetic_truth(tmp_path):
