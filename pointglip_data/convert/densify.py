@@ -70,8 +70,9 @@ def ring_pair_indices(points: np.ndarray, groups: np.ndarray, max_gap: float) ->
 def ring_neighbours(
     points: np.ndarray, groups: np.ndarray, max_gap: float
 ) -> tuple[np.ndarray, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray]]:
-    """(every row of `points` in ring order: by group, then azimuth; `ring_pair_indices`; the bounds of blocks
-    of points and of pairs in that order, as `kernels.block_bounds` gives them)."""
+    """(every row of `points` (N, >= 3; x, y, z first) in ring order: by group, then azimuth;
+    `ring_pair_indices`; the bounds of blocks of points and of pairs in that order, as `kernels.block_bounds`
+    gives them)."""
     from pointglip_data.convert.kernels import block_bounds, ring_plan
 
     if len(points) < 2:

@@ -545,7 +545,8 @@ def project_densify(
     Catmull-Rom points are affine combinations of their control points, so they are made in the camera frame from
     the transformed control points: each camera transforms the N original points once instead of all N + k * pairs
     densified ones. Output order: kept original points (row order), then kept new points (pair order, k per pair);
-    new points get row index N + pair * k + j.
+    new points get row index N + pair * k + j. The outputs are views of the working memory (`scratch` and
+    `iscratch` when they are large enough), not copies.
 
     `rows`, `point_box`, `pair_box`: blocks of the points and of the pairs with their bounds (`block_bounds`,
     point blocks over `rows`); blocks wholly outside the view are skipped, which changes only the work done.
@@ -626,7 +627,7 @@ def project_densify(
                     xc, yc, zc, n + p * k + j, K, width, height, margin_x, margin_y, uv_q, depth_q, out_uv, out_d,
                     out_i, m,
                 )  # fmt: skip
-    return out_uv[:m].copy(), out_d[:m].copy(), out_i[:m].copy()
+    return out_uv[:m], out_d[:m], out_i[:m]
 
 
 @njit(cache=True, nogil=True)

@@ -201,15 +201,16 @@ class DepthBuffers:
     A fresh 1600x900 map costs about a millisecond of page faults when first written, and clearing one costs
     ~0.7 ms of memory traffic; a map covers ~10 % of its pixels, so each camera's map is reused and cleared only
     in the row tiles the previous keyframe wrote and this one did not (the splat writes its tiles whole), and one
-    band accumulator per size is kept zero by the splat. The maps of a result made with buffers are only valid, and
-    must be left unmodified, until the next call that uses the same buffers.
+    band accumulator per size is kept zero by the splat. The maps of a result made with buffers, and its views'
+    points (uv, depth), are only valid, and must be left unmodified, until the next call that uses the same
+    buffers.
     """
 
     def __init__(self) -> None:
         self._maps: dict[str, np.ndarray] = {}
         self._written: dict[str, np.ndarray] = {}
         self._acc: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-        self._work = (np.empty(0), np.empty(0, dtype=np.int64))
+        self._work: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def depth_map(self, camera: str, height: int, width: int) -> np.ndarray:
         """(height, width) float32 map for `camera`: zero except in the row tiles the previous keyframe wrote,
@@ -230,11 +231,13 @@ class DepthBuffers:
             clear_tiles_not_in(m.reshape(-1), previous, tiles, m.shape[1])
         self._written[camera] = tiles
 
-    def working_memory(self, n: int, cap: int) -> tuple[np.ndarray, np.ndarray]:
-        """float64 (>= 4 n + 3 cap) and int64 (>= cap) scratch for `project_densify` (n points, cap outputs)."""
-        f, i = self._work
+    def working_memory(self, camera: str, n: int, cap: int) -> tuple[np.ndarray, np.ndarray]:
+        """float64 (>= 4 n + 3 cap) and int64 (>= cap) memory for `project_densify` into `camera` (n points, cap
+        outputs): its scratch, and where it leaves the view's points (so they are not copied out)."""
+        f, i = self._work.get(camera, (np.empty(0), np.empty(0, dtype=np.int64)))
         if len(f) < 4 * n + 3 * cap or len(i) < cap:
-            f, i = self._work = (np.empty(int(1.25 * (4 * n + 3 * cap))), np.empty(int(1.25 * cap), dtype=np.int64))
+            f, i = np.empty(int(1.25 * (4 * n + 3 * cap))), np.empty(int(1.25 * cap), dtype=np.int64)
+            self._work[camera] = (f, i)
         return f, i
 
     def accumulator(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -307,7 +310,7 @@ def _interpolation_plan(
         none = np.zeros(0, np.int64)
         rows = np.arange(len(pts))
         return (none, none, none, none), np.zeros((0, 4)), (rows, *block_bounds(xyz, rows, none, none, none, none))
-    rows, pairs, bounds = ring_neighbours(pts, ring_groups(pts), config.max_gap)
+    rows, pairs, bounds = ring_neighbours(xyz, ring_groups(pts), config.max_gap)
     return pairs, catmull_rom_weights(k), (rows, *bounds)
 
 
@@ -353,7 +356,7 @@ def _render_view(
     T, T_cam_from_global = chain.to(data)
     depth_map = buffers.depth_map(cam, height, width)
     acc, tiles = buffers.accumulator(width, height)
-    work = buffers.working_memory(len(xyz), len(xyz) + len(weights) * len(pairs[1]))
+    work = buffers.working_memory(cam, len(xyz), len(xyz) + len(weights) * len(pairs[1]))
     uv, depth, index, n_tiles = project_densify_splat_into(
         xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
         config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, MODES[config.splat],
