@@ -401,6 +401,23 @@ def _store_box(out, b, box, c, s):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
+def _block_boxes(points, members, block):  # noqa: ANN001, ANN202
+    """`block_bounds` rows of the points members[b * block : (b + 1) * block] (every column) for each block b,
+    turned towards the block's first point."""
+    m = members.shape[0]
+    nb = (m + block - 1) // block
+    out = np.empty((nb, 8))
+    for b in range(nb):
+        c, s = _turn(points, members[b * block, 0])
+        box = (np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf)
+        for p in range(b * block, min((b + 1) * block, m)):
+            for j in range(members.shape[1]):
+                box = _grow(box, points, members[p, j], c, s)
+        _store_box(out, b, box, c, s)
+    return out
+
+
+@njit(cache=True, nogil=True)
 def block_bounds(points, rows, i0, i1, i2, i3):  # noqa: ANN001, ANN201
     """Bounds, lidar frame, of the points (N, 3) of each block of POINT_BLOCK of `rows` (N,) (all the rows, in
     ring order: consecutive ones are an arc of a ring): (ceil(N / POINT_BLOCK), 8); and of the control points
@@ -410,26 +427,11 @@ def block_bounds(points, rows, i0, i1, i2, i3):  # noqa: ANN001, ANN201
     A row is a box aligned with the frame turned about z towards the block's first point: (cos, sin) of that
     turn, then x', y', z lo and x', y', z hi. Turned so, the box of a short arc is thin, where the lidar frame's
     axes would give an arc at a diagonal a box as wide as it is long."""
-    n = points.shape[0]
-    empty = (np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf)
-    nb = (n + POINT_BLOCK - 1) // POINT_BLOCK
-    point_box = np.empty((nb, 8))
-    for b in range(nb):
-        c, s = _turn(points, rows[b * POINT_BLOCK])
-        box = empty
-        for i in range(b * POINT_BLOCK, min((b + 1) * POINT_BLOCK, n)):
-            box = _grow(box, points, rows[i], c, s)
-        _store_box(point_box, b, box, c, s)
-    m = i1.shape[0]
-    npb = (m + PAIR_BLOCK - 1) // PAIR_BLOCK
-    pair_box = np.empty((npb, 8))
-    for b in range(npb):
-        c, s = _turn(points, i1[b * PAIR_BLOCK])
-        box = empty
-        for p in range(b * PAIR_BLOCK, min((b + 1) * PAIR_BLOCK, m)):
-            box = _grow(_grow(box, points, i0[p], c, s), points, i1[p], c, s)
-            box = _grow(_grow(box, points, i2[p], c, s), points, i3[p], c, s)
-        _store_box(pair_box, b, box, c, s)
+    members = np.empty((i1.shape[0], 4), dtype=np.int64)
+    for p in range(i1.shape[0]):
+        members[p, 0], members[p, 1], members[p, 2], members[p, 3] = i0[p], i1[p], i2[p], i3[p]
+    point_box = _block_boxes(points, rows.reshape((-1, 1)), POINT_BLOCK)
+    pair_box = _block_boxes(points, members, PAIR_BLOCK)
     return point_box, pair_box
 
 
