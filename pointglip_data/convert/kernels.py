@@ -161,7 +161,18 @@ def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo,
     w_ = np.uint64(width)
     for s in range(idx.shape[0]):
         i = idx[s]
-        x0, y0, fx, fy = _grid_cell(u[i], v[i], 4, 4)
+        # `_grid_cell` in integers: on the grid, u * GRID is a whole number, and so the window origin
+        # (u - 1.5) * GRID = u * GRID - 48 splits into pixel (>> 5) and offset (& 31) exactly
+        gu = u[i] * GRID
+        gv = v[i] * GRID
+        iu = int(gu)
+        iv = int(gv)
+        x0 = (iu - 48) >> 5
+        y0 = (iv - 48) >> 5
+        fx = (iu - 48) & 31
+        fy = (iv - 48) & 31
+        if iu != gu or iv != gv:
+            fx = -1
         if fx < 0 or x0 < 0 or x0 + 4 > width:
             _splat_band(acc_w, acc_d, lit, table, wx, idx[s : s + 1], u, v, depth, width, y_lo, y_hi, 4, 4, WEIGHTED)
             continue
