@@ -73,13 +73,8 @@ def ring_neighbours(
     """(every row of `points` (N, >= 3; x, y, z first) in ring order: by group, then azimuth;
     `ring_pair_indices`; the bounds of blocks of points and of pairs in that order, as `kernels.block_bounds`
     gives them)."""
-    from pointglip_data.convert.kernels import block_bounds, ring_plan
+    from pointglip_data.convert.kernels import ring_plan
 
-    if len(points) < 2:
-        none = np.zeros(0, dtype=np.int64)
-        rows = np.arange(len(points))
-        xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
-        return rows, (none, none, none, none), block_bounds(xyz, rows, none, none, none, none)
     xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
     az = np.arctan2(xyz[:, 1], xyz[:, 0])  # numpy's arctan2 (the compiled one may differ in the last bit)
     order, i0, i1, i2, i3, point_box, pair_box = ring_plan(

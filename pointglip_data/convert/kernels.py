@@ -411,6 +411,16 @@ def _store_box(out, b, box, c, s):  # noqa: ANN001, ANN202
         out[b, 2 + j] = box[j]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _turn(points, i):  # noqa: ANN001, ANN202
+    """(cos, sin) of the azimuth of points[i] ((1, 0) at the z axis)."""
+    x, y = points[i, 0], points[i, 1]
+    r = np.sqrt(x * x + y * y)
+    if r == 0.0:
+        return 1.0, 0.0
+    return x / r, y / r
+
+
 @njit(cache=True, nogil=True)
 def _block_boxes(points, members, block):  # noqa: ANN001, ANN202
     """`block_bounds` rows of the points members[b * block : (b + 1) * block] (every column) for each block b,
@@ -444,16 +454,6 @@ def block_bounds(points, rows, i0, i1, i2, i3):  # noqa: ANN001, ANN201
     point_box = _block_boxes(points, rows.reshape((-1, 1)), POINT_BLOCK)
     pair_box = _block_boxes(points, members, PAIR_BLOCK)
     return point_box, pair_box
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _turn(points, i):  # noqa: ANN001, ANN202
-    """(cos, sin) of the azimuth of points[i] ((1, 0) at the z axis)."""
-    x, y = points[i, 0], points[i, 1]
-    r = np.sqrt(x * x + y * y)
-    if r == 0.0:
-        return 1.0, 0.0
-    return x / r, y / r
 
 
 @njit(cache=True, nogil=True)
@@ -866,25 +866,34 @@ def _before(a, x, y):  # noqa: ANN001, ANN202
     return a[x] < a[y] or (a[x] == a[y] and x < y)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _bucket(x, lo, scale, n):  # noqa: ANN001, ANN202
+    """Bucket of value x among n buckets over [lo, lo + (n - 1) / scale]: monotone in x."""
+    return min(max(int((x - lo) * scale), 0), n - 1)
+
+
 @njit(cache=True, nogil=True)
-def _sort_group(seg, a, lo, hi, work, count):  # noqa: ANN001, ANN202
-    """Sort the rows `seg` (ascending) in place by (a, row), a in [lo, hi]: a counting sort into as many
-    buckets as rows (a bucket is a monotone function of a, so the buckets are in order and each keeps its rows
+def _sort_group(seg, a, work, count):  # noqa: ANN001, ANN202
+    """Sort the rows `seg` (ascending) in place by (a, row): a counting sort into as many buckets as rows over
+    the range of a (a bucket is a monotone function of a, so the buckets are in order and each keeps its rows
     ascending), then a sort of each bucket: an insertion sort for the few rows a bucket holds when a is spread
     out (a lidar ring's azimuths), numpy's stable merge sort for a crowded one."""
     n = seg.shape[0]
     if n < 2:
         return
-    span = hi - lo
-    scale = (n - 1) / span if span > 0 else 0.0
+    lo = np.inf
+    hi = -np.inf
+    for s in range(n):
+        lo = min(lo, a[seg[s]])
+        hi = max(hi, a[seg[s]])
+    scale = (n - 1) / (hi - lo) if hi > lo else 0.0
     count[: n + 1] = 0
     for s in range(n):
-        b = min(max(int((a[seg[s]] - lo) * scale), 0), n - 1)
-        count[b + 1] += 1
+        count[_bucket(a[seg[s]], lo, scale, n) + 1] += 1
     for b in range(n):
         count[b + 1] += count[b]
     for s in range(n):
-        b = min(max(int((a[seg[s]] - lo) * scale), 0), n - 1)
+        b = _bucket(a[seg[s]], lo, scale, n)
         work[count[b]] = seg[s]
         count[b] += 1
     # count[b] is now the end of bucket b, and the start of bucket b + 1
@@ -931,14 +940,7 @@ def ring_order(g, a):  # noqa: ANN001, ANN201
     count = np.empty(n + 1, dtype=np.int64)
     for b in range(start.shape[0] - 1):
         s, e = start[b], start[b + 1]
-        if e - s < 2:
-            continue
-        a_lo = np.inf
-        a_hi = -np.inf
-        for j in range(s, e):
-            a_lo = min(a_lo, a[out[j]])
-            a_hi = max(a_hi, a[out[j]])
-        _sort_group(out[s:e], a, a_lo, a_hi, work, count)
+        _sort_group(out[s:e], a, work, count)
     return out
 
 
@@ -1044,12 +1046,11 @@ def ring_plan(xyz, groups, az, max_gap):  # noqa: ANN001, ANN201
         if g[s + 1] == g[s] and d > 0:
             steps[m] = d
             m += 1
-    if m == 0:
-        e = np.zeros(0, dtype=np.int64)
-        point_box, pair_box = block_bounds(xs, np.arange(n), e, e, e, e)
-        return order, e, e.copy(), e.copy(), e.copy(), point_box, pair_box
-    nominal = np.median(steps[:m])  # the rings' typical angular step, robust to gaps
-    p0, p1, p2, p3 = ring_pairs(r, a, g, nominal, max_gap)
+    if m == 0:  # no ring has two returns at distinct azimuths: nothing to bridge
+        p0 = p1 = p2 = p3 = np.zeros(0, dtype=np.int64)
+    else:
+        nominal = np.median(steps[:m])  # the rings' typical angular step, robust to gaps
+        p0, p1, p2, p3 = ring_pairs(r, a, g, nominal, max_gap)
     point_box, pair_box = block_bounds(xs, np.arange(n), p0, p1, p2, p3)
     return order, order[p0], order[p1], order[p2], order[p3], point_box, pair_box
 
