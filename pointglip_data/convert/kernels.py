@@ -422,18 +422,43 @@ def _turn(points, i):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def _block_boxes(points, members, block):  # noqa: ANN001, ANN202
-    """`block_bounds` rows of the points members[b * block : (b + 1) * block] (every column) for each block b,
-    turned towards the block's first point."""
-    m = members.shape[0]
-    nb = (m + block - 1) // block
-    out = np.empty((nb, 8))
-    for b in range(nb):
-        c, s = _turn(points, members[b * block, 0])
+def _point_block_boxes(points, rows, block):  # noqa: ANN001, ANN202
+    """`block_bounds` rows of the points rows[b * block : (b + 1) * block] for each block b, turned towards the
+    block's first point."""
+    m = rows.shape[0]
+    out = np.empty(((m + block - 1) // block, 8))
+    for b in range(out.shape[0]):
+        c, s = _turn(points, rows[b * block])
         box = (np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf)
         for p in range(b * block, min((b + 1) * block, m)):
-            for j in range(members.shape[1]):
-                box = _grow(box, points, members[p, j], c, s)
+            box = _grow(box, points, rows[p], c, s)
+        _store_box(out, b, box, c, s)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _pair_block_boxes(points, i0, i1, i2, i3, block):  # noqa: ANN001, ANN202
+    """`block_bounds` rows of the control points i0..i3 of the pairs [b * block, (b + 1) * block) for each block
+    b, turned towards its first pair's i0.
+
+    Consecutive pairs of a ring share control points (i0 of a pair is i1 of the one before, i2 is i1 of the one
+    after, i3 is i2 of the one after), and a bound is a min and a max, so a member that the block's next or
+    previous pair also has is grown once: about one point a pair instead of four, the same set of points."""
+    m = i1.shape[0]
+    out = np.empty(((m + block - 1) // block, 8))
+    for b in range(out.shape[0]):
+        first = b * block
+        last = min(first + block, m) - 1
+        c, s = _turn(points, i0[first])
+        box = (np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf)
+        for p in range(first, last + 1):
+            box = _grow(box, points, i1[p], c, s)
+            if p == first or i0[p] != i1[p - 1]:
+                box = _grow(box, points, i0[p], c, s)
+            if p == last or i2[p] != i1[p + 1]:
+                box = _grow(box, points, i2[p], c, s)
+            if p == last or i3[p] != i2[p + 1]:  # i2[p + 1] is grown, or is i1[p + 2]
+                box = _grow(box, points, i3[p], c, s)
         _store_box(out, b, box, c, s)
     return out
 
@@ -448,12 +473,7 @@ def block_bounds(points, rows, i0, i1, i2, i3):  # noqa: ANN001, ANN201
     A row is a box aligned with the frame turned about z towards the block's first point: (cos, sin) of that
     turn, then x', y', z lo and x', y', z hi. Turned so, the box of a short arc is thin, where the lidar frame's
     axes would give an arc at a diagonal a box as wide as it is long."""
-    members = np.empty((i1.shape[0], 4), dtype=np.int64)
-    for p in range(i1.shape[0]):
-        members[p, 0], members[p, 1], members[p, 2], members[p, 3] = i0[p], i1[p], i2[p], i3[p]
-    point_box = _block_boxes(points, rows.reshape((-1, 1)), POINT_BLOCK)
-    pair_box = _block_boxes(points, members, PAIR_BLOCK)
-    return point_box, pair_box
+    return _point_block_boxes(points, rows, POINT_BLOCK), _pair_block_boxes(points, i0, i1, i2, i3, PAIR_BLOCK)
 
 
 @njit(cache=True, nogil=True)

@@ -107,6 +107,42 @@ def test_ring_order_is_numpys_lexsort(kind):
         np.testing.assert_array_equal(ring_order(groups, a), np.lexsort((a, groups)))
 
 
+def assert_tight_block_bounds(xyz, rows, pairs, point_box, pair_box):
+    """Each block's row is the turn towards its first member and the exact bounds of its members in that frame:
+    the points of a point block, the four control points of every pair of a pair block."""
+    for box, members in (
+        (point_box, [rows[b * 32 : (b + 1) * 32] for b in range(len(point_box))]),
+        (pair_box, [np.stack([p[b * 32 : (b + 1) * 32] for p in pairs], 1).reshape(-1) for b in range(len(pair_box))]),
+    ):
+        assert len(box) == len(members)
+        for row, idx in zip(box, members):
+            x, y = xyz[idx[0], 0], xyz[idx[0], 1]
+            r = np.sqrt(x * x + y * y)
+            np.testing.assert_array_equal(row[:2], [x / r, y / r])
+            c, s = row[0], row[1]
+            q = np.stack([c * xyz[idx, 0] + s * xyz[idx, 1], c * xyz[idx, 1] - s * xyz[idx, 0], xyz[idx, 2]], 1)
+            np.testing.assert_array_equal(row[2:5], q.min(axis=0))
+            np.testing.assert_array_equal(row[5:8], q.max(axis=0))
+
+
+def test_block_bounds_of_arbitrary_pairs():
+    """The pair blocks grow a control point that a neighbouring pair shares once; pairs that share nothing, or
+    share in other patterns (ring closures, an end standing in for a neighbour across a range jump), must still
+    get the bounds of all four control points of every pair."""
+    rng = np.random.default_rng(5)
+    xyz = rng.normal(scale=20.0, size=(300, 3))
+    rows = rng.permutation(300)
+    i1 = np.sort(rng.choice(299, 150, replace=False))
+    i2 = i1 + 1
+    i0 = np.where(rng.random(150) < 0.3, i1, np.maximum(i1 - 1, 0))
+    i3 = np.where(rng.random(150) < 0.3, i2, np.minimum(i2 + 1, 299))
+    closes = rng.random(150) < 0.1  # a ring's first or last pair takes its neighbour from the other end
+    i0[closes] = rng.integers(0, 300, closes.sum())
+    for pairs in ((i0, i1, i2, i3), tuple(rng.integers(0, 300, (4, 77))), (i0[:1], i1[:1], i2[:1], i3[:1])):
+        pairs = tuple(np.ascontiguousarray(p, dtype=np.int64) for p in pairs)
+        assert_tight_block_bounds(xyz, rows, pairs, *block_bounds(xyz, rows, *pairs))
+
+
 def test_block_culling_only_saves_work(tiny_synth):
     """The projection skips blocks of points and of gaps wholly outside a view; with blocks that nothing can
     rule out it must give the same points, bit for bit, for every camera and for cameras turned at random."""
@@ -118,15 +154,7 @@ def test_block_culling_only_saves_work(tiny_synth):
         xyz = np.ascontiguousarray(pts[:, :3])
         pairs, weights, (rows, point_box, pair_box) = _interpolation_plan(xyz, pts, config)
         assert np.array_equal(np.sort(rows), np.arange(len(xyz)))
-        # every point lies in its block's box, every control point in its pair block's
-        for box, members in (
-            (point_box, [rows[b * 32 : (b + 1) * 32] for b in range(len(point_box))]),
-            (pair_box, [np.concatenate([p[b * 32 : (b + 1) * 32] for p in pairs]) for b in range(len(pair_box))]),
-        ):
-            for row, idx in zip(box, members):
-                c, s = row[0], row[1]
-                q = np.stack([c * xyz[idx, 0] + s * xyz[idx, 1], c * xyz[idx, 1] - s * xyz[idx, 0], xyz[idx, 2]], 1)
-                assert (q >= row[2:5]).all() and (q <= row[5:8]).all()
+        assert_tight_block_bounds(xyz, rows, pairs, point_box, pair_box)
         open_points = np.tile([1.0, 0.0, -1e6, -1e6, -1e6, 1e6, 1e6, 1e6], (len(point_box), 1))
         open_pairs = np.tile([1.0, 0.0, -1e6, -1e6, -1e6, 1e6, 1e6, 1e6], (len(pair_box), 1))
         chain = SensorChain(kf.lidar)
