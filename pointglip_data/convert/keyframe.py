@@ -6,6 +6,7 @@ per camera: projection, splat, 2D boxes, occlusion culling -> a `KeyframeResult`
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +41,7 @@ from pointglip_data.geometry.transforms import (
     apply_matrix,
     apply_transform,
     invert_transform,
+    make_transform,
     matrix_to_quaternion,
     quaternion_to_matrix,
 )
@@ -179,16 +181,33 @@ class SensorChain:
 
     `to(camera)` gives `transform_sensor_to_sensor(src, camera)` and `camera.T_sensor_from_global` with the same
     operations in the same order (so the same bits), without rebuilding the shared matrices for every camera:
-    calibrations are shared by every keyframe of a scene."""
+    calibrations are shared by every keyframe of a scene. The cameras `dsts` are computed together, as stacks
+    (numpy applies the same element-wise operations and the same 4x4 product to each matrix of a stack, so the
+    bits are those of one camera at a time); any other camera is computed when asked for."""
 
-    def __init__(self, src: SensorData) -> None:
+    def __init__(self, src: SensorData, dsts: Sequence[SensorData] = ()) -> None:
         C, _ = _calibration(src)
-        E = src.ego_pose.T_global_from_ego
+        poses = [src.ego_pose, *(d.ego_pose for d in dsts)]
+        # EgoPose.T_global_from_ego of every pose, as one stack
+        Es = make_transform(np.stack([p.rotation for p in poses]), np.stack([p.translation for p in poses]))
+        E = Es[0]
         self._E, self._C = E, C
         self.T_src_from_global = invert_transform(E @ C)
+        self._to: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        if dsts:
+            calibrations = [_calibration(d) for d in dsts]
+            Cd = np.stack([c for c, _ in calibrations])
+            Cd_inv = np.stack([c for _, c in calibrations])
+            Ed = Es[1:]
+            T = Cd_inv @ invert_transform(Ed) @ E @ C
+            T_from_global = invert_transform(Ed @ Cd)
+            self._to = {d.token: (T[i], T_from_global[i]) for i, d in enumerate(dsts)}
 
     def to(self, dst: SensorData) -> tuple[np.ndarray, np.ndarray]:
         """(T_dst_from_src, T_dst_from_global), 4x4 float64."""
+        hit = self._to.get(dst.token)
+        if hit is not None:
+            return hit
         C, C_inv = _calibration(dst)
         E = dst.ego_pose.T_global_from_ego
         T = C_inv @ invert_transform(E) @ self._E @ self._C
@@ -273,22 +292,23 @@ def process_keyframe(
     ann = keyframe.annotations
     cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
     converted = np.flatnonzero(cls >= 0)
-    chain = SensorChain(keyframe.lidar)
-    translation = ann.translation[converted]  # (M, 3) global box centres of the converted annotations
-    boxes = _lidar_boxes(translation, ann.size[converted], ann.rotation[converted], chain)
+    chain = SensorChain(keyframe.lidar, [keyframe.cameras[cam] for cam in CAMERAS])
+    rendered = [
+        _render_view(cam, keyframe.cameras[cam], xyz, pairs, weights, blocks, chain, config, buffers) for cam in CAMERAS
+    ]
+    views = [view for view, _, _ in rendered]
+    boxes, images = _box_geometry(
+        ann.translation[converted], ann.size[converted], ann.rotation[converted], chain.T_src_from_global,
+        [T for _, T, _ in rendered], views, config,
+    )  # fmt: skip
     boxes3d = np.concatenate(
         [boxes.centers, boxes.sizes, boxes.rotations, (cls[converted] + 1)[:, None].astype(np.float64)], axis=1
     )
     boxes2d: list[Box2D] = []
     culled = dict.fromkeys(CULL_REASONS, 0)
     decisions: list[tuple[str, int, bool, float]] = []
-    rendered = [
-        _render_view(cam, keyframe.cameras[cam], xyz, pairs, weights, blocks, chain, config, buffers) for cam in CAMERAS
-    ]
-    views = [view for view, _, _ in rendered]
     if len(converted) == 0:
         return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
-    images = _box_images(views, [T for _, T, _ in rendered], translation, boxes, config)
     for cam, (view, _, index), image in zip(CAMERAS, rendered, images):
         cam_boxes = _camera_boxes(view, image, boxes, xyz, index, len(pts), config, culled)
         if cam_boxes is None:
@@ -318,21 +338,10 @@ def _interpolation_plan(
 class _LidarBoxes:
     """The converted annotations' boxes in the keyframe's lidar frame, with what every camera reuses."""
 
-    R_global: np.ndarray  # (M, 3, 3) box rotations, global frame
     centers: np.ndarray  # (M, 3) lidar frame
     sizes: np.ndarray  # (M, 3) w l h
     rotations: np.ndarray  # (M, 4) quaternion wxyz, lidar frame
     test: tuple[np.ndarray, ...]  # `_box_test` of the lidar-frame boxes
-
-
-def _lidar_boxes(translation: np.ndarray, size: np.ndarray, rotation: np.ndarray, chain: SensorChain) -> _LidarBoxes:
-    """Global boxes (M, 3) centres, (M, 3) sizes, (M, 4) quaternions -> the lidar frame of `chain`'s source."""
-    T_lidar_from_global = chain.T_src_from_global
-    m = len(translation)
-    R_boxes = quaternion_to_matrix(rotation) if m else np.zeros((0, 3, 3))
-    centers_l = apply_transform(T_lidar_from_global, translation) if m else np.zeros((0, 3))
-    rot_l = matrix_to_quaternion(T_lidar_from_global[:3, :3][None] @ R_boxes) if m else np.zeros((0, 4))
-    return _LidarBoxes(R_boxes, centers_l, size, rot_l, _box_test(centers_l, size, rot_l))
 
 
 def _render_view(
@@ -379,30 +388,40 @@ class _BoxImage:
     near_z: np.ndarray  # (M,) nearest depth of the box's clipped outline (inf where behind)
 
 
-def _box_images(
-    views: list[CameraView],
-    T_cam_from_global: list[np.ndarray],
+def _box_geometry(
     translation: np.ndarray,
-    boxes: _LidarBoxes,
+    size: np.ndarray,
+    rotation: np.ndarray,
+    T_lidar_from_global: np.ndarray,
+    T_cam_from_global: list[np.ndarray],
+    views: list[CameraView],
     config: ConvertConfig,
-) -> list[_BoxImage]:
-    """Project the boxes (global centres `translation` (M, 3)) into every view at once; one `_BoxImage` each.
+) -> tuple[_LidarBoxes, list[_BoxImage]]:
+    """Global boxes (M, 3) centres, (M, 3) sizes, (M, 4) quaternions -> the keyframe's lidar frame, and their
+    projections into every view (one `_BoxImage` each; none if M = 0).
 
-    Boxes go global -> camera through each camera's own ego pose (the devkit / mmdetection3d recipe). The
-    cameras are stacked so that the element-wise geometry runs once for all of them; the products that go
-    through matmul stay per camera, so every value is the one a per-camera pass computes, bit for bit."""
-    c, m = len(views), len(translation)
-    R = np.stack([T[:3, :3] for T in T_cam_from_global])  # (C, 3, 3)
-    t = np.stack([T[:3, 3] for T in T_cam_from_global])
+    Boxes go global -> camera through each camera's own ego pose (the devkit / mmdetection3d recipe). The lidar
+    frame and the cameras are stacked so that the element-wise geometry runs once for all of them; the products
+    that go through matmul stay per frame, so every value is the one a pass per frame computes, bit for bit."""
+    m = len(translation)
+    if m == 0:
+        return _LidarBoxes(np.zeros((0, 3)), size, np.zeros((0, 4)), _box_test(np.zeros((0, 8, 3)), size)), []
+    frames = [T_lidar_from_global, *T_cam_from_global]
+    R = np.stack([T[:3, :3] for T in frames])  # (F, 3, 3): the lidar frame, then the cameras
+    t = np.stack([T[:3, 3] for T in frames])
     p = translation[None]
-    # apply_transform, for all cameras: the same element-wise operations in the same order
+    # apply_transform, for all frames: the same element-wise operations in the same order
     centers = (p[..., 0:1] * R[:, None, :, 0] + p[..., 1:2] * R[:, None, :, 1] + p[..., 2:3] * R[:, None, :, 2]) + t[
         :, None
     ]
-    rotations = matrix_to_quaternion(np.concatenate([Ri[None] @ boxes.R_global for Ri in R])).reshape(c, m, 4)
-    corners = box_corners(centers.reshape(-1, 3), np.tile(boxes.sizes, (c, 1)), rotations.reshape(-1, 4))
+    R_boxes = quaternion_to_matrix(rotation)
+    f = len(frames)
+    rotations = matrix_to_quaternion(np.concatenate([Ri[None] @ R_boxes for Ri in R])).reshape(f, m, 4)
+    corners = box_corners(centers.reshape(-1, 3), np.tile(size, (f, 1)), rotations.reshape(-1, 4)).reshape(f, m, 8, 3)
+    lidar = _LidarBoxes(centers[0], size, rotations[0], _box_test(corners[0], size))
+    c = f - 1
     outline, valid, outline_z = project_box_outline(
-        corners.reshape(c, m, 8, 3), np.stack([v.intrinsic for v in views]), config.box_mode
+        corners[1:], np.stack([v.intrinsic for v in views]), config.box_mode
     )
     k = outline.shape[2]
     widths = np.repeat([float(v.width) for v in views], m)
@@ -416,11 +435,12 @@ def _box_images(
     ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
     behind = ~valid.reshape(c * m, k).any(axis=1)
     near_z = np.where(valid, outline_z, np.inf).min(axis=2).reshape(-1)
-    return [
-        _BoxImage(centers[i], rotations[i], xyxy[i * m : (i + 1) * m], ok[i * m : (i + 1) * m],
+    images = [
+        _BoxImage(centers[i + 1], rotations[i + 1], xyxy[i * m : (i + 1) * m], ok[i * m : (i + 1) * m],
                   behind[i * m : (i + 1) * m], near_z[i * m : (i + 1) * m])
         for i in range(c)
     ]  # fmt: skip
+    return lidar, images
 
 
 @dataclass(frozen=True, eq=False)
@@ -507,9 +527,9 @@ def _kept_boxes(
     ]
 
 
-def _box_test(centers: np.ndarray, sizes: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The devkit's points-in-box test data for boxes (M, ...): corner 0, edge vectors, squared lengths, sphere."""
-    corners = box_corners(centers, sizes, rotations).reshape(-1, 8, 3)
+def _box_test(corners: np.ndarray, sizes: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The devkit's points-in-box test data for boxes with corners (M, 8, 3) (`box_corners`) and sizes (M, 3):
+    corner 0, edge vectors, squared lengths, bounding sphere."""
     p1 = corners[:, 0]
     axes = np.stack([corners[:, 4] - p1, corners[:, 1] - p1, corners[:, 3] - p1], axis=1)
     sq = np.einsum("mij,mij->mi", axes, axes)

@@ -4,6 +4,7 @@ and PIL, renderings made on the fly, the compressed sparse format."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 
@@ -34,7 +35,7 @@ from pointglip_data.convert.keyframe import (
 from pointglip_data.convert.render import read_rendering
 from pointglip_data.convert.sparse import FORMAT_1, encode_sparse
 from pointglip_data.convert.splat import splat_depth
-from pointglip_data.nuscenes import CAMERAS, open_dataset
+from pointglip_data.nuscenes import CAMERAS, open_dataset, transform_sensor_to_sensor
 
 
 def reference_splat(uv, depth, width, height, sx, sy, mode):
@@ -141,6 +142,30 @@ def test_block_bounds_of_arbitrary_pairs():
     for pairs in ((i0, i1, i2, i3), tuple(rng.integers(0, 300, (4, 77))), (i0[:1], i1[:1], i2[:1], i3[:1])):
         pairs = tuple(np.ascontiguousarray(p, dtype=np.int64) for p in pairs)
         assert_tight_block_bounds(xyz, rows, pairs, *block_bounds(xyz, rows, *pairs))
+
+
+def test_sensor_chain_gives_the_records_transforms_bit_for_bit(tiny_synth):
+    """The chain computes the cameras' transforms as stacks: each must be the matrix the records' own functions
+    give for that camera alone, bit for bit, for the dataset's poses and for poses drawn at random."""
+    rng = np.random.default_rng(7)
+    kf = next(iter(open_dataset(tiny_synth, "v1.0-synth").keyframes()))
+    cameras = [kf.cameras[cam] for cam in CAMERAS]
+
+    def shaken(data):  # the same record with a random ego pose
+        q = rng.normal(size=4)
+        pose = dataclasses.replace(data.ego_pose, rotation=q, translation=rng.normal(scale=500.0, size=3))
+        return dataclasses.replace(data, ego_pose=pose)
+
+    for src, dsts in ((kf.lidar, cameras), (shaken(kf.lidar), [shaken(d) for d in cameras])):
+        chain = SensorChain(src, dsts)
+        for dst in dsts:
+            T, T_from_global = chain.to(dst)
+            np.testing.assert_array_equal(T, transform_sensor_to_sensor(src, dst))
+            np.testing.assert_array_equal(T_from_global, dst.T_sensor_from_global)
+            lone = SensorChain(src).to(dst)  # not in the stack: computed when asked for
+            np.testing.assert_array_equal(lone[0], T)
+            np.testing.assert_array_equal(lone[1], T_from_global)
+        np.testing.assert_array_equal(chain.T_src_from_global, src.T_sensor_from_global)
 
 
 def test_block_culling_only_saves_work(tiny_synth):
