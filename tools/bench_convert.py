@@ -11,6 +11,8 @@ Measures, in one run:
               (the per-core figure) and the peak resident memory of a worker
 for one process and for 2 worker processes; `--baseline REV` runs the same compute and end-to-end jobs with the
 package as it was at git revision REV (extracted to a temporary folder, run in a subprocess), side by side;
+`paired` (with --baseline) times the compute of REV and of this tree in two processes that take turns, pass by
+pass, and reports the median of the per-pair ratios (the steadier figure where the machine's speed drifts);
 `dataset` converts a synthetic dataset of 200 keyframes end to end with the defaults and projects the time for
 nuScenes trainval (34,149 keyframes) on 1, 8 and 32 cores; the same job done the way a user would without this toolkit
 (nuscenes-devkit's map_pointcloud_to_image per camera plus a plain numpy 4x4 splat, no densification, run in
@@ -220,15 +222,22 @@ print(json.dumps(out))
 """
 
 
+def _extract(rev: str, dest: str) -> bool:
+    """The package as it was at git revision `rev`, extracted under `dest`; False (and git's message) if not."""
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "pointglip_data"], capture_output=True)
+    if archive.returncode:
+        print(archive.stderr.decode(), file=sys.stderr)
+        return False
+    subprocess.run(["tar", "-x", "-C", dest], input=archive.stdout, check=True)
+    return True
+
+
 def baseline_rates(rev: str, root: Path, version: str, repeat: int, fmt: str) -> tuple[dict, dict] | None:
     """Compute and end-to-end CPU seconds per keyframe (one process) of the package at git revision `rev` and of
     this working tree, run at the same time in two subprocesses so that both see the same machine load."""
     with tempfile.TemporaryDirectory() as tmp:
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "pointglip_data"], capture_output=True)
-        if archive.returncode:
-            print(archive.stderr.decode(), file=sys.stderr)
+        if not _extract(rev, tmp):
             return None
-        subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
         procs = [
             subprocess.Popen(
                 [sys.executable, "-c", BASELINE_SCRIPT, code, str(root), version, str(repeat), fmt],
@@ -244,6 +253,74 @@ def baseline_rates(rev: str, root: Path, version: str, repeat: int, fmt: str) ->
         return None
     before, after = (json.loads(o.strip().splitlines()[-1]) for o, _ in outs)
     return before, after
+
+
+PAIRED_WORKER = r"""
+import sys, time
+sys.path.insert(0, sys.argv[1])
+from pointglip_data.convert import ConvertConfig, class_map
+from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
+from pointglip_data.nuscenes import open_dataset
+reader = open_dataset(sys.argv[2], sys.argv[3])
+config = ConvertConfig()
+classes = class_map(config.classes, reader.category_names)
+kfs = list(reader.keyframes())
+lidars = [reader.load_lidar(kf.lidar) for kf in kfs]
+buffers = DepthBuffers()
+for kf, points in zip(kfs, lidars):  # compile or load the kernels, size the buffers
+    process_keyframe(kf, points, config, classes, buffers)
+print("ready", flush=True)
+reps = max(1, 20 // len(kfs))
+for _ in sys.stdin:
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        for kf, points in zip(kfs, lidars):
+            process_keyframe(kf, points, config, classes, buffers)
+    print((time.perf_counter() - t0) / (reps * len(kfs)), flush=True)
+"""
+
+
+def paired_rates(rev: str, root: Path, version: str, passes: int) -> dict | None:
+    """`process_keyframe` (defaults, lidar already read) of revision `rev` and of this working tree, in two
+    processes that take turns, `passes` passes over the keyframes each (the order alternates): on a machine whose
+    speed drifts within seconds, the ratio of two passes run back to back is steadier than either rate.
+    Returns the median seconds per keyframe of each and the median and quartiles of the per-pair ratios."""
+    with tempfile.TemporaryDirectory() as tmp:
+        if not _extract(rev, tmp):
+            return None
+        workers = [
+            subprocess.Popen(
+                [sys.executable, "-c", PAIRED_WORKER, code, str(root), version],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            for code in (tmp, str(ROOT))
+        ]
+        try:
+            if any(w.stdout is None or w.stdout.readline().strip() != "ready" for w in workers):
+                return None
+            times: tuple[list[float], list[float]] = ([], [])
+            for i in range(passes):
+                for k in (0, 1) if i % 2 == 0 else (1, 0):
+                    workers[k].stdin.write("go\n")  # type: ignore[union-attr]
+                    workers[k].stdin.flush()  # type: ignore[union-attr]
+                    times[k].append(float(workers[k].stdout.readline()))  # type: ignore[union-attr]
+        finally:
+            for w in workers:
+                if w.stdin:
+                    w.stdin.close()
+                w.wait()
+    ratios = sorted(b / a for b, a in zip(*times))
+    q = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else [ratios[0]] * 3
+    return {
+        "passes": passes,
+        "baseline_per_kf": statistics.median(times[0]),
+        "per_kf": statistics.median(times[1]),
+        "ratio_median": q[1],
+        "ratio_q1": q[0],
+        "ratio_q3": q[2],
+    }
 
 
 TRAINVAL_KEYFRAMES = 34_149
@@ -398,7 +475,7 @@ def devkit_rate(root: Path, version: str, python: str, repeat: int) -> dict | No
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-SECTIONS = ("baseline", "compute", "e2e", "devkit", "profile", "encoders", "dataset")
+SECTIONS = ("baseline", "paired", "compute", "e2e", "devkit", "profile", "encoders", "dataset")
 
 
 def _rate(r: dict | None, key: str = "wall_per_kf") -> str:
@@ -447,6 +524,15 @@ def main() -> None:
                         f"| {1 / after[key]:.1f} kf/s | {1 / before[key]:.1f} kf/s ({args.baseline}) "
                         f"| **{before[key] / after[key]:.1f}x** |"
                     )
+        if "paired" in sections and args.baseline:
+            pr = r["paired"] = paired_rates(args.baseline, root, version, max(10, 10 * args.repeat))
+            if pr:
+                print(
+                    f"| {name} | compute, K=5, 1 process, {pr['passes']} passes taking turns with {args.baseline} "
+                    f"| {1 / pr['per_kf']:.1f} kf/s | {1 / pr['baseline_per_kf']:.1f} kf/s ({args.baseline}) "
+                    f"| **{pr['ratio_median']:.2f}x** paired median (quartiles {pr['ratio_q1']:.2f}-"
+                    f"{pr['ratio_q3']:.2f}) |"
+                )
         if "compute" in sections:
             print(f"| {name} | compute, 1 process, K=5 | {_rate(c1)} wall, {_rate(c1, 'cpu_per_kf')} cpu | | |")
             print(f"| {name} | compute, 1 process, K=0 | {_rate(c0)} wall, {_rate(c0, 'cpu_per_kf')} cpu | | |")
