@@ -304,18 +304,14 @@ def process_keyframe(
     boxes3d = np.concatenate(
         [boxes.centers, boxes.sizes, boxes.rotations, (cls[converted] + 1)[:, None].astype(np.float64)], axis=1
     )
-    boxes2d: list[Box2D] = []
     culled = dict.fromkeys(CULL_REASONS, 0)
-    decisions: list[tuple[str, int, bool, float]] = []
-    if len(converted) == 0:
-        return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
-    for cam, (view, _, index), image in zip(CAMERAS, rendered, images):
-        cam_boxes = _camera_boxes(view, image, boxes, xyz, index, len(pts), config, culled)
-        if cam_boxes is None:
-            continue
-        rows = converted[cam_boxes.seen]
-        decisions += zip([cam] * len(rows), rows.tolist(), cam_boxes.kept.tolist(), cam_boxes.fractions.tolist())
-        boxes2d += _kept_boxes(cam, cam_boxes, rows, cls, view.intrinsic, boxes.sizes)
+    if images is None:  # no annotation of the converted classes
+        return KeyframeResult(keyframe, views, [], boxes3d, converted, culled, [])
+    seen = _measure_boxes(views, images, boxes, xyz, [index for _, _, index in rendered], len(pts), config, culled)
+    rows = converted[seen.box]
+    cams = [CAMERAS[c] for c in seen.camera.tolist()]
+    decisions = list(zip(cams, rows.tolist(), seen.kept.tolist(), seen.fractions.tolist()))
+    boxes2d = _kept_boxes(cams, seen, images, rows, cls, np.stack([v.intrinsic for v in views]), boxes.sizes)
     return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
 
 
@@ -377,15 +373,15 @@ def _render_view(
 
 
 @dataclass(frozen=True, eq=False)
-class _BoxImage:
-    """The converted boxes in one camera: camera-frame poses and their images, before measuring."""
+class _BoxImages:
+    """The converted boxes (M) in every camera (C), before measuring: camera-frame poses and their images."""
 
-    centers: np.ndarray  # (M, 3) camera frame
-    rotations: np.ndarray  # (M, 4) quaternion wxyz, camera frame
-    xyxy: np.ndarray  # (M, 4) pixels, image-clipped bounds
-    ok: np.ndarray  # (M,) bool: the image meets the frame with a positive area
-    behind: np.ndarray  # (M,) bool: no part of the box is in front of the camera
-    near_z: np.ndarray  # (M,) nearest depth of the box's clipped outline (inf where behind)
+    centers: np.ndarray  # (C, M, 3) camera frame
+    rotations: np.ndarray  # (C, M, 4) quaternion wxyz, camera frame
+    xyxy: np.ndarray  # (C, M, 4) pixels, image-clipped bounds
+    ok: np.ndarray  # (C, M) bool: the image meets the frame with a positive area
+    behind: np.ndarray  # (C, M) bool: no part of the box is in front of the camera
+    near_z: np.ndarray  # (C, M) nearest depth of the box's clipped outline (inf where behind)
 
 
 def _box_geometry(
@@ -396,16 +392,16 @@ def _box_geometry(
     T_cam_from_global: list[np.ndarray],
     views: list[CameraView],
     config: ConvertConfig,
-) -> tuple[_LidarBoxes, list[_BoxImage]]:
+) -> tuple[_LidarBoxes, _BoxImages | None]:
     """Global boxes (M, 3) centres, (M, 3) sizes, (M, 4) quaternions -> the keyframe's lidar frame, and their
-    projections into every view (one `_BoxImage` each; none if M = 0).
+    projections into every view (None if M = 0).
 
     Boxes go global -> camera through each camera's own ego pose (the devkit / mmdetection3d recipe). The lidar
     frame and the cameras are stacked so that the element-wise geometry runs once for all of them; the products
     that go through matmul stay per frame, so every value is the one a pass per frame computes, bit for bit."""
     m = len(translation)
     if m == 0:
-        return _LidarBoxes(np.zeros((0, 3)), size, np.zeros((0, 4)), _box_test(np.zeros((0, 8, 3)), size)), []
+        return _LidarBoxes(np.zeros((0, 3)), size, np.zeros((0, 4)), _box_test(np.zeros((0, 8, 3)), size)), None
     frames = [T_lidar_from_global, *T_cam_from_global]
     R = np.stack([T[:3, :3] for T in frames])  # (F, 3, 3): the lidar frame, then the cameras
     t = np.stack([T[:3, 3] for T in frames])
@@ -433,85 +429,93 @@ def _box_geometry(
         heights,
     )
     ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
-    behind = ~valid.reshape(c * m, k).any(axis=1)
-    near_z = np.where(valid, outline_z, np.inf).min(axis=2).reshape(-1)
-    images = [
-        _BoxImage(centers[i + 1], rotations[i + 1], xyxy[i * m : (i + 1) * m], ok[i * m : (i + 1) * m],
-                  behind[i * m : (i + 1) * m], near_z[i * m : (i + 1) * m])
-        for i in range(c)
-    ]  # fmt: skip
-    return lidar, images
+    behind = ~valid.any(axis=2)
+    near_z = np.where(valid, outline_z, np.inf).min(axis=2)
+    return lidar, _BoxImages(centers[1:], rotations[1:], xyxy.reshape(c, m, 4), ok.reshape(c, m), behind, near_z)
 
 
 @dataclass(frozen=True, eq=False)
-class _CameraBoxes:
-    """The converted boxes of one camera and the measurements of those whose image meets the frame (`seen`)."""
+class _SeenBoxes:
+    """The (camera, box) pairs whose image meets the frame, in camera order, and what was measured of each."""
 
-    centers: np.ndarray  # (M, 3) camera frame
-    rotations: np.ndarray  # (M, 4) quaternion wxyz, camera frame
-    xyxy: np.ndarray  # (M, 4) pixels
-    seen: np.ndarray  # (S,) rows into the M boxes
-    counts: np.ndarray  # (S,) lidar points in each seen box
+    camera: np.ndarray  # (S,) camera index (into CAMERAS)
+    box: np.ndarray  # (S,) row into the M converted boxes
+    counts: np.ndarray  # (S,) lidar points in the box that are in the camera's view
     fractions: np.ndarray  # (S,) estimated visible fraction
     kept: np.ndarray  # (S,) bool: passes --min-visibility and --min-points
 
 
-def _camera_boxes(
-    view: CameraView,
-    image: _BoxImage,
+def _measure_boxes(
+    views: list[CameraView],
+    images: _BoxImages,
     boxes: _LidarBoxes,
     xyz: np.ndarray,
-    index: np.ndarray,
+    indexes: list[np.ndarray],
     n_orig: int,
     config: ConvertConfig,
     culled: dict[str, int],
-) -> _CameraBoxes | None:
-    """Measure and cull the boxes of `view` (their `image` there); None if none is seen.
+) -> _SeenBoxes:
+    """Measure and cull the boxes seen in each view (`images`); add each culled box to its reason in `culled`.
 
-    Adds each culled box to its reason in `culled`. `index`: the point row of each projected point of the view;
-    rows below `n_orig` are original (not interpolated) points.
-    """
-    culled["behind_camera"] += int(image.behind.sum())
-    culled["outside_image"] += int((~image.behind & ~image.ok).sum())
-    seen = np.flatnonzero(image.ok)  # boxes whose image meets the frame: only these are measured
-    if len(seen) == 0:
-        return None
-    # `index` ascends (the kept original rows, then the new points' rows, which are >= n_orig): a prefix
-    in_view_orig = index[: np.searchsorted(index, n_orig)]
-    counts = count_points_in_boxes(xyz, *(a[seen] for a in boxes.test), in_view_orig)
-    fractions = visible_fractions(
-        view.uv,
-        view.depth,
-        np.ascontiguousarray(image.xyxy[seen]),
-        image.near_z[seen],
-        config.occlusion_margin,
-        np.ones(len(seen), dtype=np.bool_),
-    )
-    kept = (fractions >= config.min_visibility) & (counts >= config.min_points)
-    occluded = fractions < config.min_visibility
+    `indexes`: per view, the point row of each of its projected points; rows below `n_orig` are original (not
+    interpolated) points, and only those are counted in boxes."""
+    culled["behind_camera"] += int(images.behind.sum())
+    culled["outside_image"] += int((~images.behind & ~images.ok).sum())
+    camera, box = np.nonzero(images.ok)  # only boxes whose image meets the frame are measured
+    counts, fractions = [], []
+    for c, (view, index) in enumerate(zip(views, indexes)):
+        seen = box[camera == c]
+        if len(seen) == 0:
+            continue
+        # `index` ascends (the kept original rows, then the new points' rows, which are >= n_orig): a prefix
+        in_view_orig = index[: np.searchsorted(index, n_orig)]
+        counts.append(count_points_in_boxes(xyz, *(a[seen] for a in boxes.test), in_view_orig))
+        fractions.append(
+            visible_fractions(
+                view.uv,
+                view.depth,
+                np.ascontiguousarray(images.xyxy[c, seen]),
+                images.near_z[c, seen],
+                config.occlusion_margin,
+                np.ones(len(seen), dtype=np.bool_),
+            )
+        )
+    count = np.concatenate(counts) if counts else np.zeros(0, dtype=np.int64)
+    fraction = np.concatenate(fractions) if fractions else np.zeros(0)
+    kept = (fraction >= config.min_visibility) & (count >= config.min_points)
+    occluded = fraction < config.min_visibility
     culled["occluded"] += int(occluded.sum())
-    culled["too_few_points"] += int((~occluded & (counts < config.min_points)).sum())
-    return _CameraBoxes(image.centers, image.rotations, image.xyxy, seen, counts, fractions, kept)
+    culled["too_few_points"] += int((~occluded & (count < config.min_points)).sum())
+    return _SeenBoxes(camera, box, count, fraction, kept)
 
 
 def _kept_boxes(
-    cam: str, cb: _CameraBoxes, rows: np.ndarray, cls: np.ndarray, K: np.ndarray, sizes: np.ndarray
+    cams: list[str],
+    seen: _SeenBoxes,
+    images: _BoxImages,
+    rows: np.ndarray,
+    cls: np.ndarray,
+    intrinsics: np.ndarray,
+    sizes: np.ndarray,
 ) -> list[Box2D]:
-    """A Box2D for each kept box of camera `cam` (`rows`: the annotation row of each seen box)."""
-    kept = np.flatnonzero(cb.kept)
+    """A Box2D for each kept one of the `seen` boxes (`cams`: the camera name of each; `rows`: its annotation
+    row; `intrinsics`: (C, 3, 3) of the views)."""
+    kept = np.flatnonzero(seen.kept)
     if len(kept) == 0:
         return []
-    j = cb.seen[kept]
-    proj_c = apply_matrix(K, cb.centers[j])
+    c, j = seen.camera[kept], seen.box[kept]
+    centers = images.centers[c, j]
+    K = intrinsics[c]
+    # apply_matrix(K of each box's camera, centre): the same element-wise operations, one intrinsic per row
+    proj_c = centers[:, 0:1] * K[:, :, 0] + centers[:, 1:2] * K[:, :, 1] + centers[:, 2:3] * K[:, :, 2]
     front = proj_c[:, 2] > 0
     centers_2d = np.full((len(j), 2), np.nan)
     centers_2d[front] = proj_c[front, :2] / proj_c[front, 2:3]
-    boxes3d_cam = np.concatenate([cb.centers[j], sizes[j], cb.rotations[j]], axis=1)
-    xyxy = cb.xyxy[j]
-    row_of = rows[kept].tolist()
+    boxes3d_cam = np.concatenate([centers, sizes[j], images.rotations[c, j]], axis=1)
+    xyxy = images.xyxy[c, j]
     return [
         Box2D(
-            camera=cam,
+            camera=cams[s],
             annotation=row,
             class_index=int(cls[row]),
             xyxy=xyxy[n],
@@ -521,8 +525,14 @@ def _kept_boxes(
             center_2d=centers_2d[n],
             box3d_cam=boxes3d_cam[n],
         )
-        for n, (row, fraction, count, depth) in enumerate(
-            zip(row_of, cb.fractions[kept].tolist(), cb.counts[kept].tolist(), cb.centers[j, 2].tolist())
+        for n, (s, row, fraction, count, depth) in enumerate(
+            zip(
+                kept.tolist(),
+                rows[kept].tolist(),
+                seen.fractions[kept].tolist(),
+                seen.counts[kept].tolist(),
+                centers[:, 2].tolist(),
+            )
         )
     ]
 
