@@ -1075,29 +1075,72 @@ def ring_plan(xyz, groups, az, max_gap):  # noqa: ANN001, ANN201
     return order, order[p0], order[p1], order[p2], order[p3], point_box, pair_box
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _in_box(points, i, b, p1, axes, sq, centre, r2):  # noqa: ANN001, ANN202
+    """points[i] passes box b's bounding-sphere test and the devkit's corner-vector test."""
+    dx = points[i, 0] - centre[b, 0]
+    dy = points[i, 1] - centre[b, 1]
+    dz = points[i, 2] - centre[b, 2]
+    if dx * dx + dy * dy + dz * dz > r2:
+        return False
+    vx = points[i, 0] - p1[b, 0]
+    vy = points[i, 1] - p1[b, 1]
+    vz = points[i, 2] - p1[b, 2]
+    for e in range(3):
+        proj = axes[b, e, 0] * vx + axes[b, e, 1] * vy + axes[b, e, 2] * vz
+        if proj < 0.0 or proj > sq[b, e]:
+            return False
+    return True
+
+
+STRIPS_PER_POINT = 1 / 16  # points are bucketed into strips of x, about 16 points a strip
+
+
 @njit(cache=True, nogil=True)
 def count_points_in_boxes(points, p1, axes, sq, centre, radius, rows):  # noqa: ANN001, ANN201
-    """Per box: how many of points[rows] pass the devkit's corner-vector test (see geometry.points_in_boxes)."""
+    """Per box: how many of points[rows] pass the devkit's corner-vector test (see geometry.points_in_boxes).
+
+    The rows are bucketed into strips of x (a counting sort), so a box tests only the strips its bounding sphere
+    meets, widened by far more than the rounding of its x range: a superset of the points that can pass, each
+    tested exactly, so the counts are those of testing every point."""
     m = p1.shape[0]
+    n = rows.shape[0]
     counts = np.zeros(m, dtype=np.int64)
+    if m == 0 or n == 0:
+        return counts
+    lo = np.inf
+    hi = -np.inf
+    for ii in range(n):
+        x = points[rows[ii], 0]
+        lo = min(lo, x)
+        hi = max(hi, x)
+    ns = max(1, int(n * STRIPS_PER_POINT))
+    scale = ns / (hi - lo) if hi > lo else 0.0
+    start = np.zeros(ns + 1, dtype=np.int64)
+    for ii in range(n):
+        start[_bucket(points[rows[ii], 0], lo, scale, ns) + 1] += 1
+    for k in range(ns):
+        start[k + 1] += start[k]
+    fill = start[:ns].copy()
+    by_strip = np.empty(n, dtype=np.int64)
+    for ii in range(n):
+        k = _bucket(points[rows[ii], 0], lo, scale, ns)
+        by_strip[fill[k]] = rows[ii]
+        fill[k] += 1
     for b in range(m):
-        r2 = radius[b] * radius[b]
-        for ii in range(rows.shape[0]):
-            i = rows[ii]
-            dx = points[i, 0] - centre[b, 0]
-            dy = points[i, 1] - centre[b, 1]
-            dz = points[i, 2] - centre[b, 2]
-            if dx * dx + dy * dy + dz * dz > r2:
-                continue
-            vx = points[i, 0] - p1[b, 0]
-            vy = points[i, 1] - p1[b, 1]
-            vz = points[i, 2] - p1[b, 2]
-            inside = True
-            for e in range(3):
-                proj = axes[b, e, 0] * vx + axes[b, e, 1] * vy + axes[b, e, 2] * vz
-                if proj < 0.0 or proj > sq[b, e]:
-                    inside = False
-                    break
-            if inside:
+        r = radius[b]
+        pad = r + 1e-6 * (abs(centre[b, 0]) + r) + 1e-9
+        x_lo = centre[b, 0] - pad
+        x_hi = centre[b, 0] + pad
+        if np.isnan(x_lo) or np.isnan(x_hi):  # every point, as testing them all would (NaN compares false)
+            sa, sb = 0, ns - 1
+        elif x_hi < lo or x_lo > hi:
+            continue
+        else:
+            sa = _bucket(max(x_lo, lo), lo, scale, ns)
+            sb = _bucket(min(x_hi, hi), lo, scale, ns)
+        r2 = r * r
+        for ii in range(start[sa], start[sb + 1]):
+            if _in_box(points, by_strip[ii], b, p1, axes, sq, centre, r2):
                 counts[b] += 1
     return counts

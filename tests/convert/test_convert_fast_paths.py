@@ -23,10 +23,18 @@ from pointglip_data.convert.encode import (
     quantise_depth,
     render_depth,
 )
-from pointglip_data.convert.kernels import _box_outside, _view_halfspaces, block_bounds, project_densify, ring_order
+from pointglip_data.convert.kernels import (
+    _box_outside,
+    _view_halfspaces,
+    block_bounds,
+    count_points_in_boxes,
+    project_densify,
+    ring_order,
+)
 from pointglip_data.convert.keyframe import (
     DepthBuffers,
     SensorChain,
+    _box_test,
     _interpolation_plan,
     output_camera,
     prepare_points,
@@ -35,6 +43,7 @@ from pointglip_data.convert.keyframe import (
 from pointglip_data.convert.render import read_rendering
 from pointglip_data.convert.sparse import FORMAT_1, encode_sparse
 from pointglip_data.convert.splat import splat_depth
+from pointglip_data.geometry.boxes3d import box_corners
 from pointglip_data.nuscenes import CAMERAS, open_dataset, transform_sensor_to_sensor
 
 
@@ -142,6 +151,34 @@ def test_block_bounds_of_arbitrary_pairs():
     for pairs in ((i0, i1, i2, i3), tuple(rng.integers(0, 300, (4, 77))), (i0[:1], i1[:1], i2[:1], i3[:1])):
         pairs = tuple(np.ascontiguousarray(p, dtype=np.int64) for p in pairs)
         assert_tight_block_bounds(xyz, rows, pairs, *block_bounds(xyz, rows, *pairs))
+
+
+def test_points_in_boxes_by_strips_counts_every_point_that_passes():
+    """The count buckets points into strips of x and tests only those a box's sphere meets: it must count
+    exactly what testing every point gives, with ties in x, points on a line, empty inputs and a NaN box."""
+    rng = np.random.default_rng(0)
+    for trial in range(120):
+        n, m = int(rng.integers(0, 2000)), int(rng.integers(0, 30))
+        xyz = rng.normal(scale=rng.choice([0.5, 20.0, 80.0]), size=(n, 3))
+        if trial % 7 == 0 and n:
+            xyz[:, 0] = rng.choice([0.0, 1.0, 2.5], n)  # many points at the same x
+        centres = rng.normal(scale=20.0, size=(m, 3))
+        if m and n:
+            centres[: m // 3] = xyz[rng.integers(0, n, m // 3)]  # boxes around points
+        sizes = rng.uniform(0.1, 8.0, (m, 3))
+        test = _box_test(box_corners(centres, sizes, rng.normal(size=(m, 4))).reshape(-1, 8, 3), sizes)
+        if m > 2 and trial % 5 == 0:
+            test[3][1] = np.nan  # a NaN sphere: every point goes to the box test
+        rows = np.sort(rng.choice(n, int(rng.integers(0, n + 1)), replace=False)) if n else np.zeros(0, np.int64)
+        rows = rows.astype(np.int64)
+        p1, axes, sq, centre, radius = test
+        want = np.zeros(m, dtype=np.int64)
+        for b in range(m):
+            d = xyz[rows] - centre[b]
+            near = ~((d * d).sum(axis=1) > radius[b] * radius[b])
+            proj = np.einsum("ej,nj->ne", axes[b], xyz[rows] - p1[b])
+            want[b] = (near & ~((proj < 0.0) | (proj > sq[b])).any(axis=1)).sum()
+        np.testing.assert_array_equal(count_points_in_boxes(xyz, *test, rows), want)
 
 
 def test_sensor_chain_gives_the_records_transforms_bit_for_bit(tiny_synth):
