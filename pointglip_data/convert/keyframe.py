@@ -186,12 +186,12 @@ class SensorChain:
     bits are those of one camera at a time); any other camera is computed when asked for."""
 
     def __init__(self, src: SensorData, dsts: Sequence[SensorData] = ()) -> None:
+        self._src = src
         C, _ = _calibration(src)
         poses = [src.ego_pose, *(d.ego_pose for d in dsts)]
         # EgoPose.T_global_from_ego of every pose, as one stack
         Es = make_transform(np.stack([p.rotation for p in poses]), np.stack([p.translation for p in poses]))
         E = Es[0]
-        self._E, self._C = E, C
         self.T_src_from_global = invert_transform(E @ C)
         self._to: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         if dsts:
@@ -206,12 +206,9 @@ class SensorChain:
     def to(self, dst: SensorData) -> tuple[np.ndarray, np.ndarray]:
         """(T_dst_from_src, T_dst_from_global), 4x4 float64."""
         hit = self._to.get(dst.token)
-        if hit is not None:
-            return hit
-        C, C_inv = _calibration(dst)
-        E = dst.ego_pose.T_global_from_ego
-        T = C_inv @ invert_transform(E) @ self._E @ self._C
-        return T, invert_transform(E @ C)
+        if hit is None:  # a camera not given at construction: a stack of one, the same arithmetic
+            hit = self._to[dst.token] = SensorChain(self._src, [dst])._to[dst.token]
+        return hit
 
 
 class DepthBuffers:
