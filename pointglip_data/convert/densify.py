@@ -7,6 +7,7 @@ ring, and optionally a sweep index); none of them loops over points in Python.
 from __future__ import annotations
 
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -64,23 +65,43 @@ def catmull_rom_weights(k: int) -> np.ndarray:
 
 def ring_pair_indices(points: np.ndarray, groups: np.ndarray, max_gap: float) -> tuple[np.ndarray, ...]:
     """Rows (i0, i1, i2, i3) of `points` controlling each Catmull-Rom segment that `densify_rings` would fill."""
-    return ring_neighbours(points, groups, max_gap)[1]
+    plan = ring_neighbours(points, groups, max_gap)
+    return tuple(plan.order[p] for p in plan.pairs)
 
 
-def ring_neighbours(
-    points: np.ndarray, groups: np.ndarray, max_gap: float
-) -> tuple[np.ndarray, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray]]:
-    """(every row of `points` (N, >= 3; x, y, z first) in ring order: by group, then azimuth;
-    `ring_pair_indices`; the bounds of blocks of points and of pairs in that order, as `kernels.block_bounds`
-    gives them)."""
+@dataclass(frozen=True, eq=False)
+class RingPlan:
+    """A keyframe's points in ring order (by group, then azimuth) and the gaps to densify, as the projection
+    (`kernels.project_densify`) takes them."""
+
+    order: np.ndarray  # (N,) int64: the row of the keyframe's points at each ring position
+    positions: np.ndarray  # (N,) int64: the ring position of each row (order's inverse)
+    points: np.ndarray  # (N, 3) float64 x, y, z in ring order, lidar frame, metres
+    pairs: tuple[np.ndarray, ...]  # (i0, i1, i2, i3), (P,) int64 each: ring positions of each gap's control points
+    point_box: np.ndarray  # `kernels.block_bounds` of blocks of consecutive points
+    pair_box: np.ndarray  # `kernels.block_bounds` of blocks of consecutive pairs
+
+    @classmethod
+    def unsorted(cls, xyz: np.ndarray) -> RingPlan:
+        """The points in their own order, with no gaps: what the projection takes when nothing is densified."""
+        from pointglip_data.convert.kernels import block_bounds
+
+        rows = np.arange(len(xyz))
+        none = np.zeros(0, np.int64)
+        return cls(rows, rows, xyz, (none, none, none, none), *block_bounds(xyz, rows, none, none, none, none))
+
+
+def ring_neighbours(points: np.ndarray, groups: np.ndarray, max_gap: float) -> RingPlan:
+    """The `RingPlan` of `points` (N, >= 3; x, y, z first) with ring groups (N,): the gaps `densify_rings`
+    fills."""
     from pointglip_data.convert.kernels import ring_plan
 
     xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
     az = np.arctan2(xyz[:, 1], xyz[:, 0])  # numpy's arctan2 (the compiled one may differ in the last bit)
-    order, i0, i1, i2, i3, point_box, pair_box = ring_plan(
+    order, positions, ring_xyz, i0, i1, i2, i3, point_box, pair_box = ring_plan(
         xyz, np.ascontiguousarray(groups, dtype=np.int64), az, float(max_gap)
     )
-    return order, (i0, i1, i2, i3), (point_box, pair_box)
+    return RingPlan(order, positions, ring_xyz, (i0, i1, i2, i3), point_box, pair_box)
 
 
 def densify_rings(points: np.ndarray, groups: np.ndarray, k: int, max_gap: float) -> np.ndarray:

@@ -562,7 +562,7 @@ def project_densify(
     uv_q,
     depth_q,
     max_depth,
-    rows,
+    positions,
     point_box,
     pair_box,
     scratch,
@@ -581,8 +581,11 @@ def project_densify(
     new points get row index N + pair * k + j. The outputs are views of the working memory (`scratch` and
     `iscratch` when they are large enough), not copies.
 
-    `rows`, `point_box`, `pair_box`: blocks of the points and of the pairs with their bounds (`block_bounds`,
-    point blocks over `rows`); blocks wholly outside the view are skipped, which changes only the work done.
+    The points are in ring order (`ring_plan`: consecutive points are an arc of a ring, and so are the control
+    points of consecutive pairs, which the pairs then read in sequence) and i0..i3 index them; `positions` (N,)
+    is the position in `points` of each row of the keyframe's points: rows are what the outputs number and order
+    the original points by. `point_box`, `pair_box`: blocks of consecutive points and of consecutive pairs with
+    their bounds (`block_bounds`); blocks wholly outside the view are skipped, which changes only the work done.
     """
     n = points.shape[0]
     k = W.shape[0]
@@ -614,15 +617,16 @@ def project_densify(
         if _box_outside(point_box[b], H, False):
             continue
         for j in range(b * POINT_BLOCK, min((b + 1) * POINT_BLOCK, n)):
-            _to_camera(points, rows[j], R, t, K, width, margin_x, pc, lim)
-            ready[rows[j]] = 1
+            _to_camera(points, j, R, t, K, width, margin_x, pc, lim)
+            ready[j] = 1
     for q in range(n):  # the original points in row order
-        if ready[q] == 0:
+        j = positions[q]
+        if ready[j] == 0:
             continue
-        zc = pc[q, 2]
+        zc = pc[j, 2]
         if min_depth <= zc < max_depth:
             m = _emit(
-                pc[q, 0], pc[q, 1], zc, q, K, width, height, margin_x, margin_y, uv_q, depth_q, out_uv, out_d,
+                pc[j, 0], pc[j, 1], zc, q, K, width, height, margin_x, margin_y, uv_q, depth_q, out_uv, out_d,
                 out_i, m,
             )  # fmt: skip
     # A Catmull-Rom point's margin is the same combination of its control points' margins; with weights summing
@@ -685,7 +689,7 @@ def project_densify_splat_into(
     uv_q,
     depth_q,
     max_depth,
-    rows,
+    positions,
     point_box,
     pair_box,
     acc,
@@ -694,13 +698,13 @@ def project_densify_splat_into(
     scratch,
     iscratch,
 ):  # noqa: ANN001, ANN201, PLR0913
-    """`project_densify` (with the blocks `rows`, `point_box`, `pair_box` of `block_bounds` and the working
-    memory `scratch`, `iscratch`), then `splat_into` the map `out` (H * W float32 zeros) with the accumulator
+    """`project_densify` (points in ring order with their `positions`, the blocks `point_box`, `pair_box` of
+    `block_bounds` and the working memory `scratch`, `iscratch`), then `splat_into` the map `out` (H * W float32 zeros) with the accumulator
     `acc` and the tile list `tiles` (see `splat_into`). Returns uv, depth, row index (as `project_densify`) and
     the number of tiles written (tiles[:n])."""
     uv, d, idx = project_densify(
         points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, uv_q, depth_q, max_depth,
-        rows, point_box, pair_box, scratch, iscratch,
+        positions, point_box, pair_box, scratch, iscratch,
     )  # fmt: skip
     nt = splat_into(uv[:, 0], uv[:, 1], d, width, height, sx, sy, mode, acc, tiles, out)
     return uv, d, idx, nt
@@ -1039,19 +1043,24 @@ def ring_pairs(r, a, g, nominal, max_gap):  # noqa: ANN001, ANN201
 
 @njit(cache=True, nogil=True)
 def ring_plan(xyz, groups, az, max_gap):  # noqa: ANN001, ANN201
-    """`ring_pairs` for points xyz (N, 3) with ring groups (N,) int64 and azimuths az (N,): (the rows in ring
-    order (`ring_order`), the rows i0, i1, i2, i3 of every bridged pair, and `block_bounds` of the points in
-    ring order and of the pairs). Sorts by (group, azimuth), takes the rings' nominal step as the median of the
-    positive steps within rings and maps the pairs back to rows, all in one compiled pass (`densify`); the
-    bounds come from the points gathered in ring order, so they read memory in sequence."""
+    """`ring_pairs` for points xyz (N, 3) with ring groups (N,) int64 and azimuths az (N,), in ring order: (the
+    row at each ring position (`ring_order`), the ring position of each row, the points in ring order (N, 3),
+    the ring positions i0, i1, i2, i3 of every bridged pair, and `block_bounds` of the points in ring order and
+    of the pairs). Sorts by (group, azimuth), takes the rings' nominal step as the median of the positive steps
+    within rings, all in one compiled pass (`densify`).
+
+    The projection reads the points in ring order (`project_densify`): a pair's control points are neighbours
+    there, where in the file's order a ring's consecutive returns are a whole firing of every ring apart."""
     n = xyz.shape[0]
     order = ring_order(groups, az)
+    positions = np.empty(n, dtype=np.int64)
     g = np.empty(n, dtype=np.int64)
     a = np.empty(n, dtype=np.float64)
     r = np.empty(n, dtype=np.float64)
     xs = np.empty((n, 3), dtype=np.float64)
     for s in range(n):
         i = order[s]
+        positions[i] = s
         g[s] = groups[i]
         a[s] = az[i]
         x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
@@ -1072,7 +1081,7 @@ def ring_plan(xyz, groups, az, max_gap):  # noqa: ANN001, ANN201
         nominal = np.median(steps[:m])  # the rings' typical angular step, robust to gaps
         p0, p1, p2, p3 = ring_pairs(r, a, g, nominal, max_gap)
     point_box, pair_box = block_bounds(xs, np.arange(n), p0, p1, p2, p3)
-    return order, order[p0], order[p1], order[p2], order[p3], point_box, pair_box
+    return order, positions, xs, p0, p1, p2, p3, point_box, pair_box
 
 
 @njit(cache=True, nogil=True, inline="always")

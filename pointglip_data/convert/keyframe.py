@@ -14,6 +14,7 @@ import numpy as np
 from pointglip_data.convert.classes import ClassMap
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.densify import (
+    RingPlan,
     cap_points,
     catmull_rom_weights,
     densify_rings,
@@ -24,7 +25,6 @@ from pointglip_data.convert.densify import (
 )
 from pointglip_data.convert.kernels import (
     accumulator_size,
-    block_bounds,
     clean_points,
     clear_tiles_not_in,
     count_points_in_boxes,
@@ -285,14 +285,12 @@ def process_keyframe(
     if len(pts) == 0:
         raise DatasetFormatError(f"{keyframe.path(keyframe.lidar)}: empty lidar sweep (sample {keyframe.token})")
     xyz = np.ascontiguousarray(pts[:, :3])
-    pairs, weights, blocks = _interpolation_plan(xyz, pts, config)
+    plan, weights = _interpolation_plan(xyz, pts, config)
     ann = keyframe.annotations
     cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
     converted = np.flatnonzero(cls >= 0)
     chain = SensorChain(keyframe.lidar, [keyframe.cameras[cam] for cam in CAMERAS])
-    rendered = [
-        _render_view(cam, keyframe.cameras[cam], xyz, pairs, weights, blocks, chain, config, buffers) for cam in CAMERAS
-    ]
+    rendered = [_render_view(cam, keyframe.cameras[cam], plan, weights, chain, config, buffers) for cam in CAMERAS]
     views = [view for view, _, _ in rendered]
     boxes, images = _box_geometry(
         ann.translation[converted], ann.size[converted], ann.rotation[converted], chain.T_src_from_global,
@@ -312,19 +310,13 @@ def process_keyframe(
     return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
 
 
-def _interpolation_plan(
-    xyz: np.ndarray, pts: np.ndarray, config: ConvertConfig
-) -> tuple[tuple[np.ndarray, ...], np.ndarray, tuple[np.ndarray, ...]]:
-    """(the four ring-neighbour index arrays of each interpolated gap, Catmull-Rom weights (k, 4), the blocks
-    `project_densify` culls by: rows in ring order (in row order if k = 0) and `block_bounds`); no gaps if
-    k = 0. `xyz`: pts[:, :3], contiguous."""
+def _interpolation_plan(xyz: np.ndarray, pts: np.ndarray, config: ConvertConfig) -> tuple[RingPlan, np.ndarray]:
+    """(the points in ring order with the gaps to interpolate (`RingPlan`), Catmull-Rom weights (k, 4)); the
+    points in their own order and no gaps if k = 0. `xyz`: pts[:, :3], contiguous."""
     k = config.interp_points
     if k == 0:
-        none = np.zeros(0, np.int64)
-        rows = np.arange(len(pts))
-        return (none, none, none, none), np.zeros((0, 4)), (rows, *block_bounds(xyz, rows, none, none, none, none))
-    rows, pairs, bounds = ring_neighbours(xyz, ring_groups(pts), config.max_gap)
-    return pairs, catmull_rom_weights(k), (rows, *bounds)
+        return RingPlan.unsorted(xyz), np.zeros((0, 4))
+    return ring_neighbours(xyz, ring_groups(pts), config.max_gap), catmull_rom_weights(k)
 
 
 @dataclass(frozen=True, eq=False)
@@ -340,16 +332,14 @@ class _LidarBoxes:
 def _render_view(
     cam: str,
     data: SensorData,
-    xyz: np.ndarray,
-    pairs: tuple[np.ndarray, ...],
+    plan: RingPlan,
     weights: np.ndarray,
-    blocks: tuple[np.ndarray, np.ndarray, np.ndarray],
     chain: SensorChain,
     config: ConvertConfig,
     buffers: DepthBuffers,
 ) -> tuple[CameraView, np.ndarray, np.ndarray]:
-    """Project, densify and splat the lidar points `xyz` (N, 3) into camera `cam` (`blocks`: the rows in
-    ring order and their `block_bounds`).
+    """Project, densify and splat the lidar points of `plan` (in ring order, with the gaps to interpolate with
+    `weights`) into camera `cam`.
 
     Returns (the view, T_cam_from_global (4, 4), the point row of each projected point (n,): rows >= N are
     interpolated points).
@@ -358,11 +348,13 @@ def _render_view(
     T, T_cam_from_global = chain.to(data)
     depth_map = buffers.depth_map(cam, height, width)
     acc, tiles = buffers.accumulator(width, height)
-    work = buffers.working_memory(cam, len(xyz), len(xyz) + len(weights) * len(pairs[1]))
+    n = len(plan.points)
+    work = buffers.working_memory(cam, n, n + len(weights) * len(plan.pairs[1]))
     uv, depth, index, n_tiles = project_densify_splat_into(
-        xyz, *pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K, config.min_depth, width, height,
-        config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y, MODES[config.splat],
-        1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, *blocks, acc, tiles, depth_map.reshape(-1), *work,
+        plan.points, *plan.pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K,
+        config.min_depth, width, height, config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y,
+        MODES[config.splat], 1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, plan.positions, plan.point_box,
+        plan.pair_box, acc, tiles, depth_map.reshape(-1), *work,
     )  # fmt: skip
     written = tiles[:n_tiles].copy()
     buffers.written(cam, written)

@@ -214,9 +214,13 @@ def test_block_culling_only_saves_work(tiny_synth):
     for kf in list(reader.keyframes())[:2]:
         pts = prepare_points(reader.load_lidar(kf.lidar), config, kf.token)
         xyz = np.ascontiguousarray(pts[:, :3])
-        pairs, weights, (rows, point_box, pair_box) = _interpolation_plan(xyz, pts, config)
-        assert np.array_equal(np.sort(rows), np.arange(len(xyz)))
-        assert_tight_block_bounds(xyz, rows, pairs, point_box, pair_box)
+        plan, weights = _interpolation_plan(xyz, pts, config)
+        assert np.array_equal(np.sort(plan.order), np.arange(len(xyz)))
+        np.testing.assert_array_equal(plan.positions[plan.order], np.arange(len(xyz)))
+        np.testing.assert_array_equal(plan.points, xyz[plan.order])
+        pairs, point_box, pair_box = plan.pairs, plan.point_box, plan.pair_box
+        consecutive = np.arange(len(xyz))
+        assert_tight_block_bounds(plan.points, consecutive, pairs, point_box, pair_box)
         open_points = np.tile([1.0, 0.0, -1e6, -1e6, -1e6, 1e6, 1e6, 1e6], (len(point_box), 1))
         open_pairs = np.tile([1.0, 0.0, -1e6, -1e6, -1e6, 1e6, 1e6, 1e6], (len(pair_box), 1))
         chain = SensorChain(kf.lidar)
@@ -228,7 +232,8 @@ def test_block_culling_only_saves_work(tiny_synth):
             for R in turns:
                 R = np.ascontiguousarray(R)
                 t = np.ascontiguousarray(T[:3, 3])
-                common = (xyz, *pairs, weights, R, t, K, 1.0, width, height, 3.0, 3.0, 32.0, 256.0, 255.99, rows)
+                common = (plan.points, *pairs, weights, R, t, K, 1.0, width, height, 3.0, 3.0, 32.0, 256.0, 255.99)
+                common = (*common, plan.positions)
                 scratch = (np.empty(0), np.empty(0, dtype=np.int64))
                 got = project_densify(*common, point_box, pair_box, *scratch)
                 want = project_densify(*common, open_points, open_pairs, *scratch)
@@ -237,7 +242,7 @@ def test_block_culling_only_saves_work(tiny_synth):
                 H = _view_halfspaces(R, t, K, width, height, 3.0, 3.0, 1.0, 255.99)
                 culled += sum(_box_outside(box, H, True) for box in pair_box)
         assert culled > 0  # blocks were skipped: the comparison tested the culling
-        assert len(block_bounds(xyz, rows, *pairs)[0]) == len(point_box)
+        assert len(block_bounds(plan.points, consecutive, *pairs)[0]) == len(point_box)
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (7, 3), (37, 53), (225, 400)])
