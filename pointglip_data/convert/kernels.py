@@ -259,12 +259,19 @@ def clear_tiles_not_in(out, old, new, width):  # noqa: ANN001, ANN201
 @njit(cache=True, nogil=True)
 def _band_order(u, v, width, height, sx, sy, band):  # noqa: ANN001, ANN202
     """The points of each band of `band` image rows that their windows meet, in input order: (start (B + 1,),
-    order) with band b's points order[start[b]:start[b + 1]]; points whose window misses the image are in none."""
+    order) with band b's points order[start[b]:start[b + 1]]; points whose window misses the image are in none.
+
+    Consecutive points are mostly neighbours on a ring, in the same band: the count and the fill position of
+    the current band are kept in a register while the band stays the same (incrementing start[b] and fill[b]
+    point after point makes each wait for the previous one's store), and only a window's further bands (one
+    that crosses a band's edge) go through memory."""
     n = u.shape[0]
     nb = (height + band - 1) // band
     first = np.empty(n, dtype=np.int32)
     last = np.empty(n, dtype=np.int32)
     start = np.zeros(nb + 1, dtype=np.int64)
+    cur = 0  # the band whose count is `run`, not yet added to start[cur + 1]
+    run = 0
     for i in range(n):
         x0 = int(np.floor(u[i] - sx / 2.0 + 0.5))
         y0 = int(np.floor(v[i] - sy / 2.0 + 0.5))
@@ -275,19 +282,39 @@ def _band_order(u, v, width, height, sx, sy, band):  # noqa: ANN001, ANN202
             last[i] = -1
             continue
         if band == BAND_ROWS:  # a constant divisor is a shift; a variable one costs tens of cycles a point
-            first[i] = ya // BAND_ROWS
-            last[i] = (yb - 1) // BAND_ROWS
+            f = ya // BAND_ROWS
+            e = (yb - 1) // BAND_ROWS
         else:
-            first[i] = ya // band
-            last[i] = (yb - 1) // band
-        for b in range(first[i], last[i] + 1):
+            f = ya // band
+            e = (yb - 1) // band
+        first[i] = f
+        last[i] = e
+        if f != cur:
+            start[cur + 1] += run
+            cur = f
+            run = 0
+        run += 1
+        for b in range(f + 1, e + 1):
             start[b + 1] += 1
+    start[cur + 1] += run
     for b in range(nb):
         start[b + 1] += start[b]
     fill = start[:nb].copy()
     order = np.empty(start[nb], dtype=np.int32)
+    cur = 0
+    at = fill[0]  # fill[cur], kept here
     for i in range(n):
-        for b in range(first[i], last[i] + 1):
+        f = first[i]
+        e = last[i]
+        if e < f:
+            continue
+        if f != cur:
+            fill[cur] = at
+            cur = f
+            at = fill[f]
+        order[at] = i
+        at += 1
+        for b in range(f + 1, e + 1):
             order[fill[b]] = i
             fill[b] += 1
     return start, order

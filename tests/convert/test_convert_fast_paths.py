@@ -24,6 +24,7 @@ from pointglip_data.convert.encode import (
     render_depth,
 )
 from pointglip_data.convert.kernels import (
+    _band_order,
     _box_outside,
     _view_halfspaces,
     block_bounds,
@@ -84,6 +85,29 @@ def test_splat_equals_its_definition_bit_for_bit(mode, size, on_grid):
     got = splat_depth(uv, depth, width, height, *size, mode=mode)
     want = reference_splat(uv, depth, width, height, *size, mode)
     np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("band", [32, 7, 1])
+@pytest.mark.parametrize("size", [(4, 4), (3, 9)])
+def test_band_order_lists_the_points_of_each_band_in_input_order(band, size):
+    """Each band of rows lists every point whose window meets it, in input order: points in runs along a row
+    (as rings give them), windows crossing bands' edges and the image's, points off the image."""
+    rng = np.random.default_rng(band)
+    width, height = 64, 100
+    runs = [np.linspace(rng.uniform(-10, 74), rng.uniform(-10, 74), rng.integers(1, 40)) for _ in range(60)]
+    u = np.concatenate(runs)
+    v = np.concatenate([np.full(len(r), rng.uniform(-10, 110)) + rng.normal(0, 0.3, len(r)) for r in runs])
+    u, v = np.concatenate([u, rng.uniform(-10, 74, 300)]), np.concatenate([v, rng.uniform(-10, 110, 300)])
+    sx, sy = size
+    start, order = _band_order(u, v, width, height, sx, sy, band)
+    x0, y0 = np.floor(u - sx / 2 + 0.5).astype(int), np.floor(v - sy / 2 + 0.5).astype(int)
+    in_image = (x0 < width) & (x0 + sx > 0)
+    nb = (height + band - 1) // band
+    assert len(start) == nb + 1
+    for b in range(nb):
+        lo, hi = b * band, min((b + 1) * band, height)
+        meets = in_image & (y0 < hi) & (y0 + sy > lo)
+        np.testing.assert_array_equal(order[start[b] : start[b + 1]], np.flatnonzero(meets))
 
 
 def test_reused_buffers_give_the_maps_of_fresh_ones(tiny_synth):
