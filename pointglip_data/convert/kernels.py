@@ -8,7 +8,9 @@ pixels and the arrays are small (three columns) or scattered (pixel windows).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 WEIGHTED, ZBUFFER = 0, 1
 
@@ -19,9 +21,10 @@ TILE = 32  # pixels per row tile: the splat marks the tiles it writes, and finis
 
 @njit(cache=True, nogil=True, inline="always")
 def _mark(lit, r, x0, sx, width):  # noqa: ANN001, ANN202
-    """Mark the tiles of band row `r` that the window columns [x0, x0 + sx) meet within the image."""
+    """Mark the tiles of band row `r` that the window columns [x0, x0 + sx) meet within the image (`lit`:
+    (tiles per row, band rows) uint8, a tile's rows adjacent)."""
     for t in range(max(x0, 0) // TILE, (min(x0 + sx, width) - 1) // TILE + 1):
-        lit[r, t] = 1
+        lit[t, r] = 1
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -127,38 +130,70 @@ def _splat_band(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_h
         _splat_point(acc_w, acc_d, lit, wx, u[i], v[i], depth[i], width, y_lo, y_hi, sx, sy, mode)
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _add_row4(acc_w, acc_d, flat_lit, flat_table, k, tj, df, lit_at0, lit_at1):  # noqa: ANN001, ANN202
-    """One window row of the 4 x 4 splat: four table weights `flat_table[tj:tj + 4]` into acc_w[k:k + 4] and
-    times `df` into acc_d, and the row's tiles marked (unsigned indices; each row loaded before it is stored)."""
-    c1, c2, c3 = np.uint64(1), np.uint64(2), np.uint64(3)
-    flat_lit[lit_at0] = 1
-    flat_lit[lit_at1] = 1
-    w0, w1, w2, w3 = flat_table[tj], flat_table[tj + c1], flat_table[tj + c2], flat_table[tj + c3]
-    a0, a1, a2, a3 = acc_w[k], acc_w[k + c1], acc_w[k + c2], acc_w[k + c3]
-    b0, b1, b2, b3 = acc_d[k], acc_d[k + c1], acc_d[k + c2], acc_d[k + c3]
-    acc_w[k] = a0 + w0
-    acc_w[k + c1] = a1 + w1
-    acc_w[k + c2] = a2 + w2
-    acc_w[k + c3] = a3 + w3
-    acc_d[k] = b0 + w0 * df
-    acc_d[k + c1] = b1 + w1 * df
-    acc_d[k + c2] = b2 + w2 * df
-    acc_d[k + c3] = b3 + w3 * df
+def _float32_vectors(*arrays: types.Type) -> bool:
+    return all(isinstance(a, types.Array) and a.dtype == types.float32 and a.ndim == 1 for a in arrays)
+
+
+@intrinsic
+def _add_4_lanes(typingctx, acc_w, acc_d, table, k, tj, df):  # noqa: ANN001, ANN202, ARG001
+    """acc_w[k:k + 4] += table[tj:tj + 4] and acc_d[k:k + 4] += table[tj:tj + 4] * df (float32 1-D arrays,
+    unsigned k and tj, float32 df), each as one 4-lane load, multiply, add and store.
+
+    Every lane is the same IEEE multiply and add as scalar statements would be, in the same order (no fused
+    multiply-add), so the sums are bit for bit theirs. Written out because numba builds with LLVM's SLP
+    vectoriser off (it miscompiled code in LLVM 14), which leaves each of a point's 32 updates a scalar one."""
+    if not _float32_vectors(acc_w, acc_d, table) or df != types.float32:
+        return None
+    sig = types.void(acc_w, acc_d, table, k, tj, df)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+        lanes = ir.VectorType(ir.FloatType(), 4)
+
+        def at(array_type, array, index):  # noqa: ANN001, ANN202
+            data = context.make_array(array_type)(context, builder, array).data
+            return builder.bitcast(builder.gep(data, [index], inbounds=True), lanes.as_pointer())
+
+        w_at, d_at, t_at = (at(t, a, i) for t, a, i in zip(signature.args, args, (args[3], args[3], args[4])))
+        weights = builder.load(t_at, align=4)
+        depth = builder.insert_element(ir.Constant(lanes, ir.Undefined), args[5], ir.IntType(32)(0))
+        depth = builder.shuffle_vector(depth, depth, ir.Constant(ir.VectorType(ir.IntType(32), 4), [0, 0, 0, 0]))
+        w_sum = builder.fadd(builder.load(w_at, align=4), weights)
+        d_sum = builder.fadd(builder.load(d_at, align=4), builder.fmul(weights, depth))
+        builder.store(w_sum, w_at, align=4)
+        builder.store(d_sum, d_at, align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _mark_4_rows(typingctx, flat_lit, at):  # noqa: ANN001, ANN202, ARG001
+    """flat_lit[at:at + 4] = 1 (uint8 1-D array, unsigned at) as one 4-byte store: a tile's four window rows."""
+    if not (isinstance(flat_lit, types.Array) and flat_lit.dtype == types.uint8 and flat_lit.ndim == 1):
+        return None
+    sig = types.void(flat_lit, at)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        word = builder.bitcast(builder.gep(data, [args[1]], inbounds=True), ir.IntType(32).as_pointer())
+        builder.store(ir.IntType(32)(0x01010101), word, align=1)
+        return context.get_dummy_value()
+
+    return sig, codegen
 
 
 @njit(cache=True, nogil=True)
 def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi):  # noqa: ANN001, ANN202
-    """`_splat_band` for the default 4 x 4 window with a table: fixed column bounds, so the compiler unrolls each
-    row; a window that crosses the band's edge adds only its rows inside the band (the same terms as
-    `_splat_band`); windows that leave the image's columns, or off the grid, take the general path.
-
-    Indices are unsigned (no negative-index wrap-around code) and each row of four is loaded before it is stored
-    (acc_w and acc_d never overlap), so the compiler moves a row as one vector."""
+    """`_splat_band` for the default 4 x 4 window with a table: each window row is one 4-lane update
+    (`_add_4_lanes`), and a window wholly inside the band marks each of its (one or two) tiles' four rows with
+    one store (`lit` keeps a tile's rows adjacent); a window that crosses the band's edge adds only its rows
+    inside the band (the same terms as `_splat_band`); windows that leave the image's columns, or off the grid,
+    take the general path. Indices are unsigned (no negative-index wrap-around code)."""
     flat_table = table.reshape(-1)
     flat_lit = lit.reshape(-1)
-    per_row = np.uint64(lit.shape[1])
+    band = np.uint64(lit.shape[1])
     w_ = np.uint64(width)
+    rows = y_hi - y_lo
     for s in range(idx.shape[0]):
         i = idx[s]
         # `_grid_cell` in integers: on the grid, u * GRID is a whole number, and so the window origin
@@ -181,10 +216,21 @@ def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo,
         t0 = x // np.uint64(TILE)
         t1 = (x + np.uint64(3)) // np.uint64(TILE)
         t = np.uint64((fy * GRID + fx) * 16)
-        for jy in range(max(0, y_lo - y0), min(4, y_hi - y0)):
-            r = np.uint64(y0 + jy - y_lo)
-            _add_row4(acc_w, acc_d, flat_lit, flat_table, r * w_ + x, t + np.uint64(4 * jy), df,
-                      r * per_row + t0, r * per_row + t1)  # fmt: skip
+        top = y0 - y_lo
+        if 0 <= top and top + 4 <= rows:  # the common case: every row of the window is in the band
+            r = np.uint64(top)
+            _mark_4_rows(flat_lit, t0 * band + r)
+            _mark_4_rows(flat_lit, t1 * band + r)
+            k = r * w_ + x
+            for jy in range(4):
+                j = np.uint64(jy)
+                _add_4_lanes(acc_w, acc_d, flat_table, k + j * w_, t + np.uint64(4) * j, df)
+            continue
+        for jy in range(max(0, -top), min(4, rows - top)):
+            r = np.uint64(top + jy)
+            flat_lit[t0 * band + r] = 1
+            flat_lit[t1 * band + r] = 1
+            _add_4_lanes(acc_w, acc_d, flat_table, r * w_ + x, t + np.uint64(4 * jy), df)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -206,13 +252,13 @@ def _finish(acc_w, acc_d, lit, y_lo, rows, width, out, tiles, nt):  # noqa: ANN0
     z-buffer's weight is 1, so its depth; pixels no point fell on stay 0, as `out` is there), cleared in the
     accumulators and `lit` for the next band; each tile's image index (row * tiles per row + tile) is appended to
     `tiles`. Returns the new count."""
-    per_row = lit.shape[1]
+    per_row = lit.shape[0]
     start = y_lo * width
     for r in range(rows):
         for t in range(per_row):
-            if lit[r, t] == 0:
+            if lit[t, r] == 0:
                 continue
-            lit[r, t] = 0
+            lit[t, r] = 0
             tiles[nt] = (y_lo + r) * per_row + t
             nt += 1
             a = r * width + t * TILE
@@ -333,7 +379,7 @@ def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out):  # no
     one pass over the points would: the maps do not depend on the banding, bit for bit."""
     band = min(BAND_ROWS, height)
     start, order = _band_order(u, v, width, height, sx, sy, band)
-    lit = np.zeros((band, (width + TILE - 1) // TILE), dtype=np.uint8)
+    lit = np.zeros(((width + TILE - 1) // TILE, band), dtype=np.uint8)  # a tile's rows adjacent
     acc_w = acc[: band * width]
     acc_d = acc[band * width : 2 * band * width]
     wx = np.empty(sx, dtype=np.float64)

@@ -74,9 +74,10 @@ def reference_splat(uv, depth, width, height, sx, sy, mode):
 @pytest.mark.parametrize("mode", ["weighted", "zbuffer"])
 @pytest.mark.parametrize("size", [(4, 4), (1, 1), (3, 5), (9, 2)])
 @pytest.mark.parametrize("on_grid", [True, False])
-def test_splat_equals_its_definition_bit_for_bit(mode, size, on_grid):
+@pytest.mark.parametrize("height", [23, 75])  # one band of rows shorter than BAND_ROWS; three, windows crossing
+def test_splat_equals_its_definition_bit_for_bit(mode, size, on_grid, height):
     rng = np.random.default_rng(7)
-    width, height = 41, 23
+    width = 41
     n = 4200  # above the count that switches the weighted splat to its weight table
     uv = rng.uniform([-4, -4], [width + 4, height + 4], size=(n, 2))
     if on_grid:
@@ -108,6 +109,21 @@ def test_band_order_lists_the_points_of_each_band_in_input_order(band, size):
         lo, hi = b * band, min((b + 1) * band, height)
         meets = in_image & (y0 < hi) & (y0 + sy > lo)
         np.testing.assert_array_equal(order[start[b] : start[b + 1]], np.flatnonzero(meets))
+
+
+@pytest.mark.parametrize("size", [(4, 4), (3, 5)])
+def test_sparse_splat_writes_every_tile_a_window_meets(size):
+    """A few windows, each alone in its tiles: at tiles' and bands' edges, and the image's (the rest of the
+    points, there to switch the splat to its weight table, fall off the image)."""
+    rng = np.random.default_rng(3)
+    width, height = 100, 75
+    n_in = 60
+    u = np.concatenate([rng.choice([31.0, 32.0, 33.0, 63.5, 64.0, 0.5, 99.5], n_in), np.full(4200, -50.0)])
+    v = np.concatenate([rng.choice([0.5, 31.0, 32.0, 33.5, 63.0, 64.0, 74.5], n_in), np.full(4200, -50.0)])
+    uv = np.round(np.stack([u + rng.uniform(-1, 1, len(u)), v + rng.uniform(-1, 1, len(v))], 1) * 32) / 32
+    depth = np.round(rng.uniform(1, 80, len(u)) * 256) / 256
+    got = splat_depth(uv, depth, width, height, *size, mode="weighted")
+    np.testing.assert_array_equal(got, reference_splat(uv, depth, width, height, *size, "weighted"))
 
 
 def test_reused_buffers_give_the_maps_of_fresh_ones(tiny_synth):
