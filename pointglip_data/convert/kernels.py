@@ -130,8 +130,9 @@ def _splat_band(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_h
         _splat_point(acc_w, acc_d, lit, wx, u[i], v[i], depth[i], width, y_lo, y_hi, sx, sy, mode)
 
 
-def _float32_vectors(*arrays: types.Type) -> bool:
-    return all(isinstance(a, types.Array) and a.dtype == types.float32 and a.ndim == 1 for a in arrays)
+def _contiguous_1d(dtype: types.Type, *arrays: types.Type) -> bool:
+    """Every one of `arrays` is typed as a contiguous 1-D array of `dtype` (what the intrinsics index)."""
+    return all(isinstance(a, types.Array) and a.dtype == dtype and a.ndim == 1 and a.layout == "C" for a in arrays)
 
 
 @intrinsic
@@ -141,8 +142,8 @@ def _add_4_lanes(typingctx, acc_w, acc_d, table, k, tj, df):  # noqa: ANN001, AN
 
     Every lane is the same IEEE multiply and add as scalar statements would be, in the same order (no fused
     multiply-add), so the sums are bit for bit theirs. Written out because numba builds with LLVM's SLP
-    vectoriser off (it miscompiled code in LLVM 14), which leaves each of a point's 32 updates a scalar one."""
-    if not _float32_vectors(acc_w, acc_d, table) or df != types.float32:
+    vectoriser off (numba#8852: it miscompiled code), which leaves each of a point's 32 updates a scalar one."""
+    if not _contiguous_1d(types.float32, acc_w, acc_d, table) or df != types.float32:
         return None
     sig = types.void(acc_w, acc_d, table, k, tj, df)
 
@@ -169,7 +170,7 @@ def _add_4_lanes(typingctx, acc_w, acc_d, table, k, tj, df):  # noqa: ANN001, AN
 @intrinsic
 def _mark_4_rows(typingctx, flat_lit, at):  # noqa: ANN001, ANN202, ARG001
     """flat_lit[at:at + 4] = 1 (uint8 1-D array, unsigned at) as one 4-byte store: a tile's four window rows."""
-    if not (isinstance(flat_lit, types.Array) and flat_lit.dtype == types.uint8 and flat_lit.ndim == 1):
+    if not _contiguous_1d(types.uint8, flat_lit):
         return None
     sig = types.void(flat_lit, at)
 
