@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pointglip_data.convert.box_kernels import CLIP, DEVKIT, box_bounds, box_outlines, box_poses
 from pointglip_data.convert.classes import ClassMap
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.densify import (
@@ -28,22 +29,17 @@ from pointglip_data.convert.kernels import (
     clean_points,
     clear_tiles_not_in,
     count_points_in_boxes,
-    image_bounds,
     project_densify_splat_into,
     tiles_size,
     visible_fractions,
 )
 from pointglip_data.convert.splat import MODES
 from pointglip_data.errors import DatasetFormatError
-from pointglip_data.geometry.boxes2d import project_box_outline
-from pointglip_data.geometry.boxes3d import box_corners
 from pointglip_data.geometry.transforms import (
     apply_matrix,
     apply_transform,
     invert_transform,
     make_transform,
-    matrix_to_quaternion,
-    quaternion_to_matrix,
 )
 from pointglip_data.nuscenes.records import CAMERAS, Keyframe, SensorData
 
@@ -51,6 +47,8 @@ UV_STEP = 1.0 / 32.0  # projected points are kept on a 1/32 px grid and depths o
 DEPTH_STEP = 1.0 / 256.0  # (uint16) is lossless and renders exactly the maps the PNG path writes
 MAX_DEPTH = 255.99  # the 16-bit PNG's range at 1/256 m
 CULL_REASONS = ("behind_camera", "outside_image", "occluded", "too_few_points")
+Z_NEAR = 0.1  # metres: the near plane boxes are clipped at (geometry.boxes2d.project_box_outline's default)
+OUTLINE_MODES = {"clip": CLIP, "devkit": DEVKIT}  # --box-mode -> box_kernels' outline mode
 
 
 @dataclass(frozen=True, eq=False)
@@ -394,33 +392,18 @@ def _box_geometry(
     frames = [T_lidar_from_global, *T_cam_from_global]
     R = np.stack([T[:3, :3] for T in frames])  # (F, 3, 3): the lidar frame, then the cameras
     t = np.stack([T[:3, 3] for T in frames])
-    p = translation[None]
-    # apply_transform, for all frames: the same element-wise operations in the same order
-    centers = (p[..., 0:1] * R[:, None, :, 0] + p[..., 1:2] * R[:, None, :, 1] + p[..., 2:3] * R[:, None, :, 2]) + t[
-        :, None
-    ]
-    R_boxes = quaternion_to_matrix(rotation)
+    centers, R_boxes = box_poses(translation, rotation, R, t)
     f = len(frames)
-    rotations = matrix_to_quaternion(np.concatenate([Ri[None] @ R_boxes for Ri in R])).reshape(f, m, 4)
-    corners = box_corners(centers.reshape(-1, 3), np.tile(size, (f, 1)), rotations.reshape(-1, 4)).reshape(f, m, 8, 3)
-    lidar = _LidarBoxes(centers[0], size, rotations[0], _box_test(corners[0], size))
-    c = f - 1
-    outline, valid, outline_z = project_box_outline(
-        corners[1:], np.stack([v.intrinsic for v in views]), config.box_mode
-    )
-    k = outline.shape[2]
-    widths = np.repeat([float(v.width) for v in views], m)
-    heights = np.repeat([float(v.height) for v in views], m)
-    xyxy, ok = image_bounds(
-        np.ascontiguousarray(outline.reshape(c * m, k, 2)),
-        np.ascontiguousarray(valid.reshape(c * m, k)),
-        widths,
-        heights,
-    )
-    ok = ok & (xyxy[:, 2] - xyxy[:, 0] > 0) & (xyxy[:, 3] - xyxy[:, 1] > 0)
-    behind = ~valid.any(axis=2)
-    near_z = np.where(valid, outline_z, np.inf).min(axis=2)
-    return lidar, _BoxImages(centers[1:], rotations[1:], xyxy.reshape(c, m, 4), ok.reshape(c, m), behind, near_z)
+    # R_frame @ R_box through numpy's matmul, as the reference does (the kernels do the element-wise rest)
+    matrices = (R[:, None] @ R_boxes[None]).reshape(f, m, 3, 3)
+    rotations, *test, points, valid = box_outlines(centers, matrices, size, Z_NEAR, OUTLINE_MODES[config.box_mode])
+    lidar = _LidarBoxes(centers[0], size, rotations[0], tuple(test))
+    uvw = np.stack([p @ v.intrinsic.T for p, v in zip(points, views)])  # project_box_outline's product
+    xyxy, ok, behind, near_z = box_bounds(
+        uvw, valid, np.ascontiguousarray(points[..., 2]), np.array([float(v.width) for v in views]),
+        np.array([float(v.height) for v in views]),
+    )  # fmt: skip
+    return lidar, _BoxImages(centers[1:], rotations[1:], xyxy, ok, behind, near_z)
 
 
 @dataclass(frozen=True, eq=False)

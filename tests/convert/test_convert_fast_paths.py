@@ -14,6 +14,7 @@ import pytest
 from PIL import Image
 
 from pointglip_data.convert import ConvertConfig, class_map, convert_dataset, load_sparse
+from pointglip_data.convert.box_kernels import CLIP, DEVKIT, box_bounds, box_outlines, box_poses
 from pointglip_data.convert.encode import (
     RENDER_KEY,
     decode_depth_png,
@@ -44,7 +45,9 @@ from pointglip_data.convert.keyframe import (
 from pointglip_data.convert.render import read_rendering
 from pointglip_data.convert.sparse import FORMAT_1, encode_sparse
 from pointglip_data.convert.splat import splat_depth
+from pointglip_data.geometry.boxes2d import convex_bounds_in_image, project_box_outline
 from pointglip_data.geometry.boxes3d import box_corners
+from pointglip_data.geometry.transforms import matrix_to_quaternion, quaternion_to_matrix
 from pointglip_data.nuscenes import CAMERAS, open_dataset, transform_sensor_to_sensor
 
 
@@ -219,6 +222,65 @@ def test_points_in_boxes_by_strips_counts_every_point_that_passes():
             proj = np.einsum("ej,nj->ne", axes[b], xyz[rows] - p1[b])
             want[b] = (near & ~((proj < 0.0) | (proj > sq[b])).any(axis=1)).sum()
         np.testing.assert_array_equal(count_points_in_boxes(xyz, *test, rows), want)
+
+
+@pytest.mark.parametrize("mode", ["clip", "devkit"])
+def test_box_kernels_give_the_numpy_box_geometry(mode):
+    """The compiled box geometry (convert.box_kernels) against the numpy functions it replaces, for boxes in front
+    of, behind, astride and beyond the cameras: the same quaternions, box tests, validity and culling flags, and
+    the same bounds (bit for bit on the machine they were written on; here to 1e-12, since numpy's own sums may
+    take another order on other SIMD hardware)."""
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        f, m = 7, int(rng.integers(1, 60))
+        R = quaternion_to_matrix(rng.normal(size=(f, 4)))
+        t = rng.normal(scale=5.0, size=(f, 3))
+        translation = rng.normal(scale=rng.choice([3.0, 30.0]), size=(m, 3))
+        rotation = rng.normal(size=(m, 4))
+        size = rng.uniform(0.2, 12.0, (m, 3))
+        K = np.array([[rng.uniform(500, 1300), 0.0, 800.0], [0.0, rng.uniform(500, 1300), 450.0], [0.0, 0.0, 1.0]])
+        Ks = np.stack([K * [[rng.uniform(0.5, 1.0)], [rng.uniform(0.5, 1.0)], [1.0]] for _ in range(f - 1)])
+        widths, heights = rng.choice([800.0, 1600.0], f - 1), rng.choice([450.0, 900.0], f - 1)
+
+        # the reference: numpy, frame by frame
+        p = translation
+        centers = np.stack(
+            [(p[:, 0:1] * Ri[:, 0] + p[:, 1:2] * Ri[:, 1] + p[:, 2:3] * Ri[:, 2]) + ti for Ri, ti in zip(R, t)]
+        )
+        quats = np.stack([matrix_to_quaternion(Ri[None] @ quaternion_to_matrix(rotation)) for Ri in R])
+        corners = np.stack([box_corners(c, size, q) for c, q in zip(centers, quats)])
+        outline, valid, z = project_box_outline(corners[1:], Ks, mode)
+        k = outline.shape[2]
+        xyxy, ok = convex_bounds_in_image(
+            outline.reshape(-1, k, 2), valid.reshape(-1, k), np.repeat(widths, m), np.repeat(heights, m)
+        )
+        ok = (ok & (xyxy[:, 2] > xyxy[:, 0]) & (xyxy[:, 3] > xyxy[:, 1])).reshape(f - 1, m)
+        near_z = np.where(valid, z, np.inf).min(axis=2)
+
+        got_centers, matrices = box_poses(translation, rotation, R, t)
+        np.testing.assert_array_equal(got_centers, centers)
+        got_quats, *test, points, got_valid = box_outlines(
+            got_centers, (R[:, None] @ matrices[None]), size, 0.1, CLIP if mode == "clip" else DEVKIT
+        )
+        np.testing.assert_array_equal(got_quats, quats)
+        for a, b in zip(test, _box_test(corners[0], size)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+        uvw = np.stack([pts @ Ki.T for pts, Ki in zip(points, Ks)])
+        got_xyxy, got_ok, behind, got_near = box_bounds(
+            uvw, got_valid, np.ascontiguousarray(points[..., 2]), widths, heights
+        )
+        np.testing.assert_array_equal(got_ok, ok)
+        np.testing.assert_array_equal(behind, ~valid.any(axis=2))
+        np.testing.assert_allclose(got_near, near_z, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(got_xyxy[got_ok], xyxy.reshape(f - 1, m, 4)[ok], rtol=1e-12, atol=1e-9)
+        assert 0 < ok.sum() < ok.size or trial % 10  # both kept and missed boxes occur
+    # a box seen edge-on, whose image is a vertical segment inside the frame: no area, so not ok
+    flat = np.zeros((1, 1, 8, 3))
+    flat[..., 0], flat[..., 1], flat[..., 2] = 100.0, np.linspace(10.0, 80.0, 8), 1.0
+    xyxy, ok, behind, _ = box_bounds(
+        flat, np.ones((1, 1, 8), np.bool_), np.ones((1, 1, 8)), np.array([160.0]), np.array([90.0])
+    )
+    assert not ok[0, 0] and not behind[0, 0] and xyxy[0, 0, 0] == xyxy[0, 0, 2] == 100.0
 
 
 def test_sensor_chain_gives_the_records_transforms_bit_for_bit(tiny_synth):
