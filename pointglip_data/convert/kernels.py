@@ -1227,3 +1227,34 @@ def count_points_in_boxes(points, p1, axes, sq, centre, radius, rows):  # noqa: 
             if _in_box(points, by_strip[ii], b, p1, axes, sq, centre, r2):
                 counts[b] += 1
     return counts
+
+
+@njit(cache=True, nogil=True)
+def measure_seen_boxes(
+    points, p1, axes, sq, centre, radius, uvs, depths, indexes, n_orig, camera, box, xyxy, near_z, margin
+):  # noqa: ANN001, ANN201, PLR0913
+    """`count_points_in_boxes` and `visible_fractions` of every seen (camera, box) pair, in one call.
+
+    points (N, 3) and the boxes' test data (`_box_test`, M boxes) in the lidar frame; per camera c (tuples of C
+    arrays): the view's points' pixels uvs[c] (n, 2), depths[c] (n,) and point rows indexes[c] (n,), ascending
+    (rows < n_orig are original points, the ones counted in boxes); the pairs (camera (S,) ascending, box (S,))
+    with the boxes' image bounds xyxy (C, M, 4) and nearest depths near_z (C, M). Returns counts (S,) int64 and
+    fractions (S,) float64 in pair order."""
+    s = camera.shape[0]
+    counts = np.zeros(s, dtype=np.int64)
+    fractions = np.zeros(s)
+    a = 0
+    while a < s:
+        c = camera[a]
+        e = a
+        while e < s and camera[e] == c:
+            e += 1
+        seen = box[a:e]
+        index = indexes[c]
+        rows = index[: np.searchsorted(index, n_orig)]
+        counts[a:e] = count_points_in_boxes(points, p1[seen], axes[seen], sq[seen], centre[seen], radius[seen], rows)
+        fractions[a:e] = visible_fractions(
+            uvs[c], depths[c], xyxy[c][seen], near_z[c][seen], margin, np.ones(e - a, dtype=np.bool_)
+        )
+        a = e
+    return counts, fractions

@@ -6,6 +6,7 @@ per camera: projection, splat, 2D boxes, occlusion culling -> a `KeyframeResult`
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -28,10 +29,9 @@ from pointglip_data.convert.kernels import (
     accumulator_size,
     clean_points,
     clear_tiles_not_in,
-    count_points_in_boxes,
+    measure_seen_boxes,
     project_densify_splat_into,
     tiles_size,
-    visible_fractions,
 )
 from pointglip_data.convert.splat import MODES
 from pointglip_data.errors import DatasetFormatError
@@ -314,7 +314,14 @@ def _interpolation_plan(xyz: np.ndarray, pts: np.ndarray, config: ConvertConfig)
     k = config.interp_points
     if k == 0:
         return RingPlan.unsorted(xyz), np.zeros((0, 4))
-    return ring_neighbours(xyz, ring_groups(pts), config.max_gap), catmull_rom_weights(k)
+    return ring_neighbours(xyz, ring_groups(pts), config.max_gap), _weights(k)
+
+
+@functools.lru_cache(maxsize=8)
+def _weights(k: int) -> np.ndarray:
+    """`catmull_rom_weights(k)`, made once; not to be modified (left writeable: the compiled projection would
+    otherwise be compiled once more, for a read-only array type)."""
+    return catmull_rom_weights(k)
 
 
 @dataclass(frozen=True, eq=False)
@@ -434,26 +441,11 @@ def _measure_boxes(
     culled["behind_camera"] += int(images.behind.sum())
     culled["outside_image"] += int((~images.behind & ~images.ok).sum())
     camera, box = np.nonzero(images.ok)  # only boxes whose image meets the frame are measured
-    counts, fractions = [], []
-    for c, (view, index) in enumerate(zip(views, indexes)):
-        seen = box[camera == c]
-        if len(seen) == 0:
-            continue
-        # `index` ascends (the kept original rows, then the new points' rows, which are >= n_orig): a prefix
-        in_view_orig = index[: np.searchsorted(index, n_orig)]
-        counts.append(count_points_in_boxes(xyz, *(a[seen] for a in boxes.test), in_view_orig))
-        fractions.append(
-            visible_fractions(
-                view.uv,
-                view.depth,
-                np.ascontiguousarray(images.xyxy[c, seen]),
-                images.near_z[c, seen],
-                config.occlusion_margin,
-                np.ones(len(seen), dtype=np.bool_),
-            )
-        )
-    count = np.concatenate(counts) if counts else np.zeros(0, dtype=np.int64)
-    fraction = np.concatenate(fractions) if fractions else np.zeros(0)
+    # `indexes` ascend (the kept original rows, then the new points' rows, which are >= n_orig)
+    count, fraction = measure_seen_boxes(
+        xyz, *boxes.test, tuple(v.uv for v in views), tuple(v.depth for v in views), tuple(indexes), n_orig,
+        camera, box, images.xyxy, images.near_z, config.occlusion_margin,
+    )  # fmt: skip
     kept = (fraction >= config.min_visibility) & (count >= config.min_points)
     occluded = fraction < config.min_visibility
     culled["occluded"] += int(occluded.sum())

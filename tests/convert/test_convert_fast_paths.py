@@ -30,6 +30,7 @@ from pointglip_data.convert.kernels import (
     _view_halfspaces,
     block_bounds,
     count_points_in_boxes,
+    measure_seen_boxes,
     project_densify,
     ring_order,
 )
@@ -281,6 +282,37 @@ def test_box_kernels_give_the_numpy_box_geometry(mode):
         flat, np.ones((1, 1, 8), np.bool_), np.ones((1, 1, 8)), np.array([160.0]), np.array([90.0])
     )
     assert not ok[0, 0] and not behind[0, 0] and xyxy[0, 0, 0] == xyxy[0, 0, 2] == 100.0
+
+
+def test_measuring_every_seen_box_at_once_is_measuring_each_view():
+    """`measure_seen_boxes` (one call a keyframe) gives, pair by pair, the counts and visible fractions of
+    `count_points_in_boxes` and `visible_fractions` called per view, with views that see no box or no point."""
+    from pointglip_data.convert.kernels import visible_fractions
+
+    rng = np.random.default_rng(5)
+    n, m, c, n_orig = 3000, 25, 6, 2000
+    xyz = rng.normal(scale=15.0, size=(n, 3))
+    sizes = rng.uniform(1.0, 10.0, (m, 3))
+    test = _box_test(box_corners(xyz[rng.integers(0, n, m)], sizes, rng.normal(size=(m, 4))), sizes)
+    indexes = tuple(np.sort(rng.choice(n, int(rng.integers(0, n)), replace=False)).astype(np.int64) for _ in range(c))
+    uvs = tuple(rng.uniform(0, 200, (len(i), 2)) for i in indexes)
+    depths = tuple(rng.uniform(1, 60, len(i)) for i in indexes)
+    xyxy = np.sort(rng.uniform(0, 200, (c, m, 4)).reshape(c, m, 2, 2), axis=2).transpose(0, 1, 3, 2).reshape(c, m, 4)
+    near_z = rng.uniform(1, 60, (c, m))
+    seen = rng.random((c, m)) < 0.3
+    seen[2] = False  # a view that sees no box
+    camera, box = np.nonzero(seen)
+    counts, fractions = measure_seen_boxes(xyz, *test, uvs, depths, indexes, n_orig, camera, box, xyxy, near_z, 0.5)
+    for v in range(c):
+        at = camera == v
+        rows = indexes[v][indexes[v] < n_orig]
+        b = box[at]
+        np.testing.assert_array_equal(counts[at], count_points_in_boxes(xyz, *(a[b] for a in test), rows))
+        ok = np.ones(len(b), dtype=np.bool_)
+        np.testing.assert_array_equal(
+            fractions[at], visible_fractions(uvs[v], depths[v], xyxy[v, b], near_z[v, b], 0.5, ok)
+        )
+    assert counts.sum() > 0 and 0 < fractions.mean() < 1
 
 
 def test_sensor_chain_gives_the_records_transforms_bit_for_bit(tiny_synth):
