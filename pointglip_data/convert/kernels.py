@@ -64,12 +64,13 @@ def _splat_point(acc_w, acc_d, lit, wx, u, v, d, width, y_lo, y_hi, sx, sy, mode
 
 
 GRID = 32  # uv on the converter's 1/32 px grid: the splat's weights take 32 x 32 values, looked up from a table
-_TABLE_MAX = 64  # windows of at most this many pixels use the table (32 * 32 * 64 float32 = 256 KiB)
+TABLE_MAX = 64  # windows of at most this many pixels use the table (32 * 32 * 64 float32 = 256 KiB)
 
 
 @njit(cache=True, nogil=True)
-def _weight_table(sx, sy):  # noqa: ANN001, ANN202
-    """(GRID, GRID, sy, sx) float32 tent weights of a point whose window origin offsets are (fy, fx) / GRID px.
+def weight_table(sx, sy):  # noqa: ANN001, ANN201
+    """(GRID, GRID, sy, sx) float32 tent weights of a point whose window origin offsets are (fy, fx) / GRID px
+    (`splat_into` takes them; making them costs ~0.07 ms, so a caller splatting many maps keeps them).
 
     On the grid, x0 + jx + 0.5 - u is exact in float64 and depends only on that offset, so each entry is
     bit-for-bit the weight the per-pixel formula gives."""
@@ -368,12 +369,13 @@ def _band_order(u, v, width, height, sx, sy, band):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out):  # noqa: ANN001, ANN201
+def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, table):  # noqa: ANN001, ANN201
     """Splat points u, v (pixels), depth (metres) into `out` (H * W float32: the map, 0 = empty; zeros, except
     that row tiles the splat writes may hold anything: they are written whole).
 
     `acc` (>= `accumulator_size` float32 zeros, left zero) accumulates one band of rows at a time; `tiles`
     (>= `tiles_size` int32) receives the row tiles written (see `clear_tiles`). Returns how many (tiles[:n]).
+    `table`: `weight_table(sx, sy)`, or any other float32 4-D array (then made here if it is used).
 
     Bands keep the accumulator in cache (a whole-image one is 11 MB at 1600x900, and the splat was bound by its
     misses); each band takes its points in input order, so every pixel sums the same terms in the same order as
@@ -384,8 +386,11 @@ def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out):  # no
     acc_w = acc[: band * width]
     acc_d = acc[band * width : 2 * band * width]
     wx = np.empty(sx, dtype=np.float64)
-    use_table = mode == WEIGHTED and sx * sy <= _TABLE_MAX and u.shape[0] > 4 * GRID * GRID
-    table = _weight_table(sx, sy) if use_table else np.zeros((1, 1, 0, 0), dtype=np.float32)
+    use_table = mode == WEIGHTED and sx * sy <= TABLE_MAX and u.shape[0] > 4 * GRID * GRID
+    if not use_table:
+        table = np.zeros((1, 1, 0, 0), dtype=np.float32)
+    elif table.shape != (GRID, GRID, sy, sx):
+        table = weight_table(sx, sy)
     nt = 0
     for b in range(start.shape[0] - 1):
         y_lo = b * band
@@ -417,7 +422,7 @@ def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa:
     (H * W float32) is unused scratch kept for the signature (see `splat_into`, which reuses its accumulator)."""
     acc = np.zeros(accumulator_size(width, height), dtype=np.float32)
     tiles = np.empty(tiles_size(width, height), dtype=np.int32)
-    splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out)
+    splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, np.zeros((1, 1, 0, 0), dtype=np.float32))
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -769,18 +774,19 @@ def project_densify_splat_into(
     acc,
     tiles,
     out,
+    table,
     scratch,
     iscratch,
 ):  # noqa: ANN001, ANN201, PLR0913
     """`project_densify` (points in ring order with their `positions`, the blocks `point_box`, `pair_box` of
     `block_bounds` and the working memory `scratch`, `iscratch`), then `splat_into` the map `out` (H * W float32 zeros) with the accumulator
-    `acc` and the tile list `tiles` (see `splat_into`). Returns uv, depth, row index (as `project_densify`) and
+    `acc`, the tile list `tiles` and the weights `table` (see `splat_into`). Returns uv, depth, row index (as `project_densify`) and
     the number of tiles written (tiles[:n])."""
     uv, d, idx = project_densify(
         points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, margin_x, margin_y, uv_q, depth_q, max_depth,
         positions, point_box, pair_box, scratch, iscratch,
     )  # fmt: skip
-    nt = splat_into(uv[:, 0], uv[:, 1], d, width, height, sx, sy, mode, acc, tiles, out)
+    nt = splat_into(uv[:, 0], uv[:, 1], d, width, height, sx, sy, mode, acc, tiles, out, table)
     return uv, d, idx, nt
 
 
@@ -842,6 +848,7 @@ def project_densify_splat(
         acc,
         tiles,
         out,
+        np.zeros((1, 1, 0, 0), dtype=np.float32),
         np.empty(0, dtype=np.float64),
         np.empty(0, dtype=np.int64),
     )
@@ -1053,6 +1060,19 @@ def clean_points(raw):  # noqa: ANN001, ANN201
     whole = True
     lo = np.inf
     hi = -np.inf
+    if c == 5:  # nuScenes' columns: fixed-length rows, each copied before it is tested (it stays if it passes)
+        for i in range(n):
+            x, y, z = np.float64(raw[i, 0]), np.float64(raw[i, 1]), np.float64(raw[i, 2])
+            q, r = np.float64(raw[i, 3]), np.float64(raw[i, 4])
+            out[m, 0], out[m, 1], out[m, 2], out[m, 3], out[m, 4] = x, y, z, q, r
+            finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & np.isfinite(q) & np.isfinite(r)
+            if not (finite and np.sqrt(x * x + y * y + z * z) >= 0.1):
+                continue
+            whole = whole and r == np.floor(r)
+            lo = min(lo, r)
+            hi = max(hi, r)
+            m += 1
+        return out[:m], whole, lo, hi
     for i in range(n):
         ok = True
         for j in range(c):

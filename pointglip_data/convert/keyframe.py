@@ -26,12 +26,14 @@ from pointglip_data.convert.densify import (
     rings_from_elevation,
 )
 from pointglip_data.convert.kernels import (
+    TABLE_MAX,
     accumulator_size,
     clean_points,
     clear_tiles_not_in,
     measure_seen_boxes,
     project_densify_splat_into,
     tiles_size,
+    weight_table,
 )
 from pointglip_data.convert.splat import MODES
 from pointglip_data.errors import DatasetFormatError
@@ -225,6 +227,7 @@ class DepthBuffers:
         self._written: dict[str, np.ndarray] = {}
         self._acc: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._work: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._tables: dict[tuple[int, int], np.ndarray] = {}
 
     def depth_map(self, camera: str, height: int, width: int) -> np.ndarray:
         """(height, width) float32 map for `camera`: zero except in the row tiles the previous keyframe wrote,
@@ -244,6 +247,16 @@ class DepthBuffers:
         if previous is not None:
             clear_tiles_not_in(m.reshape(-1), previous, tiles, m.shape[1])
         self._written[camera] = tiles
+
+    def weight_table(self, sx: int, sy: int) -> np.ndarray:
+        """`kernels.weight_table(sx, sy)` (the splat's weights), made once, or none (an empty array) for windows
+        too large for one; not to be modified."""
+        table = self._tables.get((sx, sy))
+        if table is None:
+            big = sx * sy > TABLE_MAX
+            table = np.zeros((1, 1, 0, 0), np.float32) if big else weight_table(sx, sy)
+            self._tables[(sx, sy)] = table
+        return table
 
     def working_memory(self, camera: str, n: int, cap: int) -> tuple[np.ndarray, np.ndarray]:
         """float64 (>= 4 n + 3 cap) and int64 (>= cap) memory for `project_densify` into `camera` (n points, cap
@@ -359,7 +372,7 @@ def _render_view(
         plan.points, *plan.pairs, weights, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), K,
         config.min_depth, width, height, config.size_x / 2 + 1, config.size_y / 2 + 1, config.size_x, config.size_y,
         MODES[config.splat], 1.0 / UV_STEP, 1.0 / DEPTH_STEP, MAX_DEPTH, plan.positions, plan.point_box,
-        plan.pair_box, acc, tiles, depth_map.reshape(-1), *work,
+        plan.pair_box, acc, tiles, depth_map.reshape(-1), buffers.weight_table(config.size_x, config.size_y), *work,
     )  # fmt: skip
     written = tiles[:n_tiles].copy()
     buffers.written(cam, written)

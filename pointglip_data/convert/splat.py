@@ -28,5 +28,18 @@ def splat_depth(
     out = np.zeros((int(height), int(width)), dtype=np.float32)
     acc = np.zeros(accumulator_size(int(width), int(height)), dtype=np.float32)
     tiles = np.empty(tiles_size(int(width), int(height)), dtype=np.int32)
-    splat_into(u, v, d, int(width), int(height), int(size_x), int(size_y), MODES[mode], acc, tiles, out.reshape(-1))
+    splat_into(
+        u,
+        v,
+        d,
+        int(width),
+        int(height),
+        int(size_x),
+        int(size_y),
+        MODES[mode],
+        acc,
+        tiles,
+        out.reshape(-1),
+        np.zeros((1, 1, 0, 0), np.float32),
+    )
     return out

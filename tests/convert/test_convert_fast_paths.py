@@ -29,6 +29,7 @@ from pointglip_data.convert.kernels import (
     _box_outside,
     _view_halfspaces,
     block_bounds,
+    clean_points,
     count_points_in_boxes,
     measure_seen_boxes,
     project_densify,
@@ -313,6 +314,28 @@ def test_measuring_every_seen_box_at_once_is_measuring_each_view():
             fractions[at], visible_fractions(uvs[v], depths[v], xyxy[v, b], near_z[v, b], 0.5, ok)
         )
     assert counts.sum() > 0 and 0 < fractions.mean() < 1
+
+
+@pytest.mark.parametrize("columns", [3, 5, 6])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_clean_points_is_the_numpy_filter(columns, dtype):
+    """`clean_points` keeps exactly the finite rows at range >= 0.1 m, as float64 in order, and reports whether
+    column 4 is whole with its range, for nuScenes' five columns (its own path) and others."""
+    rng = np.random.default_rng(columns)
+    raw = rng.normal(scale=5.0, size=(5000, columns)).astype(dtype)
+    raw[rng.integers(0, 5000, 300)] *= 0.005  # near the origin: no return
+    for bad in (np.nan, np.inf, -np.inf):
+        raw[rng.integers(0, 5000, 40), rng.integers(0, columns, 40)] = bad
+    if columns >= 5:
+        raw[:, 4] = rng.integers(0, 32, 5000)
+    keep = (np.linalg.norm(raw[:, :3].astype(np.float64), axis=1) >= 0.1) & np.isfinite(raw).all(axis=1)
+    out, whole, lo, hi = clean_points(raw)
+    np.testing.assert_array_equal(out, raw[keep].astype(np.float64))
+    assert out.dtype == np.float64 and 0 < len(out) < len(raw)
+    if columns >= 5:
+        assert whole and (lo, hi) == (out[:, 4].min(), out[:, 4].max())
+        raw[keep.argmax(), 4] = 2.5
+        assert not clean_points(raw)[1]
 
 
 def test_sensor_chain_gives_the_records_transforms_bit_for_bit(tiny_synth):
