@@ -46,6 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pointglip_data.convert import ConvertConfig, class_map, convert_dataset  # noqa: E402
+from pointglip_data.convert.allocator import keep_freed_memory  # noqa: E402
 from pointglip_data.convert.encode import (  # noqa: E402
     PNG_PARAMS,
     PngRows,
@@ -131,7 +132,9 @@ def _reader(root: str, version: str):  # noqa: ANN202
 
 
 def compute_rate(root: Path, version: str, config: ConvertConfig, repeat: int) -> dict:
-    """Median per-keyframe wall and CPU seconds of read + process_keyframe, one process."""
+    """Median per-keyframe wall and CPU seconds of read + process_keyframe, one process (with the allocator
+    settings a conversion uses)."""
+    keep_freed_memory()
     reader = _reader(str(root), version)
     classes = class_map(config.classes, reader.category_names)
     kfs = list(reader.keyframes())
@@ -151,7 +154,7 @@ def compute_rate_workers(root: Path, version: str, config: ConvertConfig, worker
     reader = _reader(str(root), version)
     jobs = [(str(root), version, t, config.as_dict()) for t in reader.sample_tokens]
     walls = []
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=keep_freed_memory) as pool:
         list(pool.map(_compute_job, jobs[:workers]))  # warm up: tables and numba kernels in each worker
         for _ in range(repeat):
             t0 = time.perf_counter()
@@ -261,6 +264,11 @@ sys.path.insert(0, sys.argv[1])
 from pointglip_data.convert import ConvertConfig, class_map
 from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
 from pointglip_data.nuscenes import open_dataset
+try:  # the allocator settings a conversion uses, where the revision has them
+    from pointglip_data.convert.allocator import keep_freed_memory
+    keep_freed_memory()
+except ImportError:
+    pass
 reader = open_dataset(sys.argv[2], sys.argv[3])
 config = ConvertConfig()
 classes = class_map(config.classes, reader.category_names)

@@ -29,6 +29,7 @@ import numpy as np
 
 from pointglip_data import __version__
 from pointglip_data.coco import load_dataset
+from pointglip_data.convert.allocator import keep_freed_memory
 from pointglip_data.convert.classes import ClassMap, class_map
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.encode import RENDER_KEY, PngRows, encode_depth_pngs
@@ -339,6 +340,7 @@ def _run_jobs(
     job starts (pending pool jobs are cancelled) and the error propagates.
     """
     if workers <= 1:
+        keep_freed_memory()
         for name, token in todo:
             try:
                 finished(token, run_job(make_job(name, token)), None)
@@ -361,6 +363,7 @@ def _run_jobs(
 
 
 def _worker_init() -> None:
+    keep_freed_memory()  # keyframe after keyframe, the same large arrays: reuse their pages
     # Workers already run in parallel; nested BLAS threads would only contend for the same cores.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     # Ctrl-C reaches the whole process group: the parent reports it once; workers finish their keyframe quietly.
