@@ -198,6 +198,11 @@ sys.path.insert(0, sys.argv[1])
 from pointglip_data.convert import ConvertConfig, class_map, convert_dataset
 from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
 from pointglip_data.nuscenes import open_dataset
+try:  # the allocator settings a conversion uses, where the revision has them
+    from pointglip_data.convert.allocator import keep_freed_memory
+    keep_freed_memory()
+except ImportError:
+    pass
 root, version, repeat, fmt = sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
 reader = open_dataset(root, version)
 config = ConvertConfig()
