@@ -67,7 +67,8 @@ def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # n
     `render_rows` (H, 1 + 3W); with `clear`, zero those bytes instead.
 
     Both buffers hold zeros outside the tiles (and filter bytes), and so does the map: a zero pixel after a zero
-    pixel filters to zero bytes, so only the tiles and the pixel after each (back to zero) are written."""
+    pixel filters to zero bytes, so only the tiles and the pixel after each run of them (back to zero) are
+    written; a run of consecutive tiles of a row is one span."""
     h, w = depth.shape
     per_row = (w + tile - 1) // tile
     render = render_rows.shape[0] == h
@@ -76,10 +77,17 @@ def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # n
     rrow = render_rows.reshape(-1)
     dstride = 1 + 2 * w
     rstride = 1 + 3 * w
-    for i in range(tiles.shape[0]):
+    n = tiles.shape[0]
+    i = 0
+    while i < n:
+        # a run of consecutive tiles of one row (the list ascends), as one span of pixels
         y = np.int64(tiles[i]) // per_row
+        k = i + 1
+        while k < n and np.int64(tiles[k]) == np.int64(tiles[k - 1]) + 1 and np.int64(tiles[k]) // per_row == y:
+            k += 1
         a = (np.int64(tiles[i]) - y * per_row) * tile
-        e = min(a + tile + 1, w)  # the pixel after the tile returns the filter to zero
+        e = min((np.int64(tiles[k - 1]) - y * per_row) * tile + tile + 1, w)  # + the pixel back to zero
+        i = k
         d0 = y * dstride + 1
         r0 = y * rstride + 1
         if clear:
@@ -89,25 +97,25 @@ def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # n
                 for j in range(np.uint64(r0 + 3 * a), np.uint64(r0 + 3 * e)):
                     rrow[j] = 0
             continue
-        p = y * w
-        q0 = np.int64(_quantise1(flat[p + a - 1])) if a > 0 else np.int64(0)
+        p = np.uint64(y * w)
+        q0 = np.int64(_quantise1(flat[p + np.uint64(a - 1)])) if a > 0 else np.int64(0)
         for xi in range(a, e):
             x = np.uint64(xi)
-            q = np.int64(_quantise1(flat[np.uint64(p) + x]))
+            q = np.int64(_quantise1(flat[p + x]))
             j = np.uint64(d0) + np.uint64(2) * x
             drow[j] = ((q >> 8) - (q0 >> 8)) & 0xFF
             drow[j + np.uint64(1)] = ((q & 0xFF) - (q0 & 0xFF)) & 0xFF
             q0 = q
         if not render:
             continue
-        c0 = np.int64(colour[_quantise1(flat[p + a - 1])]) if a > 0 else np.int64(0)
+        c0 = np.int64(colour[_quantise1(flat[p + np.uint64(a - 1)])]) if a > 0 else np.int64(0)
         for xi in range(a, e):
             x = np.uint64(xi)
-            c = np.int64(colour[_quantise1(flat[np.uint64(p) + x])])
-            k = np.uint64(r0) + np.uint64(3) * x
-            rrow[k] = ((c & 0xFF) - (c0 & 0xFF)) & 0xFF
-            rrow[k + np.uint64(1)] = (((c >> 8) & 0xFF) - ((c0 >> 8) & 0xFF)) & 0xFF
-            rrow[k + np.uint64(2)] = ((c >> 16) - (c0 >> 16)) & 0xFF
+            c = np.int64(colour[_quantise1(flat[p + x])])
+            r = np.uint64(r0) + np.uint64(3) * x
+            rrow[r] = ((c & 0xFF) - (c0 & 0xFF)) & 0xFF
+            rrow[r + np.uint64(1)] = (((c >> 8) & 0xFF) - ((c0 >> 8) & 0xFF)) & 0xFF
+            rrow[r + np.uint64(2)] = ((c >> 16) - (c0 >> 16)) & 0xFF
             c0 = c
 
 
