@@ -404,8 +404,8 @@ def _box_geometry(
     projections into every view (None if M = 0).
 
     Boxes go global -> camera through each camera's own ego pose (the devkit / mmdetection3d recipe). The lidar
-    frame and the cameras are stacked so that the element-wise geometry runs once for all of them; the products
-    that go through matmul stay per frame, so every value is the one a pass per frame computes, bit for bit."""
+    frame and the cameras go through the compiled kernels of `box_kernels` together; the products that go through
+    matmul stay numpy's, so every value is the one the numpy geometry computes frame by frame, bit for bit."""
     m = len(translation)
     if m == 0:
         return _LidarBoxes(np.zeros((0, 3)), size, np.zeros((0, 4)), _box_test(np.zeros((0, 8, 3)), size)), None
