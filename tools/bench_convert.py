@@ -191,19 +191,25 @@ def end_to_end_rate(root: Path, version: str, config: ConvertConfig, workers: in
     }
 
 
-BASELINE_SCRIPT = r"""
+# what the compute workers of a revision run first: the allocator settings a conversion uses, where it has them
+ALLOCATOR = """try:
+    from pointglip_data.convert.allocator import keep_freed_memory
+    keep_freed_memory()
+except ImportError:
+    pass
+"""
+
+BASELINE_SCRIPT = (
+    r"""
 import json, resource, sys, tempfile, time
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
 from pointglip_data.convert import ConvertConfig, class_map, convert_dataset
 from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
 from pointglip_data.nuscenes import open_dataset
-try:  # the allocator settings a conversion uses, where the revision has them
-    from pointglip_data.convert.allocator import keep_freed_memory
-    keep_freed_memory()
-except ImportError:
-    pass
-root, version, repeat, fmt = sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
+"""
+    + ALLOCATOR
+    + r"""root, version, repeat, fmt = sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
 reader = open_dataset(root, version)
 config = ConvertConfig()
 classes = class_map(config.classes, reader.category_names)
@@ -228,6 +234,7 @@ with tempfile.TemporaryDirectory() as tmp:
     out["e2e_cpu_per_kf"] = sorted(cpus)[len(cpus) // 2]
 print(json.dumps(out))
 """
+)
 
 
 def _extract(rev: str, dest: str) -> bool:
@@ -263,18 +270,16 @@ def baseline_rates(rev: str, root: Path, version: str, repeat: int, fmt: str) ->
     return before, after
 
 
-PAIRED_WORKER = r"""
+PAIRED_WORKER = (
+    r"""
 import sys, time
 sys.path.insert(0, sys.argv[1])
 from pointglip_data.convert import ConvertConfig, class_map
 from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
 from pointglip_data.nuscenes import open_dataset
-try:  # the allocator settings a conversion uses, where the revision has them
-    from pointglip_data.convert.allocator import keep_freed_memory
-    keep_freed_memory()
-except ImportError:
-    pass
-reader = open_dataset(sys.argv[2], sys.argv[3])
+"""
+    + ALLOCATOR
+    + r"""reader = open_dataset(sys.argv[2], sys.argv[3])
 config = ConvertConfig()
 classes = class_map(config.classes, reader.category_names)
 kfs = list(reader.keyframes())
@@ -291,6 +296,7 @@ for _ in sys.stdin:
             process_keyframe(kf, points, config, classes, buffers)
     print((time.perf_counter() - t0) / (reps * len(kfs)), flush=True)
 """
+)
 
 
 def paired_rates(rev: str, root: Path, version: str, passes: int) -> dict | None:

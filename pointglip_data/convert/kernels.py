@@ -68,6 +68,12 @@ TABLE_MAX = 64  # windows of at most this many pixels use the table (32 * 32 * 6
 
 
 @njit(cache=True, nogil=True)
+def no_table():  # noqa: ANN201
+    """An empty float32 (1, 1, 0, 0) array: no weight table (`splat_into` makes one if it needs it)."""
+    return np.zeros((1, 1, 0, 0), dtype=np.float32)
+
+
+@njit(cache=True, nogil=True)
 def weight_table(sx, sy):  # noqa: ANN001, ANN201
     """(GRID, GRID, sy, sx) float32 tent weights of a point whose window origin offsets are (fy, fx) / GRID px
     (`splat_into` takes them; making them costs ~0.07 ms, so a caller splatting many maps keeps them).
@@ -375,7 +381,7 @@ def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, table)
 
     `acc` (>= `accumulator_size` float32 zeros, left zero) accumulates one band of rows at a time; `tiles`
     (>= `tiles_size` int32) receives the row tiles written (see `clear_tiles`). Returns how many (tiles[:n]).
-    `table`: `weight_table(sx, sy)`, or any other float32 4-D array (then made here if it is used).
+    `table`: `weight_table(sx, sy)`, or `no_table()` (then made here if it is used).
 
     Bands keep the accumulator in cache (a whole-image one is 11 MB at 1600x900, and the splat was bound by its
     misses); each band takes its points in input order, so every pixel sums the same terms in the same order as
@@ -388,7 +394,7 @@ def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, table)
     wx = np.empty(sx, dtype=np.float64)
     use_table = mode == WEIGHTED and sx * sy <= TABLE_MAX and u.shape[0] > 4 * GRID * GRID
     if not use_table:
-        table = np.zeros((1, 1, 0, 0), dtype=np.float32)
+        table = no_table()
     elif table.shape != (GRID, GRID, sy, sx):
         table = weight_table(sx, sy)
     nt = 0
@@ -422,7 +428,7 @@ def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa:
     (H * W float32) is unused scratch kept for the signature (see `splat_into`, which reuses its accumulator)."""
     acc = np.zeros(accumulator_size(width, height), dtype=np.float32)
     tiles = np.empty(tiles_size(width, height), dtype=np.int32)
-    splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, np.zeros((1, 1, 0, 0), dtype=np.float32))
+    splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, no_table())
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -848,7 +854,7 @@ def project_densify_splat(
         acc,
         tiles,
         out,
-        np.zeros((1, 1, 0, 0), dtype=np.float32),
+        no_table(),
         np.empty(0, dtype=np.float64),
         np.empty(0, dtype=np.int64),
     )
@@ -1060,19 +1066,6 @@ def clean_points(raw):  # noqa: ANN001, ANN201
     whole = True
     lo = np.inf
     hi = -np.inf
-    if c == 5:  # nuScenes' columns: fixed-length rows, each copied before it is tested (it stays if it passes)
-        for i in range(n):
-            x, y, z = np.float64(raw[i, 0]), np.float64(raw[i, 1]), np.float64(raw[i, 2])
-            q, r = np.float64(raw[i, 3]), np.float64(raw[i, 4])
-            out[m, 0], out[m, 1], out[m, 2], out[m, 3], out[m, 4] = x, y, z, q, r
-            finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & np.isfinite(q) & np.isfinite(r)
-            if not (finite and np.sqrt(x * x + y * y + z * z) >= 0.1):
-                continue
-            whole = whole and r == np.floor(r)
-            lo = min(lo, r)
-            hi = max(hi, r)
-            m += 1
-        return out[:m], whole, lo, hi
     for i in range(n):
         ok = True
         for j in range(c):

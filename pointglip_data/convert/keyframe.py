@@ -31,12 +31,14 @@ from pointglip_data.convert.kernels import (
     clean_points,
     clear_tiles_not_in,
     measure_seen_boxes,
+    no_table,
     project_densify_splat_into,
     tiles_size,
     weight_table,
 )
 from pointglip_data.convert.splat import MODES
 from pointglip_data.errors import DatasetFormatError
+from pointglip_data.geometry.boxes2d import Z_NEAR
 from pointglip_data.geometry.transforms import (
     apply_matrix,
     apply_transform,
@@ -49,7 +51,6 @@ UV_STEP = 1.0 / 32.0  # projected points are kept on a 1/32 px grid and depths o
 DEPTH_STEP = 1.0 / 256.0  # (uint16) is lossless and renders exactly the maps the PNG path writes
 MAX_DEPTH = 255.99  # the 16-bit PNG's range at 1/256 m
 CULL_REASONS = ("behind_camera", "outside_image", "occluded", "too_few_points")
-Z_NEAR = 0.1  # metres: the near plane boxes are clipped at (geometry.boxes2d.project_box_outline's default)
 OUTLINE_MODES = {"clip": CLIP, "devkit": DEVKIT}  # --box-mode -> box_kernels' outline mode
 
 
@@ -254,7 +255,7 @@ class DepthBuffers:
         table = self._tables.get((sx, sy))
         if table is None:
             big = sx * sy > TABLE_MAX
-            table = np.zeros((1, 1, 0, 0), np.float32) if big else weight_table(sx, sy)
+            table = no_table() if big else weight_table(sx, sy)
             self._tables[(sx, sy)] = table
         return table
 

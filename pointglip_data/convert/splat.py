@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pointglip_data.convert.kernels import WEIGHTED, ZBUFFER, accumulator_size, splat_into, tiles_size
+from pointglip_data.convert.kernels import WEIGHTED, ZBUFFER, accumulator_size, no_table, splat_into, tiles_size
 
 MODES = {"weighted": WEIGHTED, "zbuffer": ZBUFFER}
 
@@ -28,18 +28,6 @@ def splat_depth(
     out = np.zeros((int(height), int(width)), dtype=np.float32)
     acc = np.zeros(accumulator_size(int(width), int(height)), dtype=np.float32)
     tiles = np.empty(tiles_size(int(width), int(height)), dtype=np.int32)
-    splat_into(
-        u,
-        v,
-        d,
-        int(width),
-        int(height),
-        int(size_x),
-        int(size_y),
-        MODES[mode],
-        acc,
-        tiles,
-        out.reshape(-1),
-        np.zeros((1, 1, 0, 0), np.float32),
-    )
+    w, h, sx, sy = int(width), int(height), int(size_x), int(size_y)
+    splat_into(u, v, d, w, h, sx, sy, MODES[mode], acc, tiles, out.reshape(-1), no_table())
     return out

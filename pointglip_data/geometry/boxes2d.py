@@ -9,6 +9,7 @@ import numpy as np
 
 from pointglip_data.geometry.clipping import clip_box_edges_near
 
+Z_NEAR = 0.1  # metres: the near plane that box outlines are clipped at by default (mode "clip")
 _PAIRS = np.array([(i, j) for i in range(20) for j in range(i + 1, 20)], dtype=np.int64)
 
 
@@ -74,7 +75,7 @@ def convex_bounds_in_image(
 
 
 def project_box_outline(
-    corners_cam: np.ndarray, intrinsic: np.ndarray, mode: str, z_near: float = 0.1
+    corners_cam: np.ndarray, intrinsic: np.ndarray, mode: str, z_near: float = Z_NEAR
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Projected outline points (M, k, 2), validity (M, k) and depth (M, k) of boxes with corners (M, 8, 3),
     camera frame; or, with one intrinsic per camera (C, 3, 3), of corners (C, M, 8, 3) -> (C, M, k, ...).

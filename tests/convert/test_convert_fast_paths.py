@@ -320,7 +320,7 @@ def test_measuring_every_seen_box_at_once_is_measuring_each_view():
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_clean_points_is_the_numpy_filter(columns, dtype):
     """`clean_points` keeps exactly the finite rows at range >= 0.1 m, as float64 in order, and reports whether
-    column 4 is whole with its range, for nuScenes' five columns (its own path) and others."""
+    column 4 is whole with its range, for nuScenes' five columns and others."""
     rng = np.random.default_rng(columns)
     raw = rng.normal(scale=5.0, size=(5000, columns)).astype(dtype)
     raw[rng.integers(0, 5000, 300)] *= 0.005  # near the origin: no return
