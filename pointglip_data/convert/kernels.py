@@ -254,14 +254,83 @@ def _finish_run(acc_w, acc_d, out):  # noqa: ANN001, ANN202
         acc_d[x] = 0.0
 
 
+STREAM_ALIGN = 32  # bytes: a map whose rows start at multiples of this is written with non-temporal stores
+
+
+def stream_aligned_zeros(height: int, width: int) -> np.ndarray:
+    """(height, width) float32 zeros starting at a STREAM_ALIGN-byte boundary: a map `splat_into` streams to
+    (numpy's own arrays are 16-byte aligned)."""
+    pad = STREAM_ALIGN // 4
+    flat = np.zeros(height * width + pad, dtype=np.float32)
+    skip = (-(flat.ctypes.data // 4)) % pad  # float32 data starts at a multiple of 4 bytes
+    return flat[skip : skip + height * width].reshape(height, width)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _streams(out, width):  # noqa: ANN001, ANN202
+    """Whether the whole tiles of the (H * W) map `out` are written with non-temporal stores: its rows start
+    at STREAM_ALIGN-byte boundaries (`stream_aligned_zeros`)."""
+    return out.ctypes.data % STREAM_ALIGN == 0 and (4 * width) % STREAM_ALIGN == 0
+
+
+@intrinsic
+def _finish_tile_streamed(typingctx, acc_w, acc_d, out, a, o):  # noqa: ANN001, ANN202, ARG001
+    """`_finish_run` over one whole tile: out[o:o + TILE] = acc_d[a:a + TILE] / acc_w[a:a + TILE] where
+    acc_w != 0, else 0, and the accumulators' tile zeroed (float32 1-D arrays, unsigned a and o; out[o] must
+    be STREAM_ALIGN-aligned). The same IEEE divisions, 8 lanes at a time; `out` is written with non-temporal
+    stores, which do not read the map's cache lines in first: a map is 5.8 MB, written a tile at a time, and
+    reading in the lines it then overwrites whole was ~19 % of the splat (six cameras of the real fixture).
+    Callers fence (`_store_fence`) before anything reads `out`."""
+    if not _contiguous_1d(types.float32, acc_w, acc_d, out):
+        return None
+    sig = types.void(acc_w, acc_d, out, a, o)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+        lanes = ir.VectorType(ir.FloatType(), 8)
+        zero = ir.Constant(lanes, [0.0] * 8)
+        nontemporal = builder.module.add_metadata([ir.IntType(32)(1)])
+
+        def at(i, index):  # noqa: ANN001, ANN202
+            data = context.make_array(signature.args[i])(context, builder, args[i]).data
+            return builder.bitcast(builder.gep(data, [index], inbounds=True), lanes.as_pointer())
+
+        for c in range(TILE // 8):
+            acc_at = builder.add(args[3], ir.IntType(64)(8 * c))
+            w_at, d_at = at(0, acc_at), at(1, acc_at)
+            w = builder.load(w_at, align=4)
+            q = builder.fdiv(builder.load(d_at, align=4), w)
+            mean = builder.select(builder.fcmp_unordered("!=", w, zero), q, zero)
+            store = builder.store(mean, at(2, builder.add(args[4], ir.IntType(64)(8 * c))), align=STREAM_ALIGN)
+            store.set_metadata("nontemporal", nontemporal)
+            builder.store(zero, w_at, align=4)
+            builder.store(zero, d_at, align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _store_fence(typingctx):  # noqa: ANN001, ANN202, ARG001
+    """A full memory fence: non-temporal stores before it are seen by every load after it, in any thread."""
+    sig = types.void()
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+        builder.fence("seq_cst")
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _finish(acc_w, acc_d, lit, y_lo, rows, width, out, tiles, nt):  # noqa: ANN001, ANN202
     """The marked tiles of the band of `rows` rows from image row `y_lo` into `out` (the weighted mean; a
     z-buffer's weight is 1, so its depth; pixels no point fell on stay 0, as `out` is there), cleared in the
     accumulators and `lit` for the next band; each tile's image index (row * tiles per row + tile) is appended to
-    `tiles`. Returns the new count."""
+    `tiles`. Returns the new count. Whole tiles of a map whose rows are STREAM_ALIGN-aligned are streamed
+    (`_finish_tile_streamed`: the caller fences)."""
     per_row = lit.shape[0]
     start = y_lo * width
+    streamed = _streams(out, width)
     for r in range(rows):
         for t in range(per_row):
             if lit[t, r] == 0:
@@ -271,15 +340,45 @@ def _finish(acc_w, acc_d, lit, y_lo, rows, width, out, tiles, nt):  # noqa: ANN0
             nt += 1
             a = r * width + t * TILE
             e = min(a + TILE, (r + 1) * width)
-            _finish_run(acc_w[a:e], acc_d[a:e], out[start + a : start + e])
+            if streamed and e - a == TILE:
+                _finish_tile_streamed(acc_w, acc_d, out, np.uint64(a), np.uint64(start + a))
+            else:
+                _finish_run(acc_w[a:e], acc_d[a:e], out[start + a : start + e])
     return nt
 
 
+@intrinsic
+def _zero_tile_streamed(typingctx, out, o):  # noqa: ANN001, ANN202, ARG001
+    """out[o:o + TILE] = 0 (float32 1-D array, unsigned o, out[o] STREAM_ALIGN-aligned) with non-temporal
+    stores (see `_finish_tile_streamed`)."""
+    if not _contiguous_1d(types.float32, out):
+        return None
+    sig = types.void(out, o)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+        lanes = ir.VectorType(ir.FloatType(), 8)
+        nontemporal = builder.module.add_metadata([ir.IntType(32)(1)])
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        for c in range(TILE // 8):
+            at = builder.gep(data, [builder.add(args[1], ir.IntType(64)(8 * c))], inbounds=True)
+            store = builder.store(
+                ir.Constant(lanes, [0.0] * 8), builder.bitcast(at, lanes.as_pointer()), align=STREAM_ALIGN
+            )
+            store.set_metadata("nontemporal", nontemporal)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _clear_tile(out, tile, per_row, width):  # noqa: ANN001, ANN202
+def _clear_tile(out, tile, per_row, width, streamed):  # noqa: ANN001, ANN202
     y = tile // per_row
     a = y * width + (tile - y * per_row) * TILE
-    for k in range(np.uint64(a), np.uint64(min(a + TILE, (y + 1) * width))):
+    e = min(a + TILE, (y + 1) * width)
+    if streamed and e - a == TILE:
+        _zero_tile_streamed(out, np.uint64(a))
+        return
+    for k in range(np.uint64(a), np.uint64(e)):
         out[k] = 0.0
 
 
@@ -288,8 +387,10 @@ def clear_tiles(out, tiles, width):  # noqa: ANN001, ANN201
     """Zero the row tiles `tiles` (`splat_into`'s list) of the (H * W) map `out`: a reused map is cleared where
     it was written instead of over all its pixels."""
     per_row = (width + TILE - 1) // TILE
+    streamed = _streams(out, width)
     for i in range(tiles.shape[0]):
-        _clear_tile(out, tiles[i], per_row, width)
+        _clear_tile(out, tiles[i], per_row, width, streamed)
+    _store_fence()
 
 
 @njit(cache=True, nogil=True)
@@ -301,13 +402,15 @@ def clear_tiles_not_in(out, old, new, width):  # noqa: ANN001, ANN201
         if new[j] <= new[j - 1]:
             clear_tiles(out, old, width)
             return
+    streamed = _streams(out, width)
     j = 0
     for i in range(old.shape[0]):
         while j < new.shape[0] and new[j] < old[i]:
             j += 1
         if j < new.shape[0] and new[j] == old[i]:
             continue
-        _clear_tile(out, old[i], per_row, width)
+        _clear_tile(out, old[i], per_row, width, streamed)
+    _store_fence()
 
 
 @njit(cache=True, nogil=True)
@@ -385,7 +488,8 @@ def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, table)
 
     Bands keep the accumulator in cache (a whole-image one is 11 MB at 1600x900, and the splat was bound by its
     misses); each band takes its points in input order, so every pixel sums the same terms in the same order as
-    one pass over the points would: the maps do not depend on the banding, bit for bit."""
+    one pass over the points would: the maps do not depend on the banding, bit for bit. Into a map whose rows
+    start at STREAM_ALIGN-byte boundaries (`stream_aligned_zeros`) whole tiles go by non-temporal stores."""
     band = min(BAND_ROWS, height)
     start, order = _band_order(u, v, width, height, sx, sy, band)
     lit = np.zeros(((width + TILE - 1) // TILE, band), dtype=np.uint8)  # a tile's rows adjacent
@@ -407,6 +511,7 @@ def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, table)
         else:
             _splat_band(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi, sx, sy, mode)
         nt = _finish(acc_w, acc_d, lit, y_lo, y_hi - y_lo, width, out, tiles, nt)
+    _store_fence()
     return nt
 
 

@@ -33,6 +33,7 @@ from pointglip_data.convert.kernels import (
     measure_seen_boxes,
     no_table,
     project_densify_splat_into,
+    stream_aligned_zeros,
     tiles_size,
     weight_table,
 )
@@ -235,7 +236,7 @@ class DepthBuffers:
         which the splat overwrites in full or `written` clears."""
         m = self._maps.get(camera)
         if m is None or m.shape != (height, width):
-            m = self._maps[camera] = np.zeros((height, width), dtype=np.float32)
+            m = self._maps[camera] = stream_aligned_zeros(height, width)
             self._written.pop(camera, None)
         return m
 

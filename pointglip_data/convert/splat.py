@@ -11,7 +11,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from pointglip_data.convert.kernels import WEIGHTED, ZBUFFER, accumulator_size, no_table, splat_into, tiles_size
+from pointglip_data.convert.kernels import (
+    WEIGHTED,
+    ZBUFFER,
+    accumulator_size,
+    no_table,
+    splat_into,
+    stream_aligned_zeros,
+    tiles_size,
+)
 
 MODES = {"weighted": WEIGHTED, "zbuffer": ZBUFFER}
 
@@ -25,7 +33,7 @@ def splat_depth(
     u = np.ascontiguousarray(uv[:, 0], dtype=np.float64)
     v = np.ascontiguousarray(uv[:, 1], dtype=np.float64)
     d = np.ascontiguousarray(depth, dtype=np.float64)
-    out = np.zeros((int(height), int(width)), dtype=np.float32)
+    out = stream_aligned_zeros(int(height), int(width))
     acc = np.zeros(accumulator_size(int(width), int(height)), dtype=np.float32)
     tiles = np.empty(tiles_size(int(width), int(height)), dtype=np.int32)
     w, h, sx, sy = int(width), int(height), int(size_x), int(size_y)

@@ -28,12 +28,18 @@ from pointglip_data.convert.kernels import (
     _band_order,
     _box_outside,
     _view_halfspaces,
+    accumulator_size,
     block_bounds,
     clean_points,
+    clear_tiles,
     count_points_in_boxes,
     measure_seen_boxes,
+    no_table,
     project_densify,
     ring_order,
+    splat_into,
+    stream_aligned_zeros,
+    tiles_size,
 )
 from pointglip_data.convert.keyframe import (
     DepthBuffers,
@@ -91,6 +97,35 @@ def test_splat_equals_its_definition_bit_for_bit(mode, size, on_grid, height):
     got = splat_depth(uv, depth, width, height, *size, mode=mode)
     want = reference_splat(uv, depth, width, height, *size, mode)
     np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("size", [(4, 4), (3, 5)])
+def test_streamed_maps_equal_the_definition_and_clear_to_zero(size):
+    """A map whose rows start at 32-byte boundaries gets its whole tiles by non-temporal stores: the same
+    values as the definition and as the same map one float off those boundaries (the plain stores), at the
+    image's right edge (a tile cut short) too; clearing its tiles leaves zeros."""
+    rng = np.random.default_rng(11)
+    width, height, n = 72, 70, 4200  # 72 px: rows at multiples of 32 bytes, and a last tile of 8 px
+    uv = np.round(rng.uniform([-4, -4], [width + 4, height + 4], size=(n, 2)) * 32) / 32
+    depth = np.round(rng.uniform(1, 80, n) * 256) / 256
+    want = reference_splat(uv, depth, width, height, *size, "weighted")
+    aligned = stream_aligned_zeros(height, width)
+    assert aligned.ctypes.data % 32 == 0
+    off = stream_aligned_zeros(1, height * width + 1)[0, 1:].reshape(height, width)
+    for out in (aligned, off):
+        out[:] = 7.0  # the splat writes every tile it lists in full, whatever the map held there
+        acc = np.zeros(accumulator_size(width, height), np.float32)
+        tiles = np.empty(tiles_size(width, height), np.int32)
+        u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
+        nt = splat_into(u, v, depth, width, height, *size, 0, acc, tiles, out.reshape(-1), no_table())
+        written = np.zeros((height, (width + 31) // 32), bool)
+        written.reshape(-1)[tiles[:nt]] = True
+        mask = np.repeat(written, 32, axis=1)[:, :width]
+        np.testing.assert_array_equal(np.where(mask, out, 0), want)
+        assert not want[~mask].any()
+        assert not acc.any()  # left zero for the next map
+        clear_tiles(out.reshape(-1), tiles[:nt].copy(), width)
+        assert not out[mask].any()
 
 
 @pytest.mark.parametrize("band", [32, 7, 1])
