@@ -1045,20 +1045,40 @@ def image_bounds(points_uv, valid, width, height):  # noqa: ANN001, ANN201
     return boxes, ok
 
 
+VIEW_BLOCK = 32  # a view's points (consecutive ones: an arc of a ring, or one firing) bounded together
+
+
 @njit(cache=True, nogil=True)
 def visible_fractions(uv, depth, boxes, near_z, margin, ok):  # noqa: ANN001, ANN201
     """Per box (M, 4 xyxy): the share of the points uv (n, 2) pixels, depth (n,) inside it not nearer than
     near_z - margin; 0 with no points (or where not `ok`).
 
-    A few boxes against many points: each box counts over all points without a branch (the tests are summed as
-    integers), which the compiler vectorises; a branch per point and box mispredicted most of the time."""
+    A view's consecutive points are neighbours in the image (an arc of a ring, or one firing), so a box meets
+    the pixel bounds of few blocks of VIEW_BLOCK of them (~4 % here); it counts over those blocks only. A block
+    is skipped only when its bounds lie strictly outside the box, so the counts are those of testing every
+    point. Within a block the tests are summed as integers, without a branch (a branch per point and box
+    mispredicted most of the time), over a fixed VIEW_BLOCK points (NaN padding never counts): the compiler
+    vectorises a loop of known length, where one of variable length ran ~10x slower a point."""
     m = boxes.shape[0]
     n = uv.shape[0]
-    u = np.empty(n)
-    v = np.empty(n)
-    for i in range(n):
-        u[i] = uv[i, 0]
-        v[i] = uv[i, 1]
+    nb = (n + VIEW_BLOCK - 1) // VIEW_BLOCK
+    u = np.empty(nb * VIEW_BLOCK)
+    v = np.empty(nb * VIEW_BLOCK)
+    d = np.empty(nb * VIEW_BLOCK)
+    u[n:] = np.nan
+    v[n:] = np.nan
+    d[n:] = 0.0
+    bounds = np.empty((nb, 4))  # u lo, v lo, u hi, v hi
+    for k in range(nb):
+        u_lo = v_lo = np.inf
+        u_hi = v_hi = -np.inf
+        for i in range(k * VIEW_BLOCK, min((k + 1) * VIEW_BLOCK, n)):
+            x, y = uv[i, 0], uv[i, 1]
+            u[i] = x
+            v[i] = y
+            d[i] = depth[i]
+            u_lo, u_hi, v_lo, v_hi = min(u_lo, x), max(u_hi, x), min(v_lo, y), max(v_hi, y)
+        bounds[k, 0], bounds[k, 1], bounds[k, 2], bounds[k, 3] = u_lo, v_lo, u_hi, v_hi
     out = np.zeros(m)
     for j in range(m):
         if not ok[j]:
@@ -1067,10 +1087,15 @@ def visible_fractions(uv, depth, boxes, near_z, margin, ok):  # noqa: ANN001, AN
         near = near_z[j] - margin
         inside = 0
         visible = 0
-        for i in range(n):
-            hit = np.int64((x1 <= u[i]) & (u[i] <= x2) & (y1 <= v[i]) & (v[i] <= y2))
-            inside += hit
-            visible += hit & np.int64(depth[i] >= near)
+        for k in range(nb):
+            if (bounds[k, 2] < x1) | (bounds[k, 0] > x2) | (bounds[k, 3] < y1) | (bounds[k, 1] > y2):
+                continue  # one branch, rarely taken
+            a = k * VIEW_BLOCK
+            ub, vb, db = u[a : a + VIEW_BLOCK], v[a : a + VIEW_BLOCK], d[a : a + VIEW_BLOCK]
+            for i in range(VIEW_BLOCK):
+                hit = np.int64((x1 <= ub[i]) & (ub[i] <= x2) & (y1 <= vb[i]) & (vb[i] <= y2))
+                inside += hit
+                visible += hit & np.int64(db[i] >= near)
         if inside > 0:
             out[j] = visible / inside
     return out

@@ -188,3 +188,33 @@ def test_visible_fractions_equal_a_plain_count_per_box():
             if ok[j] and inside.any():
                 want[j] = (inside & (depth >= near_z[j] - 0.5)).sum() / inside.sum()
         assert np.array_equal(visible_fractions(uv, depth, boxes, near_z, 0.5, ok), want)
+
+
+def test_visible_fractions_skip_only_the_blocks_outside_a_box():
+    # Points in image order (arcs along rings: a block of 32 consecutive ones has tight bounds), so most blocks
+    # are skipped; boxes whose edges lie on points and on blocks' bounds, boxes over the whole image and
+    # unbounded, and a count of points that leaves a part block: the shares of a direct per-box count.
+    from pointglip_data.convert.kernels import visible_fractions
+
+    rng = np.random.default_rng(8)
+    for trial in range(60):
+        arcs = []
+        for _ in range(int(rng.integers(1, 40))):
+            k = int(rng.integers(1, 90))
+            u0, v0 = rng.uniform(-5, 105, 2)
+            arcs.append(np.column_stack([u0 + np.arange(k) * rng.uniform(-1, 1), v0 + rng.normal(0, 0.5, k)]))
+        uv = np.round(np.concatenate(arcs), 0)
+        n = len(uv)
+        depth = rng.uniform(0, 50, n)
+        corners = uv[rng.integers(0, n, (12, 2))]  # box edges on points' coordinates
+        boxes = np.column_stack([np.minimum(*corners.transpose(1, 0, 2)), np.maximum(*corners.transpose(1, 0, 2))])
+        boxes = np.concatenate([boxes, [[-np.inf, -np.inf, np.inf, np.inf], [0, 0, 100, 100]]])
+        m = len(boxes)
+        near_z, ok = rng.uniform(0, 50, m), np.ones(m, bool)
+        want = np.zeros(m)
+        for j in range(m):
+            x1, y1, x2, y2 = boxes[j]
+            inside = (x1 <= uv[:, 0]) & (uv[:, 0] <= x2) & (y1 <= uv[:, 1]) & (uv[:, 1] <= y2)
+            if inside.any():
+                want[j] = (inside & (depth >= near_z[j] - 0.5)).sum() / inside.sum()
+        assert np.array_equal(visible_fractions(uv, depth, boxes, near_z, 0.5, ok), want)
