@@ -197,7 +197,7 @@ def test_visible_fractions_skip_only_the_blocks_outside_a_box():
     from pointglip_data.convert.kernels import visible_fractions
 
     rng = np.random.default_rng(8)
-    for trial in range(60):
+    for _ in range(60):
         arcs = []
         for _ in range(int(rng.integers(1, 40))):
             k = int(rng.integers(1, 90))
