@@ -12,7 +12,8 @@ Measures, in one run:
 for one process and for 2 worker processes; `--baseline REV` runs the same compute and end-to-end jobs with the
 package as it was at git revision REV (extracted to a temporary folder, run in a subprocess), side by side;
 `paired` (with --baseline) times the compute of REV and of this tree in two processes that take turns, pass by
-pass, and reports the median of the per-pair ratios (the steadier figure where the machine's speed drifts);
+pass, and reports the median of the per-pair ratios (the steadier figure where the machine's speed drifts), and
+`paired-e2e` the same for whole conversions with the defaults (CPU seconds);
 `dataset` converts a synthetic dataset of 200 keyframes end to end with the defaults and projects the time for
 nuScenes trainval (34,149 keyframes) on 1, 8 and 32 cores; the same job done the way a user would without this toolkit
 (nuscenes-devkit's map_pointcloud_to_image per camera plus a plain numpy 4x4 splat, no densification, run in
@@ -272,35 +273,56 @@ def baseline_rates(rev: str, root: Path, version: str, repeat: int, fmt: str) ->
 
 PAIRED_WORKER = (
     r"""
-import sys, time
+import shutil, sys, tempfile, time
+from pathlib import Path
 sys.path.insert(0, sys.argv[1])
-from pointglip_data.convert import ConvertConfig, class_map
+from pointglip_data.convert import ConvertConfig, class_map, convert_dataset
 from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
 from pointglip_data.nuscenes import open_dataset
 """
     + ALLOCATOR
-    + r"""reader = open_dataset(sys.argv[2], sys.argv[3])
+    + r"""root, version, job = sys.argv[2], sys.argv[3], sys.argv[4]
+reader = open_dataset(root, version)
 config = ConvertConfig()
 classes = class_map(config.classes, reader.category_names)
 kfs = list(reader.keyframes())
 lidars = [reader.load_lidar(kf.lidar) for kf in kfs]
 buffers = DepthBuffers()
+tmp = Path(tempfile.mkdtemp())
+
+
+def convert():  # every file, as `pointglip convert` writes them; CPU seconds (the per-core figure)
+    out = tmp / "out"
+    c0 = time.process_time()
+    convert_dataset(root, version, out, config, splits=["all"])
+    cpu = time.process_time() - c0
+    shutil.rmtree(out)
+    return cpu
+
+
 for kf, points in zip(kfs, lidars):  # compile or load the kernels, size the buffers
     process_keyframe(kf, points, config, classes, buffers)
+if job == "e2e":
+    convert()
 print("ready", flush=True)
 reps = max(1, 20 // len(kfs))
 for _ in sys.stdin:
+    if job == "e2e":
+        print(sum(convert() for _ in range(reps)) / (reps * len(kfs)), flush=True)
+        continue
     t0 = time.perf_counter()
     for _ in range(reps):
         for kf, points in zip(kfs, lidars):
             process_keyframe(kf, points, config, classes, buffers)
     print((time.perf_counter() - t0) / (reps * len(kfs)), flush=True)
+shutil.rmtree(tmp)
 """
 )
 
 
-def paired_rates(rev: str, root: Path, version: str, passes: int) -> dict | None:
-    """`process_keyframe` (defaults, lidar already read) of revision `rev` and of this working tree, in two
+def paired_rates(rev: str, root: Path, version: str, passes: int, job: str = "compute") -> dict | None:
+    """`process_keyframe` (job "compute": defaults, lidar already read; wall seconds) or `convert_dataset`
+    (job "e2e": defaults, every file written; CPU seconds) of revision `rev` and of this working tree, in two
     processes that take turns, `passes` passes over the keyframes each (the order alternates): on a machine whose
     speed drifts within seconds, the ratio of two passes run back to back is steadier than either rate.
     Returns the median seconds per keyframe of each and the median and quartiles of the per-pair ratios."""
@@ -309,7 +331,7 @@ def paired_rates(rev: str, root: Path, version: str, passes: int) -> dict | None
             return None
         workers = [
             subprocess.Popen(
-                [sys.executable, "-c", PAIRED_WORKER, code, str(root), version],
+                [sys.executable, "-c", PAIRED_WORKER, code, str(root), version, job],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 text=True,
@@ -494,7 +516,7 @@ def devkit_rate(root: Path, version: str, python: str, repeat: int) -> dict | No
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-SECTIONS = ("baseline", "paired", "compute", "e2e", "devkit", "profile", "encoders", "dataset")
+SECTIONS = ("baseline", "paired", "paired-e2e", "compute", "e2e", "devkit", "profile", "encoders", "dataset")
 
 
 def _rate(r: dict | None, key: str = "wall_per_kf") -> str:
@@ -551,6 +573,15 @@ def main() -> None:
                     f"| {1 / pr['per_kf']:.1f} kf/s | {1 / pr['baseline_per_kf']:.1f} kf/s ({args.baseline}) "
                     f"| **{pr['ratio_median']:.2f}x** paired median (quartiles {pr['ratio_q1']:.2f}-"
                     f"{pr['ratio_q3']:.2f}) |"
+                )
+        if "paired-e2e" in sections and args.baseline:
+            pe = r["paired_e2e"] = paired_rates(args.baseline, root, version, max(10, 10 * args.repeat), "e2e")
+            if pe:
+                print(
+                    f"| {name} | end to end, defaults, 1 process, CPU, {pe['passes']} passes taking turns with "
+                    f"{args.baseline} | {1 / pe['per_kf']:.1f} kf/s | {1 / pe['baseline_per_kf']:.1f} kf/s "
+                    f"({args.baseline}) | **{pe['ratio_median']:.2f}x** paired median (quartiles "
+                    f"{pe['ratio_q1']:.2f}-{pe['ratio_q3']:.2f}) |"
                 )
         if "compute" in sections:
             print(f"| {name} | compute, 1 process, K=5 | {_rate(c1)} wall, {_rate(c1, 'cpu_per_kf')} cpu | | |")
