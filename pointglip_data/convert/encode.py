@@ -70,7 +70,7 @@ def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # n
     pixel filters to zero bytes, so only the tiles and the pixel after each run of them (back to zero) are
     written; a run of consecutive tiles of a row is one span. A span is quantised in one pass and filtered in
     another (each pixel's bytes less the previous pixel's): with no value carried from one pixel to the next,
-    the compiler vectorises the quantising (1.25-1.3x the single pass that carried it)."""
+    the compiler vectorises the quantising (the write pass 1.4x the single one that carried it)."""
     h, w = depth.shape
     per_row = (w + tile - 1) // tile
     render = render_rows.shape[0] == h
