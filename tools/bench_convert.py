@@ -300,10 +300,11 @@ def convert():  # every file, as `pointglip convert` writes them; CPU seconds (t
     return cpu
 
 
-for kf, points in zip(kfs, lidars):  # compile or load the kernels, size the buffers
-    process_keyframe(kf, points, config, classes, buffers)
 if job == "e2e":
-    convert()
+    convert()  # compile or load the kernels
+else:
+    for kf, points in zip(kfs, lidars):  # compile or load the kernels, size the buffers
+        process_keyframe(kf, points, config, classes, buffers)
 print("ready", flush=True)
 reps = max(1, 20 // len(kfs))
 for _ in sys.stdin:

@@ -7,6 +7,8 @@ pixels and the arrays are small (three columns) or scattered (pixel windows).
 
 from __future__ import annotations
 
+import platform
+
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
@@ -142,6 +144,12 @@ def _contiguous_1d(dtype: types.Type, *arrays: types.Type) -> bool:
     return all(isinstance(a, types.Array) and a.dtype == dtype and a.ndim == 1 and a.layout == "C" for a in arrays)
 
 
+def _element_at(context, builder, array_type, array, index, as_type):  # noqa: ANN001, ANN202
+    """An intrinsic's LLVM pointer to array[index] (a `_contiguous_1d` array), cast to point at `as_type`."""
+    data = context.make_array(array_type)(context, builder, array).data
+    return builder.bitcast(builder.gep(data, [index], inbounds=True), as_type.as_pointer())
+
+
 @intrinsic
 def _add_4_lanes(typingctx, acc_w, acc_d, table, k, tj, df):  # noqa: ANN001, ANN202, ARG001
     """acc_w[k:k + 4] += table[tj:tj + 4] and acc_d[k:k + 4] += table[tj:tj + 4] * df (float32 1-D arrays,
@@ -156,12 +164,10 @@ def _add_4_lanes(typingctx, acc_w, acc_d, table, k, tj, df):  # noqa: ANN001, AN
 
     def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
         lanes = ir.VectorType(ir.FloatType(), 4)
-
-        def at(array_type, array, index):  # noqa: ANN001, ANN202
-            data = context.make_array(array_type)(context, builder, array).data
-            return builder.bitcast(builder.gep(data, [index], inbounds=True), lanes.as_pointer())
-
-        w_at, d_at, t_at = (at(t, a, i) for t, a, i in zip(signature.args, args, (args[3], args[3], args[4])))
+        w_at, d_at, t_at = (
+            _element_at(context, builder, t, a, i, lanes)
+            for t, a, i in zip(signature.args, args, (args[3], args[3], args[4]))
+        )
         weights = builder.load(t_at, align=4)
         depth = builder.insert_element(ir.Constant(lanes, ir.Undefined), args[5], ir.IntType(32)(0))
         depth = builder.shuffle_vector(depth, depth, ir.Constant(ir.VectorType(ir.IntType(32), 4), [0, 0, 0, 0]))
@@ -182,8 +188,7 @@ def _mark_4_rows(typingctx, flat_lit, at):  # noqa: ANN001, ANN202, ARG001
     sig = types.void(flat_lit, at)
 
     def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
-        data = context.make_array(signature.args[0])(context, builder, args[0]).data
-        word = builder.bitcast(builder.gep(data, [args[1]], inbounds=True), ir.IntType(32).as_pointer())
+        word = _element_at(context, builder, signature.args[0], args[0], args[1], ir.IntType(32))
         builder.store(ir.IntType(32)(0x01010101), word, align=1)
         return context.get_dummy_value()
 
@@ -257,6 +262,12 @@ def _finish_run(acc_w, acc_d, out):  # noqa: ANN001, ANN202
 STREAM_ALIGN = 32  # bytes: a map whose rows start at multiples of this is written with non-temporal stores
 
 
+def _store_streamed(builder, value, pointer):  # noqa: ANN001, ANN202
+    """A non-temporal store of `value` (8 float32 lanes) at `pointer` (STREAM_ALIGN-aligned)."""
+    store = builder.store(value, pointer, align=STREAM_ALIGN)
+    store.set_metadata("nontemporal", builder.module.add_metadata([ir.IntType(32)(1)]))
+
+
 def stream_aligned_zeros(height: int, width: int) -> np.ndarray:
     """(height, width) float32 zeros starting at a STREAM_ALIGN-byte boundary: a map `splat_into` streams to
     (numpy's own arrays are 16-byte aligned)."""
@@ -288,11 +299,9 @@ def _finish_tile_streamed(typingctx, acc_w, acc_d, out, a, o):  # noqa: ANN001, 
     def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
         lanes = ir.VectorType(ir.FloatType(), 8)
         zero = ir.Constant(lanes, [0.0] * 8)
-        nontemporal = builder.module.add_metadata([ir.IntType(32)(1)])
 
         def at(i, index):  # noqa: ANN001, ANN202
-            data = context.make_array(signature.args[i])(context, builder, args[i]).data
-            return builder.bitcast(builder.gep(data, [index], inbounds=True), lanes.as_pointer())
+            return _element_at(context, builder, signature.args[i], args[i], index, lanes)
 
         for c in range(TILE // 8):
             acc_at = builder.add(args[3], ir.IntType(64)(8 * c))
@@ -300,8 +309,7 @@ def _finish_tile_streamed(typingctx, acc_w, acc_d, out, a, o):  # noqa: ANN001, 
             w = builder.load(w_at, align=4)
             q = builder.fdiv(builder.load(d_at, align=4), w)
             mean = builder.select(builder.fcmp_unordered("!=", w, zero), q, zero)
-            store = builder.store(mean, at(2, builder.add(args[4], ir.IntType(64)(8 * c))), align=STREAM_ALIGN)
-            store.set_metadata("nontemporal", nontemporal)
+            _store_streamed(builder, mean, at(2, builder.add(args[4], ir.IntType(64)(8 * c))))
             builder.store(zero, w_at, align=4)
             builder.store(zero, d_at, align=4)
         return context.get_dummy_value()
@@ -309,13 +317,22 @@ def _finish_tile_streamed(typingctx, acc_w, acc_d, out, a, o):  # noqa: ANN001, 
     return sig, codegen
 
 
+_X86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
+
+
 @intrinsic
 def _store_fence(typingctx):  # noqa: ANN001, ANN202, ARG001
-    """A full memory fence: non-temporal stores before it are seen by every load after it, in any thread."""
+    """A store fence: non-temporal stores before it are seen by every load after it, in any thread. On x86 an
+    `sfence` (LLVM lowers a seq_cst fence to a locked instruction there, which need not order them); elsewhere
+    a seq_cst fence."""
     sig = types.void()
 
     def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
-        builder.fence("seq_cst")
+        if _X86:
+            sfence = builder.module.declare_intrinsic("llvm.x86.sse.sfence", fnty=ir.FunctionType(ir.VoidType(), []))
+            builder.call(sfence, [])
+        else:
+            builder.fence("seq_cst")
         return context.get_dummy_value()
 
     return sig, codegen
@@ -357,14 +374,10 @@ def _zero_tile_streamed(typingctx, out, o):  # noqa: ANN001, ANN202, ARG001
 
     def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
         lanes = ir.VectorType(ir.FloatType(), 8)
-        nontemporal = builder.module.add_metadata([ir.IntType(32)(1)])
-        data = context.make_array(signature.args[0])(context, builder, args[0]).data
         for c in range(TILE // 8):
-            at = builder.gep(data, [builder.add(args[1], ir.IntType(64)(8 * c))], inbounds=True)
-            store = builder.store(
-                ir.Constant(lanes, [0.0] * 8), builder.bitcast(at, lanes.as_pointer()), align=STREAM_ALIGN
-            )
-            store.set_metadata("nontemporal", nontemporal)
+            at = builder.add(args[1], ir.IntType(64)(8 * c))
+            pointer = _element_at(context, builder, signature.args[0], args[0], at, lanes)
+            _store_streamed(builder, ir.Constant(lanes, [0.0] * 8), pointer)
         return context.get_dummy_value()
 
     return sig, codegen
