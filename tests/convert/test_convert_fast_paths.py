@@ -35,6 +35,7 @@ from pointglip_data.convert.kernels import (
     count_points_in_boxes,
     measure_seen_boxes,
     no_table,
+    positive_median,
     project_densify,
     ring_order,
     splat_into,
@@ -195,6 +196,22 @@ def test_ring_order_is_numpys_lexsort(kind):
             "clustered": np.where(rng.random(n) < 0.7, rng.uniform(0, 1e-9, n), rng.uniform(-3, 3, n)),
         }[kind]
         np.testing.assert_array_equal(ring_order(groups, a), np.lexsort((a, groups)))
+
+
+@pytest.mark.parametrize("kind", ["uniform", "log-spread", "few values", "all equal", "one ulp apart"])
+def test_positive_median_is_numpys_median_bit_for_bit(kind):
+    rng = np.random.default_rng(len(kind))
+    for n in (1, 2, 3, 4, 5, 64, 4097, 34_000):
+        x = {
+            "uniform": rng.random(n) + 1e-12,
+            "log-spread": np.exp(rng.normal(-6.0, 4.0, n)),
+            # the two middle values often in different radix buckets, and at the extremes of the range
+            "few values": rng.choice(np.array([5e-300, 0.003, 0.0031, 2.0, 1e300]), n),
+            "all equal": np.full(n, 0.003),
+            "one ulp apart": 0.003 + rng.integers(-3, 4, n) * np.spacing(0.003),
+        }[kind]
+        got = positive_median(x)
+        assert np.float64(got).tobytes() == np.float64(np.median(x)).tobytes(), (kind, n)
 
 
 def assert_tight_block_bounds(xyz, rows, pairs, point_box, pair_box):
