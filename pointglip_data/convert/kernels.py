@@ -746,7 +746,7 @@ def _to_camera(points, i, R, t, K, width, margin_x, pc, lim):  # noqa: ANN001, A
     lim[i, 1] = np.float32((width + margin_x) * w - uw)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def project_densify(
     points,
     i0,
@@ -837,9 +837,25 @@ def project_densify(
     # them. Pairs failing that bound for any half-space have no point in view and are skipped without
     # interpolating. Skipping only saves work (a pair's points are each tested exactly when emitted), so the
     # float32 margins do: a pair is skipped only if the bound fails by more than their rounding (2^-24 relative).
+    # Per block of pairs: the pairs that pass that test, their control points gathered (G: coordinate-major, a
+    # column per pair), then their Catmull-Rom points as whole arrays: for each of the k weights, one branch-free
+    # loop over the block's pairs that makes, projects, tests (`_emit`'s tests, the same operations in the same
+    # order, so the same bits) and quantises them; the compiler vectorises it (1.2-1.4x the twelve projections
+    # of a point and a test at a time). Then the kept ones go out in pair order. Division by zero cannot raise
+    # there (error_model="numpy"): a point the tests keep has w != 0, and a rejected one's quotient is unused.
+    G = np.empty(12 * PAIR_BLOCK)
+    CU = np.empty(k * PAIR_BLOCK)
+    CV = np.empty(k * PAIR_BLOCK)
+    CD = np.empty(k * PAIR_BLOCK)
+    CM = np.empty(k * PAIR_BLOCK, dtype=np.uint8)
+    plist = np.empty(PAIR_BLOCK, dtype=np.int64)
+    kx0, kx1, kx2 = K[0, 0], K[0, 1], K[0, 2]
+    ky0, ky1, ky2 = K[1, 0], K[1, 1], K[1, 2]
+    kw0, kw1, kw2 = K[2, 0], K[2, 1], K[2, 2]
     for pb in range(pair_box.shape[0]):
         if _box_outside(pair_box[pb], H, True):
             continue
+        npl = 0
         for p in range(pb * PAIR_BLOCK, min((pb + 1) * PAIR_BLOCK, i1.shape[0])):
             a0, a1, a2, a3 = i0[p], i1[p], i2[p], i3[p]
             for a in (a0, a1, a2, a3):
@@ -856,17 +872,67 @@ def project_densify(
                     break
             if skip:
                 continue
-            z0, z1, z2, z3 = pc[a0, 2], pc[a1, 2], pc[a2, 2], pc[a3, 2]
+            plist[npl] = p
+            for c in range(3):
+                G[(0 + c) * PAIR_BLOCK + npl] = pc[a0, c]
+                G[(3 + c) * PAIR_BLOCK + npl] = pc[a1, c]
+                G[(6 + c) * PAIR_BLOCK + npl] = pc[a2, c]
+                G[(9 + c) * PAIR_BLOCK + npl] = pc[a3, c]
+            npl += 1
+        for j in range(k):
+            w0, w1, w2, w3 = W[j, 0], W[j, 1], W[j, 2], W[j, 3]
+            o = j * PAIR_BLOCK
+            for e in range(npl):
+                xc = w0 * G[e] + w1 * G[3 * PAIR_BLOCK + e] + w2 * G[6 * PAIR_BLOCK + e] + w3 * G[9 * PAIR_BLOCK + e]
+                yc = (
+                    w0 * G[PAIR_BLOCK + e]
+                    + w1 * G[4 * PAIR_BLOCK + e]
+                    + w2 * G[7 * PAIR_BLOCK + e]
+                    + w3 * G[10 * PAIR_BLOCK + e]
+                )
+                zc = (
+                    w0 * G[2 * PAIR_BLOCK + e]
+                    + w1 * G[5 * PAIR_BLOCK + e]
+                    + w2 * G[8 * PAIR_BLOCK + e]
+                    + w3 * G[11 * PAIR_BLOCK + e]
+                )
+                w = kw0 * xc + kw1 * yc + kw2 * zc
+                uw = kx0 * xc + kx1 * yc + kx2 * zc
+                vw = ky0 * xc + ky1 * yc + ky2 * zc
+                u = uw / w
+                v = vw / w
+                rejected = (
+                    (zc < min_depth)
+                    | (zc >= max_depth)
+                    | (uw < -margin_x * w)
+                    | (uw >= (width + margin_x) * w)
+                    | (vw < -margin_y * w)
+                    | (vw >= (height + margin_y) * w)
+                    | (u < -margin_x)
+                    | (u >= width + margin_x)
+                    | (v < -margin_y)
+                    | (v >= height + margin_y)
+                )
+                CM[o + e] = 0 if rejected else 1
+                if uv_q > 0:
+                    u = np.rint(u * uv_q) / uv_q
+                    v = np.rint(v * uv_q) / uv_q
+                d = zc
+                if depth_q > 0:
+                    d = np.rint(zc * depth_q) / depth_q
+                CU[o + e] = u
+                CV[o + e] = v
+                CD[o + e] = d
+        for e in range(npl):
+            base = n + plist[e] * k
             for j in range(k):
-                zc = W[j, 0] * z0 + W[j, 1] * z1 + W[j, 2] * z2 + W[j, 3] * z3
-                if zc < min_depth or zc >= max_depth:
-                    continue
-                xc = W[j, 0] * pc[a0, 0] + W[j, 1] * pc[a1, 0] + W[j, 2] * pc[a2, 0] + W[j, 3] * pc[a3, 0]
-                yc = W[j, 0] * pc[a0, 1] + W[j, 1] * pc[a1, 1] + W[j, 2] * pc[a2, 1] + W[j, 3] * pc[a3, 1]
-                m = _emit(
-                    xc, yc, zc, n + p * k + j, K, width, height, margin_x, margin_y, uv_q, depth_q, out_uv, out_d,
-                    out_i, m,
-                )  # fmt: skip
+                c = j * PAIR_BLOCK + e
+                if CM[c]:
+                    out_uv[m, 0] = CU[c]
+                    out_uv[m, 1] = CV[c]
+                    out_d[m] = CD[c]
+                    out_i[m] = base + j
+                    m += 1
     return out_uv[:m], out_d[:m], out_i[:m]
 
 

@@ -454,6 +454,67 @@ def test_block_culling_only_saves_work(tiny_synth):
         assert len(block_bounds(plan.points, consecutive, *pairs)[0]) == len(point_box)
 
 
+def numpy_project_densify(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, height, mx, my, uv_q, depth_q,
+                          max_depth, positions):  # fmt: skip
+    """`project_densify` in whole-array numpy: the same operations in the same order (so the same bits), with no
+    blocks, no skipped pairs and no compiled code. The rows are numbered as the kernel numbers them."""
+
+    def camera(i):  # control points -> camera frame, as `_to_camera`
+        p = points[i]
+        return [R[r, 0] * p[:, 0] + R[r, 1] * p[:, 1] + R[r, 2] * p[:, 2] + t[r] for r in range(3)]
+
+    def emit(x, y, z, rows):  # as `_emit`, after the depth test
+        w = K[2, 0] * x + K[2, 1] * y + K[2, 2] * z
+        uw = K[0, 0] * x + K[0, 1] * y + K[0, 2] * z
+        vw = K[1, 0] * x + K[1, 1] * y + K[1, 2] * z
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, v = uw / w, vw / w
+        keep = ~(
+            (z < min_depth) | (z >= max_depth) | (uw < -mx * w) | (uw >= (width + mx) * w) | (vw < -my * w)
+            | (vw >= (height + my) * w) | (u < -mx) | (u >= width + mx) | (v < -my) | (v >= height + my)
+        )  # fmt: skip
+        u, v, z = u[keep], v[keep], z[keep]
+        return np.rint(u * uv_q) / uv_q, np.rint(v * uv_q) / uv_q, np.rint(z * depth_q) / depth_q, rows[keep]
+
+    x, y, z = camera(positions)  # the original points in row order
+    parts = [emit(x, y, z, np.arange(len(positions)))]
+    ctrl = [camera(i) for i in (i0, i1, i2, i3)]
+    k = W.shape[0]
+    new = [
+        sum((W[None, :, c] * ctrl[c][axis][:, None] for c in range(1, 4)), W[None, :, 0] * ctrl[0][axis][:, None])
+        for axis in range(3)
+    ]  # (pairs, k): pair-major, as the kernel numbers them
+    rows = len(positions) + np.arange(len(i1))[:, None] * k + np.arange(k)[None, :]
+    parts.append(emit(*(a.reshape(-1) for a in new), rows.reshape(-1)))
+    u, v, d, idx = (np.concatenate(c) for c in zip(*parts))
+    return np.stack([u, v], 1), d, idx
+
+
+def test_projection_with_densification_is_its_numpy_statement(tiny_synth):
+    """The compiled projection and densification (blocks, skipped pairs, the pairs' vectorised loop) give the
+    points of `numpy_project_densify` bit for bit, for every camera, turned cameras and a wide margin."""
+    reader = open_dataset(tiny_synth, "v1.0-synth")
+    config = ConvertConfig()
+    rng = np.random.default_rng(1)
+    compared = 0
+    for kf in list(reader.keyframes())[:2]:
+        pts = prepare_points(reader.load_lidar(kf.lidar), config, kf.token)
+        plan, weights = _interpolation_plan(np.ascontiguousarray(pts[:, :3]), pts, config)
+        chain = SensorChain(kf.lidar)
+        for cam in CAMERAS:
+            width, height, K = output_camera(kf.cameras[cam], 1.0)
+            T, _ = chain.to(kf.cameras[cam])
+            for R, margin in ((T[:3, :3], 3.0), (np.linalg.qr(rng.normal(size=(3, 3)))[0], 40.0)):
+                args = (plan.points, *plan.pairs, weights, np.ascontiguousarray(R), np.ascontiguousarray(T[:3, 3]), K,
+                        1.0, width, height, margin, margin, 32.0, 256.0, 255.99, plan.positions)  # fmt: skip
+                got = project_densify(*args, plan.point_box, plan.pair_box, np.empty(0), np.empty(0, dtype=np.int64))
+                want = numpy_project_densify(*args)
+                for g, w in zip(got, want):
+                    np.testing.assert_array_equal(g, w)
+                compared += len(want[1])
+    assert compared > 100_000
+
+
 @pytest.mark.parametrize("shape", [(1, 1), (7, 3), (37, 53), (225, 400)])
 def test_png_writer_is_read_bit_exactly_by_opencv_and_pil(shape):
     rng = np.random.default_rng(sum(shape))
