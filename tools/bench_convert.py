@@ -366,12 +366,6 @@ def paired_rates(rev: str, root: Path, version: str, passes: int, job: str = "co
 
 
 TRAINVAL_KEYFRAMES = 34_149
-# Issue 15's targets and the machine they were set on: there the devkit way (the `devkit` section) ran at
-# 0.9 keyframes/s wall. `scaled_targets` restates them for the machine at hand, in proportion to the devkit way's
-# speed measured in the same run.
-TARGET_COMPUTE_KF_S = 50.0
-TARGET_E2E_KF_S = 10.0
-TARGET_MACHINE_DEVKIT_KF_S = 0.9
 
 
 def dataset_rate(root: Path, version: str, workers: int = 1) -> dict:
@@ -526,13 +520,6 @@ def devkit_rate(root: Path, version: str, python: str, repeat: int) -> dict | No
 SECTIONS = ("baseline", "paired", "paired-e2e", "compute", "e2e", "devkit", "profile", "encoders", "dataset")
 
 
-def scaled_targets(devkit_wall_per_kf: float) -> tuple[float, float]:
-    """(compute, end to end) keyframes/s: issue 15's targets at this machine's speed, as the devkit way measures it
-    (a numpy job of the same kind: projection, splatting, reading files); 1 where the devkit way runs at 0.9 kf/s."""
-    speed = (1.0 / devkit_wall_per_kf) / TARGET_MACHINE_DEVKIT_KF_S
-    return TARGET_COMPUTE_KF_S * speed, TARGET_E2E_KF_S * speed
-
-
 def _rate(r: dict | None, key: str = "wall_per_kf") -> str:
     return f"{1 / r[key]:.1f} kf/s" if r else "n/a"
 
@@ -644,19 +631,6 @@ def main() -> None:
                     f"| {name} | the devkit way (K=0) against compute K=5 | {_rate(c1)} wall | {_rate(dk)} wall | "
                     f"{dk['wall_per_kf'] / c1['wall_per_kf']:.1f}x wall, {dk['cpu_per_kf'] / c1['cpu_per_kf']:.1f}x cpu |"
                 )
-                want_compute, want_e2e = scaled_targets(dk["wall_per_kf"])
-                print(
-                    f"| {name} | compute K=5 against issue 15's 50 kf/s, scaled by the devkit way here "
-                    f"({1 / dk['wall_per_kf']:.2f} against {TARGET_MACHINE_DEVKIT_KF_S} kf/s) | {_rate(c1, 'cpu_per_kf')} "
-                    f"cpu | {want_compute:.1f} kf/s | **{1 / (want_compute * c1['cpu_per_kf']):.2f}x** of it |"
-                )
-                if "e2e_1" in r:
-                    e = r["e2e_1"]
-                    print(
-                        f"| {name} | end to end, defaults, against issue 15's 10 kf/s, scaled the same way "
-                        f"| {_rate(e, 'cpu_per_kf')} per CPU-s | {want_e2e:.1f} kf/s "
-                        f"| **{1 / (want_e2e * e['cpu_per_kf']):.2f}x** of it |"
-                    )
     if "dataset" in sections:
         if not (args.dataset / "v1.0-synth").exists():
             from pointglip_data.synth import SynthConfig, generate
