@@ -837,12 +837,13 @@ def project_densify(
     # them. Pairs failing that bound for any half-space have no point in view and are skipped without
     # interpolating. Skipping only saves work (a pair's points are each tested exactly when emitted), so the
     # float32 margins do: a pair is skipped only if the bound fails by more than their rounding (2^-24 relative).
-    # Per block of pairs: the pairs that pass that test, their control points gathered (G: coordinate-major, a
-    # column per pair), then their Catmull-Rom points as whole arrays: for each of the k weights, one branch-free
-    # loop over the block's pairs that makes, projects, tests (`_emit`'s tests, the same operations in the same
-    # order, so the same bits) and quantises them; the compiler vectorises it (1.2-1.4x the twelve projections
-    # of a point and a test at a time). Then the kept ones go out in pair order. Division by zero cannot raise
-    # there (error_model="numpy"): a point the tests keep has w != 0, and a rejected one's quotient is unused.
+    # Per block of pairs: the pairs that pass that test, their control points gathered (G: a row of PAIR_BLOCK
+    # per control point and coordinate, a column per pair), then their Catmull-Rom points as whole arrays: for
+    # each of the k weights, one branch-free loop over the block's pairs that makes, projects, tests (`_emit`'s
+    # tests, the same operations in the same order, so the same bits) and quantises them, which the compiler
+    # vectorises (the twelve real projections 1.2-1.4x faster than a point and a test at a time); then the kept
+    # ones go out in pair order. Division by zero cannot raise there (error_model="numpy"): a point the tests
+    # keep has w != 0, and a rejected one's quotient is unused.
     G = np.empty(12 * PAIR_BLOCK)
     CU = np.empty(k * PAIR_BLOCK)
     CV = np.empty(k * PAIR_BLOCK)
