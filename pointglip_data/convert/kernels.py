@@ -550,47 +550,30 @@ def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa:
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _emit(
-    xc,
-    yc,
-    zc,
-    q,
-    K,
-    width,
-    height,
-    margin_x,
-    margin_y,
-    uv_q,
-    depth_q,
-    out_uv,
-    out_d,
-    out_i,
-    m,
-):  # noqa: ANN001, ANN202, PLR0913
-    """Project one camera-frame point; if it is in view, quantise and record it. Returns the new count."""
+def _project_point(xc, yc, zc, K, width, height, margin_x, margin_y, uv_q, depth_q, min_depth, max_depth):  # noqa: ANN001, ANN202, PLR0913
+    """(u, v, depth, kept) of one camera-frame point: the devkit's arithmetic (K @ p over its third
+    coordinate), uv rounded to 1/uv_q px and depth to 1/depth_q m (0: exact); kept if depth is in
+    [min_depth, max_depth) and the pixel within the image plus the margins (tested as uw against the margins
+    times w, then as u). Branch-free, so that a loop of it vectorises: the caller compiles with
+    error_model="numpy" (a rejected point's division by zero must not raise; a kept one has w != 0)."""
     w = K[2, 0] * xc + K[2, 1] * yc + K[2, 2] * zc
     uw = K[0, 0] * xc + K[0, 1] * yc + K[0, 2] * zc
-    # frustum test before dividing (w > 0 here): most points in front of a camera are outside its image
-    if uw < -margin_x * w or uw >= (width + margin_x) * w:
-        return m
     vw = K[1, 0] * xc + K[1, 1] * yc + K[1, 2] * zc
-    if vw < -margin_y * w or vw >= (height + margin_y) * w:
-        return m
     u = uw / w
     v = vw / w
-    if u < -margin_x or u >= width + margin_x or v < -margin_y or v >= height + margin_y:
-        return m
-    d = zc
+    kept = (
+        (min_depth <= zc) & (zc < max_depth)
+        & ~((uw < -margin_x * w) | (uw >= (width + margin_x) * w))
+        & ~((vw < -margin_y * w) | (vw >= (height + margin_y) * w))
+        & ~((u < -margin_x) | (u >= width + margin_x) | (v < -margin_y) | (v >= height + margin_y))
+    )  # fmt: skip
     if uv_q > 0:
         u = np.rint(u * uv_q) / uv_q
         v = np.rint(v * uv_q) / uv_q
+    d = zc
     if depth_q > 0:
         d = np.rint(zc * depth_q) / depth_q
-    out_uv[m, 0] = u
-    out_uv[m, 1] = v
-    out_d[m] = d
-    out_i[m] = q
-    return m + 1
+    return u, v, d, kept
 
 
 POINT_BLOCK = 32  # points (consecutive in ring order: an arc of one ring) bounded together
@@ -681,7 +664,7 @@ def block_bounds(points, rows, i0, i1, i2, i3):  # noqa: ANN001, ANN201
 
 @njit(cache=True, nogil=True)
 def _view_halfspaces(R, t, K, width, height, margin_x, margin_y, min_depth, max_depth):  # noqa: ANN001, ANN202
-    """(6, 4) the half-spaces a . p + b >= 0, lidar frame p, that every point `_emit` keeps lies in (up to
+    """(6, 4) the half-spaces a . p + b >= 0, lidar frame p, that every point `_project_point` keeps lies in (up to
     rounding): u >= -mx and u < W + mx (as uw + mx w and (W + mx) w - uw), the same for v, and
     min_depth <= z < max_depth. Rows: a (3), b."""
     g = np.zeros((6, 4))  # camera frame: g[:3] . c + g[3]
@@ -826,33 +809,31 @@ def project_densify(
         j = positions[q]
         if ready[j] == 0:
             continue
-        zc = pc[j, 2]
-        if min_depth <= zc < max_depth:
-            m = _emit(
-                pc[j, 0], pc[j, 1], zc, q, K, width, height, margin_x, margin_y, uv_q, depth_q, out_uv, out_d,
-                out_i, m,
-            )  # fmt: skip
+        u, v, d, kept = _project_point(
+            pc[j, 0], pc[j, 1], pc[j, 2], K, width, height, margin_x, margin_y, uv_q, depth_q, min_depth, max_depth
+        )
+        if kept:
+            out_uv[m, 0] = u
+            out_uv[m, 1] = v
+            out_d[m] = d
+            out_i[m] = q
+            m += 1
     # A Catmull-Rom point's margin is the same combination of its control points' margins; with weights summing
     # to 1 and negative weights summing to at most 1/8 (t (1 - t) / 2), it is at most 1.125 max - 0.125 min of
     # them. Pairs failing that bound for any half-space have no point in view and are skipped without
     # interpolating. Skipping only saves work (a pair's points are each tested exactly when emitted), so the
     # float32 margins do: a pair is skipped only if the bound fails by more than their rounding (2^-24 relative).
-    # Per block of pairs: the pairs that pass that test, their control points gathered (G: a row of PAIR_BLOCK
-    # per control point and coordinate, a column per pair), then their Catmull-Rom points as whole arrays: for
-    # each of the k weights, one branch-free loop over the block's pairs that makes, projects, tests (`_emit`'s
-    # tests, the same operations in the same order, so the same bits) and quantises them, which the compiler
+    # Per block of pairs: the pairs that pass that test, their control points gathered (G: a row per control
+    # point and coordinate, a column per pair), then their Catmull-Rom points as whole arrays: for each of the k
+    # weights, one loop over the block's pairs that makes them and `_project_point`s them, which the compiler
     # vectorises (the twelve real projections 1.2-1.4x faster than a point and a test at a time); then the kept
-    # ones go out in pair order. Division by zero cannot raise there (error_model="numpy"): a point the tests
-    # keep has w != 0, and a rejected one's quotient is unused.
-    G = np.empty(12 * PAIR_BLOCK)
+    # ones go out in pair order.
+    G = np.empty((12, PAIR_BLOCK))
     CU = np.empty(k * PAIR_BLOCK)
     CV = np.empty(k * PAIR_BLOCK)
     CD = np.empty(k * PAIR_BLOCK)
     CM = np.empty(k * PAIR_BLOCK, dtype=np.uint8)
     plist = np.empty(PAIR_BLOCK, dtype=np.int64)
-    kx0, kx1, kx2 = K[0, 0], K[0, 1], K[0, 2]
-    ky0, ky1, ky2 = K[1, 0], K[1, 1], K[1, 2]
-    kw0, kw1, kw2 = K[2, 0], K[2, 1], K[2, 2]
     for pb in range(pair_box.shape[0]):
         if _box_outside(pair_box[pb], H, True):
             continue
@@ -875,55 +856,25 @@ def project_densify(
                 continue
             plist[npl] = p
             for c in range(3):
-                G[(0 + c) * PAIR_BLOCK + npl] = pc[a0, c]
-                G[(3 + c) * PAIR_BLOCK + npl] = pc[a1, c]
-                G[(6 + c) * PAIR_BLOCK + npl] = pc[a2, c]
-                G[(9 + c) * PAIR_BLOCK + npl] = pc[a3, c]
+                G[c, npl] = pc[a0, c]
+                G[3 + c, npl] = pc[a1, c]
+                G[6 + c, npl] = pc[a2, c]
+                G[9 + c, npl] = pc[a3, c]
             npl += 1
         for j in range(k):
             w0, w1, w2, w3 = W[j, 0], W[j, 1], W[j, 2], W[j, 3]
             o = j * PAIR_BLOCK
             for e in range(npl):
-                xc = w0 * G[e] + w1 * G[3 * PAIR_BLOCK + e] + w2 * G[6 * PAIR_BLOCK + e] + w3 * G[9 * PAIR_BLOCK + e]
-                yc = (
-                    w0 * G[PAIR_BLOCK + e]
-                    + w1 * G[4 * PAIR_BLOCK + e]
-                    + w2 * G[7 * PAIR_BLOCK + e]
-                    + w3 * G[10 * PAIR_BLOCK + e]
-                )
-                zc = (
-                    w0 * G[2 * PAIR_BLOCK + e]
-                    + w1 * G[5 * PAIR_BLOCK + e]
-                    + w2 * G[8 * PAIR_BLOCK + e]
-                    + w3 * G[11 * PAIR_BLOCK + e]
-                )
-                w = kw0 * xc + kw1 * yc + kw2 * zc
-                uw = kx0 * xc + kx1 * yc + kx2 * zc
-                vw = ky0 * xc + ky1 * yc + ky2 * zc
-                u = uw / w
-                v = vw / w
-                rejected = (
-                    (zc < min_depth)
-                    | (zc >= max_depth)
-                    | (uw < -margin_x * w)
-                    | (uw >= (width + margin_x) * w)
-                    | (vw < -margin_y * w)
-                    | (vw >= (height + margin_y) * w)
-                    | (u < -margin_x)
-                    | (u >= width + margin_x)
-                    | (v < -margin_y)
-                    | (v >= height + margin_y)
-                )
-                CM[o + e] = 0 if rejected else 1
-                if uv_q > 0:
-                    u = np.rint(u * uv_q) / uv_q
-                    v = np.rint(v * uv_q) / uv_q
-                d = zc
-                if depth_q > 0:
-                    d = np.rint(zc * depth_q) / depth_q
+                u, v, d, kept = _project_point(
+                    w0 * G[0, e] + w1 * G[3, e] + w2 * G[6, e] + w3 * G[9, e],
+                    w0 * G[1, e] + w1 * G[4, e] + w2 * G[7, e] + w3 * G[10, e],
+                    w0 * G[2, e] + w1 * G[5, e] + w2 * G[8, e] + w3 * G[11, e],
+                    K, width, height, margin_x, margin_y, uv_q, depth_q, min_depth, max_depth,
+                )  # fmt: skip
                 CU[o + e] = u
                 CV[o + e] = v
                 CD[o + e] = d
+                CM[o + e] = 1 if kept else 0
         for e in range(npl):
             base = n + plist[e] * k
             for j in range(k):

@@ -463,15 +463,15 @@ def numpy_project_densify(points, i0, i1, i2, i3, W, R, t, K, min_depth, width, 
         p = points[i]
         return [R[r, 0] * p[:, 0] + R[r, 1] * p[:, 1] + R[r, 2] * p[:, 2] + t[r] for r in range(3)]
 
-    def emit(x, y, z, rows):  # as `_emit`, after the depth test
+    def emit(x, y, z, rows):  # as `_project_point`
         w = K[2, 0] * x + K[2, 1] * y + K[2, 2] * z
         uw = K[0, 0] * x + K[0, 1] * y + K[0, 2] * z
         vw = K[1, 0] * x + K[1, 1] * y + K[1, 2] * z
         with np.errstate(divide="ignore", invalid="ignore"):
             u, v = uw / w, vw / w
-        keep = ~(
-            (z < min_depth) | (z >= max_depth) | (uw < -mx * w) | (uw >= (width + mx) * w) | (vw < -my * w)
-            | (vw >= (height + my) * w) | (u < -mx) | (u >= width + mx) | (v < -my) | (v >= height + my)
+        keep = (min_depth <= z) & (z < max_depth) & ~(
+            (uw < -mx * w) | (uw >= (width + mx) * w) | (vw < -my * w) | (vw >= (height + my) * w)
+            | (u < -mx) | (u >= width + mx) | (v < -my) | (v >= height + my)
         )  # fmt: skip
         u, v, z = u[keep], v[keep], z[keep]
         return np.rint(u * uv_q) / uv_q, np.rint(v * uv_q) / uv_q, np.rint(z * depth_q) / depth_q, rows[keep]
