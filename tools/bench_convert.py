@@ -449,7 +449,7 @@ def encoders(root: Path, version: str) -> list[tuple[str, float, float]]:
         lambda: cv2.imencode(".png", render_depth(depth, "inverse", 2.0, 80.0), PNG_PARAMS)[1],
     )
     bench(
-        "8-bit 3-channel rendering + PNG as written (encode_rendering_png)",
+        "8-bit rendering + PNG as written (encode_rendering_png: grey, one channel)",
         lambda: encode_rendering_png(depth, "inverse", 2.0, 80.0),
     )
     view = res.views[0]

@@ -1,4 +1,5 @@
-"""Depth map encodings: lossless 16-bit PNG (KITTI: metres x 256, 0 = no return) and 8-bit renderings.
+"""Depth map encodings: lossless 16-bit PNG (KITTI: metres x 256, 0 = no return) and 8-bit renderings (grey PNGs
+for the grey modes, RGB for the colormaps).
 
 The converter renders the 8-bit image from the 16-bit map as written (metres on the 1/256 m grid), so a reader
 holding only the 16-bit PNG renders the same pixels (`rendering_from_depth_png`); the depth PNG records the
@@ -21,6 +22,7 @@ DEPTH_SCALE = 256.0  # KITTI depth PNG convention: value = round(depth_m * 256);
 PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1]
 RENDER_KEY = "pointglip:rendering"  # tEXt key: {"image_mode": ..., "render_min_depth": ..., "render_max_depth": ...}
 _MODES = ("inverse", "linear", "turbo", "jet")
+GREY_MODES = ("inverse", "linear")  # written as 8-bit grey PNGs (colour type 0); the colormaps as 8-bit RGB
 
 
 def quantise_depth(depth_m: np.ndarray) -> np.ndarray:
@@ -63,8 +65,8 @@ _COLOURS: dict[tuple[str, float, float], np.ndarray] = {}
 def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # noqa: ANN001, ANN202
     """Sub-filtered PNG scanlines of the row tiles `tiles` (row * tiles per row + tile, each `tile` px) of the
     (H, W) float32 depth map: 16-bit big-endian into `depth_rows` (H, 1 + 2W) and, if `render_rows` has rows,
-    the rendering's RGB (`colour[q]` of the 16-bit value q: r | g << 8 | b << 16, see `_colours`) into
-    `render_rows` (H, 1 + 3W); with `clear`, zero those bytes instead.
+    the rendering (`colour[q]` of the 16-bit value q: r | g << 8 | b << 16, see `_colours`) into `render_rows`:
+    RGB if it is (H, 1 + 3W), grey (r) if it is (H, 1 + W); with `clear`, zero those bytes instead.
 
     Both buffers hold zeros outside the tiles (and filter bytes), and so does the map: a zero pixel after a zero
     pixel filters to zero bytes, so only the tiles and the pixel after each run of them (back to zero) are
@@ -74,11 +76,12 @@ def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # n
     h, w = depth.shape
     per_row = (w + tile - 1) // tile
     render = render_rows.shape[0] == h
+    px = (render_rows.shape[1] - 1) // w  # the rendering's bytes a pixel: 3 (RGB) or 1 (grey)
     flat = depth.reshape(-1)
     drow = depth_rows.reshape(-1)
     rrow = render_rows.reshape(-1)
     dstride = 1 + 2 * w
-    rstride = 1 + 3 * w
+    rstride = 1 + px * w
     n = tiles.shape[0]
     q = np.empty(w + 1, dtype=np.int32)  # a span's 16-bit values, q[1 + x] of its pixel x; q[0]: the one before
     c = np.empty(w + 1, dtype=np.int32)  # and their colours
@@ -97,7 +100,7 @@ def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # n
         if clear:
             drow[d0 + 2 * a : d0 + 2 * e] = 0
             if render:
-                rrow[r0 + 3 * a : r0 + 3 * e] = 0
+                rrow[r0 + px * a : r0 + px * e] = 0
             continue
         p = y * w
         m = e - a
@@ -113,6 +116,11 @@ def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # n
             continue
         for x in range(m + 1):
             c[x] = np.int32(colour[q[x]])
+        if px == 1:
+            dst = rrow[r0 + a : r0 + e]
+            for x in range(m):
+                dst[x] = ((c[1 + x] & 0xFF) - (c[x] & 0xFF)) & 0xFF
+            continue
         dst = rrow[r0 + 3 * a : r0 + 3 * e]
         for x in range(m):
             c1 = c[1 + x]
@@ -126,10 +134,11 @@ class PngRows:
     """Reusable scanline buffers for one map size (one process encoding many maps), kept zero between uses."""
 
     def __init__(self) -> None:
-        self._bufs: dict[tuple[int, int, bool], np.ndarray] = {}
+        self._bufs: dict[tuple[int, int, int], np.ndarray] = {}
 
     def get(self, h: int, w: int, channels: int) -> np.ndarray:
-        key = (h, w, channels == 3)
+        """(h, 1 + channels * w) uint8 rows (bytes a pixel: 2 for 16-bit depth, 3 for RGB, 1 for grey)."""
+        key = (h, w, channels)
         rows = self._bufs.get(key)
         if rows is None:
             rows = self._bufs[key] = np.zeros((h, 1 + channels * w), dtype=np.uint8)
@@ -180,7 +189,8 @@ def encode_depth_pngs(
     """(16-bit depth PNG bytes, 8-bit rendering PNG bytes or None) of a depth map (H, W) float metres.
 
     The depth PNG holds `quantise_depth` of the map; the rendering (`rendering` = (mode, min, max) depth) is
-    `render_depth` of the map that PNG holds. Both come from one compiled pass. `tiles` (the splat's list of
+    `render_depth` of the map that PNG holds, as 8-bit grey (GREY_MODES: its three channels are equal, and any
+    reader's colour read gives them back) or RGB (the colormaps). Both come from one compiled pass. `tiles` (the splat's list of
     written row tiles of `tile` px) lets the pass visit only where the map is not zero; None: everywhere."""
     d = np.ascontiguousarray(depth_m, dtype=np.float32)
     h, w = d.shape
@@ -188,15 +198,16 @@ def encode_depth_pngs(
     if tiles is None:
         tiles = _all_tiles(h, w, tile)
     depth_rows = buffers.get(h, w, 2)
+    grey = rendering is not None and rendering[0] in GREY_MODES
     if rendering is not None:
         colour = _colours(*rendering)
-        render_rows = buffers.get(h, w, 3)
+        render_rows = buffers.get(h, w, 1 if grey else 3)
     else:
         colour, render_rows = np.zeros(65536, dtype=np.uint32), np.zeros((0, 1), dtype=np.uint8)
     _tile_rows(d, tiles, tile, False, depth_rows, render_rows, colour)
     try:
         depth_png = png_bytes(depth_rows, w, h, 16, 0, text)
-        render_png = png_bytes(render_rows, w, h, 8, 2, None) if rendering is not None else None
+        render_png = png_bytes(render_rows, w, h, 8, 0 if grey else 2, None) if rendering is not None else None
     finally:
         _tile_rows(d, tiles, tile, True, depth_rows, render_rows, colour)
     return depth_png, render_png
@@ -216,8 +227,9 @@ def _colour_lut(mode: str) -> np.ndarray:
 
 
 def encode_rendering_png(depth_m: np.ndarray, mode: str, min_depth: float, max_depth: float) -> bytes:
-    """8-bit RGB PNG bytes of `render_depth(dequantised depth)`: the rendering of the map the 16-bit PNG holds,
-    made in one compiled pass (equal to `encode_png(render_depth(decode_depth_png(encode_depth_png(d)), ...))`)."""
+    """8-bit PNG bytes of `render_depth(dequantised depth)`: the rendering of the map the 16-bit PNG holds, made
+    in one compiled pass; grey for GREY_MODES, else RGB (a colour read of it, `cv2.IMREAD_COLOR` or PIL's
+    `.convert("RGB")`, equals `render_depth(decode_depth_png(encode_depth_png(d)), ...)`)."""
     png = encode_depth_pngs(depth_m, None, (mode, min_depth, max_depth))[1]
     assert png is not None
     return png

@@ -1,7 +1,7 @@
 """`convert_dataset`: every keyframe of a dataroot to depth maps, COCO files, box tensors and a manifest.
 
 OUT/
-  images/CAM/<sample>.png   8-bit 3-channel rendering (what detectors read; COCO `file_name`; --renderings png)
+  images/CAM/<sample>.png   8-bit rendering, grey or RGB (what detectors read; COCO `file_name`; --renderings png)
   depth/CAM/<sample>.png    16-bit depth, metres x 256 (COCO `depth_file`), rendering settings in a tEXt chunk
   sparse/<sample>.npz       projected points per camera (--format sparse|both; COCO `sparse_file`)
   camera/CAM/<sample>.jpg   the camera image at the output resolution (--camera-images)

@@ -1,4 +1,4 @@
-"""A minimal standard PNG writer for depth maps: 16-bit grey and 8-bit RGB, one IDAT, deflated with zlib-ng.
+"""A minimal standard PNG writer for depth maps: 16-bit grey, 8-bit grey and 8-bit RGB, one IDAT, deflated with zlib-ng.
 
 Measured in tools/bench_convert.py (encoders): OpenCV's libpng + zlib level 1 spends ~20 ms on a 1600x900
 16-bit map; most of it is zlib on 2.8 MB of mostly zero rows. zlib-ng's level 2 (the `zlib-ng` package, a zlib

@@ -540,8 +540,16 @@ def test_rendering_png_is_render_depth_of_the_16_bit_map(mode):
     rng = np.random.default_rng(3)
     depth = (rng.uniform(0.5, 120, (45, 80)) * (rng.random((45, 80)) < 0.4)).astype(np.float32)
     want = render_depth(decode_depth_png(encode_depth_png(depth)), mode, 2.0, 80.0)
-    got = cv2.imdecode(np.frombuffer(encode_rendering_png(depth, mode, 2.0, 80.0), np.uint8), cv2.IMREAD_COLOR)
+    data = encode_rendering_png(depth, mode, 2.0, 80.0)
+    got = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     np.testing.assert_array_equal(got, want)
+    pil = Image.open(io.BytesIO(data))
+    np.testing.assert_array_equal(np.array(pil.convert("RGB"))[..., ::-1], want)
+    # the grey modes are written as one channel (its three are equal), the colormaps as RGB
+    assert pil.mode == ("L" if mode in ("inverse", "linear") else "RGB")
+    if pil.mode == "L":
+        np.testing.assert_array_equal(want[..., 0], want[..., 2])
+        np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED), want[..., 0])
 
 
 @pytest.fixture(scope="module")
