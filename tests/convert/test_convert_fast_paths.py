@@ -582,6 +582,24 @@ def test_detector_reads_the_same_images_without_renderings_and_from_sparse_files
             np.testing.assert_array_equal(caches[name].get(im)[0], caches["png"].get(a)[0])
 
 
+def test_grey_renderings_are_the_detector_input_rendered_from_the_depth_pngs(tiny_synth, tmp_path):
+    """The default rendering is written as 8-bit grey; the detector reads it as the 3-channel image it renders from
+    the 16-bit PNG when no rendering was written."""
+    from pointglip_data.detector.data import ImageCache, load_coco
+
+    outs = {}
+    for name, renderings in (("png", "png"), ("none", "none")):
+        outs[name] = tmp_path / name
+        convert_dataset(tiny_synth, "v1.0-synth", outs[name], ConvertConfig(scale=0.25, renderings=renderings))
+    written, rendered = (load_coco(outs[name] / "coco_train.json") for name in ("png", "none"))
+    caches = ImageCache(96), ImageCache(96)
+    assert written.images
+    for a, b in zip(written.images, rendered.images):
+        assert Image.open(a.path).mode == "L"
+        np.testing.assert_array_equal(cv2.imread(str(a.path), cv2.IMREAD_COLOR), read_rendering(b.path))
+        np.testing.assert_array_equal(caches[0].get(a)[0], caches[1].get(b)[0])
+
+
 def test_sparse_is_lossless_and_format_1_still_loads(three_ways, tmp_path):
     out_png, out_sparse = three_ways["png"], three_ways["sparse"]
     coco = json.loads((out_png / "coco_all.json").read_text())
