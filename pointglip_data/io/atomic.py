@@ -8,39 +8,42 @@ Temporary names start with `.tmp-` and keep the target's suffix, so encoders tha
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 from pointglip_data.errors import OutputError
 
 TMP_PREFIX = ".tmp-"
+_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0) | getattr(os, "O_CLOEXEC", 0)
+_SERIAL = itertools.count()  # with the pid, a name no other writer of this folder uses (O_EXCL checks it)
 
 
-def _read_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _read_umask()
+def _open_temporary(target: Path) -> tuple[int, Path]:
+    """A new, exclusively created temporary file next to `target` (its folder made if missing), mode 0o666 less
+    the umask: (file descriptor, path). Few system calls: convert writes a dozen files a keyframe."""
+    folder = target.parent
+    try:
+        for _ in range(1000):
+            tmp = folder / f"{TMP_PREFIX}{target.name}.{os.getpid()}-{next(_SERIAL)}{_suffix(target)}"
+            try:
+                return os.open(tmp, _FLAGS, 0o666), tmp
+            except FileNotFoundError:
+                folder.mkdir(parents=True, exist_ok=True)
+            except FileExistsError:  # left by a killed run of a process with the same pid, or another host's
+                continue
+        raise FileExistsError(f"no free temporary name for {target.name}")
+    except OSError as exc:
+        raise OutputError(f"{folder}: cannot write output here ({exc.strerror or exc})") from exc
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str], *, fsync: bool = True) -> Iterator[Path]:
     """Yield a temporary path next to `path`; on normal exit rename it onto `path`, on error delete it."""
     target = Path(path)
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(
-            prefix=TMP_PREFIX + target.name + ".", suffix=_suffix(target), dir=target.parent
-        )
-    except OSError as exc:
-        raise OutputError(f"{target.parent}: cannot write output here ({exc.strerror or exc})") from exc
+    fd, tmp = _open_temporary(target)
     os.close(fd)
-    tmp = Path(tmp_name)
-    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; outputs get the usual umask-based mode
     try:
         yield tmp
         if fsync:
@@ -55,15 +58,21 @@ def atomic_path(path: str | os.PathLike[str], *, fsync: bool = True) -> Iterator
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, *, fsync: bool = True) -> None:
     """Write `data` to `path` atomically."""
-    with atomic_path(path, fsync=False) as tmp:
-        try:
-            with open(tmp, "wb") as fh:
-                fh.write(data)
-                if fsync:
-                    fh.flush()
-                    os.fsync(fh.fileno())
-        except OSError as exc:
+    target = Path(path)
+    fd, tmp = _open_temporary(target)
+    try:
+        with open(fd, "wb") as fh:
+            fh.write(data)
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if isinstance(exc, OSError):
             raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from exc
+        raise
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str, *, fsync: bool = True) -> None:

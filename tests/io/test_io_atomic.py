@@ -37,3 +37,18 @@ def test_unwritable_folder_and_stale_temporaries(tmp_path):
         atomic_write_bytes(tmp_path / "blocker" / "f", b"x")
     (tmp_path / ".tmp-f.json.abc.json").write_text("left by a killed run")
     assert remove_stale_temporaries(tmp_path) == 1
+
+
+def test_temporary_names_taken_by_a_killed_run_are_skipped(tmp_path, monkeypatch):
+    import itertools
+
+    import pointglip_data.io.atomic as atomic
+
+    monkeypatch.setattr(atomic, "_SERIAL", itertools.count())
+    stale = [tmp_path / f".tmp-f.bin.{os.getpid()}-{i}.bin" for i in range(2)]
+    for p in stale:
+        p.write_bytes(b"left by a killed run with this pid")
+    atomic_write_bytes(tmp_path / "f.bin", b"new")
+    assert (tmp_path / "f.bin").read_bytes() == b"new"
+    assert all(p.read_bytes() == b"left by a killed run with this pid" for p in stale)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["f.bin", *(p.name for p in stale)])
