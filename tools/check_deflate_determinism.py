@@ -3,12 +3,13 @@
 
     python tools/check_deflate_determinism.py [--processes 16] [--keyframes 20]
 
-Converts a few synthetic keyframes with the defaults, takes the scanlines out of every PNG written (the exact
-input convert hands its deflater), then compresses all of them with each installed deflater (zlib-ng level 2,
-which png.py uses; ISA-L level 1; libdeflate level 1; zlib level 1) in `--processes` rounds, one fresh
-interpreter per deflater and round. A fresh process gets a fresh address-space layout, which is what a rerun of
-convert sees. Prints, per deflater, how many buffers came out as more than one distinct stream, and the time per
-buffer. A check, not a test: a rare difference needs many processes to show (about 5 minutes with the defaults).
+Converts a few synthetic keyframes with the defaults, takes the scanlines out of every PNG written (the exact input
+convert hands its deflater), then compresses all of them with each installed deflater (zlib-ng level 2, which png.py
+uses, and with Z_RLE, which it uses for grey rows; ISA-L level 1; libdeflate level 1; zlib level 1) in `--processes`
+rounds, one fresh interpreter per deflater and round. A fresh process gets a fresh address-space layout, which is
+what a rerun of convert sees. Prints, per deflater, how many buffers came out as more than one distinct stream, and
+the time per buffer. A check, not a test: a rare difference needs many processes to show (about 5 minutes with the
+defaults).
 """
 
 from __future__ import annotations
@@ -32,10 +33,16 @@ sys.path.insert(0, str(ROOT))
 
 DEFLATERS = {  # name: (module, call)
     "zlib-ng level 2 (used)": ("zlib_ng.zlib_ng", lambda m, b: m.compress(b, 2)),
+    "zlib-ng level 2, Z_RLE (used for grey rows)": ("zlib_ng.zlib_ng", lambda m, b: _rle(m, b)),
     "ISA-L level 1": ("isal.isal_zlib", lambda m, b: m.compress(b, 1)),
     "libdeflate level 1": ("deflate", lambda m, b: m.zlib_compress(b, 1)),
     "zlib level 1": ("zlib", lambda m, b: m.compress(b, 1)),
 }
+
+
+def _rle(m, b: bytes) -> bytes:  # noqa: ANN001
+    c = m.compressobj(2, m.DEFLATED, 15, 8, m.Z_RLE)
+    return c.compress(b) + c.flush()
 
 
 def png_scanlines(data: bytes) -> bytes:

@@ -207,7 +207,7 @@ def encode_depth_pngs(
     _tile_rows(d, tiles, tile, False, depth_rows, render_rows, colour)
     try:
         depth_png = png_bytes(depth_rows, w, h, 16, 0, text)
-        render_png = png_bytes(render_rows, w, h, 8, 0 if grey else 2, None) if rendering is not None else None
+        render_png = png_bytes(render_rows, w, h, 8, 0 if grey else 2, None, grey) if rendering is not None else None
     finally:
         _tile_rows(d, tiles, tile, True, depth_rows, render_rows, colour)
     return depth_png, render_png

@@ -3,9 +3,11 @@
 Measured in tools/bench_convert.py (encoders): OpenCV's libpng + zlib level 1 spends ~20 ms on a 1600x900
 16-bit map; most of it is zlib on 2.8 MB of mostly zero rows. zlib-ng's level 2 (the `zlib-ng` package, a zlib
 stream any inflater reads) does the same rows several times faster and smaller, and the rows are built (quantised,
-byte-swapped, filtered) in one compiled pass (`encode._tile_rows`). Every row uses the Sub filter (type 1), which
-is both the smallest and among the fastest here. A tEXt chunk may carry key/value text (convert records how to
-render a depth PNG).
+byte-swapped, filtered) in one compiled pass (`encode._tile_rows`). Every row uses the Sub filter (type 1): of
+None, Sub and Up it is the smallest, and its rows need nothing but the row itself (Paeth would make the depth rows
+~15 % smaller at the same deflate time, but it reads the row above, which the pass over the splat's tiles does
+not). 8-bit grey rows are deflated with runs only (Z_RLE: ~10 % faster and ~5 % smaller than level 2 there; on
+the 16-bit rows it is larger). A tEXt chunk may carry key/value text (convert records how to render a depth PNG).
 
 The deflater must be a function of its input alone: a rerun of convert must give the same bytes. ISA-L (faster on
 these rows) is not: in some processes it picks other, equally valid matches for a few buffers in a few hundred
@@ -31,13 +33,26 @@ def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
 
 
-def png_bytes(rows: np.ndarray, width: int, height: int, bit_depth: int, colour_type: int, text: dict | None) -> bytes:
-    """A PNG file from filtered scanlines `rows` (height, 1 + row bytes) uint8 (filter byte first)."""
+def png_bytes(
+    rows: np.ndarray,
+    width: int,
+    height: int,
+    bit_depth: int,
+    colour_type: int,
+    text: dict | None,
+    runs_only: bool = False,
+) -> bytes:
+    """A PNG file from filtered scanlines `rows` (height, 1 + row bytes) uint8 (filter byte first). `runs_only`:
+    deflate with matches at distance 1 only (zlib's Z_RLE), for 8-bit grey rows, where it is smaller and faster."""
     header = struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0)
     parts = [SIGNATURE, _chunk(b"IHDR", header)]
     for key, value in (text or {}).items():
         parts.append(_chunk(b"tEXt", key.encode("latin-1") + b"\0" + value.encode("latin-1")))
-    parts.append(_chunk(b"IDAT", _deflater.compress(rows, LEVEL)))
+    if runs_only:
+        deflater = _deflater.compressobj(LEVEL, _deflater.DEFLATED, 15, 8, _deflater.Z_RLE)
+        parts.append(_chunk(b"IDAT", deflater.compress(rows) + deflater.flush()))
+    else:
+        parts.append(_chunk(b"IDAT", _deflater.compress(rows, LEVEL)))
     parts.append(_chunk(b"IEND", b""))
     return b"".join(parts)
 
