@@ -190,8 +190,9 @@ def encode_depth_pngs(
 
     The depth PNG holds `quantise_depth` of the map; the rendering (`rendering` = (mode, min, max) depth) is
     `render_depth` of the map that PNG holds, as 8-bit grey (GREY_MODES: its three channels are equal, and any
-    reader's colour read gives them back) or RGB (the colormaps). Both come from one compiled pass. `tiles` (the splat's list of
-    written row tiles of `tile` px) lets the pass visit only where the map is not zero; None: everywhere."""
+    reader's colour read gives them back) or RGB (the colormaps). Both come from one compiled pass. `tiles` (the
+    splat's list of written row tiles of `tile` px) lets the pass visit only where the map is not zero; None:
+    everywhere."""
     d = np.ascontiguousarray(depth_m, dtype=np.float32)
     h, w = d.shape
     buffers = buffers or _default_rows()
