@@ -7,8 +7,9 @@
 Measures, in one run:
   compute     read + project + densify (K=5) + splat 4x4 + 2D boxes + culling, no encoding (process_keyframe)
   end to end  `convert_dataset` writing every file (16-bit PNG, 8-bit PNG rendering, COCO, tensors, manifest),
-              and with --renderings none, and --format sparse; CPU seconds of all processes per keyframe
-              (the per-core figure) and the peak resident memory of a worker
+              and with --renderings none, and --format sparse, and one keyframe at a time (no write thread);
+              wall and CPU seconds of all processes and threads per keyframe (CPU: the per-core figure) and the
+              peak resident memory of a worker
 for one process and for 2 worker processes; `--baseline REV` runs the same compute and end-to-end jobs with the
 package as it was at git revision REV (extracted to a temporary folder, run in a subprocess), side by side;
 `paired` (with --baseline) times the compute of REV and of this tree in two processes that take turns, pass by
@@ -170,14 +171,18 @@ def _cpu_all() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def end_to_end_rate(root: Path, version: str, config: ConvertConfig, workers: int, repeat: int) -> dict:
-    """Median wall and CPU seconds (all processes) per keyframe of `convert_dataset`, and the output size."""
+def end_to_end_rate(
+    root: Path, version: str, config: ConvertConfig, workers: int, repeat: int, write_thread: bool | None = None
+) -> dict:
+    """Median wall and CPU seconds (all processes and threads) per keyframe of `convert_dataset`, and the output
+    size."""
     walls, cpus = [], []
+    kw = {"splits": ["all"], "workers": workers, "write_thread": write_thread}
     with tempfile.TemporaryDirectory() as tmp:
-        convert_dataset(root, version, Path(tmp) / "warm", config, splits=["all"], workers=workers)
+        convert_dataset(root, version, Path(tmp) / "warm", config, **kw)
         for i in range(repeat):
             t0, c0 = time.perf_counter(), _cpu_all()
-            m = convert_dataset(root, version, Path(tmp) / f"r{i}", config, splits=["all"], workers=workers)
+            m = convert_dataset(root, version, Path(tmp) / f"r{i}", config, **kw)
             n = sum(1 for k in m["keyframes"].values() if k["status"] == "done")
             walls.append((time.perf_counter() - t0) / n)
             cpus.append((_cpu_all() - c0) / n)
@@ -591,6 +596,12 @@ def main() -> None:
         if "e2e" in sections:
             jobs = {
                 "e2e_1": ("end to end, PNG + renderings 1600x900 (defaults), 1 process", full, 1),
+                "e2e_1_seq": (
+                    "end to end, defaults, 1 process, one keyframe at a time (no write thread)",
+                    full,
+                    1,
+                    False,
+                ),
                 "e2e_2": ("end to end, PNG + renderings 1600x900 (defaults), 2 workers", full, 2),
                 "e2e_none": (
                     "end to end, 16-bit PNG only (--renderings none), 1 process",
@@ -610,8 +621,8 @@ def main() -> None:
                 ),
             }
             base = r.get("baseline")[0] if r.get("baseline") else None
-            for key, (label, cfg, workers) in jobs.items():
-                e = r[key] = end_to_end_rate(root, version, cfg, workers, args.repeat)
+            for key, (label, cfg, workers, *thread) in jobs.items():
+                e = r[key] = end_to_end_rate(root, version, cfg, workers, args.repeat, *thread)
                 cell = f"{_rate(e)} wall, {_rate(e, 'cpu_per_kf')} per CPU-s, {e['bytes_per_kf'] / 1024:.0f} KiB/kf"
                 ratio = ""
                 if key == "e2e_1" and base:

@@ -105,7 +105,11 @@ def convert(
         False, "--camera-images", help="Also write the camera images at the output resolution."
     ),
     seed: int = options.seed("Seed of the --max-points subsampling."),
-    workers: int = options.workers("Keyframes converted in parallel processes.", default=1),
+    workers: int = options.workers(
+        "Keyframes converted in parallel processes (with 1, where it may use two cores, the process writes each "
+        "keyframe's files in a second thread while it computes the next).",
+        default=1,
+    ),
     overwrite: bool = options.overwrite("Start over instead of resuming a previous run in OUT."),
     keep_going: bool = typer.Option(False, "--keep-going", help="Record failing keyframes in the manifest and go on."),
     as_json: bool = options.json_out("Print the manifest summary as JSON."),

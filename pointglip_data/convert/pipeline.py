@@ -19,7 +19,7 @@ import os
 import shutil
 import signal
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -112,20 +112,31 @@ def keyframe_paths(token: str, camera: str) -> dict[str, str]:
 
 
 _BUFFERS = DepthBuffers()  # per process: jobs run one at a time in each process
+_SECOND_BUFFERS = DepthBuffers()  # a one-process run computes into one while the other's maps are written
 _PNG_ROWS = PngRows()
 
 
 def run_job(job: Job) -> dict[str, Any]:
     """Convert one keyframe: load its sweeps, compute, write its files, then its record (returned too)."""
+    return write_job(compute_job(job, _BUFFERS), job)
+
+
+def compute_job(job: Job, buffers: DepthBuffers) -> KeyframeResult:
+    """Load one keyframe's sweeps and compute its maps (in `buffers`) and boxes."""
     kf, config = job.keyframe, job.config
     sweeps = aggregate_sweeps(kf.dataroot, job.sweeps, min_distance=0.0)
     points = sweeps.points.astype(np.float64)
     if config.sweeps > 1:
         points = np.concatenate([points, sweeps.sweep_index[:, None].astype(np.float64)], axis=1)
-    result = process_keyframe(kf, points, config, job.classes, _BUFFERS)
+    return process_keyframe(kf, points, config, job.classes, buffers)
+
+
+def write_job(result: KeyframeResult, job: Job) -> dict[str, Any]:
+    """Write a computed keyframe's files, then its record (returned too): the record last, so that a keyframe
+    with a record is whole."""
     files = write_keyframe_files(result, job)
     record = make_record(result, job, files)
-    atomic_write_bytes(record_path(job.out, kf.token), dumps_json(record), fsync=False)
+    atomic_write_bytes(record_path(job.out, job.keyframe.token), dumps_json(record), fsync=False)
     return record
 
 
@@ -262,10 +273,13 @@ def convert_dataset(
     keep_going: bool = False,
     on_keyframe: Callable[[str, str], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    write_thread: bool | None = None,
 ) -> dict[str, Any]:
     """Convert a dataroot; returns the manifest. Reruns resume; `overwrite` starts over.
 
-    on_start(total, already_done) and on_keyframe(token, status) report progress.
+    on_start(total, already_done) and on_keyframe(token, status) report progress. With one worker, `write_thread`
+    writes each keyframe's files in a second thread while the next keyframe is computed (the same bytes); None:
+    when the process may run on more than one core.
     """
     config = config or ConvertConfig()
     config.validate()
@@ -311,7 +325,9 @@ def convert_dataset(
         if on_keyframe:
             on_keyframe(token, "done" if record is not None else "failed")
 
-    _run_jobs(todo, make_job, finished, workers)
+    if write_thread is None:
+        write_thread = _usable_cores() > 1
+    _run_jobs(todo, make_job, finished, workers, write_thread)
     manifest = assemble(out, reader, split_tokens, done, failures, classes, config, settings)
     return manifest
 
@@ -333,14 +349,19 @@ def _run_jobs(
     make_job: Callable[[str, str], Job],
     finished: Callable[[str, dict[str, Any] | None, PointglipError | None], None],
     workers: int,
+    write_thread: bool = False,
 ) -> None:
-    """Run the (split, token) jobs of `todo`, in order or in a pool of `workers` processes (in completion order).
+    """Run the (split, token) jobs of `todo`, in order (with `write_thread`, writing each while computing the next)
+    or in a pool of `workers` processes (in completion order).
 
     `finished(token, record, None)` or `finished(token, None, error)` is called for each; if it raises, no further
     job starts (pending pool jobs are cancelled) and the error propagates.
     """
     if workers <= 1:
         keep_freed_memory()
+        if write_thread:
+            _run_overlapped(todo, make_job, finished)
+            return
         for name, token in todo:
             try:
                 finished(token, run_job(make_job(name, token)), None)
@@ -360,6 +381,54 @@ def _run_jobs(
                 for f in futures:
                     f.cancel()
                 raise
+
+
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _run_overlapped(
+    todo: list[tuple[str, str]],
+    make_job: Callable[[str, str], Job],
+    finished: Callable[[str, dict[str, Any] | None, PointglipError | None], None],
+) -> None:
+    """`_run_jobs` in one process that writes keyframe i (encoding, in a thread) while it computes keyframe i + 1.
+
+    The compiled passes and zlib release the GIL, so the two run on two cores. Results alternate between two sets
+    of depth buffers: keyframe i + 2 computes into i's only after i's files are written. `finished` is called in
+    keyframe order, from this thread; on an error the keyframe being written is finished first (whole, with its
+    record), then the error propagates.
+    """
+    buffers = (_BUFFERS, _SECOND_BUFFERS)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="convert-write") as writer:
+        pending: tuple[str, Future[dict[str, Any]]] | None = None
+
+        def collect() -> None:
+            nonlocal pending
+            if pending is not None:
+                token, fut = pending
+                pending = None
+                try:
+                    record = fut.result()
+                except PointglipError as exc:
+                    finished(token, None, exc)
+                else:
+                    finished(token, record, None)
+
+        for i, (name, token) in enumerate(todo):
+            job = make_job(name, token)
+            try:
+                result = compute_job(job, buffers[i % 2])
+            except PointglipError as exc:
+                collect()
+                finished(token, None, exc)
+                continue
+            collect()
+            pending = (token, writer.submit(write_job, result, job))
+        collect()
 
 
 def _worker_init() -> None:

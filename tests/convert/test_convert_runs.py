@@ -105,6 +105,35 @@ def test_workers_give_the_same_bytes(tiny_synth, tmp_path):
     assert a == b
 
 
+def test_one_process_writing_while_it_computes_gives_the_same_bytes_in_order(eight_keyframes, tmp_path):
+    """A one-process run with a write thread writes keyframe i while it computes i + 1: the same files as one
+    keyframe at a time, keyframes finished in order, and a keyframe that fails in between reported in its place."""
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(eight_keyframes, broken)
+    lidar = sorted((broken / "samples" / "LIDAR_TOP").glob("*.pcd.bin"))[3]
+    lidar.unlink()
+    cfg = ConvertConfig(scale=0.25, format="both")
+    trees, orders = {}, {}
+    for root in (eight_keyframes, broken):
+        for thread in (False, True):
+            seen: list[tuple[str, str]] = []
+            out = tmp_path / f"{root.name}-{thread}"
+            convert_dataset(
+                root, "v1.0-synth", out, cfg, splits=["all"], keep_going=True, write_thread=thread,
+                on_keyframe=lambda token, status, seen=seen: seen.append((token, status)),
+            )  # fmt: skip
+            trees[root.name, thread] = digest_tree(out)
+            orders[root.name, thread] = seen
+    for root in (eight_keyframes, broken):
+        assert trees[root.name, False] == trees[root.name, True]
+        assert orders[root.name, False] == orders[root.name, True]
+    statuses = [status for _, status in orders["broken", True]]
+    assert statuses == ["done"] * 3 + ["failed"] + ["done"] * 4
+    assert [t for t, _ in orders["broken", True]] == [t for t, _ in orders[eight_keyframes.name, True]]
+
+
 def one_line(r, code, *needles):
     assert r.code == code, (r.code, r.err)
     assert "Traceback" not in r.err
