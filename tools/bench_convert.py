@@ -14,7 +14,8 @@ for one process and for 2 worker processes; `--baseline REV` runs the same compu
 package as it was at git revision REV (extracted to a temporary folder, run in a subprocess), side by side;
 `paired` (with --baseline) times the compute of REV and of this tree in two processes that take turns, pass by
 pass, and reports the median of the per-pair ratios (the steadier figure where the machine's speed drifts), and
-`paired-e2e` the same for whole conversions with the defaults (CPU seconds);
+`paired-e2e` the same for whole conversions with the defaults (CPU seconds); `goals` the same against the code
+issue 15's goals were set against (GOALS_REV), each goal restated as the speed-up over that code it asks for;
 `dataset` converts a synthetic dataset of 200 keyframes end to end with the defaults and projects the time for
 nuScenes trainval (34,149 keyframes) on 1, 8 and 32 cores; the same job done the way a user would without this toolkit
 (nuscenes-devkit's map_pointcloud_to_image per camera plus a plain numpy 4x4 splat, no densification, run in
@@ -372,13 +373,28 @@ def paired_rates(rev: str, root: Path, version: str, passes: int, job: str = "co
 
 TRAINVAL_KEYFRAMES = 34_149
 
+# Issue 15's goals, per core: compute >= 50 kf/s, end to end with the defaults >= 10 kf/s. The issue set them on a
+# machine where the code of GOALS_REV (the first wave's last commit) ran at the rates below (this benchmark,
+# `--repeat 1`). On another machine the goals are those rates times the speed-up they ask for: the `goals` section
+# takes turns with GOALS_REV on this machine and compares the paired ratio with that speed-up.
+GOALS_REV = "3aba724"
+GOALS = {  # (dataset, job): (kf/s of GOALS_REV where the goals were set, the goal in kf/s)
+    ("synthetic", "compute"): (12.6, 50.0),
+    ("synthetic", "e2e"): (2.3, 10.0),
+    ("real fixture", "compute"): (11.3, 50.0),
+    ("real fixture", "e2e"): (1.9, 10.0),
+}
 
-def dataset_rate(root: Path, version: str, workers: int = 1) -> dict:
-    """One end-to-end conversion of a whole dataset with the default settings, with `workers` processes."""
+
+def dataset_rate(root: Path, version: str, workers: int = 1, write_thread: bool | None = None) -> dict:
+    """One end-to-end conversion of a whole dataset with the default settings, with `workers` processes (one:
+    with the write thread where it may use two cores, unless `write_thread` is False)."""
     with tempfile.TemporaryDirectory() as tmp:
         # includes start-up (reading the tables, loading the cached compiled kernels), as a user would see it
         t0, c0 = time.perf_counter(), _cpu_all()
-        m = convert_dataset(root, version, Path(tmp) / "out", ConvertConfig(), workers=workers)
+        m = convert_dataset(
+            root, version, Path(tmp) / "out", ConvertConfig(), workers=workers, write_thread=write_thread
+        )
         wall, cpu = time.perf_counter() - t0, _cpu_all() - c0
     n = sum(1 for k in m["keyframes"].values() if k["status"] == "done")
     return {"keyframes": n, "wall_s": wall, "cpu_s": cpu}
@@ -522,7 +538,7 @@ def devkit_rate(root: Path, version: str, python: str, repeat: int) -> dict | No
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-SECTIONS = ("baseline", "paired", "paired-e2e", "compute", "e2e", "devkit", "profile", "encoders", "dataset")
+SECTIONS = ("baseline", "paired", "paired-e2e", "goals", "compute", "e2e", "devkit", "profile", "encoders", "dataset")
 
 
 def _rate(r: dict | None, key: str = "wall_per_kf") -> str:
@@ -589,6 +605,20 @@ def main() -> None:
                     f"({args.baseline}) | **{pe['ratio_median']:.2f}x** paired median (quartiles "
                     f"{pe['ratio_q1']:.2f}-{pe['ratio_q3']:.2f}) |"
                 )
+        if "goals" in sections:
+            for job, label in (("compute", "compute, K=5, 1 process"), ("e2e", "end to end, defaults, CPU")):
+                then, goal = GOALS[(name, job)]
+                g = r[f"goals_{job}"] = paired_rates(GOALS_REV, root, version, max(10, 10 * args.repeat), job)
+                if g:
+                    need = goal / then
+                    print(
+                        f"| {name} | issue 15's goal, {label}: {goal:.0f} kf/s = {need:.2f}x {GOALS_REV} "
+                        f"({then} kf/s where it was set) | **{g['ratio_median']:.2f}x** {GOALS_REV}, taking turns "
+                        f"(quartiles {g['ratio_q1']:.2f}-{g['ratio_q3']:.2f}; {1 / g['per_kf']:.1f} against "
+                        f"{1 / g['baseline_per_kf']:.1f} kf/s here) | {then * g['ratio_median']:.1f} kf/s there "
+                        f"| {'met' if g['ratio_median'] >= need else 'not met'} "
+                        f"({g['ratio_median'] / need:.2f}x the goal) |"
+                    )
         if "compute" in sections:
             print(f"| {name} | compute, 1 process, K=5 | {_rate(c1)} wall, {_rate(c1, 'cpu_per_kf')} cpu | | |")
             print(f"| {name} | compute, 1 process, K=0 | {_rate(c0)} wall, {_rate(c0, 'cpu_per_kf')} cpu | | |")
@@ -658,14 +688,19 @@ def main() -> None:
         )
         for cores in (1, 8, 32):
             print(f"  {cores:>2} cores: {TRAINVAL_KEYFRAMES / (per_core * cores) / 60:.1f} min")
-        # the same conversion with one worker per core of this machine: the scaling with --workers, in wall time
+        # the same conversion with one worker per core of this machine: the scaling with --workers, in wall time,
+        # against one process working one keyframe at a time (the write thread already uses a second core)
         cores = os.cpu_count() or 1
         if cores > 1:
+            d1 = results["dataset_seq"] = dataset_rate(args.dataset, "v1.0-synth", write_thread=False)
             d2 = results["dataset_workers"] = dataset_rate(args.dataset, "v1.0-synth", workers=cores)
             print(
+                f"  one process, one keyframe at a time: {d1['keyframes'] / d1['wall_s']:.1f} kf/s wall"
+                f" ({d1['keyframes'] / d1['cpu_s']:.1f} per CPU-second)\n"
                 f"  with --workers {cores} here: {d2['keyframes'] / d2['wall_s']:.1f} kf/s wall"
-                f" ({d['wall_s'] / d2['wall_s']:.2f}x one process; {d2['keyframes'] / d2['cpu_s']:.1f} kf/s per"
-                f" CPU-second, load average {os.getloadavg()[0]:.1f})"
+                f" ({d1['wall_s'] / d2['wall_s']:.2f}x one keyframe at a time, {d['wall_s'] / d2['wall_s']:.2f}x with"
+                f" the write thread; {d2['keyframes'] / d2['cpu_s']:.1f} kf/s per CPU-second, load average"
+                f" {os.getloadavg()[0]:.1f})"
             )
     if "profile" in sections:
         print("\nwhere the time goes (synthetic, compute, ms per keyframe, cProfile):\n")
