@@ -37,6 +37,7 @@ from pointglip_data.convert.kernels import TILE
 from pointglip_data.convert.keyframe import CULL_REASONS, DepthBuffers, KeyframeResult, process_keyframe
 from pointglip_data.convert.sparse import encode_sparse
 from pointglip_data.convert.tensors import BoxTensors, pad_boxes, write_box_tensors, write_boxes2d_table
+from pointglip_data.cores import machine_cores
 from pointglip_data.errors import DatasetFormatError, OutputError, PointglipError, UsageError
 from pointglip_data.io.atomic import atomic_write_bytes, remove_stale_temporaries
 from pointglip_data.io.images import read_image
@@ -326,7 +327,7 @@ def convert_dataset(
             on_keyframe(token, "done" if record is not None else "failed")
 
     if write_thread is None:
-        write_thread = _usable_cores() > 1
+        write_thread = machine_cores() > 1
     _run_jobs(todo, make_job, finished, workers, write_thread)
     manifest = assemble(out, reader, split_tokens, done, failures, classes, config, settings)
     return manifest
@@ -381,13 +382,6 @@ def _run_jobs(
                 for f in futures:
                     f.cancel()
                 raise
-
-
-def _usable_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 def _run_overlapped(

@@ -9,6 +9,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from pointglip_data.cores import machine_cores
 from pointglip_data.errors import UsageError
 
 CHECKPOINT_FORMAT = "pointglip-detector-checkpoint"
@@ -103,16 +104,6 @@ class TrainConfig:
         if not 0 < lo <= hi:
             raise UsageError(f"scale jitter {self.scale_jitter} needs 0 < low <= high")
         return self
-
-
-def machine_cores() -> int:
-    """Cores this process may run on (its CPU affinity, which container limits narrow), at least 1."""
-    import os
-
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - platforms without sched_getaffinity
-        return os.cpu_count() or 1
 
 
 def default_train_threads(processes: int = 1) -> int:

@@ -45,7 +45,7 @@ class DetectSummary:
 def torch_threads(threads: int) -> Iterator[None]:
     """Torch's intra-op threads inside the block (0: all cores the process may use); the process-wide count is
     restored after it."""
-    from pointglip_data.detector.config import machine_cores
+    from pointglip_data.cores import machine_cores
     from pointglip_data.errors import require
 
     if threads < 0:
