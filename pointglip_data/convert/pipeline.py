@@ -370,8 +370,13 @@ def _run_jobs(
                 finished(token, None, exc)
     else:
         with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
-            futures = {pool.submit(run_job, make_job(name, token)): token for name, token in todo}
+            futures: dict[Future[dict[str, Any]], str] = {}
             try:
+                for name, token in todo:
+                    try:
+                        futures[pool.submit(run_job, make_job(name, token))] = token
+                    except PointglipError as exc:  # the keyframe's tables, as one keyframe at a time reports them
+                        finished(token, None, exc)
                 for fut in as_completed(futures):
                     token = futures[fut]
                     try:
@@ -413,8 +418,8 @@ def _run_overlapped(
                     finished(token, record, None)
 
         for i, (name, token) in enumerate(todo):
-            job = make_job(name, token)
             try:
+                job = make_job(name, token)
                 result = compute_job(job, buffers[i % 2])
             except PointglipError as exc:
                 collect()

@@ -134,6 +134,35 @@ def test_one_process_writing_while_it_computes_gives_the_same_bytes_in_order(eig
     assert [t for t, _ in orders["broken", True]] == [t for t, _ in orders[eight_keyframes.name, True]]
 
 
+def test_a_keyframe_with_incomplete_tables_fails_alone_in_every_run_mode(eight_keyframes, tmp_path):
+    """A sample with no keyframe sample_data for a camera fails in its place under --keep-going, however the run
+    is scheduled (one keyframe at a time, the write thread, worker processes), and stops a run without it."""
+    import shutil
+
+    from pointglip_data.errors import DatasetFormatError
+
+    root = tmp_path / "data"
+    shutil.copytree(eight_keyframes, root)
+    tables = root / "v1.0-synth"
+    victim = sorted(json.loads((tables / "sample.json").read_text()), key=lambda r: r["timestamp"])[2]["token"]
+    rows = json.loads((tables / "sample_data.json").read_text())
+    for r in rows:
+        if r["sample_token"] == victim and r["is_key_frame"] and "/CAM_FRONT/" in r["filename"]:
+            r["is_key_frame"] = False
+    (tables / "sample_data.json").write_text(json.dumps(rows))
+    cfg = ConvertConfig(scale=0.25)
+    modes = {"sequential": {"write_thread": False}, "thread": {"write_thread": True}, "workers": {"workers": 2}}
+    failures = {}
+    for name, kw in modes.items():
+        m = convert_dataset(root, "v1.0-synth", tmp_path / name, cfg, splits=["all"], keep_going=True, **kw)
+        statuses = {t: k["status"] for t, k in m["keyframes"].items()}
+        assert [t for t, st in statuses.items() if st != "done"] == [victim], name
+        failures[name] = m["keyframes"][victim]
+        with pytest.raises(DatasetFormatError, match="no keyframe sample_data for CAM_FRONT"):
+            convert_dataset(root, "v1.0-synth", tmp_path / f"{name}-stop", cfg, splits=["all"], **kw)
+    assert failures["thread"] == failures["sequential"] == failures["workers"]
+
+
 def one_line(r, code, *needles):
     assert r.code == code, (r.code, r.err)
     assert "Traceback" not in r.err
