@@ -64,6 +64,7 @@ from pointglip_data.convert.encode import (  # noqa: E402
 from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe  # noqa: E402
 from pointglip_data.convert.png import LEVEL, _deflater  # noqa: E402
 from pointglip_data.convert.sparse import encode_sparse  # noqa: E402
+from pointglip_data.cores import machine_cores  # noqa: E402
 from pointglip_data.nuscenes import open_dataset  # noqa: E402
 
 DEVKIT_SCRIPT = r"""
@@ -690,7 +691,7 @@ def main() -> None:
             print(f"  {cores:>2} cores: {TRAINVAL_KEYFRAMES / (per_core * cores) / 60:.1f} min")
         # the same conversion with one worker per core of this machine: the scaling with --workers, in wall time,
         # against one process working one keyframe at a time (the write thread already uses a second core)
-        cores = os.cpu_count() or 1
+        cores = machine_cores()
         if cores > 1:
             d1 = results["dataset_seq"] = dataset_rate(args.dataset, "v1.0-synth", write_thread=False)
             d2 = results["dataset_workers"] = dataset_rate(args.dataset, "v1.0-synth", workers=cores)
