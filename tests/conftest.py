@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +36,7 @@ def cli(capsys):
 
 
 REPORTS = pytest.StashKey[list]()
+CACHE_HOME = pytest.StashKey[str]()
 
 # Tests that train, run a whole pipeline, call the devkit venv or measure at scale: marked `slow` here in one place
 # (as well as any `@pytest.mark.slow` in the files), so `pytest -m "not slow"` is the fast subset (under a minute on
@@ -69,6 +73,17 @@ SLOW = (
 
 def pytest_configure(config):
     config.stash[REPORTS] = []
+    # The nuScenes table cache falls back to the user cache folder where a dataroot is read-only (the real
+    # fixtures): keep the tests' entries in a folder of this run, not in the home folder.
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="pointglip-test-cache-")
+        config.stash[CACHE_HOME] = os.environ["XDG_CACHE_HOME"]
+
+
+def pytest_unconfigure(config):
+    home = config.stash.get(CACHE_HOME, None)
+    if home:
+        shutil.rmtree(home, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(config, items):

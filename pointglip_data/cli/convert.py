@@ -114,6 +114,8 @@ def convert(
     keep_going: bool = typer.Option(False, "--keep-going", help="Record failing keyframes in the manifest and go on."),
     as_json: bool = options.json_out("Print the manifest summary as JSON."),
     quiet: bool = options.quiet("No progress bar or tables."),
+    cache_dir: Path | None = options.cache_dir(),
+    no_cache: bool = options.no_cache(),
 ) -> int:
     """Turn every lidar keyframe into six camera-view depth maps and its 3D boxes into COCO 2D boxes.
 
@@ -127,6 +129,7 @@ def convert(
     )  # fmt: skip
     splits = [s.strip() for s in split.split(",") if s.strip()] if split else None
     version = resolve_version(dataroot, version, old_version)
+    options.use_table_cache(cache_dir, no_cache)
     start = time.perf_counter()
     with progress_bar(enabled=not (quiet or as_json)) as progress:
         task = None  # added once the run starts: a refused rerun shows no empty bar

@@ -53,11 +53,14 @@ def evaluate3d_command(
     overwrite: bool = options.overwrite("Replace a report already in --out."),
     json_out: bool = options.json_out("Print metrics_summary.json (the devkit's format, NaN included) on stdout."),
     quiet: bool = options.quiet(),
+    cache_dir: Path | None = options.cache_dir(),
+    no_cache: bool = options.no_cache(),
 ) -> None:
     from pointglip_data.evaluate3d import evaluate3d
     from pointglip_data.evaluate3d.report import check_report_folder, dumps_devkit, write_report
 
     version = resolve_version(dataroot, version)
+    options.use_table_cache(cache_dir, no_cache)
     split = split or default_split(version)
     if out is not None:
         check_report_folder(out, overwrite=overwrite)  # before the work, not after it

@@ -32,14 +32,18 @@ def info(
     ),
     as_json: bool = options.json_out("Print the summary as JSON."),
     quiet: bool = options.quiet("Print only problems."),
+    cache_dir: Path | None = options.cache_dir(),
+    no_cache: bool = options.no_cache(),
 ) -> int:
     """Summarise a dataroot: scenes, keyframes, sweeps, annotations per category, sensors, and problems.
 
     Exits 0 when the tables are usable, 3 when a problem makes them unusable (each printed on one line).
     """
     version = resolve_version(dataroot, version, old_version)
+    options.use_table_cache(cache_dir, no_cache)
     reader = open_dataset(dataroot, version, strict=False)
     summary = reader.summary()
+    summary["cache"] = reader.cache.as_dict()
     # everything convert would stop on: missing keyframe sensors, then the files (their points with --deep)
     found = check_keyframe_sensors(reader.tables)
     if check_files or deep:
@@ -76,6 +80,7 @@ def info(
                 [(ch, s["modality"], s["sample_data"], s["keyframes"]) for ch, s in sorted(summary["sensors"].items())],
             )
         )
+        con.print(_cache_line(summary["cache"]))
         n_warn = len(summary["problems"]) - len(errors)
         con.print(
             f"{len(errors)} error(s), {n_warn} warning(s)" + (" (listed on stderr)" if summary["problems"] else "")
@@ -83,3 +88,10 @@ def info(
         if not errors:
             con.print(f"next: pointglip convert {dataroot} --version {version} --out conv --scale 0.25")
     return 3 if errors else 0
+
+
+def _cache_line(cache: dict) -> str:
+    """'table cache: hit, 1.2 MB in PATH' (or off / unavailable)."""
+    if cache["path"] is None:
+        return f"table cache: {cache['state']} ({cache['reason']})"
+    return f"table cache: {cache['state']}, {cache['bytes'] / 1e6:.1f} MB in {cache['path']}"

@@ -67,10 +67,13 @@ def lift_command(
     overwrite: bool = options.overwrite("Replace an existing results file."),
     as_json: bool = options.json_out("Print the summary as JSON."),
     quiet: bool = options.quiet("No progress bar or tables."),
+    cache_dir: Path | None = options.cache_dir(),
+    no_cache: bool = options.no_cache(),
 ) -> int:
     from pointglip_data.lift import LiftConfig, lift_dataset
 
     version = resolve_version(dataroot, version, old_version)
+    options.use_table_cache(cache_dir, no_cache)
     config = LiftConfig(
         method=method,
         ground_removal=ground,

@@ -11,6 +11,7 @@ import click
 import typer
 
 from pointglip_data import __version__
+from pointglip_data.cli import options
 from pointglip_data.cli.console import tidy_help_types
 from pointglip_data.errors import PointglipError, caused_by_interrupt
 
@@ -71,7 +72,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.showwarning = _show_warning
     app = build_app()
     try:
-        rv = app(args=list(argv) if argv is not None else None, prog_name="pointglip", standalone_mode=False)
+        with options.scoped_environment():
+            rv = app(args=list(argv) if argv is not None else None, prog_name="pointglip", standalone_mode=False)
     except PointglipError as exc:
         sys.stderr.write(f"error: {_one_line(str(exc))}\n")
         return exc.exit_code

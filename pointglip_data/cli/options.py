@@ -8,9 +8,15 @@ Each function returns a `typer.Option` whose help text the command may specialis
 
 from __future__ import annotations
 
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import typer
+
+from pointglip_data.nuscenes.cache import CACHE_DIR_ENV, NO_CACHE_ENV
 
 JSON_FLAG = "--json"
 QUIET_FLAGS = ("--quiet", "-q")
@@ -19,6 +25,8 @@ WORKERS_FLAGS = ("--workers", "-j")
 SEED_FLAG = "--seed"
 SCORE_THRESHOLD_FLAG = "--score-threshold"
 VERSION_FLAGS = ("--version", "-V")
+CACHE_DIR_FLAG = "--cache-dir"
+NO_CACHE_FLAG = "--no-cache"
 VERSION_HELP = (
     "Table folder inside the dataroot, e.g. v1.0-mini, v1.0-trainval, v1.0-synth "
     "(default: the only one there; -v is its old spelling)."
@@ -62,3 +70,45 @@ def hidden_alias(flag: str, kind_default: Any = None) -> Any:
 def pick(value: Any, alias_value: Any) -> Any:
     """The value of a flag given either under its name or under its hidden old spelling."""
     return value if alias_value is None else alias_value
+
+
+def cache_dir() -> Any:
+    """Where the nuScenes table cache lives (`--cache-dir`; None: beside the tables, else the user cache folder)."""
+    return typer.Option(
+        None,
+        CACHE_DIR_FLAG,
+        help=f"Folder for the table cache (default: VERSION/.pointglip-cache, else $XDG_CACHE_HOME; ${CACHE_DIR_ENV}).",
+        show_default=False,
+        file_okay=False,
+    )
+
+
+def no_cache() -> Any:
+    """`--no-cache`: parse the JSON tables and write no table cache."""
+    return typer.Option(
+        False, NO_CACHE_FLAG, help=f"Parse the JSON tables; read and write no table cache (${NO_CACHE_ENV})."
+    )
+
+
+@contextlib.contextmanager
+def scoped_environment() -> Iterator[None]:
+    """Undo, when a command ends, what its flags put in the environment (`use_table_cache`), so one in-process
+    `main()` call leaves none of its settings to the next."""
+    saved = {k: os.environ.get(k) for k in (CACHE_DIR_ENV, NO_CACHE_ENV)}
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def use_table_cache(folder: Path | None, off: bool) -> None:
+    """Apply `--cache-dir` / `--no-cache` for this command: the environment variables the reader reads (worker
+    processes inherit them; `scoped_environment` restores them afterwards)."""
+    if off:
+        os.environ[NO_CACHE_ENV] = "1"
+    if folder is not None:
+        os.environ[CACHE_DIR_ENV] = str(folder)

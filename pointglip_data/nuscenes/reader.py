@@ -18,6 +18,14 @@ import numpy as np
 from pointglip_data.errors import DatasetFormatError, PointglipWarning
 from pointglip_data.geometry.transforms import apply_transform
 from pointglip_data.io.gc import gc_paused
+from pointglip_data.nuscenes.cache import (
+    CacheInfo,
+    cache_enabled,
+    candidate_parents,
+    open_cached,
+    store,
+    table_key,
+)
 from pointglip_data.nuscenes.pcd import load_pcd_bin
 from pointglip_data.nuscenes.records import (
     CAMERAS,
@@ -46,12 +54,20 @@ class Sweeps:
 
 
 def open_dataset(
-    dataroot: str | os.PathLike[str], version: str = DEFAULT_VERSION, *, strict: bool = True
+    dataroot: str | os.PathLike[str],
+    version: str = DEFAULT_VERSION,
+    *,
+    strict: bool = True,
+    cache: bool | None = None,
+    cache_dir: str | os.PathLike[str] | None = None,
 ) -> NuScenesReader:
     """Load and validate `dataroot/version/*.json`.
 
     strict=True raises DatasetFormatError on the first error-level problem and emits warnings for repairs;
     strict=False collects every problem in `reader.problems` (what `pointglip info` prints).
+    Tables that load without an error are cached as memory-mapped columns (see `cache.py`), so a later open parses
+    nothing; `cache=False` (or $POINTGLIP_NO_CACHE) bypasses the cache, `cache_dir` (or $POINTGLIP_CACHE_DIR)
+    chooses where it lives. `reader.cache` says which cache was used.
     """
     root = Path(dataroot)
     if not root.is_dir():
@@ -61,6 +77,43 @@ def open_dataset(
         found = sorted(p.name for p in root.iterdir() if p.is_dir() and p.name.startswith("v"))
         hint = f"; versions here: {', '.join(found)}" if found else ""
         raise DatasetFormatError(f"{table_root}: version folder '{version}' not found{hint}")
+    key: str | None = None
+    parents: list[Path] = []
+    cached, rebuilt = None, False
+    if cache_enabled(cache):
+        parents = candidate_parents(table_root, cache_dir)
+        try:
+            key = table_key(table_root)
+        except OSError:
+            key = None  # a table file is missing or unreadable: the parse below names it
+        if key is not None:
+            cached, rebuilt = open_cached(table_root, key, parents)
+    if cached is not None:
+        tables, indexes, problems, info = cached.tables, cached.reader_indexes, cached.problems, cached.info
+    else:
+        tables, problems = _load_tables(table_root, strict)
+        indexes = build_reader_indexes(tables)
+        info = CacheInfo(
+            "off",
+            reason="not cached: the tables have errors" if key else "turned off: --no-cache or $POINTGLIP_NO_CACHE",
+        )
+        # only tables without errors are cached: those open the same way strict or not, with the same findings
+        if key is not None and not any(p.level == "error" for p in problems):
+            owned = {name: (READER_INDEX_OWNERS[name], arr) for name, arr in indexes.items()}
+            info = store(table_root, key, parents, tables, owned, problems)
+            if rebuilt and info.state == "built":
+                info = CacheInfo("rebuilt", info.path, info.bytes)
+    if strict:
+        for p in problems:
+            if p.level == "error":
+                raise DatasetFormatError(p.message)
+        for p in problems:
+            warnings.warn(p.message, PointglipWarning, stacklevel=2)
+    return NuScenesReader(root, version, tables, problems, indexes, cache=info)
+
+
+def _load_tables(table_root: Path, strict: bool) -> tuple[dict[str, Table], list[Problem]]:
+    """Parse the 13 JSON tables and validate them as a whole; strict raises on a duplicate token at once."""
     with gc_paused():
         tables = {name: load_table(table_root, name) for name in TABLE_NAMES}
     problems: list[Problem] = []
@@ -73,13 +126,49 @@ def open_dataset(
             problems.append(Problem("error", str(exc)))
     problems += check_references(tables)
     problems += check_geometry(tables)
-    if strict:
-        for p in problems:
-            if p.level == "error":
-                raise DatasetFormatError(p.message)
-        for p in problems:
-            warnings.warn(p.message, PointglipWarning, stacklevel=2)
-    return NuScenesReader(root, version, tables, problems)
+    return tables, problems
+
+
+# The reader's reverse indexes, each with the table whose rows it follows (the cache stores it with that table).
+READER_INDEX_OWNERS: dict[str, str] = {
+    "sd_cs": "sample_data",  # sample_data row -> calibrated_sensor row
+    "sd_ep": "sample_data",  # sample_data row -> ego_pose row
+    "sd_channel": "sample_data",  # sample_data row -> its sensor's channel (bytes)
+    "sd_sample": "sample_data",  # sample_data row -> sample row
+    "cs_sensor": "calibrated_sensor",  # calibrated_sensor row -> sensor row
+    "ann_order": "sample_annotation",  # annotation rows grouped by sample row
+    "ann_sample_sorted": "sample_annotation",  # the sample row of each of ann_order
+    "ann_category": "sample_annotation",  # annotation row -> category row
+    "sample_order": "sample",  # sample rows by scene (scene table order), then time
+    "sample_scene": "sample",  # sample row -> scene row
+}
+
+
+def build_reader_indexes(tables: dict[str, Table]) -> dict[str, np.ndarray]:
+    """The vectorised reverse indexes of READER_INDEX_OWNERS (-1 where a reference dangles)."""
+    t = tables
+    sd, cs, sensor, sample = t["sample_data"], t["calibrated_sensor"], t["sensor"], t["sample"]
+    sd_cs = cs.rows(sd["calibrated_sensor_token"])
+    cs_sensor = sensor.rows(cs["sensor_token"])
+    sensor_of_sd = np.where(sd_cs >= 0, cs_sensor[np.maximum(sd_cs, 0)], -1)
+    ann = t["sample_annotation"]
+    ann_sample = sample.rows(ann["sample_token"])
+    ann_order = np.argsort(ann_sample, kind="stable")
+    inst_rows = t["instance"].rows(ann["instance_token"])
+    cat_rows = t["category"].rows(t["instance"]["category_token"])
+    scene_rows = t["scene"].rows(sample["scene_token"])
+    return {
+        "sd_cs": sd_cs,
+        "sd_ep": t["ego_pose"].rows(sd["ego_pose_token"]),
+        "sd_channel": np.where(sensor_of_sd >= 0, sensor["channel"][np.maximum(sensor_of_sd, 0)], b""),
+        "sd_sample": sample.rows(sd["sample_token"]),
+        "cs_sensor": cs_sensor,
+        "ann_order": ann_order,
+        "ann_sample_sorted": ann_sample[ann_order],
+        "ann_category": np.where(inst_rows >= 0, cat_rows[np.maximum(inst_rows, 0)], -1),
+        "sample_order": np.lexsort((sample["timestamp"], scene_rows)),
+        "sample_scene": scene_rows,
+    }
 
 
 def aggregate_sweeps(dataroot: Path, chain: list[SensorData], *, min_distance: float = 1.0) -> Sweeps:
@@ -102,41 +191,36 @@ def aggregate_sweeps(dataroot: Path, chain: list[SensorData], *, min_distance: f
 class NuScenesReader:
     """Indexed access to a loaded dataroot. Build it with `open_dataset`."""
 
-    def __init__(self, dataroot: Path, version: str, tables: dict[str, Table], problems: list[Problem]) -> None:
+    def __init__(
+        self,
+        dataroot: Path,
+        version: str,
+        tables: dict[str, Table],
+        problems: list[Problem],
+        indexes: dict[str, np.ndarray] | None = None,
+        *,
+        cache: CacheInfo | None = None,
+    ) -> None:
         self.dataroot = dataroot
         self.version = version
         self.tables = tables
         self.problems = problems
-        self._build_indexes()
-
-    # ------------------------------------------------------------------ indexes
-    def _build_indexes(self) -> None:
-        t = self.tables
-        sd, cs, sensor, sample = t["sample_data"], t["calibrated_sensor"], t["sensor"], t["sample"]
-        self._sd_cs = cs.rows(sd["calibrated_sensor_token"])
-        self._sd_ep = t["ego_pose"].rows(sd["ego_pose_token"])
-        self._cs_sensor = sensor.rows(cs["sensor_token"])
-        sensor_of_sd = np.where(self._sd_cs >= 0, self._cs_sensor[np.maximum(self._sd_cs, 0)], -1)
-        self._sd_channel = np.where(sensor_of_sd >= 0, sensor["channel"][np.maximum(sensor_of_sd, 0)], b"")
-        # keyframe sample_data grouped by sample row
-        sd_sample = sample.rows(sd["sample_token"])
-        key = np.flatnonzero(sd["is_key_frame"] & (sd_sample >= 0))
-        order = np.argsort(sd_sample[key], kind="stable")
-        self._key_sd = key[order]
+        self.cache = cache or CacheInfo("off")
+        ix = build_reader_indexes(tables) if indexes is None else indexes
+        self._sd_cs = ix["sd_cs"]
+        self._sd_ep = ix["sd_ep"]
+        self._cs_sensor = ix["cs_sensor"]
+        self._sd_channel = ix["sd_channel"]
+        self._ann_order = ix["ann_order"]
+        self._ann_sample_sorted = ix["ann_sample_sorted"]
+        self._ann_category = ix["ann_category"]
+        self._sample_order = ix["sample_order"]
+        self._sample_scene = ix["sample_scene"]
+        # keyframe sample_data grouped by sample row (cheap from sd_sample: a few hundred thousand rows to sort)
+        sd_sample = ix["sd_sample"]
+        key = np.flatnonzero(tables["sample_data"]["is_key_frame"] & (sd_sample >= 0))
+        self._key_sd = key[np.argsort(sd_sample[key], kind="stable")]
         self._key_sd_sample = sd_sample[self._key_sd]
-        # annotations grouped by sample row
-        ann = t["sample_annotation"]
-        ann_sample = sample.rows(ann["sample_token"])
-        self._ann_order = np.argsort(ann_sample, kind="stable")
-        self._ann_sample_sorted = ann_sample[self._ann_order]
-        inst_rows = t["instance"].rows(ann["instance_token"])
-        cat_rows = t["category"].rows(t["instance"]["category_token"])
-        ann_cat = np.where(inst_rows >= 0, cat_rows[np.maximum(inst_rows, 0)], -1)
-        self._ann_category = ann_cat
-        # samples ordered by scene (scene table order), then time
-        scene_rows = t["scene"].rows(sample["scene_token"])
-        self._sample_order = np.lexsort((sample["timestamp"], scene_rows))
-        self._sample_scene = scene_rows
 
     # ------------------------------------------------------------------ listings
     @property

@@ -1,0 +1,409 @@
+"""A columnar cache of a table folder: the loaded, validated and indexed tables as memory-mapped Arrow IPC files.
+
+The JSON tables never change, yet every command parsed them again (80 s and 2.9 GB at v1.0-trainval size). The first
+open of a folder writes what `open_dataset` builds (each table's columns, its token index, the reader's reverse
+indexes and the validation findings) to one Arrow IPC file per table; later opens memory-map those files and parse
+nothing, so only the pages a command touches are ever read.
+
+An entry is keyed by the toolkit version, this format's version and, for each of the 13 JSON files, its size,
+mtime and a BLAKE2 hash of its first and last `EDGE_BYTES` bytes; a changed table gives another key, so a stale
+entry is never served (it is removed once the new one is in place). Entries are built in a temporary folder and
+renamed into place, so a reader sees a whole entry or none; two processes building the same entry at once both
+finish and one rename wins. An entry that fails to open (truncated, overwritten, a file missing or of another
+size) is removed and rebuilt with a warning. A flipped byte inside column data is not detected: checking every
+byte would cost what the cache saves.
+
+Where: `VERSION/.pointglip-cache/` when that folder can be written (by its permission bits, for root too), else the user cache directory
+(`$XDG_CACHE_HOME/pointglip-data/tables/`, `~/.cache/...` by default). `POINTGLIP_CACHE_DIR` (or the commands'
+`--cache-dir`) chooses the folder, `POINTGLIP_NO_CACHE=1` (`--no-cache`) turns the cache off.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import secrets
+import shutil
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pointglip_data import __version__
+from pointglip_data.errors import PointglipWarning
+from pointglip_data.nuscenes.tables import TABLE_NAMES, TABLES, Table, TokenLists
+from pointglip_data.nuscenes.validate import Problem
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+CACHE_FORMAT = 1  # bump when the layout of an entry changes
+CACHE_DIR_ENV = "POINTGLIP_CACHE_DIR"
+NO_CACHE_ENV = "POINTGLIP_NO_CACHE"
+IN_PLACE_FOLDER = ".pointglip-cache"
+EDGE_BYTES = 1 << 16
+ENTRY_PREFIX = "tables-"
+TMP_PREFIX = ".tmp-"
+MANIFEST = "manifest.json"
+
+# Columns an entry adds to a table's own: its token index, and the reader's indexes of the table's length.
+INDEX_COLUMNS = ("__order", "__sorted_token", "__sorted_key")
+READER_PREFIX = "__reader."
+
+
+@dataclass(frozen=True)
+class CacheInfo:
+    """Which cache an open used: `state` is hit, built, rebuilt (a corrupt entry replaced), off or unavailable."""
+
+    state: str
+    path: Path | None = None
+    bytes: int = 0
+    reason: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        path = None if self.path is None else str(self.path)
+        return {"state": self.state, "path": path, "bytes": self.bytes, "reason": self.reason}
+
+
+@dataclass(frozen=True)
+class CachedTables:
+    """What an entry holds: the tables (with their token indexes set), the reader's indexes, the findings."""
+
+    tables: dict[str, Table]
+    reader_indexes: dict[str, np.ndarray]
+    problems: list[Problem]
+    info: CacheInfo
+
+
+def cache_enabled(cache: bool | None) -> bool:
+    """`cache` when given, else on unless $POINTGLIP_NO_CACHE is set to something other than 0/false/no/empty."""
+    if cache is not None:
+        return cache
+    return os.environ.get(NO_CACHE_ENV, "").strip().lower() in ("", "0", "false", "no")
+
+
+def cache_home() -> Path:
+    """The user cache folder for tables: $XDG_CACHE_HOME/pointglip-data/tables (default ~/.cache/...)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "pointglip-data" / "tables"
+
+
+def candidate_parents(table_root: Path, cache_dir: str | os.PathLike[str] | None) -> list[Path]:
+    """Folders an entry of `table_root` may live in, in order of preference.
+
+    An explicit folder (argument, then $POINTGLIP_CACHE_DIR) is the only candidate; otherwise the table folder's own
+    `.pointglip-cache`, then the user cache folder. Shared folders get a subfolder per table folder, so the stale
+    entries removed there are only this folder's.
+    """
+    chosen = cache_dir if cache_dir is not None else os.environ.get(CACHE_DIR_ENV) or None
+    per_root = hashlib.sha256(str(table_root.resolve()).encode()).hexdigest()[:16]
+    if chosen is not None:
+        return [Path(chosen) / per_root]
+    home = cache_home() / per_root
+    return [table_root / IN_PLACE_FOLDER, home] if _writable(table_root) else [home]
+
+
+def _writable(folder: Path) -> bool:
+    """Whether `folder` is meant to be written: its permission bits say so, for root too (root may write where
+    the bits forbid it, but a dataroot without write bits is one its owner wants left alone)."""
+    if os.name == "posix" and os.geteuid() == 0:
+        try:
+            return bool(folder.stat().st_mode & 0o222)
+        except OSError:
+            return False
+    return os.access(folder, os.W_OK)
+
+
+def table_key(table_root: Path) -> str:
+    """The key of the folder's 13 tables as they are now: toolkit and format version, and per file its size,
+    mtime and the BLAKE2 hash of its first and last EDGE_BYTES bytes. Missing files give no key (None-safe: the
+    caller parses, and the parse names the missing table)."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update(f"pointglip-data {__version__} cache {CACHE_FORMAT}\n".encode())
+    for name in TABLE_NAMES:
+        path = table_root / f"{name}.json"
+        st = path.stat()
+        h.update(f"{name} {st.st_size} {st.st_mtime_ns}\n".encode())
+        with open(path, "rb") as fh:
+            h.update(fh.read(EDGE_BYTES))
+            if st.st_size > EDGE_BYTES:
+                fh.seek(max(EDGE_BYTES, st.st_size - EDGE_BYTES))
+                h.update(fh.read(EDGE_BYTES))
+    return h.hexdigest()
+
+
+def open_cached(table_root: Path, key: str, parents: list[Path]) -> tuple[CachedTables | None, bool]:
+    """(the entry for `key` in the first parent that holds one or None, whether a broken entry was found). A broken
+    entry is removed with a warning; the caller rebuilds it."""
+    for parent in parents:
+        entry = parent / f"{ENTRY_PREFIX}{key}"
+        if not entry.is_dir():
+            continue
+        try:
+            return _read_entry(entry, table_root), False
+        except Exception as exc:  # noqa: BLE001 - whatever fails in reading an entry, the answer is to rebuild it
+            warnings.warn(
+                f"{entry}: table cache unreadable ({_reason(exc)}); rebuilding it from the JSON tables",
+                PointglipWarning,
+                stacklevel=3,
+            )
+            shutil.rmtree(entry, ignore_errors=True)
+            return None, True
+    return None, False
+
+
+def store(
+    table_root: Path,
+    key: str,
+    parents: list[Path],
+    tables: Mapping[str, Table],
+    reader_indexes: Mapping[str, tuple[str, np.ndarray]],
+    problems: list[Problem],
+) -> CacheInfo:
+    """Write an entry for `key` into the first parent that can be written; CacheInfo 'unavailable' if none can.
+
+    `reader_indexes` maps an index's name to (the table whose length it has, the array).
+    """
+    reasons = []
+    for parent in parents:
+        try:
+            entry = _write_entry(parent, key, tables, reader_indexes, problems)
+        except OSError as exc:
+            reasons.append(f"{parent}: {exc.strerror or exc}")
+            continue
+        _remove_stale(parent, keep=entry.name)
+        return CacheInfo("built", entry, _size(entry))
+    return CacheInfo("unavailable", None, 0, "no folder to write it in (" + "; ".join(reasons) + "); see --cache-dir")
+
+
+# ---------------------------------------------------------------------------------------------------- writing
+
+
+def _write_entry(
+    parent: Path,
+    key: str,
+    tables: Mapping[str, Table],
+    reader_indexes: Mapping[str, tuple[str, np.ndarray]],
+    problems: list[Problem],
+) -> Path:
+    import pyarrow as pa
+
+    entry = parent / f"{ENTRY_PREFIX}{key}"
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = parent / f"{TMP_PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
+    tmp.mkdir()
+    try:
+        files = {}
+        for name in TABLE_NAMES:
+            table = tables[name]
+            extra = {f"{READER_PREFIX}{k}": arr for k, (owner, arr) in reader_indexes.items() if owner == name}
+            batch = _table_batch(table, extra)
+            path = tmp / f"{name}.arrow"
+            with pa.OSFile(str(path), "wb") as sink, pa.ipc.new_file(sink, batch.schema) as writer:
+                writer.write_batch(batch)
+            files[name] = {"rows": len(table), "bytes": path.stat().st_size, "edges": _edges_hash(path)}
+        manifest = {
+            "toolkit_version": __version__,
+            "cache_format": CACHE_FORMAT,
+            "key": key,
+            "files": files,
+            "problems": [{"level": p.level, "message": p.message} for p in problems],
+        }
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
+        for path in tmp.iterdir():
+            with open(path, "rb") as fh:
+                os.fsync(fh.fileno())
+        try:
+            os.rename(tmp, entry)
+        except OSError:
+            if not entry.is_dir():
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)  # another process put the same entry in place first
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return entry
+
+
+def _table_batch(table: Table, extra: Mapping[str, np.ndarray]) -> pa.RecordBatch:
+    """One record batch of the table's columns, its token index and `extra` (arrays of the table's length)."""
+    import pyarrow as pa
+
+    arrays, fields = [], []
+
+    def add(name: str, value: Any, kind: str) -> None:
+        arr, meta = _to_arrow(value, kind)
+        arrays.append(arr)
+        fields.append(pa.field(name, arr.type, metadata={"kind": kind, **meta}))
+
+    for f in TABLES[table.name]:
+        if f.name in table.columns:
+            value = table.columns[f.name]
+            kind = "object" if isinstance(value, np.ndarray) and value.dtype == object else _column_kind(f.kind)
+            add(f.name, value, kind)
+    order, sorted_tokens, sorted_keys = table._index
+    add("__order", order, "array")
+    add("__sorted_token", sorted_tokens, "array")
+    if sorted_keys is not None:
+        add("__sorted_key", sorted_keys, "array")
+    for name, value in extra.items():
+        add(name, value, "array")
+    schema = pa.schema(fields, metadata={"rows": str(len(table))})
+    return pa.RecordBatch.from_arrays(arrays, schema=schema)
+
+
+def _column_kind(field_kind: str) -> str:
+    return {"text": "text", "refs": "refs"}.get(field_kind, "array")
+
+
+def _to_arrow(value: Any, kind: str) -> tuple[pa.Array, dict[str, str]]:
+    """A column as an Arrow array whose buffers numpy can map back without a copy, and what restores it."""
+    import pyarrow as pa
+
+    if kind in ("text", "object"):
+        return pa.array(list(value), type=pa.large_string()), {}
+    if kind == "refs":
+        values, width = _flat_bytes(value.values)
+        inner = pa.FixedSizeListArray.from_arrays(pa.array(values), width)
+        return pa.LargeListArray.from_arrays(pa.array(value.offsets), inner), {"width": str(width)}
+    arr = np.ascontiguousarray(value)
+    if arr.dtype.kind == "S":
+        flat, width = _flat_bytes(arr)
+        return pa.FixedSizeListArray.from_arrays(pa.array(flat), width), {"dtype": arr.dtype.str}
+    item = int(np.prod(arr.shape[1:], dtype=np.int64))
+    flat_arr = arr.reshape(-1)
+    if arr.dtype.kind == "b":
+        flat_arr = flat_arr.view(np.uint8)  # Arrow packs booleans into bits; bytes map back as they are
+    meta = {"dtype": arr.dtype.str, "shape": json.dumps(list(arr.shape[1:]))}
+    if arr.ndim == 1:
+        return pa.array(flat_arr), meta
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat_arr), item), meta
+
+
+def _flat_bytes(arr: np.ndarray) -> tuple[np.ndarray, int]:
+    """(the bytes of a fixed-width bytes array as flat uint8, the width)."""
+    return np.ascontiguousarray(arr).view(np.uint8).reshape(-1), arr.dtype.itemsize
+
+
+def _edges_hash(path: Path) -> str:
+    size = path.stat().st_size
+    h = hashlib.blake2b(digest_size=16)
+    with open(path, "rb") as fh:
+        h.update(fh.read(EDGE_BYTES))
+        if size > EDGE_BYTES:
+            fh.seek(max(EDGE_BYTES, size - EDGE_BYTES))
+            h.update(fh.read(EDGE_BYTES))
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------------- reading
+
+
+def _read_entry(entry: Path, table_root: Path) -> CachedTables:
+    import pyarrow as pa
+
+    manifest = json.loads((entry / MANIFEST).read_text())
+    if manifest.get("cache_format") != CACHE_FORMAT or manifest.get("toolkit_version") != __version__:
+        raise ValueError("written by another version")
+    tables: dict[str, Table] = {}
+    reader_indexes: dict[str, np.ndarray] = {}
+    for name in TABLE_NAMES:
+        path = entry / f"{name}.arrow"
+        expect = manifest["files"][name]
+        if path.stat().st_size != expect["bytes"]:
+            raise ValueError(f"{path.name} is {path.stat().st_size} bytes, {expect['bytes']} were written")
+        if _edges_hash(path) != expect["edges"]:
+            raise ValueError(f"{path.name} is not the file that was written")
+        batch = pa.ipc.open_file(pa.memory_map(str(path), "r")).get_batch(0)
+        if batch.num_rows != expect["rows"]:
+            raise ValueError(f"{path.name} has {batch.num_rows} rows, {expect['rows']} were written")
+        columns: dict[str, Any] = {}
+        index: dict[str, np.ndarray] = {}
+        for i, field in enumerate(batch.schema):
+            value = _from_arrow(batch.column(i), field.metadata or {})
+            if field.name in INDEX_COLUMNS:
+                index[field.name] = value
+            elif field.name.startswith(READER_PREFIX):
+                reader_indexes[field.name[len(READER_PREFIX) :]] = value
+            else:
+                columns[field.name] = value
+        table = Table(name, table_root / f"{name}.json", columns, expect["rows"])
+        table.__dict__["_index"] = (index["__order"], index["__sorted_token"], index.get("__sorted_key"))
+        tables[name] = table
+    problems = [Problem(p["level"], p["message"]) for p in manifest["problems"]]
+    return CachedTables(tables, reader_indexes, problems, CacheInfo("hit", entry, _size(entry)))
+
+
+def _from_arrow(col: pa.Array, meta: Mapping[bytes, bytes]) -> Any:
+    """Undo `_to_arrow`: numpy views of the mapped buffers (read-only), lists for text."""
+    kind = meta.get(b"kind", b"array").decode()
+    if kind == "text":
+        return col.to_pylist()
+    if kind == "object":
+        return np.array(col.to_pylist(), dtype=object)
+    if kind == "refs":
+        width = int(meta[b"width"])
+        offsets = col.offsets.to_numpy(zero_copy_only=True)
+        values = _buffer_view(col.values.values, np.dtype(np.uint8)).view(f"S{width}")
+        return TokenLists(values, offsets)
+    dtype = np.dtype(meta[b"dtype"].decode())
+    if dtype.kind == "S":
+        return _buffer_view(col.values, np.dtype(np.uint8)).view(dtype)
+    shape = tuple(json.loads(meta[b"shape"]))
+    flat = col.values if shape else col
+    storage = np.dtype(np.uint8) if dtype.kind == "b" else dtype
+    arr = _buffer_view(flat, storage)
+    if dtype.kind == "b":
+        arr = arr.view(bool)
+    return arr.reshape((len(col), *shape))
+
+
+def _buffer_view(arr: pa.Array, dtype: np.dtype) -> np.ndarray:
+    """The values of a primitive Arrow array with no nulls, as a numpy view of its (mapped) data buffer."""
+    if arr.null_count:
+        raise ValueError("a column holds nulls")
+    data = arr.buffers()[1]
+    if data is None:
+        return np.zeros(0, dtype)
+    return np.frombuffer(data, dtype=dtype, count=len(arr), offset=arr.offset * dtype.itemsize)
+
+
+# ---------------------------------------------------------------------------------------------------- upkeep
+
+
+def _remove_stale(parent: Path, keep: str) -> None:
+    """Remove this folder's other entries (older keys) and temporary folders of processes no longer running."""
+    with contextlib.suppress(OSError):
+        for p in parent.iterdir():
+            if p.name.startswith(ENTRY_PREFIX) and p.name != keep:
+                shutil.rmtree(p, ignore_errors=True)
+            elif p.name.startswith(TMP_PREFIX) and not _pid_alive(p.name[len(TMP_PREFIX) :].split("-")[0]):
+                shutil.rmtree(p, ignore_errors=True)
+
+
+def _pid_alive(pid: str) -> bool:
+    if not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # exists, owned by someone else
+    return True
+
+
+def _size(entry: Path) -> int:
+    with contextlib.suppress(OSError):
+        return sum(p.stat().st_size for p in entry.iterdir())
+    return 0
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return text[:200]
