@@ -16,12 +16,21 @@ import argparse
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 import orjson
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES  # noqa: E402
+from pointglip_data.nuscenes.detection import CATEGORY_TO_DETECTION, DETECTION_NAMES  # noqa: E402
+from pointglip_data.nuscenes.splits import scenes_of_split  # noqa: E402
+from pointglip_data.synth.categories import CATEGORIES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 VERSION = "v1.0-trainval"
@@ -63,6 +72,9 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
     tdir.mkdir(parents=True, exist_ok=True)
     (root / "maps").mkdir(exist_ok=True)
     n_scenes = max(1, int(850 * scale))
+    # the official trainval scene names (val's first), so that `--split val` selects val's 150 scenes at full size
+    n_val = max(1, round(150 * scale))
+    scene_names = scenes_of_split("val")[:n_val] + scenes_of_split("train")[: n_scenes - n_val]
     per_scene = 40
     n_logs = 68
     counts: dict[str, int] = {}
@@ -71,9 +83,10 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
         (tdir / f"{name}.json").write_bytes(orjson.dumps(records, option=orjson.OPT_INDENT_2))
         counts[name] = len(records)
 
-    cats = [{"token": tok("cat", i), "name": f"category.{i}", "description": "d"} for i in range(23)]
+    cats = [{"token": tok("cat", i), "name": c.name, "description": "d"} for i, c in enumerate(CATEGORIES)]
     dump("category", cats)
-    dump("attribute", [{"token": tok("attr", i), "name": f"attr.{i}", "description": "d"} for i in range(8)])
+    attrs = [{"token": tok("attr", i), "name": a, "description": "d"} for i, a in enumerate(ATTRIBUTE_NAMES)]
+    dump("attribute", attrs)
     dump("visibility", [{"token": str(i + 1), "level": f"v{i}", "description": "d"} for i in range(4)])
     dump(
         "sensor",
@@ -134,7 +147,7 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
                 "nbr_samples": per_scene,
                 "first_sample_token": toks[0],
                 "last_sample_token": toks[-1],
-                "name": f"scene-{s:04d}",
+                "name": scene_names[s],
                 "description": "synthetic benchmark scene",
             }
         )
@@ -151,6 +164,7 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
     dump("scene", scenes)
     dump("sample", samples)
     sd_w, ep_w = TableWriter(tdir / "sample_data.json"), TableWriter(tdir / "ego_pose.json")
+    keyframe_xy: dict[tuple[int, int], list[float]] = {}  # (scene, keyframe) -> the lidar keyframe's ego x, y
     n_sd = 0
     for s in range(n_scenes):
         sd_chunk, ep_chunk = [], []
@@ -189,6 +203,8 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
                         "translation": [float(v) for v in rng.uniform(0, 2000, 2)] + [0.0],
                     }
                 )
+                if key and c == "LIDAR_TOP":
+                    keyframe_xy[(s, k)] = ep_chunk[-1]["translation"][:2]
         sd_w.write(sd_chunk)
         ep_w.write(ep_chunk)
         n_sd += len(sd_chunk)
@@ -196,7 +212,8 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
     ep_w.close()
     counts["sample_data"] = counts["ego_pose"] = n_sd
     ann_w = TableWriter(tdir / "sample_annotation.json")
-    instances = []
+    instances: list[dict] = []
+    results: dict[str, list[dict]] = {}
     n_ann = 0
     for s in range(n_scenes):
         # 92 instances per scene, each seen in 15 consecutive keyframes: ~34.5 boxes per sample (1.17M in all)
@@ -216,6 +233,7 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
             )
             for k in range(15):
                 yaw = rng.uniform(-np.pi, np.pi)
+                ex, ey = keyframe_xy[(s, first + k)]  # boxes within 50 m of the ego, as the metric keeps them
                 chunk.append(
                     {
                         "token": atoks[k],
@@ -223,7 +241,7 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
                         "instance_token": itok,
                         "visibility_token": str(int(rng.integers(1, 5))),
                         "attribute_tokens": [tok("attr", int(rng.integers(0, 8)))],
-                        "translation": [float(v) for v in rng.uniform(0, 2000, 3)],
+                        "translation": [ex + float(rng.uniform(-35, 35)), ey + float(rng.uniform(-35, 35)), 1.0],
                         "size": [float(v) for v in rng.uniform(0.5, 5, 3)],
                         "rotation": [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))],
                         "prev": atoks[k - 1] if k else "",
@@ -234,10 +252,60 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
                 )
         ann_w.write(chunk)
         n_ann += len(chunk)
+        if s < n_val:
+            add_results(results, chunk, cats, instances[-92:], rng, keyframe_xy, s, per_scene, scene_samples=samples)
     ann_w.close()
     counts["sample_annotation"] = n_ann
     dump("instance", instances)
+    meta = {"use_camera": False, "use_lidar": True, "use_radar": False, "use_map": False, "use_external": False}
+    (root / "results.json").write_bytes(orjson.dumps({"meta": meta, "results": results}))
+    counts["result_boxes"] = sum(map(len, results.values()))
     return counts
+
+
+FALSE_POSITIVES = 40  # per val sample, beside ~19 detections of ground-truth boxes
+
+
+def add_results(results, chunk, cats, instances, rng, keyframe_xy, s, per_scene, scene_samples) -> None:  # noqa: ANN001
+    """Detections of one val scene: each detection-class box found with probability 0.75, jittered, plus false
+    positives near the ego; every sample of the scene gets a key (the devkit wants them all)."""
+    det_of_cat = {c["token"]: CATEGORY_TO_DETECTION.get(c["name"]) for c in cats}
+    det_of_inst = {i["token"]: det_of_cat[i["category_token"]] for i in instances}
+    first_row = s * per_scene
+    for k in range(per_scene):
+        results.setdefault(scene_samples[first_row + k]["token"], [])
+    for a in chunk:
+        name = det_of_inst[a["instance_token"]]
+        if name is None or rng.random() > 0.75:
+            continue
+        t = [a["translation"][0] + rng.normal(0, 0.5), a["translation"][1] + rng.normal(0, 0.5), 1.0]
+        results[a["sample_token"]].append(_box(a["sample_token"], t, a["size"], a["rotation"], name, rng))
+    for k in range(per_scene):
+        token = scene_samples[first_row + k]["token"]
+        ex, ey = keyframe_xy[(s, k)]
+        for _ in range(FALSE_POSITIVES):
+            name = DETECTION_NAMES[int(rng.integers(0, len(DETECTION_NAMES)))]
+            yaw = rng.uniform(-np.pi, np.pi)
+            t = [ex + float(rng.uniform(-45, 45)), ey + float(rng.uniform(-45, 45)), 1.0]
+            size = [float(v) for v in rng.uniform(0.5, 5, 3)]
+            results[token].append(
+                _box(token, t, size, [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))], name, rng)
+            )
+
+
+def _box(token, translation, size, rotation, name, rng) -> dict:  # noqa: ANN001
+    attrs = {"pedestrian": "pedestrian.moving", "bicycle": "cycle.with_rider", "motorcycle": "cycle.with_rider"}
+    attr = attrs.get(name, "" if name in ("barrier", "traffic_cone") else "vehicle.moving")
+    return {
+        "sample_token": token,
+        "translation": [float(v) for v in translation],
+        "size": [float(v) for v in size],
+        "rotation": [float(v) for v in rotation],
+        "velocity": [0.0, 0.0],
+        "detection_name": name,
+        "detection_score": float(rng.random()),
+        "attribute_name": attr,
+    }
 
 
 MEASURE = r"""
@@ -253,52 +321,136 @@ DEVKIT = MEASURE.format(
     body="from nuscenes.nuscenes import NuScenes\nn = NuScenes(version=sys.argv[2], dataroot=sys.argv[1], verbose=False)\ncheck = [len(n.sample), len(n.sample_data), len(n.sample_annotation)]"
 )
 OURS = MEASURE.format(
-    body="from pointglip_data.nuscenes import open_dataset\nr = open_dataset(sys.argv[1], sys.argv[2])\ncheck = [len(r.tables['sample']), len(r.tables['sample_data']), len(r.tables['sample_annotation'])]"
+    body="from pointglip_data.nuscenes import open_dataset\nr = open_dataset(sys.argv[1], sys.argv[2])\ncheck = [len(r.tables['sample']), len(r.tables['sample_data']), len(r.tables['sample_annotation']), r.cache.state]"
 )
+DEVKIT_INFO = "import sys\nfrom nuscenes.nuscenes import NuScenes\nNuScenes(version=sys.argv[2], dataroot=sys.argv[1], verbose=True)"
+DEVKIT_EVAL = ROOT / "tests" / "interop" / "devkit_detection_eval.py"
 
 
-def run(python: str, code: str, root: Path) -> dict:
-    proc = subprocess.run([python, "-c", code, str(root), VERSION], capture_output=True, text=True)
+def run(python: str, code: str, root: Path, env: dict[str, str] | None = None) -> dict:
+    proc = subprocess.run(
+        [python, "-c", code, str(root), VERSION], capture_output=True, text=True, env={**os.environ, **(env or {})}
+    )
     if proc.returncode:
         raise SystemExit(f"{python} failed:\n{proc.stderr}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_process(cmd: list[str], env: dict[str, str] | None = None) -> dict:
+    """A whole process, start to exit: wall seconds, its CPU seconds and peak RSS (wait4's rusage of that child)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "MPLBACKEND": "Agg", **(env or {})}
+    )
+    _, status, ru = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode() if proc.stderr else ""
+    if os.waitstatus_to_exitcode(status):
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{err[-2000:]}")
+    return {"seconds": wall, "cpu_seconds": ru.ru_utime + ru.ru_stime, "peak_rss_mb": ru.ru_maxrss / 1024}
+
+
+def show(name: str, res: dict) -> None:
+    check = f"  {res['check']}" if "check" in res else ""
+    print(
+        f"{name:44s} wall {res['seconds']:7.2f} s  cpu {res['cpu_seconds']:7.2f} s  peak RSS {res['peak_rss_mb']:7.0f} MB{check}",
+        flush=True,
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", type=Path, default=Path("/tmp/pointglip-bench-tables"))
     ap.add_argument("--scale", type=float, default=1.0, help="fraction of v1.0-trainval's size")
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each warm measurement (the best is reported)")
+    ap.add_argument(
+        "--sections",
+        default="open,cache,commands",
+        help="open: the devkit's NuScenes() and ours without the cache; cache: ours cold (building it) and warm; "
+        "commands: `pointglip info` and `pointglip evaluate3d --split val`, warm, against the devkit's, whole processes",
+    )
     ap.add_argument(
         "--devkit-python",
         default=os.environ.get("POINTGLIP_DEVKIT_PYTHON", str(ROOT / ".venv-devkit" / "bin" / "python")),
     )
     args = ap.parse_args()
-    if not (args.root / VERSION / "sample_annotation.json").exists():
+    sections = set(args.sections.split(","))
+    if not (args.root / "results.json").exists():
         print(f"making tables in {args.root} ...", file=sys.stderr)
         counts = make_tables(args.root, args.scale)
         print(json.dumps(counts), file=sys.stderr)
     size_mb = sum(p.stat().st_size for p in (args.root / VERSION).glob("*.json")) / 2**20
-    rows = []
-    for name, python, code in (
-        ("nuscenes-devkit", args.devkit_python, DEVKIT),
-        ("pointglip-data", sys.executable, OURS),
-    ):
+    print(f"tables: {size_mb:.0f} MB of JSON in {args.root / VERSION}", flush=True)
+    cache = args.root / VERSION / ".pointglip-cache"
+    best: dict[str, dict] = {}
+
+    def record(name: str, results: list[dict]) -> None:
+        best[name] = min(results, key=lambda r: r["cpu_seconds"])
+        show(name, best[name])
+
+    if "open" in sections:
+        record("nuscenes-devkit NuScenes()", [run(args.devkit_python, DEVKIT, args.root) for _ in range(args.repeat)])
+        no_cache = {"POINTGLIP_NO_CACHE": "1"}
+        record("open_dataset, no cache", [run(sys.executable, OURS, args.root, no_cache) for _ in range(args.repeat)])
+    if "cache" in sections:
+        cold = []
         for _ in range(args.repeat):
-            res = run(python, code, args.root)
-            rows.append((name, res))
-            print(
-                f"{name:16s} wall {res['seconds']:7.1f} s  cpu {res['cpu_seconds']:7.1f} s  peak RSS {res['peak_rss_mb']:8.0f} MB  rows {res['check']}",
-                flush=True,
+            shutil.rmtree(cache, ignore_errors=True)
+            cold.append(run(sys.executable, OURS, args.root))
+        record("open_dataset, cold (builds the cache)", cold)
+        record(
+            "open_dataset, warm (memory-mapped cache)",
+            [run(sys.executable, OURS, args.root) for _ in range(max(3, args.repeat))],
+        )
+        entry = next(cache.iterdir())
+        print(f"cache: {sum(f.stat().st_size for f in entry.iterdir()) / 2**20:.0f} MB in {entry}", flush=True)
+    if "commands" in sections:
+        pointglip = [sys.executable, "-m", "pointglip_data"]
+        run(sys.executable, OURS, args.root)  # warm the cache (and the page cache) first
+        record(
+            "pointglip info (warm)",
+            [run_process([*pointglip, "info", str(args.root), "--no-check-files"]) for _ in range(max(3, args.repeat))],
+        )
+        record(
+            "nuscenes-devkit NuScenes(verbose=True)",
+            [run_process([args.devkit_python, "-c", DEVKIT_INFO, str(args.root), VERSION]) for _ in range(args.repeat)],
+        )
+        with tempfile.TemporaryDirectory() as tmp:
+            ev = [*pointglip, "evaluate3d", str(args.root), "--results", str(args.root / "results.json")]
+            record(
+                "pointglip evaluate3d --split val (warm)",
+                [
+                    run_process([*ev, "--split", "val", "--out", f"{tmp}/ours{i}", "--no-plots", "-q"])
+                    for i in range(max(3, args.repeat))
+                ],
             )
-    best = {n: min(r["seconds"] for m, r in rows if m == n) for n in ("nuscenes-devkit", "pointglip-data")}
-    cpu = {n: min(r["cpu_seconds"] for m, r in rows if m == n) for n in ("nuscenes-devkit", "pointglip-data")}
-    mem = {n: min(r["peak_rss_mb"] for m, r in rows if m == n) for n in ("nuscenes-devkit", "pointglip-data")}
-    print(
-        f"tables: {size_mb:.0f} MB of JSON; wall-time ratio devkit/ours = {best['nuscenes-devkit'] / best['pointglip-data']:.2f}x, "
-        f"cpu-time ratio = {cpu['nuscenes-devkit'] / cpu['pointglip-data']:.2f}x, "
-        f"memory ratio devkit/ours = {mem['nuscenes-devkit'] / mem['pointglip-data']:.2f}x"
-    )
+            devkit = []
+            for i in range(args.repeat):
+                jobs = Path(tmp) / f"jobs{i}.json"
+                out = {"results": str(args.root / "results.json"), "split": "val", "out": f"{tmp}/devkit{i}"}
+                jobs.write_text(json.dumps([out]))
+                devkit.append(run_process([args.devkit_python, str(DEVKIT_EVAL), str(args.root), VERSION, str(jobs)]))
+            record("nuscenes-devkit DetectionEval val", devkit)
+            ours = json.loads(Path(f"{tmp}/ours0/metrics_summary.json").read_text())
+            theirs = json.loads(Path(f"{tmp}/devkit0/metrics_summary.json").read_text())
+            print(
+                f"nd_score ours {ours['nd_score']!r} devkit {theirs['nd_score']!r}; mAP ours {ours['mean_ap']!r} devkit {theirs['mean_ap']!r}"
+            )
+    pairs = [
+        ("nuscenes-devkit NuScenes()", "open_dataset, no cache"),
+        ("nuscenes-devkit NuScenes()", "open_dataset, warm (memory-mapped cache)"),
+        ("open_dataset, no cache", "open_dataset, cold (builds the cache)"),
+        ("open_dataset, no cache", "open_dataset, warm (memory-mapped cache)"),
+        ("nuscenes-devkit NuScenes(verbose=True)", "pointglip info (warm)"),
+        ("nuscenes-devkit DetectionEval val", "pointglip evaluate3d --split val (warm)"),
+    ]
+    for a, b in pairs:
+        if a in best and b in best:
+            ra, rb = best[a], best[b]
+            print(
+                f"{a} / {b}: wall {ra['seconds'] / rb['seconds']:.2f}x, cpu {ra['cpu_seconds'] / rb['cpu_seconds']:.2f}x, "
+                f"peak RSS {ra['peak_rss_mb'] / rb['peak_rss_mb']:.2f}x"
+            )
 
 
 if __name__ == "__main__":

@@ -93,6 +93,11 @@ def cache_home() -> Path:
     return Path(base) / "pointglip-data" / "tables"
 
 
+def chosen_cache_dir(cache_dir: str | os.PathLike[str] | None) -> str | os.PathLike[str] | None:
+    """The folder the user chose: the argument, else $POINTGLIP_CACHE_DIR; None for the default places."""
+    return cache_dir if cache_dir is not None else os.environ.get(CACHE_DIR_ENV) or None
+
+
 def candidate_parents(table_root: Path, cache_dir: str | os.PathLike[str] | None) -> list[Path]:
     """Folders an entry of `table_root` may live in, in order of preference.
 
@@ -100,7 +105,7 @@ def candidate_parents(table_root: Path, cache_dir: str | os.PathLike[str] | None
     `.pointglip-cache`, then the user cache folder. Shared folders get a subfolder per table folder, so the stale
     entries removed there are only this folder's.
     """
-    chosen = cache_dir if cache_dir is not None else os.environ.get(CACHE_DIR_ENV) or None
+    chosen = chosen_cache_dir(cache_dir)
     per_root = hashlib.sha256(str(table_root.resolve()).encode()).hexdigest()[:16]
     if chosen is not None:
         return [Path(chosen) / per_root]
@@ -164,8 +169,11 @@ def store(
     tables: Mapping[str, Table],
     reader_indexes: Mapping[str, tuple[str, np.ndarray]],
     problems: list[Problem],
+    *,
+    explicit: bool = False,
 ) -> CacheInfo:
-    """Write an entry for `key` into the first parent that can be written; CacheInfo 'unavailable' if none can.
+    """Write an entry for `key` into the first parent that can be written; CacheInfo 'unavailable' if none can
+    (with a warning when `explicit`: the folder was chosen by the user).
 
     `reader_indexes` maps an index's name to (the table whose length it has, the array).
     """
@@ -178,7 +186,10 @@ def store(
             continue
         _remove_stale(parent, keep=entry.name)
         return CacheInfo("built", entry, _size(entry))
-    return CacheInfo("unavailable", None, 0, "no folder to write it in (" + "; ".join(reasons) + "); see --cache-dir")
+    info = CacheInfo("unavailable", None, 0, "no folder to write it in (" + "; ".join(reasons) + "); see --cache-dir")
+    if explicit:  # a folder the user named: say it did not work (the default places fail quietly; info shows it)
+        warnings.warn(f"table cache not written: {info.reason}", PointglipWarning, stacklevel=3)
+    return info
 
 
 # ---------------------------------------------------------------------------------------------------- writing

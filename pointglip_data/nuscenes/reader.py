@@ -22,6 +22,7 @@ from pointglip_data.nuscenes.cache import (
     CacheInfo,
     cache_enabled,
     candidate_parents,
+    chosen_cache_dir,
     open_cached,
     store,
     table_key,
@@ -100,7 +101,8 @@ def open_dataset(
         # only tables without errors are cached: those open the same way strict or not, with the same findings
         if key is not None and not any(p.level == "error" for p in problems):
             owned = {name: (READER_INDEX_OWNERS[name], arr) for name, arr in indexes.items()}
-            info = store(table_root, key, parents, tables, owned, problems)
+            explicit = chosen_cache_dir(cache_dir) is not None
+            info = store(table_root, key, parents, tables, owned, problems, explicit=explicit)
             if rebuilt and info.state == "built":
                 info = CacheInfo("rebuilt", info.path, info.bytes)
     if strict:

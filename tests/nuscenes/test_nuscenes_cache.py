@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from pointglip_data.errors import DatasetFormatError, PointglipWarning
+from pointglip_data.io.schema import validate
 from pointglip_data.nuscenes import cache as table_cache
 from pointglip_data.nuscenes import open_dataset
 from pointglip_data.nuscenes.reader import READER_INDEX_OWNERS, NuScenesReader, build_reader_indexes
@@ -92,6 +93,7 @@ def test_cached_open_equals_parsed_open(synth_copy):
     assert hit.cache.state == "hit" and hit.cache.path == built.cache.path
     assert_same_reader(parsed, built)
     assert_same_reader(parsed, hit)
+    validate(json.loads((hit.cache.path / "manifest.json").read_text()), "table_cache_manifest")
     # the records a stage reads are the same too
     for token in parsed.sample_tokens:
         a, b = parsed.keyframe(token), hit.keyframe(token)
@@ -224,8 +226,9 @@ def test_no_writable_place_means_no_cache_but_the_same_reader(synth_copy, tmp_pa
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     monkeypatch.setenv("POINTGLIP_CACHE_DIR", str(blocker / "cache"))
-    reader = open_dataset(synth_copy, VERSION)
-    assert reader.cache.state == "unavailable"
+    with pytest.warns(PointglipWarning, match="table cache not written: no folder to write it in"):
+        reader = open_dataset(synth_copy, VERSION)
+    assert reader.cache.state == "unavailable" and "a-file" in reader.cache.reason
     assert_same_reader(open_dataset(synth_copy, VERSION, cache=False), reader)
 
 
@@ -253,6 +256,7 @@ def test_repairs_are_replayed_from_the_cache_and_broken_tables_are_not_cached(sy
         hit = open_dataset(synth_copy, VERSION)
     assert (built.cache.state, hit.cache.state) == ("built", "hit")
     assert [str(w.message) for w in first] == [str(w.message) for w in second]
+    validate(json.loads((hit.cache.path / "manifest.json").read_text()), "table_cache_manifest")
     assert hit.tables["ego_pose"]["rotation"][0] == pytest.approx(built.tables["ego_pose"]["rotation"][0])
     # an error-level problem: refused every time, and nothing cached for it
     records[0]["rotation"] = [2.0, 0.0, 0.0, 0.0]
