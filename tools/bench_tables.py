@@ -373,12 +373,18 @@ def main() -> None:
         "--devkit-python",
         default=os.environ.get("POINTGLIP_DEVKIT_PYTHON", str(ROOT / ".venv-devkit" / "bin" / "python")),
     )
+    ap.add_argument("--make-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     sections = set(args.sections.split(","))
+    if args.make_only:
+        print(json.dumps(make_tables(args.root, args.scale)), file=sys.stderr)
+        return
     if not (args.root / "results.json").exists():
+        # in a child process: a child's peak RSS (ru_maxrss) starts from its parent's at the fork, so the parent
+        # that runs the measurements must stay small
         print(f"making tables in {args.root} ...", file=sys.stderr)
-        counts = make_tables(args.root, args.scale)
-        print(json.dumps(counts), file=sys.stderr)
+        make = [sys.executable, __file__, "--root", str(args.root), "--scale", str(args.scale), "--make-only"]
+        subprocess.run(make, check=True)
     size_mb = sum(p.stat().st_size for p in (args.root / VERSION).glob("*.json")) / 2**20
     print(f"tables: {size_mb:.0f} MB of JSON in {args.root / VERSION}", flush=True)
     cache = args.root / VERSION / ".pointglip-cache"

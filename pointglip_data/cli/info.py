@@ -45,7 +45,9 @@ def info(
     summary = reader.summary()
     summary["cache"] = reader.cache.as_dict()
     # everything convert would stop on: missing keyframe sensors, then the files (their points with --deep)
-    found = check_keyframe_sensors(reader.tables)
+    found = check_keyframe_sensors(
+        reader.tables, channel=reader.sample_data_channel, sample_rows=reader.sample_data_sample
+    )
     if check_files or deep:
         found += check_keyframe_files(reader.dataroot, reader.tables, deep=deep)
     summary["problems"] += [{"level": p.level, "message": p.message} for p in found]

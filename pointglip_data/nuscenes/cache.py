@@ -226,9 +226,8 @@ def _write_entry(
             "problems": [{"level": p.level, "message": p.message} for p in problems],
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
-        for path in tmp.iterdir():
-            with open(path, "rb") as fh:
-                os.fsync(fh.fileno())
+        # No fsync: the rename makes the entry whole for every process, and after a power cut a damaged entry fails
+        # its size and edge checks and is rebuilt (flushing 2 GB at trainval size cost ~30 s of wall time).
         try:
             os.rename(tmp, entry)
         except OSError:

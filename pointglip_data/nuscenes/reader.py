@@ -218,11 +218,21 @@ class NuScenesReader:
         self._ann_category = ix["ann_category"]
         self._sample_order = ix["sample_order"]
         self._sample_scene = ix["sample_scene"]
+        self._sd_sample = ix["sd_sample"]
         # keyframe sample_data grouped by sample row (cheap from sd_sample: a few hundred thousand rows to sort)
-        sd_sample = ix["sd_sample"]
-        key = np.flatnonzero(tables["sample_data"]["is_key_frame"] & (sd_sample >= 0))
-        self._key_sd = key[np.argsort(sd_sample[key], kind="stable")]
-        self._key_sd_sample = sd_sample[self._key_sd]
+        key = np.flatnonzero(tables["sample_data"]["is_key_frame"] & (self._sd_sample >= 0))
+        self._key_sd = key[np.argsort(self._sd_sample[key], kind="stable")]
+        self._key_sd_sample = self._sd_sample[self._key_sd]
+
+    @property
+    def sample_data_channel(self) -> np.ndarray:
+        """(S,) bytes: the channel of each sample_data row (b"" where its calibrated sensor or sensor dangles)."""
+        return self._sd_channel
+
+    @property
+    def sample_data_sample(self) -> np.ndarray:
+        """(S,) int64: the sample row of each sample_data row (-1 where its sample token dangles)."""
+        return self._sd_sample
 
     # ------------------------------------------------------------------ listings
     @property
@@ -385,13 +395,20 @@ class NuScenesReader:
             valid = self._ann_category[self._ann_category >= 0]
             counts = np.bincount(valid, minlength=len(t["category"]))
             per_cat = {t["category"].text("name", i): int(c) for i, c in enumerate(counts) if c}
+        # rows per sensor row by counting (one pass), then per channel name, as two sensors may share one
+        n_sensor = len(t["sensor"])
+        sensor_of_sd = np.where(self._sd_cs >= 0, self._cs_sensor[np.maximum(self._sd_cs, 0)], -1)
+        known = sensor_of_sd >= 0
+        all_rows = np.bincount(sensor_of_sd[known], minlength=n_sensor)
+        key_rows = np.bincount(sensor_of_sd[known & sd["is_key_frame"]], minlength=n_sensor)
+        channels = [t["sensor"]["channel"][i] for i in range(n_sensor)]
         sensors = {}
-        for i in range(len(t["sensor"])):
-            ch = t["sensor"]["channel"][i]
+        for i, ch in enumerate(channels):
+            same = [j for j, other in enumerate(channels) if other == ch]
             sensors[ch.decode()] = {
                 "modality": t["sensor"].text("modality", i),
-                "sample_data": int((self._sd_channel == ch).sum()),
-                "keyframes": int(((self._sd_channel == ch) & sd["is_key_frame"]).sum()),
+                "sample_data": int(all_rows[same].sum()),
+                "keyframes": int(key_rows[same].sum()),
             }
         return {
             "dataroot": str(self.dataroot),

@@ -188,12 +188,19 @@ def _check_camera_sizes(tables: dict[str, Table]) -> list[Problem]:
     return problems
 
 
-def check_keyframe_sensors(tables: dict[str, Table]) -> list[Problem]:
+def check_keyframe_sensors(
+    tables: dict[str, Table], *, channel: np.ndarray | None = None, sample_rows: np.ndarray | None = None
+) -> list[Problem]:
     """Every sample needs a keyframe sample_data for LIDAR_TOP and each of the six cameras (convert stops on a
-    sample without them; `open_dataset` leaves this to the keyframe, so `convert --keep-going` can skip it)."""
+    sample without them; `open_dataset` leaves this to the keyframe, so `convert --keep-going` can skip it).
+
+    `channel` and `sample_rows` (per sample_data row: its channel, its sample row) spare the token look-ups where a
+    reader has them (`NuScenesReader.sample_data_channel` / `.sample_data_sample`)."""
     sd, sample = tables["sample_data"], tables["sample"]
-    channel, _ = _sample_data_channels(tables)
-    sample_rows = sample.rows(sd["sample_token"])
+    if channel is None:
+        channel, _ = _sample_data_channels(tables)
+    if sample_rows is None:
+        sample_rows = sample.rows(sd["sample_token"])
     key = sd["is_key_frame"].astype(bool) & (sample_rows >= 0)
     problems: list[Problem] = []
     for ch in (LIDAR, *CAMERAS):
