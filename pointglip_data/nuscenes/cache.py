@@ -11,11 +11,13 @@ entry is never served (it is removed once the new one is in place). Entries are 
 renamed into place, so a reader sees a whole entry or none; two processes building the same entry at once both
 finish and one rename wins. An entry that fails to open (truncated, overwritten, a file missing or of another
 size) is removed and rebuilt with a warning. A flipped byte inside column data is not detected: checking every
-byte would cost what the cache saves.
+byte would cost what the cache saves. Entries are not flushed to disk (fsync) before the rename, which would double
+the first open's wall time: after a power cut (not a killed process), delete the cache folder.
 
-Where: `VERSION/.pointglip-cache/` when that folder can be written (by its permission bits, for root too), else the user cache directory
-(`$XDG_CACHE_HOME/pointglip-data/tables/`, `~/.cache/...` by default). `POINTGLIP_CACHE_DIR` (or the commands'
-`--cache-dir`) chooses the folder, `POINTGLIP_NO_CACHE=1` (`--no-cache`) turns the cache off.
+Where: `VERSION/.pointglip-cache/` when that folder can be written (by its permission bits, for root too), else
+the user cache directory (`$XDG_CACHE_HOME/pointglip-data/tables/`, `~/.cache/...` by default).
+`POINTGLIP_CACHE_DIR` (or the commands' `--cache-dir`) chooses the folder, `POINTGLIP_NO_CACHE=1` (`--no-cache`)
+turns the cache off.
 """
 
 from __future__ import annotations
@@ -226,8 +228,8 @@ def _write_entry(
             "problems": [{"level": p.level, "message": p.message} for p in problems],
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
-        # No fsync: the rename makes the entry whole for every process, and after a power cut a damaged entry fails
-        # its size and edge checks and is rebuilt (flushing 2 GB at trainval size cost ~30 s of wall time).
+        # No fsync: the rename makes the entry whole for every process (a killed one included); only a power cut
+        # can leave unflushed pages, and flushing 1.9 GB at trainval size costs tens of seconds (module docstring).
         try:
             os.rename(tmp, entry)
         except OSError:
