@@ -30,6 +30,7 @@ import secrets
 import shutil
 import warnings
 from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -39,7 +40,7 @@ import numpy as np
 from pointglip_data import __version__
 from pointglip_data.errors import PointglipWarning
 from pointglip_data.nuscenes.tables import TABLE_NAMES, TABLES, Table, TokenLists
-from pointglip_data.nuscenes.validate import Problem
+from pointglip_data.nuscenes.validate import REPAIRED_FIELDS, Problem
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -164,86 +165,104 @@ def open_cached(table_root: Path, key: str, parents: list[Path]) -> tuple[Cached
     return None, False
 
 
-def store(
-    table_root: Path,
-    key: str,
-    parents: list[Path],
-    tables: Mapping[str, Table],
-    reader_indexes: Mapping[str, tuple[str, np.ndarray]],
-    problems: list[Problem],
-    *,
-    explicit: bool = False,
-) -> CacheInfo:
-    """Write an entry for `key` into the first parent that can be written; CacheInfo 'unavailable' if none can
-    (with a warning when `explicit`: the folder was chosen by the user).
+class EntryBuilder:
+    """Writes one entry while the tables are parsed.
 
-    `reader_indexes` maps an index's name to (the table whose length it has, the array).
+    Each table's columns go to `TABLE.arrow` as soon as the table is loaded, in a thread, so the writing (which waits
+    on the disk and releases the GIL) overlaps the next table's parse; the columns validation may repair in place
+    (`validate.REPAIRED_FIELDS`), the token index and the reader's indexes go to `TABLE.final.arrow` once
+    validation has run (`finish`). Nothing is visible before the final rename.
     """
-    reasons = []
-    for parent in parents:
+
+    def __init__(self, parent: Path, tmp: Path, key: str) -> None:
+        self.parent, self.tmp, self.key = parent, tmp, key
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="table-cache")
+        self._written: list[Future[tuple[str, dict[str, Any]]]] = []
+
+    @classmethod
+    def start(cls, parents: list[Path], key: str, *, explicit: bool = False) -> EntryBuilder | CacheInfo:
+        """A builder in the first parent that can be written, else CacheInfo 'unavailable' (with a warning when
+        `explicit`: the folder was chosen by the user; the default places fail quietly and info shows it)."""
+        reasons = []
+        for parent in parents:
+            tmp = parent / f"{TMP_PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
+            try:
+                parent.mkdir(parents=True, exist_ok=True)
+                tmp.mkdir()
+            except OSError as exc:
+                reasons.append(f"{parent}: {exc.strerror or exc}")
+                continue
+            return cls(parent, tmp, key)
+        info = CacheInfo(
+            "unavailable", None, 0, "no folder to write it in (" + "; ".join(reasons) + "); see --cache-dir"
+        )
+        if explicit:
+            warnings.warn(f"table cache not written: {info.reason}", PointglipWarning, stacklevel=3)
+        return info
+
+    def add_table(self, table: Table) -> None:
+        """Queue the table's columns, less those validation may repair, for writing."""
+        columns = {f: v for f, v in table.columns.items() if f not in REPAIRED_FIELDS}
+        self._written.append(self._pool.submit(_write_batch, self.tmp / f"{table.name}.arrow", table, columns, {}))
+
+    def finish(
+        self,
+        tables: Mapping[str, Table],
+        reader_indexes: Mapping[str, tuple[str, np.ndarray]],
+        problems: list[Problem],
+    ) -> CacheInfo:
+        """Write the validated rest and put the entry in place; 'unavailable' if the disk refused (the reader is
+        unaffected)."""
+        entry = self.parent / f"{ENTRY_PREFIX}{self.key}"
         try:
-            entry = _write_entry(parent, key, tables, reader_indexes, problems)
+            files = dict(f.result() for f in self._written)
+            for name in TABLE_NAMES:
+                table = tables[name]
+                order, sorted_tokens, sorted_keys = table._index
+                extra = {"__order": order, "__sorted_token": sorted_tokens}
+                if sorted_keys is not None:
+                    extra["__sorted_key"] = sorted_keys
+                extra |= {f"{READER_PREFIX}{k}": arr for k, (owner, arr) in reader_indexes.items() if owner == name}
+                repaired = {f: v for f, v in table.columns.items() if f in REPAIRED_FIELDS}
+                file, meta = _write_batch(self.tmp / f"{name}.final.arrow", table, repaired, extra)
+                files[file] = meta
+            manifest = {
+                "toolkit_version": __version__,
+                "cache_format": CACHE_FORMAT,
+                "key": self.key,
+                "files": dict(sorted(files.items())),
+                "problems": [{"level": p.level, "message": p.message} for p in problems],
+            }
+            (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
+            # No fsync: the rename makes the entry whole for every process (a killed one included); only a power
+            # cut can leave unflushed pages, and flushing 1.9 GB at trainval size costs tens of seconds.
+            try:
+                os.rename(self.tmp, entry)
+            except OSError:
+                if not entry.is_dir():
+                    raise
+                shutil.rmtree(self.tmp, ignore_errors=True)  # another process put the same entry in place first
         except OSError as exc:
-            reasons.append(f"{parent}: {exc.strerror or exc}")
-            continue
-        _remove_stale(parent, keep=entry.name)
+            self.abort()
+            return CacheInfo("unavailable", None, 0, f"{self.parent}: {exc.strerror or exc}")
+        finally:
+            self._pool.shutdown(wait=True)
+        _remove_stale(self.parent, keep=entry.name)
         return CacheInfo("built", entry, _size(entry))
-    info = CacheInfo("unavailable", None, 0, "no folder to write it in (" + "; ".join(reasons) + "); see --cache-dir")
-    if explicit:  # a folder the user named: say it did not work (the default places fail quietly; info shows it)
-        warnings.warn(f"table cache not written: {info.reason}", PointglipWarning, stacklevel=3)
-    return info
+
+    def abort(self) -> None:
+        """Stop and remove what was written (the tables had errors, or the parse failed)."""
+        for f in self._written:
+            f.cancel()
+        self._pool.shutdown(wait=True)
+        shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-# ---------------------------------------------------------------------------------------------------- writing
-
-
-def _write_entry(
-    parent: Path,
-    key: str,
-    tables: Mapping[str, Table],
-    reader_indexes: Mapping[str, tuple[str, np.ndarray]],
-    problems: list[Problem],
-) -> Path:
-    import pyarrow as pa
-
-    entry = parent / f"{ENTRY_PREFIX}{key}"
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = parent / f"{TMP_PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
-    tmp.mkdir()
-    try:
-        files = {}
-        for name in TABLE_NAMES:
-            table = tables[name]
-            extra = {f"{READER_PREFIX}{k}": arr for k, (owner, arr) in reader_indexes.items() if owner == name}
-            batch = _table_batch(table, extra)
-            path = tmp / f"{name}.arrow"
-            with pa.OSFile(str(path), "wb") as sink, pa.ipc.new_file(sink, batch.schema) as writer:
-                writer.write_batch(batch)
-            files[name] = {"rows": len(table), "bytes": path.stat().st_size, "edges": _edges_hash(path)}
-        manifest = {
-            "toolkit_version": __version__,
-            "cache_format": CACHE_FORMAT,
-            "key": key,
-            "files": files,
-            "problems": [{"level": p.level, "message": p.message} for p in problems],
-        }
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
-        # No fsync: the rename makes the entry whole for every process (a killed one included); only a power cut
-        # can leave unflushed pages, and flushing 1.9 GB at trainval size costs tens of seconds (module docstring).
-        try:
-            os.rename(tmp, entry)
-        except OSError:
-            if not entry.is_dir():
-                raise
-            shutil.rmtree(tmp, ignore_errors=True)  # another process put the same entry in place first
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return entry
-
-
-def _table_batch(table: Table, extra: Mapping[str, np.ndarray]) -> pa.RecordBatch:
-    """One record batch of the table's columns, its token index and `extra` (arrays of the table's length)."""
+def _write_batch(
+    path: Path, table: Table, columns: Mapping[str, Any], extra: Mapping[str, np.ndarray]
+) -> tuple[str, dict[str, Any]]:
+    """Write `columns` (fields of `table`) and `extra` (arrays of its length) as one Arrow IPC record batch; returns
+    (file name, its manifest record)."""
     import pyarrow as pa
 
     arrays, fields = [], []
@@ -254,19 +273,17 @@ def _table_batch(table: Table, extra: Mapping[str, np.ndarray]) -> pa.RecordBatc
         fields.append(pa.field(name, arr.type, metadata={"kind": kind, **meta}))
 
     for f in TABLES[table.name]:
-        if f.name in table.columns:
-            value = table.columns[f.name]
+        if f.name in columns:
+            value = columns[f.name]
             kind = "object" if isinstance(value, np.ndarray) and value.dtype == object else _column_kind(f.kind)
             add(f.name, value, kind)
-    order, sorted_tokens, sorted_keys = table._index
-    add("__order", order, "array")
-    add("__sorted_token", sorted_tokens, "array")
-    if sorted_keys is not None:
-        add("__sorted_key", sorted_keys, "array")
     for name, value in extra.items():
         add(name, value, "array")
     schema = pa.schema(fields, metadata={"rows": str(len(table))})
-    return pa.RecordBatch.from_arrays(arrays, schema=schema)
+    batch = pa.RecordBatch.from_arrays(arrays, schema=schema)
+    with pa.OSFile(str(path), "wb") as sink, pa.ipc.new_file(sink, batch.schema) as writer:
+        writer.write_batch(batch)
+    return path.name, {"rows": len(table), "bytes": path.stat().st_size, "edges": _edges_hash(path)}
 
 
 def _column_kind(field_kind: str) -> str:
@@ -317,38 +334,46 @@ def _edges_hash(path: Path) -> str:
 
 
 def _read_entry(entry: Path, table_root: Path) -> CachedTables:
-    import pyarrow as pa
-
     manifest = json.loads((entry / MANIFEST).read_text())
     if manifest.get("cache_format") != CACHE_FORMAT or manifest.get("toolkit_version") != __version__:
         raise ValueError("written by another version")
     tables: dict[str, Table] = {}
     reader_indexes: dict[str, np.ndarray] = {}
     for name in TABLE_NAMES:
-        path = entry / f"{name}.arrow"
-        expect = manifest["files"][name]
-        if path.stat().st_size != expect["bytes"]:
-            raise ValueError(f"{path.name} is {path.stat().st_size} bytes, {expect['bytes']} were written")
-        if _edges_hash(path) != expect["edges"]:
-            raise ValueError(f"{path.name} is not the file that was written")
-        batch = pa.ipc.open_file(pa.memory_map(str(path), "r")).get_batch(0)
-        if batch.num_rows != expect["rows"]:
-            raise ValueError(f"{path.name} has {batch.num_rows} rows, {expect['rows']} were written")
-        columns: dict[str, Any] = {}
-        index: dict[str, np.ndarray] = {}
-        for i, field in enumerate(batch.schema):
-            value = _from_arrow(batch.column(i), field.metadata or {})
-            if field.name in INDEX_COLUMNS:
-                index[field.name] = value
-            elif field.name.startswith(READER_PREFIX):
-                reader_indexes[field.name[len(READER_PREFIX) :]] = value
-            else:
-                columns[field.name] = value
-        table = Table(name, table_root / f"{name}.json", columns, expect["rows"])
+        found: dict[str, Any] = {}
+        rows = -1
+        for file in (f"{name}.arrow", f"{name}.final.arrow"):
+            rows = _read_batch(entry / file, manifest["files"][file], found)
+        index = {k: found.pop(k) for k in [k for k in found if k in INDEX_COLUMNS]}
+        reader_indexes |= {
+            k[len(READER_PREFIX) :]: found.pop(k) for k in [k for k in found if k.startswith(READER_PREFIX)]
+        }
+        columns = {f.name: found[f.name] for f in TABLES[name] if f.name in found}  # the table's field order
+        table = Table(name, table_root / f"{name}.json", columns, rows)
         table.__dict__["_index"] = (index["__order"], index["__sorted_token"], index.get("__sorted_key"))
         tables[name] = table
     problems = [Problem(p["level"], p["message"]) for p in manifest["problems"]]
     return CachedTables(tables, reader_indexes, problems, CacheInfo("hit", entry, _size(entry)))
+
+
+def _read_batch(path: Path, expect: Mapping[str, Any], into: dict[str, Any]) -> int:
+    """Map one Arrow file of an entry into `into` (column name -> value), after checking it is the file that was
+    written (size, edge hash, rows); returns its row count."""
+    import pyarrow as pa
+
+    size = path.stat().st_size
+    if size != expect["bytes"]:
+        raise ValueError(f"{path.name} is {size} bytes, {expect['bytes']} were written")
+    if _edges_hash(path) != expect["edges"]:
+        raise ValueError(f"{path.name} is not the file that was written")
+    reader = pa.ipc.open_file(pa.memory_map(str(path), "r"))
+    rows = int((reader.schema.metadata or {}).get(b"rows", b"-1"))
+    if rows != expect["rows"]:
+        raise ValueError(f"{path.name} has {rows} rows, {expect['rows']} were written")
+    batch = reader.get_batch(0)
+    for i, field in enumerate(batch.schema):
+        into[field.name] = _from_arrow(batch.column(i), field.metadata or {})
+    return rows
 
 
 def _from_arrow(col: pa.Array, meta: Mapping[bytes, bytes]) -> Any:

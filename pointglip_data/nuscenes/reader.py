@@ -9,7 +9,7 @@ from __future__ import annotations
 import functools
 import os
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,11 +20,11 @@ from pointglip_data.geometry.transforms import apply_transform
 from pointglip_data.io.gc import gc_paused
 from pointglip_data.nuscenes.cache import (
     CacheInfo,
+    EntryBuilder,
     cache_enabled,
     candidate_parents,
     chosen_cache_dir,
     open_cached,
-    store,
     table_key,
 )
 from pointglip_data.nuscenes.pcd import load_pcd_bin
@@ -92,19 +92,28 @@ def open_dataset(
     if cached is not None:
         tables, indexes, problems, info = cached.tables, cached.reader_indexes, cached.problems, cached.info
     else:
-        tables, problems = _load_tables(table_root, strict)
+        info = CacheInfo("off", reason="turned off: --no-cache or $POINTGLIP_NO_CACHE")
+        builder: EntryBuilder | None = None
+        if key is not None:
+            started = EntryBuilder.start(parents, key, explicit=chosen_cache_dir(cache_dir) is not None)
+            builder, info = (started, info) if isinstance(started, EntryBuilder) else (None, started)
+        try:
+            tables, problems = _load_tables(table_root, strict, on_table=builder.add_table if builder else None)
+        except BaseException:
+            if builder is not None:
+                builder.abort()
+            raise
         indexes = build_reader_indexes(tables)
-        info = CacheInfo(
-            "off",
-            reason="not cached: the tables have errors" if key else "turned off: --no-cache or $POINTGLIP_NO_CACHE",
-        )
-        # only tables without errors are cached: those open the same way strict or not, with the same findings
-        if key is not None and not any(p.level == "error" for p in problems):
-            owned = {name: (READER_INDEX_OWNERS[name], arr) for name, arr in indexes.items()}
-            explicit = chosen_cache_dir(cache_dir) is not None
-            info = store(table_root, key, parents, tables, owned, problems, explicit=explicit)
-            if rebuilt and info.state == "built":
-                info = CacheInfo("rebuilt", info.path, info.bytes)
+        if builder is not None:
+            # only tables without errors are cached: those open the same way strict or not, with the same findings
+            if any(p.level == "error" for p in problems):
+                builder.abort()
+                info = CacheInfo("off", reason="not cached: the tables have errors")
+            else:
+                owned = {name: (READER_INDEX_OWNERS[name], arr) for name, arr in indexes.items()}
+                info = builder.finish(tables, owned, problems)
+                if rebuilt and info.state == "built":
+                    info = CacheInfo("rebuilt", info.path, info.bytes)
     if strict:
         for p in problems:
             if p.level == "error":
@@ -114,10 +123,17 @@ def open_dataset(
     return NuScenesReader(root, version, tables, problems, indexes, cache=info)
 
 
-def _load_tables(table_root: Path, strict: bool) -> tuple[dict[str, Table], list[Problem]]:
-    """Parse the 13 JSON tables and validate them as a whole; strict raises on a duplicate token at once."""
+def _load_tables(
+    table_root: Path, strict: bool, on_table: Callable[[Table], None] | None = None
+) -> tuple[dict[str, Table], list[Problem]]:
+    """Parse the 13 JSON tables (`on_table` sees each as it is loaded) and validate them as a whole; strict raises
+    on a duplicate token at once."""
+    tables = {}
     with gc_paused():
-        tables = {name: load_table(table_root, name) for name in TABLE_NAMES}
+        for name in TABLE_NAMES:
+            tables[name] = load_table(table_root, name)
+            if on_table is not None:
+                on_table(tables[name])
     problems: list[Problem] = []
     for t in tables.values():
         try:

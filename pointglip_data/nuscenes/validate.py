@@ -18,6 +18,9 @@ from pointglip_data.nuscenes.tables import TABLES, Table
 
 QUAT_EXACT_TOL = 1e-6  # real nuScenes quaternions are unit to ~1e-9: silently accepted
 QUAT_NORMALISE_TOL = 1e-2  # beyond this a quaternion is not a rotation that lost precision, it is wrong
+# The fields whose columns `check_geometry` may change in place (near-unit quaternions normalised): the table cache
+# writes these only after validation, every other column as soon as its table is parsed.
+REPAIRED_FIELDS: frozenset[str] = frozenset({"rotation"})
 
 
 @dataclass(frozen=True)
@@ -121,6 +124,7 @@ def check_geometry(tables: dict[str, Table]) -> list[Problem]:
                 )
                 continue
             if f.name == "rotation":
+                assert f.name in REPAIRED_FIELDS  # repaired in place: the cache must write it after validation
                 problems += _check_quaternions(table, col)
             if name == "sample_annotation" and f.name == "size":
                 problems += _first(

@@ -172,9 +172,21 @@ def test_a_second_builder_of_the_same_entry_keeps_the_first(synth_copy):
     key = entry.name[len(table_cache.ENTRY_PREFIX) :]
     owned = {k: (READER_INDEX_OWNERS[k], v) for k, v in build_reader_indexes(reader.tables).items()}
     # what a process that lost the race does: build its own copy, find the entry in place, keep that one
-    info = table_cache.store(table_root, key, [table_root / ".pointglip-cache"], reader.tables, owned, [])
+    builder = table_cache.EntryBuilder.start([table_root / ".pointglip-cache"], key)
+    assert isinstance(builder, table_cache.EntryBuilder)
+    for table in reader.tables.values():
+        builder.add_table(table)
+    info = builder.finish(reader.tables, owned, [])
     assert info.state == "built" and info.path == entry and _entries(table_root) == [entry]
     assert_same_reader(open_dataset(synth_copy, VERSION, cache=False), open_dataset(synth_copy, VERSION))
+
+
+def test_a_failed_parse_leaves_no_entry_and_no_temporary_folder(synth_copy):
+    path = synth_copy / VERSION / "sample_annotation.json"  # late in the order: earlier tables are being written
+    path.write_text(path.read_text()[:-200])
+    with pytest.raises(DatasetFormatError, match="sample_annotation.json"):
+        open_dataset(synth_copy, VERSION)
+    assert _entries(synth_copy / VERSION) == []
 
 
 @pytest.mark.parametrize(
