@@ -67,6 +67,12 @@ class ResultsFormatError(PointglipError, ValueError):
     exit_code = 9
 
 
+class GateFailedError(PointglipError):
+    """An evaluation gate (`--fail-under`, `--max-drop`) that the metrics did not pass; the reports are written."""
+
+    exit_code = 10
+
+
 def caused_by_interrupt(exc: BaseException) -> bool:
     """Whether `exc` is a KeyboardInterrupt or was raised because of one.
 

@@ -17,6 +17,7 @@ EXPECTED = {
     "PoseInputError": (7, ValueError),
     "MissingDependencyError": (8, ImportError),
     "ResultsFormatError": (9, ValueError),
+    "GateFailedError": (10, None),
 }
 
 

@@ -11,7 +11,7 @@ import typer
 
 from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
-from pointglip_data.errors import UsageError
+from pointglip_data.errors import GateFailedError, UsageError
 
 HELP = """Score COCO detections against COCO ground truth: the 12 COCO numbers, identical to pycocotools' COCOeval
 (iouType bbox), per-class AP / AP50 / AP75 / AR100, and TP / FP / FN at one IoU and score threshold.
@@ -29,6 +29,9 @@ results covering only some classes get a warning.
 
 Bad result entries (unknown image or category, NaN or infinite values, negative sizes, missing fields) stop the
 run with the entry's index and field; --skip-invalid drops them and reports how many.
+CI: --fail-under AP50=0.30,AP=0.2 exits 10 when a metric is below its bound (after writing every output);
+--summary-md FILE writes a Markdown summary (also appended to $GITHUB_STEP_SUMMARY when set), --junit FILE JUnit
+XML with one test case per gate.
 Example: pointglip evaluate --gt out/coco_val.json --results dets.json --out report --prompted-only
 """
 
@@ -76,12 +79,29 @@ def evaluate_command(
         False, "--skip-invalid", help="Drop invalid result entries (with a count) instead of failing."
     ),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots into --out."),
+    fail_under: str | None = typer.Option(
+        None,
+        "--fail-under",
+        help="Gates: METRIC=VALUE comma list (e.g. AP50=0.30,AP=0.2); exit 10 if a metric is below its value.",
+        show_default=False,
+    ),
+    summary_md: Path | None = typer.Option(
+        None,
+        "--summary-md",
+        help="Write a Markdown summary for a CI job page (also appended to $GITHUB_STEP_SUMMARY when set).",
+        show_default=False,
+    ),
+    junit: Path | None = typer.Option(
+        None, "--junit", help="Write JUnit XML, one test case per gate.", show_default=False
+    ),
     overwrite: bool = options.overwrite("Replace a report already in --out."),
     json_out: bool = options.json_out("Print the report as JSON on stdout (no tables)."),
     quiet: bool = options.quiet("Print nothing but warnings and errors."),
 ) -> None:
     from pointglip_data.evaluate import EvalSettings, evaluate_arrays, load_detections, load_ground_truth
+    from pointglip_data.evaluate.ci import check_ci_paths, evaluate_markdown, junit_xml, write_ci_outputs
     from pointglip_data.evaluate.evaluator import resolve_categories
+    from pointglip_data.evaluate.gates import check_fail_under, failed_message, parse_gates
     from pointglip_data.evaluate.provenance import inputs_provenance
     from pointglip_data.evaluate.settings import COCO_IOU_THRESHOLDS
     from pointglip_data.evaluate.writer import check_report_folder, write_report
@@ -96,6 +116,8 @@ def evaluate_command(
         score_threshold=score_threshold,
         count_iou=count_iou,
     )
+    gates = parse_gates(fail_under, "fail_under")
+    check_ci_paths(summary_md, junit)
     if out is not None:
         check_report_folder(out, overwrite=overwrite)  # before the work, not after it
     show_progress = not (quiet or json_out) and sys.stderr.isatty()
@@ -117,16 +139,27 @@ def evaluate_command(
             settings = dataclasses.replace(settings, category_ids=resolve_categories(truth, names))
         progress.update(task, advance=1, description="evaluate: matching")
         report = dataclasses.replace(evaluate_arrays(truth, dets, settings, started=started), provenance=provenance)
+        report = dataclasses.replace(report, gates=check_fail_under(gates, report.summary))
         coverage = report.coverage_warning()
         if coverage:
             warn(coverage)
         progress.update(task, advance=1, description="evaluate: writing report")
         files = write_report(report, out, plots=plots, overwrite=overwrite) if out is not None else None
         progress.update(task, advance=1 if out is not None else 0, description="evaluate: done")
+    # The summary also goes to $GITHUB_STEP_SUMMARY when that is set (nothing is written without either).
+    write_ci_outputs(
+        evaluate_markdown(report),
+        junit_xml("pointglip.evaluate", report.gates, seconds=report.seconds),
+        summary_md=summary_md,
+        junit_path=junit,
+    )
     if json_out:
         print_json(report.to_dict())
     elif not quiet:
         _print_tables(report, files.json.parent if files else None)
+    failed = failed_message(report.gates)
+    if failed:
+        raise GateFailedError(failed)
 
 
 def _prompted_names(record: dict | None, results: Path, truth, notes: list[str]) -> list[str]:  # noqa: ANN001
@@ -218,6 +251,14 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
             rows,
         )
     )
+    if report.gates:
+        console.print(
+            make_table(
+                "gates (--fail-under)",
+                ["gate", "result", "detail"],
+                [[r.gate.name, "pass" if r.passed else "FAIL", r.message] for r in report.gates],
+            )
+        )
     record = report.detect_record
     if record is not None:
         from pointglip_data.evaluate.provenance import describe

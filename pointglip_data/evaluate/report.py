@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from pointglip_data import __version__
+from pointglip_data.evaluate.gates import GateResult
 from pointglip_data.evaluate.settings import EvalSettings
 from pointglip_data.evaluate.summary import STAT_NAMES
 
@@ -144,6 +145,7 @@ class EvalReport:
     seconds: float  # wall time of the evaluation (not written to report.json, whose bytes depend only on inputs)
     best_f1: OperatingPoint | None = None
     provenance: dict[str, Any] | None = None
+    gates: tuple[GateResult, ...] = ()  # `--fail-under` gates checked on this report (report.json `gates`)
 
     @property
     def summary(self) -> dict[str, float]:
@@ -244,6 +246,8 @@ class EvalReport:
             "categories": [c.to_dict() for c in self.categories],
             "provenance": self.provenance,
         }
+        if self.gates:
+            out["gates"] = [g.to_dict() for g in self.gates]
         if curves:
             curves_khr = self.pr_curves()
             out["curves"] = {
