@@ -79,6 +79,12 @@ def evaluate_command(
         False, "--skip-invalid", help="Drop invalid result entries (with a count) instead of failing."
     ),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots into --out."),
+    analyze: bool = typer.Option(
+        False,
+        "--analyze",
+        help="Error analysis: TIDE's error types with their dAP, the confusion matrix, per-image TP/FP/FN and the "
+        "worst images (into report.json / report.md and the tables).",
+    ),
     fail_under: str | None = typer.Option(
         None,
         "--fail-under",
@@ -99,6 +105,7 @@ def evaluate_command(
     quiet: bool = options.quiet("Print nothing but warnings and errors."),
 ) -> None:
     from pointglip_data.evaluate import EvalSettings, evaluate_arrays, load_detections, load_ground_truth
+    from pointglip_data.evaluate.analysis import AnalysisSettings
     from pointglip_data.evaluate.ci import check_ci_paths, evaluate_markdown, junit_xml, write_ci_outputs
     from pointglip_data.evaluate.evaluator import resolve_categories
     from pointglip_data.evaluate.gates import check_fail_under, failed_message, parse_gates
@@ -138,7 +145,9 @@ def evaluate_command(
         if names is not None:
             settings = dataclasses.replace(settings, category_ids=resolve_categories(truth, names))
         progress.update(task, advance=1, description="evaluate: matching")
-        report = dataclasses.replace(evaluate_arrays(truth, dets, settings, started=started), provenance=provenance)
+        analysis = AnalysisSettings() if analyze else None
+        report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis)
+        report = dataclasses.replace(report, provenance=provenance)
         report = dataclasses.replace(report, gates=check_fail_under(gates, report.summary))
         coverage = report.coverage_warning()
         if coverage:
@@ -251,6 +260,8 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
             rows,
         )
     )
+    if report.analysis is not None:
+        _print_analysis(console, report.analysis)
     if report.gates:
         console.print(
             make_table(
@@ -267,6 +278,31 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
     if out is not None:
         console.print(f"report: {out / 'report.json'}, {out / 'report.md'}")
         console.print(f"next: open {out / 'report.md'} (plots in {out / 'plots'})")
+
+
+def _print_analysis(console, a) -> None:  # noqa: ANN001 - Console, Analysis
+    from pointglip_data.evaluate.tide import ERROR_NAMES, MAIN_ERRORS, SPECIAL_ERRORS
+
+    t = a.tide
+    rows = [[f"{ERROR_NAMES[k]} ({k})", f"{t.main[k] * 100:.2f}", f"{t.counts[k]:,}"] for k in MAIN_ERRORS]
+    rows += [[f"{ERROR_NAMES[k]} ({k})", f"{t.special[k] * 100:.2f}", ""] for k in SPECIAL_ERRORS]
+    console.print(
+        make_table(
+            f"TIDE error types: dAP in AP points (TIDE's AP{t.settings.pos_threshold * 100:g} {t.ap * 100:.2f})",
+            ["error type", "dAP", "count"],
+            rows,
+        )
+    )
+    im = a.images
+    worst = im.worst(min(a.settings.worst_images, 10))
+    if worst.size:
+        console.print(
+            make_table(
+                "worst images (missed + false boxes)",
+                ["image id", "TP", "FP", "FN"],
+                [[int(im.image_ids[i]), int(im.tp[i]), int(im.fp[i]), int(im.fn[i])] for i in worst],
+            )
+        )
 
 
 def _count_cells(c) -> list:  # noqa: ANN001 - Counts

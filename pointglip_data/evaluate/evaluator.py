@@ -13,6 +13,7 @@ import numpy as np
 
 from pointglip_data.errors import PointglipWarning, UsageError
 from pointglip_data.evaluate.accumulate import accumulate
+from pointglip_data.evaluate.analysis import Analysis, AnalysisSettings, confusion_and_images
 from pointglip_data.evaluate.coco import CocoDetections, CocoGroundTruth, load_detections, load_ground_truth
 from pointglip_data.evaluate.matching import FALSE_POSITIVE, TRUE_POSITIVE, group_detections, match_detections
 from pointglip_data.evaluate.operating import best_f1_points
@@ -26,6 +27,7 @@ from pointglip_data.evaluate.settings import (
     EvalSettings,
 )
 from pointglip_data.evaluate.summary import summary_stats
+from pointglip_data.evaluate.tide import tide_errors
 
 
 def evaluate(
@@ -41,6 +43,7 @@ def evaluate(
     count_iou: float = 0.5,
     skip_invalid: bool = False,
     allow_empty: bool = False,
+    analyze: bool | AnalysisSettings = False,
 ) -> EvalReport:
     """Score COCO detections against COCO ground truth exactly as pycocotools' COCOeval (iouType "bbox") does.
 
@@ -48,7 +51,9 @@ def evaluate(
     `load_ground_truth` to reuse across calls). detections: a results file path, a results list, a dict of columns
     {image_id, category_id, bbox, score}, an (N, 7) array, or `CocoDetections`. categories: ids or names of the
     ground-truth categories to evaluate (None: all). skip_invalid: drop malformed results (counted in the report)
-    instead of raising CocoFormatError; allow_empty: accept no detections (every AP is then 0).
+    instead of raising CocoFormatError; allow_empty: accept no detections (every AP is then 0). analyze: also
+    compute the error analysis (`report.analysis`: TIDE's error types, the confusion matrix, per-image counts);
+    an `AnalysisSettings` sets its thresholds.
     """
     settings_args: dict[str, Any] = dict(
         iou_thresholds=tuple(iou_thresholds),
@@ -64,7 +69,8 @@ def evaluate(
     dets = load_detections(detections, truth, skip_invalid=skip_invalid, allow_empty=allow_empty)
     category_ids = None if categories is None else resolve_categories(truth, categories)
     settings = EvalSettings(**settings_args, category_ids=category_ids)
-    report = evaluate_arrays(truth, dets, settings, started=started)
+    analysis = (AnalysisSettings() if analyze is True else analyze) or None
+    report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis)
     gt_file, results_file = (x if isinstance(x, (str, os.PathLike)) else None for x in (gt, detections))
     if gt_file is None and results_file is None:
         return report
@@ -97,9 +103,14 @@ def resolve_categories(truth: CocoGroundTruth, categories: Sequence[int | str]) 
 
 
 def evaluate_arrays(
-    truth: CocoGroundTruth, dets: CocoDetections, settings: EvalSettings, *, started: float | None = None
+    truth: CocoGroundTruth,
+    dets: CocoDetections,
+    settings: EvalSettings,
+    *,
+    started: float | None = None,
+    analysis: AnalysisSettings | None = None,
 ) -> EvalReport:
-    """`evaluate` on already loaded and validated inputs."""
+    """`evaluate` on already loaded and validated inputs (analysis: compute `report.analysis` with these settings)."""
     started = time.perf_counter() if started is None else started
     cat_ids = truth.category_ids if settings.category_ids is None else np.asarray(settings.category_ids, np.int64)
     # Map ground-truth category indices to 0..K-1 over the evaluated categories (-1: not evaluated).
@@ -130,6 +141,7 @@ def evaluate_arrays(
     at_count_iou = np.flatnonzero(iou_thresholds == settings.count_iou)
     match_thresholds = iou_thresholds if at_count_iou.size else np.r_[iou_thresholds, settings.count_iou]
     count_t = int(at_count_iou[0]) if at_count_iou.size else iou_thresholds.size
+    matched_gt = np.full(det_idx.size, -1, np.int64) if analysis is not None else None
     state = match_detections(
         grouped,
         boxes,
@@ -140,6 +152,8 @@ def evaluate_arrays(
         truth.ann_ids[gt_order] != 0,
         det_outside,
         match_thresholds,
+        matched_out=matched_gt,
+        matched_at=(0, count_t),
     )
     det_cat = det_cat_all[det_idx]
     det_score = dets.scores[det_idx]
@@ -168,6 +182,10 @@ def evaluate_arrays(
     num_dets = np.bincount(det_cat_all[det_sel], minlength=cat_ids.size)
     num_gt = np.bincount(gt_cat[gt_sel], minlength=cat_ids.size)
     names = [truth.category_names[i] for i in truth.category_index(cat_ids)]
+    analyzed = None
+    if analysis is not None and matched_gt is not None:
+        analyzed = _analyze(truth, dets, settings, analysis, names, cat_slot, det_sel, det_idx, det_cat, det_score,
+                            count_state, matched_gt, gt_order, gt_cat[gt_order], gt_regular[0])  # fmt: skip
     per_class = []
     for k, (cid, name) in enumerate(zip(cat_ids.tolist(), names)):
         s = summary_stats(
@@ -195,7 +213,62 @@ def evaluate_arrays(
         skipped_examples=dets.skipped_reasons,
         seconds=time.perf_counter() - started,
         best_f1=best_all,
+        analysis=analyzed,
     )
+
+
+def _analyze(
+    truth: CocoGroundTruth,
+    dets: CocoDetections,
+    settings: EvalSettings,
+    analysis: AnalysisSettings,
+    names: list[str],
+    cat_slot: np.ndarray,
+    det_sel: np.ndarray,
+    det_idx: np.ndarray,
+    det_cat: np.ndarray,
+    det_score: np.ndarray,
+    count_state: np.ndarray,
+    matched_gt: np.ndarray,
+    gt_order: np.ndarray,
+    gt_cat_ordered: np.ndarray,
+    gt_counted: np.ndarray,
+) -> Analysis:
+    """The error analysis on the evaluator's arrays (see analysis.py): detections det_idx and ground truth gt_order
+    in the evaluator's grouped order, their states at count_iou and the ground truth each true positive took."""
+    gt_all = np.flatnonzero(cat_slot[truth.ann_category_index] >= 0)  # evaluated ground truth in file order
+    tide = tide_errors(
+        image_pos=truth.image_file_index,
+        det_image=dets.image_index[det_sel],
+        det_class=cat_slot[dets.category_index[det_sel]],
+        det_score=dets.scores[det_sel],
+        det_boxes_xywh=dets.boxes_xywh[det_sel],
+        gt_image=truth.ann_image_index[gt_all],
+        gt_class=cat_slot[truth.ann_category_index[gt_all]],
+        gt_boxes_xywh=truth.boxes_xywh[gt_all],
+        gt_crowd=truth.iscrowd[gt_all],
+        num_classes=len(names),
+        settings=analysis.tide,
+    )
+    confusion, images = confusion_and_images(
+        class_names=tuple(names),
+        image_ids=truth.image_ids,
+        det_image=dets.image_index[det_idx],
+        det_class=det_cat,
+        det_score=det_score,
+        det_boxes_xywh=dets.boxes_xywh[det_idx],
+        det_state=count_state,
+        det_matched_gt=matched_gt,
+        gt_image=truth.ann_image_index[gt_order],
+        gt_class=gt_cat_ordered,
+        gt_boxes_xywh=truth.boxes_xywh[gt_order],
+        gt_counted=gt_counted,
+        iou=settings.count_iou,
+        score_threshold=settings.score_threshold,
+        tp_code=int(TRUE_POSITIVE),
+        fp_code=int(FALSE_POSITIVE),
+    )
+    return Analysis(settings=analysis, tide=tide, confusion=confusion, images=images)
 
 
 def _outside(area: np.ndarray, settings: EvalSettings) -> np.ndarray:

@@ -60,6 +60,9 @@ def match_detections(
     gt_matchable_id: np.ndarray,
     det_outside_area: np.ndarray,
     iou_thresholds: np.ndarray,
+    *,
+    matched_out: np.ndarray | None = None,
+    matched_at: tuple[int, int] = (0, 0),
 ) -> np.ndarray:
     """(A, T, D) int8 state of every grouped detection: IGNORED, TRUE_POSITIVE or FALSE_POSITIVE.
 
@@ -68,6 +71,8 @@ def match_detections(
     truth counts (not crowd, area inside range a); gt_matchable_id: (G,) bool, False for annotation id 0 (pycocotools
     records a match by annotation id and reads id 0 as no match). det_outside_area: (A, D) bool, the detection's own
     box area outside range a (an unmatched one is then ignored). iou_thresholds: (T,) float64.
+    matched_out: optional (D,) int64, set where a detection is a true positive at (area, threshold) `matched_at`
+    to the index of the ground truth it matched (the caller fills it with -1), for the error analysis.
     """
     num_areas = det_outside_area.shape[0]
     thresholds = np.minimum(iou_thresholds, 1 - 1e-10)  # as pycocotools: a perfect match still needs IoU >= 1-1e-10
@@ -109,6 +114,9 @@ def match_detections(
         state[a_i, t_i, det_i] = np.where(
             regular, np.where(gt_matchable_id[gt_chosen], TRUE_POSITIVE, unmatched[a_i, det_i]), IGNORED
         )
+        if matched_out is not None:
+            at = (a_i == matched_at[0]) & (t_i == matched_at[1]) & regular & gt_matchable_id[gt_chosen]
+            matched_out[det_i[at]] = gt_chosen[at]
     return state
 
 

@@ -8,9 +8,11 @@ from typing import Any
 import numpy as np
 
 from pointglip_data import __version__
+from pointglip_data.evaluate.analysis import Analysis
 from pointglip_data.evaluate.gates import GateResult
 from pointglip_data.evaluate.settings import EvalSettings
 from pointglip_data.evaluate.summary import STAT_NAMES
+from pointglip_data.evaluate.tide import ERROR_NAMES, MAIN_ERRORS, SPECIAL_ERRORS
 
 REPORT_FORMAT = "pointglip-eval-report"
 REPORT_VERSION = 1
@@ -146,6 +148,7 @@ class EvalReport:
     best_f1: OperatingPoint | None = None
     provenance: dict[str, Any] | None = None
     gates: tuple[GateResult, ...] = ()  # `--fail-under` gates checked on this report (report.json `gates`)
+    analysis: Analysis | None = None  # `--analyze`: TIDE error types, confusion matrix, per-image counts
 
     @property
     def summary(self) -> dict[str, float]:
@@ -248,6 +251,8 @@ class EvalReport:
         }
         if self.gates:
             out["gates"] = [g.to_dict() for g in self.gates]
+        if self.analysis is not None:
+            out["analysis"] = self.analysis.to_dict()
         if curves:
             curves_khr = self.pr_curves()
             out["curves"] = {
@@ -329,6 +334,8 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
     if plots:
         lines += ["", "## Plots", ""]
         lines += [f"![{title}]({path})" for title, path in plots.items()]
+    if report.analysis is not None:
+        lines += analysis_markdown(report.analysis)
     names = {r.id: r.name for r in report.categories}
     lines += [
         "",
@@ -349,6 +356,59 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
     ]
     lines += _provenance_lines(report)
     return "\n".join(lines)
+
+
+def analysis_markdown(a: Analysis, *, max_matrix_classes: int = 20) -> list[str]:
+    """report.md's `--analyze` sections: TIDE's error types, the confusion matrix, the worst images."""
+    t, c = a.tide, a.confusion
+    lines = [
+        "",
+        "## Error analysis (TIDE)",
+        "",
+        f"TIDE's own AP at IoU {t.settings.pos_threshold:g}: {_num(t.ap)} (its matching and AP differ from COCO's in"
+        " small ways, docs/evaluate.md). dAP: the AP TIDE gains by fixing only that type of error (Bolya et al.,"
+        f" ECCV 2020; equal to tidecv). Background IoU {t.settings.background_threshold:g}, at most"
+        f" {t.settings.max_dets} detections per image.",
+        "",
+        "| error type | | dAP | count |",
+        "|---|---|---:|---:|",
+    ]
+    lines += [f"| {ERROR_NAMES[k]} | {k} | {t.main[k] * 100:.2f} | {t.counts[k]:,} |" for k in MAIN_ERRORS]
+    lines += [f"| {ERROR_NAMES[k]} | {k} | {t.special[k] * 100:.2f} | |" for k in SPECIAL_ERRORS]
+    lines += ["", "dAP in AP points (percent), as TIDE prints them."]
+    k = len(c.labels) - 1
+    lines += [
+        "",
+        f"## Confusion matrix (IoU >= {c.iou:g}, score >= {c.score_threshold:g})",
+        "",
+        "Rows: ground-truth class, columns: detected class; the last row holds false positives on no box of another"
+        " class, the last column boxes nothing matched.",
+        "",
+    ]
+    if k <= max_matrix_classes:
+        lines.append("| GT \\ detected | " + " | ".join(c.labels) + " |")
+        lines.append("|---|" + "---:|" * len(c.labels))
+        for name, row in zip(c.labels, c.counts.tolist()):
+            lines.append(f"| {name} | " + " | ".join(f"{v:,}" for v in row) + " |")
+    else:
+        off = [(int(c.counts[g, d]), g, d) for g in range(k) for d in range(k) if g != d and c.counts[g, d]]
+        off.sort(key=lambda x: (-x[0], x[1], x[2]))
+        lines += ["| ground truth | detected as | count |", "|---|---|---:|"]
+        lines += [f"| {c.labels[g]} | {c.labels[d]} | {n:,} |" for n, g, d in off[:20]]
+    worst = a.images.worst(a.settings.worst_images)
+    if worst.size:
+        im = a.images
+        lines += [
+            "",
+            f"## Worst images ({worst.size} by missed + false boxes, at the counts' operating point)",
+            "",
+            "| image id | TP | FP | FN |",
+            "|---:|---:|---:|---:|",
+        ]
+        lines += [
+            f"| {int(im.image_ids[i])} | {int(im.tp[i]):,} | {int(im.fp[i]):,} | {int(im.fn[i]):,} |" for i in worst
+        ]
+    return lines
 
 
 def _provenance_lines(report: EvalReport) -> list[str]:
