@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "pointglip_data.cli.convert",
     "pointglip_data.cli.fewshot",
     "pointglip_data.cli.evaluate",
+    "pointglip_data.cli.compare",
     "pointglip_data.cli.lift",
     "pointglip_data.cli.evaluate3d",
     "pointglip_data.cli.detector",
