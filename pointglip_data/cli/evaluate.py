@@ -85,6 +85,16 @@ def evaluate_command(
         help="Error analysis: TIDE's error types with their dAP, the confusion matrix, per-image TP/FP/FN and the "
         "worst images (into report.json / report.md and the tables).",
     ),
+    bootstrap: int | None = typer.Option(
+        None,
+        "--bootstrap",
+        help="Percentile intervals over images for AP, AP50, AP75 and each class's AP from N replicates "
+        "(1..100000; ~7 ms each at 5,000 images).",
+        show_default=False,
+    ),
+    seed: int | None = typer.Option(
+        None, options.SEED_FLAG, help="Seed of --bootstrap's draws (default 0): a seed gives the same intervals."
+    ),
     fail_under: str | None = typer.Option(
         None,
         "--fail-under",
@@ -106,6 +116,7 @@ def evaluate_command(
 ) -> None:
     from pointglip_data.evaluate import EvalSettings, evaluate_arrays, load_detections, load_ground_truth
     from pointglip_data.evaluate.analysis import AnalysisSettings
+    from pointglip_data.evaluate.bootstrap import BootstrapSettings
     from pointglip_data.evaluate.ci import check_ci_paths, evaluate_markdown, junit_xml, write_ci_outputs
     from pointglip_data.evaluate.evaluator import resolve_categories
     from pointglip_data.evaluate.gates import check_fail_under, failed_message, parse_gates
@@ -124,6 +135,11 @@ def evaluate_command(
         count_iou=count_iou,
     )
     gates = parse_gates(fail_under, "fail_under")
+    if seed is not None and bootstrap is None:
+        raise UsageError("--seed only applies with --bootstrap N")
+    boot = None if bootstrap is None else BootstrapSettings(bootstrap, **({} if seed is None else {"seed": seed}))
+    if boot is not None and 100 not in settings.max_dets:
+        raise UsageError(f"--bootstrap needs 100 among --max-dets (AP's cap), got {max_dets}")
     check_ci_paths(summary_md, junit)
     if out is not None:
         check_report_folder(out, overwrite=overwrite)  # before the work, not after it
@@ -146,7 +162,7 @@ def evaluate_command(
             settings = dataclasses.replace(settings, category_ids=resolve_categories(truth, names))
         progress.update(task, advance=1, description="evaluate: matching")
         analysis = AnalysisSettings() if analyze else None
-        report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis)
+        report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis, bootstrap=boot)
         report = dataclasses.replace(report, provenance=provenance)
         report = dataclasses.replace(report, gates=check_fail_under(gates, report.summary))
         coverage = report.coverage_warning()
@@ -260,6 +276,18 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
             rows,
         )
     )
+    if report.bootstrap is not None:
+        bs = report.bootstrap
+        pct = f"{bs.settings.confidence * 100:g}%"
+        rows = [[k, _metric(report.summary[k]), _iv(v)] for k, v in bs.metrics.items()]
+        rows += [[f"AP {c.name}", _metric(c.ap), _iv(v)] for c, v in zip(report.categories, bs.classes)]
+        console.print(
+            make_table(
+                f"{pct} intervals: bootstrap over images, {bs.settings.replicates:,} replicates, seed {bs.settings.seed}",
+                ["metric", "value", f"{pct} interval"],
+                rows,
+            )
+        )
     if report.analysis is not None:
         _print_analysis(console, report.analysis)
     if report.gates:
@@ -303,6 +331,10 @@ def _print_analysis(console, a) -> None:  # noqa: ANN001 - Console, Analysis
                 [[int(im.image_ids[i]), int(im.tp[i]), int(im.fp[i]), int(im.fn[i])] for i in worst],
             )
         )
+
+
+def _iv(v) -> str:  # noqa: ANN001 - Interval
+    return "-" if v.low is None else f"[{v.low:.4f}, {v.high:.4f}]"
 
 
 def _count_cells(c) -> list:  # noqa: ANN001 - Counts

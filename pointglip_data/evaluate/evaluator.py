@@ -14,6 +14,7 @@ import numpy as np
 from pointglip_data.errors import PointglipWarning, UsageError
 from pointglip_data.evaluate.accumulate import accumulate
 from pointglip_data.evaluate.analysis import Analysis, AnalysisSettings, confusion_and_images
+from pointglip_data.evaluate.bootstrap import BootstrapSettings, bootstrap_intervals
 from pointglip_data.evaluate.coco import CocoDetections, CocoGroundTruth, load_detections, load_ground_truth
 from pointglip_data.evaluate.matching import FALSE_POSITIVE, TRUE_POSITIVE, group_detections, match_detections
 from pointglip_data.evaluate.operating import best_f1_points
@@ -44,6 +45,8 @@ def evaluate(
     skip_invalid: bool = False,
     allow_empty: bool = False,
     analyze: bool | AnalysisSettings = False,
+    bootstrap: int | BootstrapSettings | None = None,
+    seed: int = 0,
 ) -> EvalReport:
     """Score COCO detections against COCO ground truth exactly as pycocotools' COCOeval (iouType "bbox") does.
 
@@ -53,7 +56,8 @@ def evaluate(
     ground-truth categories to evaluate (None: all). skip_invalid: drop malformed results (counted in the report)
     instead of raising CocoFormatError; allow_empty: accept no detections (every AP is then 0). analyze: also
     compute the error analysis (`report.analysis`: TIDE's error types, the confusion matrix, per-image counts);
-    an `AnalysisSettings` sets its thresholds.
+    an `AnalysisSettings` sets its thresholds. bootstrap: N replicates (or `BootstrapSettings`) of percentile
+    intervals over images for AP, AP50, AP75 and each class's AP (`report.bootstrap`), drawn with `seed`.
     """
     settings_args: dict[str, Any] = dict(
         iou_thresholds=tuple(iou_thresholds),
@@ -64,13 +68,16 @@ def evaluate(
         count_iou=count_iou,
     )
     EvalSettings(**settings_args)  # fail on bad settings before reading any file
+    boot = bootstrap if isinstance(bootstrap, BootstrapSettings) or bootstrap is None else None
+    if bootstrap is not None and boot is None:
+        boot = BootstrapSettings(replicates=bootstrap, seed=seed)  # type: ignore[arg-type]
     started = time.perf_counter()
     truth = load_ground_truth(gt)
     dets = load_detections(detections, truth, skip_invalid=skip_invalid, allow_empty=allow_empty)
     category_ids = None if categories is None else resolve_categories(truth, categories)
     settings = EvalSettings(**settings_args, category_ids=category_ids)
     analysis = (AnalysisSettings() if analyze is True else analyze) or None
-    report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis)
+    report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis, bootstrap=boot)
     gt_file, results_file = (x if isinstance(x, (str, os.PathLike)) else None for x in (gt, detections))
     if gt_file is None and results_file is None:
         return report
@@ -109,9 +116,13 @@ def evaluate_arrays(
     *,
     started: float | None = None,
     analysis: AnalysisSettings | None = None,
+    bootstrap: BootstrapSettings | None = None,
 ) -> EvalReport:
-    """`evaluate` on already loaded and validated inputs (analysis: compute `report.analysis` with these settings)."""
+    """`evaluate` on already loaded and validated inputs (analysis: compute `report.analysis` with these settings;
+    bootstrap: `report.bootstrap`)."""
     started = time.perf_counter() if started is None else started
+    if bootstrap is not None and 100 not in settings.max_dets:
+        raise UsageError(f"--bootstrap needs 100 among max_dets (AP's cap), got {list(settings.max_dets)}")
     cat_ids = truth.category_ids if settings.category_ids is None else np.asarray(settings.category_ids, np.int64)
     # Map ground-truth category indices to 0..K-1 over the evaluated categories (-1: not evaluated).
     cat_slot = np.full(truth.category_ids.size, -1, np.int64)
@@ -182,6 +193,26 @@ def evaluate_arrays(
     num_dets = np.bincount(det_cat_all[det_sel], minlength=cat_ids.size)
     num_gt = np.bincount(gt_cat[gt_sel], minlength=cat_ids.size)
     names = [truth.category_names[i] for i in truth.category_index(cat_ids)]
+    boot = None
+    if bootstrap is not None:
+        counted_gt = gt_regular[0]
+        boot = bootstrap_intervals(
+            settings=bootstrap,
+            num_images=num_images,
+            det_class=det_cat,
+            det_image=dets.image_index[det_idx],
+            det_rank=grouped.rank,
+            det_score=det_score,
+            det_state=state[0, : iou_thresholds.size],
+            gt_class=gt_cat[gt_order][counted_gt],
+            gt_image=truth.ann_image_index[gt_order][counted_gt],
+            num_classes=cat_ids.size,
+            iou_thresholds=iou_thresholds,
+            recall_thresholds=np.asarray(settings.recall_thresholds, np.float64),
+            max_det=100,
+            tp_code=int(TRUE_POSITIVE),
+            fp_code=int(FALSE_POSITIVE),
+        )
     analyzed = None
     if analysis is not None and matched_gt is not None:
         analyzed = _analyze(truth, dets, settings, analysis, names, cat_slot, det_sel, det_idx, det_cat, det_score,
@@ -214,6 +245,7 @@ def evaluate_arrays(
         seconds=time.perf_counter() - started,
         best_f1=best_all,
         analysis=analyzed,
+        bootstrap=boot,
     )
 
 

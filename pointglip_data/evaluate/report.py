@@ -9,6 +9,7 @@ import numpy as np
 
 from pointglip_data import __version__
 from pointglip_data.evaluate.analysis import Analysis
+from pointglip_data.evaluate.bootstrap import BootstrapResult
 from pointglip_data.evaluate.gates import GateResult
 from pointglip_data.evaluate.settings import EvalSettings
 from pointglip_data.evaluate.summary import STAT_NAMES
@@ -149,6 +150,7 @@ class EvalReport:
     provenance: dict[str, Any] | None = None
     gates: tuple[GateResult, ...] = ()  # `--fail-under` gates checked on this report (report.json `gates`)
     analysis: Analysis | None = None  # `--analyze`: TIDE error types, confusion matrix, per-image counts
+    bootstrap: BootstrapResult | None = None  # `--bootstrap`: percentile intervals over images
 
     @property
     def summary(self) -> dict[str, float]:
@@ -253,6 +255,10 @@ class EvalReport:
             out["gates"] = [g.to_dict() for g in self.gates]
         if self.analysis is not None:
             out["analysis"] = self.analysis.to_dict()
+        if self.bootstrap is not None:
+            out["bootstrap"] = self.bootstrap.to_dict(
+                [c.id for c in self.categories], [c.name for c in self.categories]
+            )
         if curves:
             curves_khr = self.pr_curves()
             out["curves"] = {
@@ -294,6 +300,8 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
         f"| {name} | {label.replace('|', chr(92) + '|')} | {_num(v)} |"  # a bare | would split the table cell
         for name, label, v in zip(STAT_NAMES, stat_labels(s), report.stats)
     ]
+    if report.bootstrap is not None:
+        lines += bootstrap_markdown(report)
     c, b = report.counts, report.best_f1
     lines += [
         "",
@@ -356,6 +364,35 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
     ]
     lines += _provenance_lines(report)
     return "\n".join(lines)
+
+
+def bootstrap_markdown(report: EvalReport) -> list[str]:
+    """report.md's `--bootstrap` section: the intervals of AP, AP50, AP75 and of each class's AP."""
+    bs = report.bootstrap
+    if bs is None:
+        return []
+    st = bs.settings
+    pct = f"{st.confidence * 100:g}%"
+    lines = [
+        "",
+        f"## Confidence intervals ({pct}, bootstrap over images)",
+        "",
+        f"{st.replicates:,} replicates drawing the {report.num_images:,} images with replacement (seed {st.seed});"
+        " percentile intervals.",
+        "",
+        f"| metric | value | {pct} interval |",
+        "|---|---:|---|",
+    ]
+    for name, iv in bs.metrics.items():
+        lines.append(f"| {name} | {_num(report.summary[name])} | {_interval(iv.low, iv.high)} |")
+    lines += ["", f"| class | AP | {pct} interval |", "|---|---:|---|"]
+    for c, iv in zip(report.categories, bs.classes):
+        lines.append(f"| {c.name} | {_num(c.ap)} | {_interval(iv.low, iv.high)} |")
+    return lines
+
+
+def _interval(low: float | None, high: float | None) -> str:
+    return "-" if low is None or high is None else f"[{low:.4f}, {high:.4f}]"
 
 
 def analysis_markdown(a: Analysis, *, max_matrix_classes: int = 20) -> list[str]:
