@@ -1,5 +1,6 @@
 #!/usr/bin/env python
-"""Benchmark `pointglip_data.evaluate` against pycocotools and faster-coco-eval on seeded synthetic COCO sets.
+"""Benchmark `pointglip_data.evaluate` against hotcoco, ultrafast-pycocotools, faster-coco-eval and pycocotools on
+seeded synthetic COCO sets (and what ours costs with --analyze and --bootstrap 1000).
 
 For each size (default 500, 5,000 and 20,000 images; 10 classes, ~15 ground-truth boxes and ~100 detections per
 image, most detections jittered copies of ground truth) it writes gt.json and dets.json once, then runs each
@@ -7,12 +8,13 @@ evaluator --repeats times, every run in a fresh subprocess: the run loads both f
 exactly as a user would (COCO(...) + loadRes + evaluate/accumulate/summarize for the peers); the runs of the
 evaluators are interleaved, so that load from other jobs on a shared machine falls on all alike. Reported per evaluator:
 the median wall time (and its CPU time), the median time after loading, and the peak resident memory of the
-subprocess (ru_maxrss from wait4, so every evaluator is measured alone). Finally it checks that all three agree on
+subprocess (its own VmHWM, so every evaluator is measured alone). Finally it checks that all agree on
 the 12 statistics (max |difference|) and that our per-class AP equals pycocotools'.
 
     .venv/bin/python tools/bench_eval.py                          # all sizes, all evaluators, 3 repeats
     .venv/bin/python tools/bench_eval.py --sizes 500 --repeats 1  # a quick look
     .venv/bin/python tools/bench_eval.py --peers-max-images 5000  # skip the peers above 5,000 images
+    .venv/bin/python tools/bench_eval.py --sizes 500,5000 --evaluators ours,hotcoco,ours+analyze
 """
 
 from __future__ import annotations
@@ -27,7 +29,9 @@ import tempfile
 import time
 from pathlib import Path
 
-EVALUATORS = ("ours", "pycocotools", "faster-coco-eval")
+PEERS = ("hotcoco", "ultrafast-pycocotools", "faster-coco-eval", "pycocotools")
+# ours+analyze / ours+bootstrap: `evaluate(..., analyze=True)` / `bootstrap=1000`, the costs of those options.
+EVALUATORS = ("ours", *PEERS, "ours+analyze", "ours+bootstrap")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         "--peers-max-images",
         type=int,
         default=None,
-        help="Run pycocotools and faster-coco-eval only up to this many images (ours runs always).",
+        help="Run the peers (and ours+bootstrap) only up to this many images (ours runs always).",
     )
     parser.add_argument("--seed", type=int, default=0, help="Seed of the synthetic sets.")
     parser.add_argument("--work", type=Path, default=None, help="Folder for the generated files (default: a temp dir).")
@@ -96,7 +100,9 @@ def _bench_size(num_images: int, evaluators: list[str], args: argparse.Namespace
     row = {"images": num_images, "ground_truth": len(gt["annotations"]), "detections": len(results), "runs": {}}
     del gt, results
     names = [
-        n for n in evaluators if n == "ours" or args.peers_max_images is None or num_images <= args.peers_max_images
+        n
+        for n in evaluators
+        if n in ("ours", "ours+analyze") or args.peers_max_images is None or num_images <= args.peers_max_images
     ]
     # Interleaved (ours, peer, peer, ours, ...) so that a machine shared with other jobs loads every evaluator alike.
     for i in range(args.repeats):
@@ -125,7 +131,10 @@ def _run_worker(name: str, gt_path: Path, res_path: Path) -> dict:
             raise RuntimeError(f"{name} failed ({proc.returncode}): {err.read().decode().strip()[-2000:]}")
         out.seek(0)
         result = json.loads(out.read())
-    result["peak_rss_mb"] = usage.ru_maxrss / 1024  # KiB on Linux
+    # The worker's own high-water mark (VmHWM). ru_maxrss from wait4 is not used: Linux carries the parent's peak
+    # RSS over fork + exec into the child's, so every evaluator smaller than this process (which built the data set)
+    # would read as this process's size.
+    result["peak_rss_mb"] = result.pop("vm_hwm_kb", usage.ru_maxrss) / 1024
     return result
 
 
@@ -135,21 +144,30 @@ def _worker(name: str, gt_path: Path, res_path: Path) -> int:
 
     import numpy as np
 
-    if name == "ours":
+    ours = name.startswith("ours")
+    if ours:
         from pointglip_data.evaluate import evaluate, load_detections, load_ground_truth
     elif name == "pycocotools":
         from pycocotools.coco import COCO
         from pycocotools.cocoeval import COCOeval as Evaluator
+    elif name == "hotcoco":
+        from hotcoco import COCO
+        from hotcoco import COCOeval as Evaluator
+    elif name == "ultrafast-pycocotools":
+        from ultrafast_pycocotools import COCO
+        from ultrafast_pycocotools import COCOeval as Evaluator
     else:
         from faster_coco_eval import COCO
         from faster_coco_eval import COCOeval_faster as Evaluator
     wall0, cpu0 = time.perf_counter(), time.process_time()
     with contextlib.redirect_stdout(io.StringIO()):
-        if name == "ours":
+        if ours:
             truth = load_ground_truth(gt_path)
             dets = load_detections(res_path, truth)
             loaded = time.perf_counter()
-            report = evaluate(truth, dets)
+            report = evaluate(
+                truth, dets, analyze=name == "ours+analyze", bootstrap=1000 if name == "ours+bootstrap" else None
+            )
             stats = list(report.stats)
             precision = report.precision
         else:
@@ -161,15 +179,19 @@ def _worker(name: str, gt_path: Path, res_path: Path) -> int:
             e.accumulate()
             e.summarize()
             stats = [float(v) for v in e.stats]
-            precision = np.asarray(e.eval["precision"])
+            curves = e.eval
+            precision = None if not curves or "precision" not in curves else np.asarray(curves["precision"])
     wall1, cpu1 = time.perf_counter(), time.process_time()
-    s = precision[:, :, :, 0, -1]  # per-class AP as pycocotools users compute it
-    per_class = [
-        float(np.mean(s[:, :, k][s[:, :, k] > -1])) if (s[:, :, k] > -1).any() else -1.0 for k in range(s.shape[2])
-    ]
+    per_class = None
+    if precision is not None:
+        s = precision[:, :, :, 0, -1]  # per-class AP as pycocotools users compute it
+        per_class = [
+            float(np.mean(s[:, :, k][s[:, :, k] > -1])) if (s[:, :, k] > -1).any() else -1.0 for k in range(s.shape[2])
+        ]
     print(
         json.dumps(
             {
+                "vm_hwm_kb": _vm_hwm_kb(),
                 "wall_s": wall1 - wall0,
                 "cpu_s": cpu1 - cpu0,
                 "eval_s": wall1 - loaded,
@@ -182,19 +204,31 @@ def _worker(name: str, gt_path: Path, res_path: Path) -> int:
     return 0
 
 
+def _vm_hwm_kb() -> int:
+    """This process's peak resident set (VmHWM, KiB) from /proc/self/status."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    raise RuntimeError("no VmHWM in /proc/self/status")
+
+
 def _agreement(runs: dict[str, list[dict]]) -> dict:
     out = {}
     if "ours" not in runs:
         return out
     ours = runs["ours"][0]
-    for peer in ("pycocotools", "faster-coco-eval"):
+    for peer in (*PEERS, "ours+analyze", "ours+bootstrap"):
         if peer in runs:
             theirs = runs[peer][0]
+            both = ours["per_class_ap"] is not None and theirs["per_class_ap"] is not None
             out[peer] = {
                 "max_abs_diff_stats": max(abs(a - b) for a, b in zip(ours["stats"], theirs["stats"])),
                 "max_abs_diff_per_class_ap": max(
                     abs(a - b) for a, b in zip(ours["per_class_ap"], theirs["per_class_ap"])
-                ),
+                )
+                if both
+                else None,
             }
     return out
 
@@ -227,9 +261,10 @@ def _print_table(rows: list[dict], repeats: int, machine: str) -> None:
     print("\nagreement with ours (max |difference| over the 12 statistics; over per-class AP):")
     for row in rows:
         for peer, diff in row["agreement"].items():
+            pc = diff["max_abs_diff_per_class_ap"]
             print(
                 f"  {row['images']:,} images, {peer}: stats {diff['max_abs_diff_stats']:.3g}, "
-                f"per-class AP {diff['max_abs_diff_per_class_ap']:.3g}"
+                f"per-class AP {'n/a (no precision array)' if pc is None else f'{pc:.3g}'}"
             )
 
 

@@ -134,10 +134,11 @@ def tide_errors(
         ignored[cd[hit]] = True
 
     # --- each non-true-positive's error type, with its target box for Loc / Cls (first index of the max IoU).
-    max_same, arg_same = _row_max_first(pd[same], pg[same], piou[same], n)
-    max_other, arg_other = _row_max_first(pd[~same], pg[~same], piou[~same], n)
+    by_det = np.lexsort((pg, -piou, pd))  # each detection's pairs, best IoU first (first box on ties)
+    max_same, arg_same = _row_max_first(pd, pg, piou, by_det[same[by_det]], n)
+    max_other, arg_other = _row_max_first(pd, pg, piou, by_det[~same[by_det]], n)
     used_pair = same & gt_used[pg]
-    max_used, _ = _row_max_first(pd[used_pair], pg[used_pair], piou[used_pair], n)
+    max_used, _ = _row_max_first(pd, pg, piou, by_det[used_pair[by_det]], n)
     max_any = np.maximum(max_same, max_other)
     image_has_gt = np.bincount(g_img, minlength=image_pos.size)[d_img] > 0
     error = np.full(n, _NONE, np.int64)
@@ -174,72 +175,64 @@ def tide_errors(
     pushed = ~ignored  # TIDE pushes true positives and unignored false positives
     fn_cls = np.bincount(g_cls[~gt_used], minlength=num_classes)
     missed_cls = np.bincount(g_cls[missed], minlength=num_classes)
-    ctx = _ApContext(num_classes=num_classes, num_gt=num_gt_cls)
+    # tidecv sorts each class's points by descending score, stably over the order it pushed them: the original run
+    # in processing order; a "fixed" run the error detections first, then the true positives. Both orders are the
+    # same for every configuration, so each is sorted once; a configuration selects and relabels points in it.
+    proc = np.arange(n)
+    original_order = np.lexsort((proc, -d_score))
+    fixed_order = np.lexsort((proc, tp, -d_score))
+    cls_key = np.int16 if num_classes < (1 << 15) else np.int32
+    new_cls = np.where(error == _CLS, g_cls[np.maximum(target, 0)], d_cls)
+    is_fixable = winner & ((error == _LOC) | (error == _CLS))
+    err = error >= 0
 
-    def fixed_ap(fix: np.ndarray | None, *, gt_delta: np.ndarray | None = None, transform: bool = False) -> float:
-        """tidecv's fix_errors: the error detections first (fixed where `fix`, else as they were), then every true
-        positive; `fix` (N,) bool selects errors to fix; gt_delta: per-class change of the ground-truth count."""
-        err = error >= 0
-        fixing = err & (fix if fix is not None else np.zeros(n, bool))
-        keep_orig = err & ~fixing & pushed  # unfixed errors keep their original (false positive) point
-        becomes_tp = fixing & winner & ((error == _LOC) | (error == _CLS))
-        new_cls = np.where(error == _CLS, g_cls[np.maximum(target, 0)], d_cls)
-        e_sel = np.flatnonzero(keep_orig | becomes_tp)
-        t_sel = np.flatnonzero(tp)
-        cls = np.r_[np.where(becomes_tp[e_sel], new_cls[e_sel], d_cls[e_sel]), d_cls[t_sel]]
-        is_tp = np.r_[becomes_tp[e_sel], np.ones(t_sel.size, bool)]
-        score = np.r_[d_score[e_sel], d_score[t_sel]]
-        if transform:
-            score = np.where(is_tp, 1.0, 0.0)
-        seq = np.r_[e_sel, t_sel + n]  # errors before true positives, each in processing order
-        gt = ctx.num_gt + (0 if gt_delta is None else gt_delta)
-        return ctx.map(cls, score, is_tp, seq, gt, known=ctx.original_classes)
+    def mean_ap(sel: np.ndarray, cls: np.ndarray, is_tp: np.ndarray, gt: np.ndarray) -> float:
+        """get_mAP on the points `sel` (in sorted order) with their classes and flags given per detection."""
+        c = cls[sel]
+        by_class = np.argsort(c.astype(cls_key), kind="stable")  # radix sort: keeps the score order in a class
+        return _mean_ap(c[by_class], is_tp[sel][by_class], gt, original_classes, num_classes)
 
-    # The original AP: pushed points in processing order.
-    o_sel = np.flatnonzero(pushed & (tp | (error >= 0)))
-    ctx.original_classes = np.unique(np.r_[d_cls[o_sel], np.flatnonzero(num_gt_cls)])
-    ap = ctx.map(d_cls[o_sel], d_score[o_sel], tp[o_sel], o_sel, num_gt_cls, known=ctx.original_classes)
+    def fixed_ap(
+        fix: np.ndarray | None, *, gt_delta: np.ndarray | None = None, perfect_precision: bool = False
+    ) -> float:
+        """tidecv's fix_errors: the error detections (fixed where `fix`, else as they were) and every true positive;
+        gt_delta: per-class change of the ground-truth count; perfect_precision: every true positive scored 1 and
+        every false positive 0 (FalsePositiveError's transform)."""
+        fixing = err & (np.zeros(n, bool) if fix is None else fix)
+        becomes_tp = fixing & is_fixable
+        present = (err & ~fixing & pushed) | becomes_tp | tp
+        sel = fixed_order[present[fixed_order]]
+        is_tp = tp | becomes_tp
+        if perfect_precision:
+            sel = sel[np.argsort(~is_tp[sel], kind="stable")]
+        cls = np.where(becomes_tp, new_cls, d_cls)
+        return mean_ap(sel, cls, is_tp, num_gt_cls + (0 if gt_delta is None else gt_delta))
+
+    # The original AP: every pushed point, in processing order.
+    o_present = pushed & (tp | err)
+    original_classes = np.unique(np.r_[d_cls[o_present], np.flatnonzero(num_gt_cls)])
+    ap = mean_ap(original_order[o_present[original_order]], d_cls, tp, num_gt_cls)
 
     main: dict[str, float] = {}
     for code, name in enumerate(MAIN_ERRORS[:5]):
         main[name] = max(fixed_ap(error == code) - ap, 0.0)
     main["Miss"] = max(fixed_ap(None, gt_delta=-missed_cls) - ap, 0.0)
     special = {
-        "FalsePos": fixed_ap(None, transform=True) - ap,
+        "FalsePos": fixed_ap(None, perfect_precision=True) - ap,
         "FalseNeg": fixed_ap(None, gt_delta=-fn_cls) - ap,
     }
     return TideResult(settings=settings, ap=ap, main=main, special=special, counts=counts)
 
 
-@dataclass
-class _ApContext:
-    num_classes: int
-    num_gt: np.ndarray
-    original_classes: np.ndarray | None = None
-
-    def map(
-        self,
-        cls: np.ndarray,
-        score: np.ndarray,
-        is_tp: np.ndarray,
-        seq: np.ndarray,
-        num_gt: np.ndarray,
-        *,
-        known: np.ndarray | None,
-    ) -> float:
-        """tidecv's ClassedAPDataObject.get_mAP: the mean of per-class AP over classes with points or ground truth
-        (of `known`, the classes the original run created, and any class holding a point)."""
-        order = np.lexsort((seq, -score, cls))  # per class, a stable sort by descending score
-        cls_s, tp_s = cls[order], is_tp[order]
-        counts = np.bincount(cls_s, minlength=self.num_classes)
-        bounds = np.r_[0, np.cumsum(counts)]
-        classes = set(np.flatnonzero(counts).tolist())
-        if known is not None:
-            classes |= {int(k) for k in known if num_gt[k] != 0}
-        aps = []
-        for k in sorted(classes):
-            aps.append(_class_ap(tp_s[bounds[k] : bounds[k + 1]], int(num_gt[k])))
-        return float(sum(aps) / len(aps)) / 100.0 if aps else 0.0
+def _mean_ap(cls_s: np.ndarray, tp_s: np.ndarray, num_gt: np.ndarray, known: np.ndarray, num_classes: int) -> float:
+    """tidecv's ClassedAPDataObject.get_mAP: the mean of per-class AP over the classes holding a point and the
+    `known` ones (those the original run created) whose ground-truth count is not 0. cls_s / tp_s: the points
+    grouped by class, each class's in tidecv's sorted order."""
+    counts = np.bincount(cls_s, minlength=num_classes)
+    bounds = np.r_[0, np.cumsum(counts)]
+    classes = set(np.flatnonzero(counts).tolist()) | {int(k) for k in known if num_gt[k] != 0}
+    aps = [_class_ap(tp_s[bounds[k] : bounds[k + 1]], int(num_gt[k])) for k in sorted(classes)]
+    return float(sum(aps) / len(aps)) / 100.0 if aps else 0.0
 
 
 def _class_ap(tp: np.ndarray, num_gt: int) -> float:
@@ -292,12 +285,14 @@ def image_pairs(
     )
 
 
-def _row_max_first(pd: np.ndarray, pg: np.ndarray, piou: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per detection: the largest IoU over its pairs (0 without any) and the first gt (file order) reaching it."""
+def _row_max_first(
+    pd: np.ndarray, pg: np.ndarray, piou: np.ndarray, o: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per detection: the largest IoU over the pairs `o` (indices sorted by detection, then descending IoU, then
+    box) and the first box (file order) reaching it; 0 and -1 for a detection without pairs."""
     best = np.zeros(n)
     arg = np.full(n, -1, np.int64)
-    if pd.size:
-        o = np.lexsort((pg, -piou, pd))
+    if o.size:
         first = np.r_[True, pd[o][1:] != pd[o][:-1]]
         best[pd[o][first]] = piou[o][first]
         arg[pd[o][first]] = pg[o][first]
