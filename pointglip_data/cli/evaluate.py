@@ -115,8 +115,6 @@ def evaluate_command(
     quiet: bool = options.quiet("Print nothing but warnings and errors."),
 ) -> None:
     from pointglip_data.evaluate import EvalSettings, evaluate_arrays, load_detections, load_ground_truth
-    from pointglip_data.evaluate.analysis import AnalysisSettings
-    from pointglip_data.evaluate.bootstrap import BootstrapSettings
     from pointglip_data.evaluate.ci import check_ci_paths, evaluate_markdown, junit_xml, write_ci_outputs
     from pointglip_data.evaluate.evaluator import resolve_categories
     from pointglip_data.evaluate.gates import check_fail_under, failed_message, parse_gates
@@ -137,7 +135,11 @@ def evaluate_command(
     gates = parse_gates(fail_under, "fail_under")
     if seed is not None and bootstrap is None:
         raise UsageError("--seed only applies with --bootstrap N")
-    boot = None if bootstrap is None else BootstrapSettings(bootstrap, **({} if seed is None else {"seed": seed}))
+    boot = None
+    if bootstrap is not None:
+        from pointglip_data.evaluate.bootstrap import BootstrapSettings
+
+        boot = BootstrapSettings(bootstrap, **({} if seed is None else {"seed": seed}))
     if boot is not None and 100 not in settings.max_dets:
         raise UsageError(f"--bootstrap needs 100 among --max-dets (AP's cap), got {max_dets}")
     check_ci_paths(summary_md, junit)
@@ -161,7 +163,11 @@ def evaluate_command(
         if names is not None:
             settings = dataclasses.replace(settings, category_ids=resolve_categories(truth, names))
         progress.update(task, advance=1, description="evaluate: matching")
-        analysis = AnalysisSettings() if analyze else None
+        analysis = None
+        if analyze:
+            from pointglip_data.evaluate.analysis import AnalysisSettings
+
+            analysis = AnalysisSettings()
         report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis, bootstrap=boot)
         report = dataclasses.replace(report, provenance=provenance)
         report = dataclasses.replace(report, gates=check_fail_under(gates, report.summary))

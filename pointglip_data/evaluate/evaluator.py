@@ -7,14 +7,12 @@ import os
 import time
 import warnings
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pointglip_data.errors import PointglipWarning, UsageError
 from pointglip_data.evaluate.accumulate import accumulate
-from pointglip_data.evaluate.analysis import Analysis, AnalysisSettings, confusion_and_images
-from pointglip_data.evaluate.bootstrap import BootstrapSettings, bootstrap_intervals
 from pointglip_data.evaluate.coco import CocoDetections, CocoGroundTruth, load_detections, load_ground_truth
 from pointglip_data.evaluate.matching import FALSE_POSITIVE, TRUE_POSITIVE, group_detections, match_detections
 from pointglip_data.evaluate.operating import best_f1_points
@@ -28,7 +26,13 @@ from pointglip_data.evaluate.settings import (
     EvalSettings,
 )
 from pointglip_data.evaluate.summary import summary_stats
-from pointglip_data.evaluate.tide import tide_errors
+
+if TYPE_CHECKING:
+    from pointglip_data.evaluate.analysis import Analysis, AnalysisSettings
+    from pointglip_data.evaluate.bootstrap import BootstrapSettings
+
+# The error analysis and the bootstrap (analysis.py, tide.py, bootstrap.py and their numba kernels) are imported
+# where they are used, only when asked for: a plain evaluation's start-up does not pay for them (issue 29).
 
 
 def evaluate(
@@ -68,15 +72,21 @@ def evaluate(
         count_iou=count_iou,
     )
     EvalSettings(**settings_args)  # fail on bad settings before reading any file
-    boot = bootstrap if isinstance(bootstrap, BootstrapSettings) or bootstrap is None else None
-    if bootstrap is not None and boot is None:
-        boot = BootstrapSettings(replicates=bootstrap, seed=seed)  # type: ignore[arg-type]
+    boot = None
+    if bootstrap is not None:
+        from pointglip_data.evaluate.bootstrap import BootstrapSettings
+
+        boot = bootstrap if isinstance(bootstrap, BootstrapSettings) else BootstrapSettings(bootstrap, seed=seed)
     started = time.perf_counter()
     truth = load_ground_truth(gt)
     dets = load_detections(detections, truth, skip_invalid=skip_invalid, allow_empty=allow_empty)
     category_ids = None if categories is None else resolve_categories(truth, categories)
     settings = EvalSettings(**settings_args, category_ids=category_ids)
-    analysis = (AnalysisSettings() if analyze is True else analyze) or None
+    analysis = None
+    if analyze is not False:
+        from pointglip_data.evaluate.analysis import AnalysisSettings
+
+        analysis = AnalysisSettings() if analyze is True else analyze
     report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis, bootstrap=boot)
     gt_file, results_file = (x if isinstance(x, (str, os.PathLike)) else None for x in (gt, detections))
     if gt_file is None and results_file is None:
@@ -195,6 +205,8 @@ def evaluate_arrays(
     names = [truth.category_names[i] for i in truth.category_index(cat_ids)]
     boot = None
     if bootstrap is not None:
+        from pointglip_data.evaluate.bootstrap import bootstrap_intervals
+
         counted_gt = gt_regular[0]
         boot = bootstrap_intervals(
             settings=bootstrap,
@@ -268,6 +280,9 @@ def _analyze(
 ) -> Analysis:
     """The error analysis on the evaluator's arrays (see analysis.py): detections det_idx and ground truth gt_order
     in the evaluator's grouped order, their states at count_iou and the ground truth each true positive took."""
+    from pointglip_data.evaluate.analysis import Analysis, confusion_and_images
+    from pointglip_data.evaluate.tide import tide_errors
+
     gt_all = np.flatnonzero(cat_slot[truth.ann_category_index] >= 0)  # evaluated ground truth in file order
     tide = tide_errors(
         image_pos=truth.image_file_index,

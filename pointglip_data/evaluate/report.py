@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pointglip_data import __version__
-from pointglip_data.evaluate.analysis import Analysis
-from pointglip_data.evaluate.bootstrap import BootstrapResult
-from pointglip_data.evaluate.gates import GateResult
 from pointglip_data.evaluate.settings import EvalSettings
 from pointglip_data.evaluate.summary import STAT_NAMES
-from pointglip_data.evaluate.tide import ERROR_NAMES, MAIN_ERRORS, SPECIAL_ERRORS
+
+if TYPE_CHECKING:  # the records of --analyze, --bootstrap and the gates: imported only where they are made
+    from pointglip_data.evaluate.analysis import Analysis
+    from pointglip_data.evaluate.bootstrap import BootstrapResult
+    from pointglip_data.evaluate.gates import GateResult
 
 REPORT_FORMAT = "pointglip-eval-report"
 REPORT_VERSION = 1
@@ -397,6 +398,8 @@ def _interval(low: float | None, high: float | None) -> str:
 
 def analysis_markdown(a: Analysis, *, max_matrix_classes: int = 20) -> list[str]:
     """report.md's `--analyze` sections: TIDE's error types, the confusion matrix, the worst images."""
+    from pointglip_data.evaluate.tide import ERROR_NAMES, MAIN_ERRORS, SPECIAL_ERRORS  # only with --analyze
+
     t, c = a.tide, a.confusion
     lines = [
         "",
