@@ -95,6 +95,12 @@ def evaluate_command(
     seed: int | None = typer.Option(
         None, options.SEED_FLAG, help="Seed of --bootstrap's draws (default 0): a seed gives the same intervals."
     ),
+    slice_by: str | None = typer.Option(
+        None,
+        "--slice-by",
+        help="Image fields, comma list (e.g. camera,scene_name): the 12 statistics on each value's images.",
+        show_default=False,
+    ),
     fail_under: str | None = typer.Option(
         None,
         "--fail-under",
@@ -162,13 +168,20 @@ def evaluate_command(
             names = None if categories is None else [c.strip() for c in categories.split(",") if c.strip()]
         if names is not None:
             settings = dataclasses.replace(settings, category_ids=resolve_categories(truth, names))
+        slice_values = None
+        if slice_by is not None:
+            from pointglip_data.evaluate.slices import image_field_values, parse_fields
+
+            slice_values = image_field_values(gt, truth.image_ids, parse_fields(slice_by))
         progress.update(task, advance=1, description="evaluate: matching")
         analysis = None
         if analyze:
             from pointglip_data.evaluate.analysis import AnalysisSettings
 
             analysis = AnalysisSettings()
-        report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis, bootstrap=boot)
+        report = evaluate_arrays(
+            truth, dets, settings, started=started, analysis=analysis, bootstrap=boot, slices=slice_values
+        )
         report = dataclasses.replace(report, provenance=provenance)
         report = dataclasses.replace(report, gates=check_fail_under(gates, report.summary))
         coverage = report.coverage_warning()
@@ -282,6 +295,24 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
             rows,
         )
     )
+    if report.slices:
+        console.print(
+            make_table(
+                "slices (--slice-by): the statistics on each value's images",
+                ["field", "value", "images", "gt", "dets", "AP", "AP50", "AP75", "AR100"],
+                [
+                    [
+                        x.field,
+                        x.value,
+                        x.num_images,
+                        x.num_ground_truth,
+                        x.num_detections,
+                        *(_metric(x.stats[i]) for i in (0, 1, 2, 8)),
+                    ]
+                    for x in report.slices
+                ],  # fmt: skip
+            )
+        )
     if report.bootstrap is not None:
         bs = report.bootstrap
         pct = f"{bs.settings.confidence * 100:g}%"

@@ -30,6 +30,7 @@ from pointglip_data.evaluate.summary import summary_stats
 if TYPE_CHECKING:
     from pointglip_data.evaluate.analysis import Analysis, AnalysisSettings
     from pointglip_data.evaluate.bootstrap import BootstrapSettings
+    from pointglip_data.evaluate.slices import SliceResult
 
 # The error analysis and the bootstrap (analysis.py, tide.py, bootstrap.py and their numba kernels) are imported
 # where they are used, only when asked for: a plain evaluation's start-up does not pay for them (issue 29).
@@ -51,6 +52,7 @@ def evaluate(
     analyze: bool | AnalysisSettings = False,
     bootstrap: int | BootstrapSettings | None = None,
     seed: int = 0,
+    slice_by: Sequence[str] | None = None,
 ) -> EvalReport:
     """Score COCO detections against COCO ground truth exactly as pycocotools' COCOeval (iouType "bbox") does.
 
@@ -62,6 +64,8 @@ def evaluate(
     compute the error analysis (`report.analysis`: TIDE's error types, the confusion matrix, per-image counts);
     an `AnalysisSettings` sets its thresholds. bootstrap: N replicates (or `BootstrapSettings`) of percentile
     intervals over images for AP, AP50, AP75 and each class's AP (`report.bootstrap`), drawn with `seed`.
+    slice_by: image fields (keys of the ground truth's `images[]`, e.g. convert's `camera`): the 12 statistics on
+    each value's images (`report.slices`; gt must then be a path or a COCO dict).
     """
     settings_args: dict[str, Any] = dict(
         iou_thresholds=tuple(iou_thresholds),
@@ -87,7 +91,14 @@ def evaluate(
         from pointglip_data.evaluate.analysis import AnalysisSettings
 
         analysis = AnalysisSettings() if analyze is True else analyze
-    report = evaluate_arrays(truth, dets, settings, started=started, analysis=analysis, bootstrap=boot)
+    slice_values = None
+    if slice_by:
+        from pointglip_data.evaluate.slices import image_field_values
+
+        slice_values = image_field_values(gt, truth.image_ids, tuple(slice_by))
+    report = evaluate_arrays(
+        truth, dets, settings, started=started, analysis=analysis, bootstrap=boot, slices=slice_values
+    )
     gt_file, results_file = (x if isinstance(x, (str, os.PathLike)) else None for x in (gt, detections))
     if gt_file is None and results_file is None:
         return report
@@ -127,9 +138,10 @@ def evaluate_arrays(
     started: float | None = None,
     analysis: AnalysisSettings | None = None,
     bootstrap: BootstrapSettings | None = None,
+    slices: dict[str, np.ndarray] | None = None,
 ) -> EvalReport:
     """`evaluate` on already loaded and validated inputs (analysis: compute `report.analysis` with these settings;
-    bootstrap: `report.bootstrap`)."""
+    bootstrap: `report.bootstrap`; slices: field -> (I,) each image's value, from `slices.image_field_values`)."""
     started = time.perf_counter() if started is None else started
     if bootstrap is not None and 100 not in settings.max_dets:
         raise UsageError(f"--bootstrap needs 100 among max_dets (AP's cap), got {list(settings.max_dets)}")
@@ -225,6 +237,11 @@ def evaluate_arrays(
             tp_code=int(TRUE_POSITIVE),
             fp_code=int(FALSE_POSITIVE),
         )
+    sliced: tuple[SliceResult, ...] = ()
+    if slices:
+        sliced = _slices(slices, state[:, : iou_thresholds.size], det_cat, dets.image_index[det_idx], grouped.rank,
+                         det_score, gt_cat[gt_order], truth.ann_image_index[gt_order], gt_regular, gt_cat[gt_sel],
+                         truth.ann_image_index[gt_sel], dets.image_index[det_sel], cat_ids.size, settings)  # fmt: skip
     analyzed = None
     if analysis is not None and matched_gt is not None:
         analyzed = _analyze(truth, dets, settings, analysis, names, cat_slot, det_sel, det_idx, det_cat, det_score,
@@ -258,7 +275,49 @@ def evaluate_arrays(
         best_f1=best_all,
         analysis=analyzed,
         bootstrap=boot,
+        slices=sliced,
     )
+
+
+def _slices(
+    values: dict[str, np.ndarray],
+    state: np.ndarray,
+    det_cat: np.ndarray,
+    det_image: np.ndarray,
+    det_rank: np.ndarray,
+    det_score: np.ndarray,
+    gt_cat_ordered: np.ndarray,
+    gt_image_ordered: np.ndarray,
+    gt_regular: np.ndarray,
+    gt_cat_all: np.ndarray,
+    gt_image_all: np.ndarray,
+    det_image_all: np.ndarray,
+    num_cats: int,
+    settings: EvalSettings,
+) -> tuple[SliceResult, ...]:
+    """Each (field, value)'s statistics: the evaluator's states of the slice's detections re-accumulated against
+    the slice's counted ground truth (pycocotools with imgIds = the slice's images)."""
+    from pointglip_data.evaluate.slices import SliceResult
+
+    iou = np.asarray(settings.iou_thresholds, np.float64)
+    recall = np.asarray(settings.recall_thresholds, np.float64)
+    out = []
+    for field, vals in values.items():
+        for value in sorted(set(vals.tolist())):
+            in_slice = vals == value
+            d = np.flatnonzero(in_slice[det_image])
+            g = in_slice[gt_image_ordered]
+            num_regular = np.stack([np.bincount(gt_cat_ordered[r & g], minlength=num_cats) for r in gt_regular], axis=1)
+            acc = accumulate(state[:, :, d], det_cat[d], det_image[d], det_rank[d], det_score[d], num_regular, recall,
+                             settings.max_dets)  # fmt: skip
+            stats = summary_stats(acc.precision, acc.recall, iou, settings.area_labels, settings.max_dets)
+            out.append(SliceResult(
+                field=field, value=str(value), num_images=int(in_slice.sum()),
+                num_ground_truth=int(np.count_nonzero(in_slice[gt_image_all])),
+                num_detections=int(np.count_nonzero(in_slice[det_image_all])),
+                stats=tuple(float(v) for v in stats),
+            ))  # fmt: skip
+    return tuple(out)
 
 
 def _analyze(

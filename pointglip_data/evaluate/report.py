@@ -15,6 +15,7 @@ if TYPE_CHECKING:  # the records of --analyze, --bootstrap and the gates: import
     from pointglip_data.evaluate.analysis import Analysis
     from pointglip_data.evaluate.bootstrap import BootstrapResult
     from pointglip_data.evaluate.gates import GateResult
+    from pointglip_data.evaluate.slices import SliceResult
 
 REPORT_FORMAT = "pointglip-eval-report"
 REPORT_VERSION = 1
@@ -152,6 +153,7 @@ class EvalReport:
     gates: tuple[GateResult, ...] = ()  # `--fail-under` gates checked on this report (report.json `gates`)
     analysis: Analysis | None = None  # `--analyze`: TIDE error types, confusion matrix, per-image counts
     bootstrap: BootstrapResult | None = None  # `--bootstrap`: percentile intervals over images
+    slices: tuple[SliceResult, ...] = ()  # `--slice-by`: the statistics per value of image fields
 
     @property
     def summary(self) -> dict[str, float]:
@@ -256,6 +258,8 @@ class EvalReport:
             out["gates"] = [g.to_dict() for g in self.gates]
         if self.analysis is not None:
             out["analysis"] = self.analysis.to_dict()
+        if self.slices:
+            out["slices"] = [x.to_dict() for x in self.slices]
         if self.bootstrap is not None:
             out["bootstrap"] = self.bootstrap.to_dict(
                 [c.id for c in self.categories], [c.name for c in self.categories]
@@ -343,6 +347,21 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
     if plots:
         lines += ["", "## Plots", ""]
         lines += [f"![{title}]({path})" for title, path in plots.items()]
+    if report.slices:
+        lines += [
+            "",
+            "## Slices (image fields)",
+            "",
+            "Each row: the statistics on the images with that value (ground truth and detections alike).",
+            "",
+            "| field | value | images | GT | dets | AP | AP50 | AP75 | AR100 |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        lines += [
+            f"| {x.field} | {x.value} | {x.num_images:,} | {x.num_ground_truth:,} | {x.num_detections:,} "
+            f"| {_num(x.stats[0])} | {_num(x.stats[1])} | {_num(x.stats[2])} | {_num(x.stats[8])} |"
+            for x in report.slices
+        ]
     if report.analysis is not None:
         lines += analysis_markdown(report.analysis)
     names = {r.id: r.name for r in report.categories}
