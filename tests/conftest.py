@@ -115,3 +115,10 @@ def synth_copy(tiny_synth, tmp_path) -> Path:
     dst = tmp_path / "data"
     shutil.copytree(tiny_synth, dst)
     return dst
+
+
+@pytest.fixture(autouse=True)
+def _no_step_summary(monkeypatch):
+    """The suite's own `evaluate` / `compare` runs never append to a CI job's $GITHUB_STEP_SUMMARY (the tests of
+    that feature set their own)."""
+    monkeypatch.delenv("GITHUB_STEP_SUMMARY", raising=False)
