@@ -11,7 +11,7 @@ import typer
 
 from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, progress_bar, stdout
-from pointglip_data.errors import UsageError
+from pointglip_data.errors import GateFailedError, UsageError
 
 HELP = """Score COCO detections against COCO ground truth: the 12 COCO numbers, identical to pycocotools' COCOeval
 (iouType bbox), per-class AP / AP50 / AP75 / AR100, and TP / FP / FN at one IoU and score threshold.
@@ -29,6 +29,9 @@ results covering only some classes get a warning.
 
 Bad result entries (unknown image or category, NaN or infinite values, negative sizes, missing fields) stop the
 run with the entry's index and field; --skip-invalid drops them and reports how many.
+CI: --fail-under AP50=0.30,AP=0.2 exits 10 when a metric is below its bound (after writing every output);
+--summary-md FILE writes a Markdown summary (also appended to $GITHUB_STEP_SUMMARY when set), --junit FILE JUnit
+XML with one test case per gate.
 Example: pointglip evaluate --gt out/coco_val.json --results dets.json --out report --prompted-only
 """
 
@@ -76,12 +79,51 @@ def evaluate_command(
         False, "--skip-invalid", help="Drop invalid result entries (with a count) instead of failing."
     ),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots into --out."),
+    analyze: bool = typer.Option(
+        False,
+        "--analyze",
+        help="Error analysis: TIDE's error types with their dAP, the confusion matrix, per-image TP/FP/FN and the "
+        "worst images (into report.json / report.md and the tables).",
+    ),
+    bootstrap: int | None = typer.Option(
+        None,
+        "--bootstrap",
+        help="Percentile intervals over images for AP, AP50, AP75 and each class's AP from N replicates "
+        "(1..100000; ~7 ms each at 5,000 images).",
+        show_default=False,
+    ),
+    seed: int | None = typer.Option(
+        None, options.SEED_FLAG, help="Seed of --bootstrap's draws (default 0): a seed gives the same intervals."
+    ),
+    slice_by: str | None = typer.Option(
+        None,
+        "--slice-by",
+        help="Image fields, comma list (e.g. camera,scene_name): the 12 statistics on each value's images.",
+        show_default=False,
+    ),
+    fail_under: str | None = typer.Option(
+        None,
+        "--fail-under",
+        help="Gates: METRIC=VALUE comma list (e.g. AP50=0.30,AP=0.2); exit 10 if a metric is below its value.",
+        show_default=False,
+    ),
+    summary_md: Path | None = typer.Option(
+        None,
+        "--summary-md",
+        help="Write a Markdown summary for a CI job page (also appended to $GITHUB_STEP_SUMMARY when set).",
+        show_default=False,
+    ),
+    junit: Path | None = typer.Option(
+        None, "--junit", help="Write JUnit XML, one test case per gate.", show_default=False
+    ),
     overwrite: bool = options.overwrite("Replace a report already in --out."),
     json_out: bool = options.json_out("Print the report as JSON on stdout (no tables)."),
     quiet: bool = options.quiet("Print nothing but warnings and errors."),
 ) -> None:
     from pointglip_data.evaluate import EvalSettings, evaluate_arrays, load_detections, load_ground_truth
+    from pointglip_data.evaluate.ci import check_ci_paths, evaluate_markdown, junit_xml, write_ci_outputs
     from pointglip_data.evaluate.evaluator import resolve_categories
+    from pointglip_data.evaluate.gates import check_fail_under, failed_message, parse_gates
     from pointglip_data.evaluate.provenance import inputs_provenance
     from pointglip_data.evaluate.settings import COCO_IOU_THRESHOLDS
     from pointglip_data.evaluate.writer import check_report_folder, write_report
@@ -96,6 +138,17 @@ def evaluate_command(
         score_threshold=score_threshold,
         count_iou=count_iou,
     )
+    gates = parse_gates(fail_under, "fail_under")
+    if seed is not None and bootstrap is None:
+        raise UsageError("--seed only applies with --bootstrap N")
+    boot = None
+    if bootstrap is not None:
+        from pointglip_data.evaluate.bootstrap import BootstrapSettings
+
+        boot = BootstrapSettings(bootstrap, **({} if seed is None else {"seed": seed}))
+    if boot is not None and 100 not in settings.max_dets:
+        raise UsageError(f"--bootstrap needs 100 among --max-dets (AP's cap), got {max_dets}")
+    check_ci_paths(summary_md, junit)
     if out is not None:
         check_report_folder(out, overwrite=overwrite)  # before the work, not after it
     show_progress = not (quiet or json_out) and sys.stderr.isatty()
@@ -115,18 +168,42 @@ def evaluate_command(
             names = None if categories is None else [c.strip() for c in categories.split(",") if c.strip()]
         if names is not None:
             settings = dataclasses.replace(settings, category_ids=resolve_categories(truth, names))
+        slice_values = None
+        if slice_by is not None:
+            from pointglip_data.evaluate.slices import image_field_values, parse_fields
+
+            slice_values = image_field_values(gt, truth.image_ids, parse_fields(slice_by))
         progress.update(task, advance=1, description="evaluate: matching")
-        report = dataclasses.replace(evaluate_arrays(truth, dets, settings, started=started), provenance=provenance)
+        analysis = None
+        if analyze:
+            from pointglip_data.evaluate.analysis import AnalysisSettings
+
+            analysis = AnalysisSettings()
+        report = evaluate_arrays(
+            truth, dets, settings, started=started, analysis=analysis, bootstrap=boot, slices=slice_values
+        )
+        report = dataclasses.replace(report, provenance=provenance)
+        report = dataclasses.replace(report, gates=check_fail_under(gates, report.summary))
         coverage = report.coverage_warning()
         if coverage:
             warn(coverage)
         progress.update(task, advance=1, description="evaluate: writing report")
         files = write_report(report, out, plots=plots, overwrite=overwrite) if out is not None else None
         progress.update(task, advance=1 if out is not None else 0, description="evaluate: done")
+    # The summary also goes to $GITHUB_STEP_SUMMARY when that is set (nothing is written without either).
+    write_ci_outputs(
+        evaluate_markdown(report),
+        junit_xml("pointglip.evaluate", report.gates, seconds=report.seconds),
+        summary_md=summary_md,
+        junit_path=junit,
+    )
     if json_out:
         print_json(report.to_dict())
     elif not quiet:
         _print_tables(report, files.json.parent if files else None)
+    failed = failed_message(report.gates)
+    if failed:
+        raise GateFailedError(failed)
 
 
 def _prompted_names(record: dict | None, results: Path, truth, notes: list[str]) -> list[str]:  # noqa: ANN001
@@ -218,6 +295,46 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
             rows,
         )
     )
+    if report.slices:
+        console.print(
+            make_table(
+                "slices (--slice-by): the statistics on each value's images",
+                ["field", "value", "images", "gt", "dets", "AP", "AP50", "AP75", "AR100"],
+                [
+                    [
+                        x.field,
+                        x.value,
+                        x.num_images,
+                        x.num_ground_truth,
+                        x.num_detections,
+                        *(_metric(x.stats[i]) for i in (0, 1, 2, 8)),
+                    ]
+                    for x in report.slices
+                ],  # fmt: skip
+            )
+        )
+    if report.bootstrap is not None:
+        bs = report.bootstrap
+        pct = f"{bs.settings.confidence * 100:g}%"
+        rows = [[k, _metric(report.summary[k]), _iv(v)] for k, v in bs.metrics.items()]
+        rows += [[f"AP {c.name}", _metric(c.ap), _iv(v)] for c, v in zip(report.categories, bs.classes)]
+        console.print(
+            make_table(
+                f"{pct} intervals: bootstrap over images, {bs.settings.replicates:,} replicates, seed {bs.settings.seed}",
+                ["metric", "value", f"{pct} interval"],
+                rows,
+            )
+        )
+    if report.analysis is not None:
+        _print_analysis(console, report.analysis)
+    if report.gates:
+        console.print(
+            make_table(
+                "gates (--fail-under)",
+                ["gate", "result", "detail"],
+                [[r.gate.name, "pass" if r.passed else "FAIL", r.message] for r in report.gates],
+            )
+        )
     record = report.detect_record
     if record is not None:
         from pointglip_data.evaluate.provenance import describe
@@ -226,6 +343,35 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
     if out is not None:
         console.print(f"report: {out / 'report.json'}, {out / 'report.md'}")
         console.print(f"next: open {out / 'report.md'} (plots in {out / 'plots'})")
+
+
+def _print_analysis(console, a) -> None:  # noqa: ANN001 - Console, Analysis
+    from pointglip_data.evaluate.tide import ERROR_NAMES, MAIN_ERRORS, SPECIAL_ERRORS
+
+    t = a.tide
+    rows = [[f"{ERROR_NAMES[k]} ({k})", f"{t.main[k] * 100:.2f}", f"{t.counts[k]:,}"] for k in MAIN_ERRORS]
+    rows += [[f"{ERROR_NAMES[k]} ({k})", f"{t.special[k] * 100:.2f}", ""] for k in SPECIAL_ERRORS]
+    console.print(
+        make_table(
+            f"TIDE error types: dAP in AP points (TIDE's AP{t.settings.pos_threshold * 100:g} {t.ap * 100:.2f})",
+            ["error type", "dAP", "count"],
+            rows,
+        )
+    )
+    im = a.images
+    worst = im.worst(min(a.settings.worst_images, 10))
+    if worst.size:
+        console.print(
+            make_table(
+                "worst images (missed + false boxes)",
+                ["image id", "TP", "FP", "FN"],
+                [[int(im.image_ids[i]), int(im.tp[i]), int(im.fp[i]), int(im.fn[i])] for i in worst],
+            )
+        )
+
+
+def _iv(v) -> str:  # noqa: ANN001 - Interval
+    return "-" if v.low is None else f"[{v.low:.4f}, {v.high:.4f}]"
 
 
 def _count_cells(c) -> list:  # noqa: ANN001 - Counts

@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pointglip_data import __version__
 from pointglip_data.evaluate.settings import EvalSettings
 from pointglip_data.evaluate.summary import STAT_NAMES
+
+if TYPE_CHECKING:  # the records of --analyze, --bootstrap and the gates: imported only where they are made
+    from pointglip_data.evaluate.analysis import Analysis
+    from pointglip_data.evaluate.bootstrap import BootstrapResult
+    from pointglip_data.evaluate.gates import GateResult
+    from pointglip_data.evaluate.slices import SliceResult
 
 REPORT_FORMAT = "pointglip-eval-report"
 REPORT_VERSION = 1
@@ -144,6 +150,10 @@ class EvalReport:
     seconds: float  # wall time of the evaluation (not written to report.json, whose bytes depend only on inputs)
     best_f1: OperatingPoint | None = None
     provenance: dict[str, Any] | None = None
+    gates: tuple[GateResult, ...] = ()  # `--fail-under` gates checked on this report (report.json `gates`)
+    analysis: Analysis | None = None  # `--analyze`: TIDE error types, confusion matrix, per-image counts
+    bootstrap: BootstrapResult | None = None  # `--bootstrap`: percentile intervals over images
+    slices: tuple[SliceResult, ...] = ()  # `--slice-by`: the statistics per value of image fields
 
     @property
     def summary(self) -> dict[str, float]:
@@ -244,6 +254,16 @@ class EvalReport:
             "categories": [c.to_dict() for c in self.categories],
             "provenance": self.provenance,
         }
+        if self.gates:
+            out["gates"] = [g.to_dict() for g in self.gates]
+        if self.analysis is not None:
+            out["analysis"] = self.analysis.to_dict()
+        if self.slices:
+            out["slices"] = [x.to_dict() for x in self.slices]
+        if self.bootstrap is not None:
+            out["bootstrap"] = self.bootstrap.to_dict(
+                [c.id for c in self.categories], [c.name for c in self.categories]
+            )
         if curves:
             curves_khr = self.pr_curves()
             out["curves"] = {
@@ -285,6 +305,8 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
         f"| {name} | {label.replace('|', chr(92) + '|')} | {_num(v)} |"  # a bare | would split the table cell
         for name, label, v in zip(STAT_NAMES, stat_labels(s), report.stats)
     ]
+    if report.bootstrap is not None:
+        lines += bootstrap_markdown(report)
     c, b = report.counts, report.best_f1
     lines += [
         "",
@@ -325,6 +347,23 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
     if plots:
         lines += ["", "## Plots", ""]
         lines += [f"![{title}]({path})" for title, path in plots.items()]
+    if report.slices:
+        lines += [
+            "",
+            "## Slices (image fields)",
+            "",
+            "Each row: the statistics on the images with that value (ground truth and detections alike).",
+            "",
+            "| field | value | images | GT | dets | AP | AP50 | AP75 | AR100 |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        lines += [
+            f"| {x.field} | {x.value} | {x.num_images:,} | {x.num_ground_truth:,} | {x.num_detections:,} "
+            f"| {_num(x.stats[0])} | {_num(x.stats[1])} | {_num(x.stats[2])} | {_num(x.stats[8])} |"
+            for x in report.slices
+        ]
+    if report.analysis is not None:
+        lines += analysis_markdown(report.analysis)
     names = {r.id: r.name for r in report.categories}
     lines += [
         "",
@@ -345,6 +384,90 @@ def render_markdown(report: EvalReport, plots: dict[str, str] | None = None) -> 
     ]
     lines += _provenance_lines(report)
     return "\n".join(lines)
+
+
+def bootstrap_markdown(report: EvalReport) -> list[str]:
+    """report.md's `--bootstrap` section: the intervals of AP, AP50, AP75 and of each class's AP."""
+    bs = report.bootstrap
+    if bs is None:
+        return []
+    st = bs.settings
+    pct = f"{st.confidence * 100:g}%"
+    lines = [
+        "",
+        f"## Confidence intervals ({pct}, bootstrap over images)",
+        "",
+        f"{st.replicates:,} replicates drawing the {report.num_images:,} images with replacement (seed {st.seed});"
+        " percentile intervals.",
+        "",
+        f"| metric | value | {pct} interval |",
+        "|---|---:|---|",
+    ]
+    for name, iv in bs.metrics.items():
+        lines.append(f"| {name} | {_num(report.summary[name])} | {_interval(iv.low, iv.high)} |")
+    lines += ["", f"| class | AP | {pct} interval |", "|---|---:|---|"]
+    for c, iv in zip(report.categories, bs.classes):
+        lines.append(f"| {c.name} | {_num(c.ap)} | {_interval(iv.low, iv.high)} |")
+    return lines
+
+
+def _interval(low: float | None, high: float | None) -> str:
+    return "-" if low is None or high is None else f"[{low:.4f}, {high:.4f}]"
+
+
+def analysis_markdown(a: Analysis, *, max_matrix_classes: int = 20) -> list[str]:
+    """report.md's `--analyze` sections: TIDE's error types, the confusion matrix, the worst images."""
+    from pointglip_data.evaluate.tide import ERROR_NAMES, MAIN_ERRORS, SPECIAL_ERRORS  # only with --analyze
+
+    t, c = a.tide, a.confusion
+    lines = [
+        "",
+        "## Error analysis (TIDE)",
+        "",
+        f"TIDE's own AP at IoU {t.settings.pos_threshold:g}: {_num(t.ap)} (its matching and AP differ from COCO's in"
+        " small ways, docs/evaluate.md). dAP: the AP TIDE gains by fixing only that type of error (Bolya et al.,"
+        f" ECCV 2020; equal to tidecv). Background IoU {t.settings.background_threshold:g}, at most"
+        f" {t.settings.max_dets} detections per image.",
+        "",
+        "| error type | | dAP | count |",
+        "|---|---|---:|---:|",
+    ]
+    lines += [f"| {ERROR_NAMES[k]} | {k} | {t.main[k] * 100:.2f} | {t.counts[k]:,} |" for k in MAIN_ERRORS]
+    lines += [f"| {ERROR_NAMES[k]} | {k} | {t.special[k] * 100:.2f} | |" for k in SPECIAL_ERRORS]
+    lines += ["", "dAP in AP points (percent), as TIDE prints them."]
+    k = len(c.labels) - 1
+    lines += [
+        "",
+        f"## Confusion matrix (IoU >= {c.iou:g}, score >= {c.score_threshold:g})",
+        "",
+        "Rows: ground-truth class, columns: detected class; the last row holds false positives on no box of another"
+        " class, the last column boxes nothing matched.",
+        "",
+    ]
+    if k <= max_matrix_classes:
+        lines.append("| GT \\ detected | " + " | ".join(c.labels) + " |")
+        lines.append("|---|" + "---:|" * len(c.labels))
+        for name, row in zip(c.labels, c.counts.tolist()):
+            lines.append(f"| {name} | " + " | ".join(f"{v:,}" for v in row) + " |")
+    else:
+        off = [(int(c.counts[g, d]), g, d) for g in range(k) for d in range(k) if g != d and c.counts[g, d]]
+        off.sort(key=lambda x: (-x[0], x[1], x[2]))
+        lines += ["| ground truth | detected as | count |", "|---|---|---:|"]
+        lines += [f"| {c.labels[g]} | {c.labels[d]} | {n:,} |" for n, g, d in off[:20]]
+    worst = a.images.worst(a.settings.worst_images)
+    if worst.size:
+        im = a.images
+        lines += [
+            "",
+            f"## Worst images ({worst.size} by missed + false boxes, at the counts' operating point)",
+            "",
+            "| image id | TP | FP | FN |",
+            "|---:|---:|---:|---:|",
+        ]
+        lines += [
+            f"| {int(im.image_ids[i])} | {int(im.tp[i]):,} | {int(im.fp[i]):,} | {int(im.fn[i]):,} |" for i in worst
+        ]
+    return lines
 
 
 def _provenance_lines(report: EvalReport) -> list[str]:
