@@ -45,7 +45,7 @@ from pointglip_data.nuscenes.validate import REPAIRED_FIELDS, Problem
 if TYPE_CHECKING:
     import pyarrow as pa
 
-CACHE_FORMAT = 1  # bump when the layout of an entry changes
+CACHE_FORMAT = 2  # bump when the layout of an entry changes (2: columns and validated parts in two files)
 CACHE_DIR_ENV = "POINTGLIP_CACHE_DIR"
 NO_CACHE_ENV = "POINTGLIP_NO_CACHE"
 IN_PLACE_FOLDER = ".pointglip-cache"
