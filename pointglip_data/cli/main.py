@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "pointglip_data.cli.evaluate",
     "pointglip_data.cli.lift",
     "pointglip_data.cli.evaluate3d",
+    "pointglip_data.cli.track",
     "pointglip_data.cli.detector",
     "pointglip_data.cli.pose",
 )

@@ -82,3 +82,57 @@ class DetectionConfig:
 
 
 CVPR_2019 = DetectionConfig()
+
+
+# --- the tracking task (nuscenes/eval/tracking/configs/tracking_nips_2019.json) ---
+
+TRACKING_NAMES: tuple[str, ...] = ("bicycle", "bus", "car", "motorcycle", "pedestrian", "trailer", "truck")
+TRACKING_METRICS: tuple[str, ...] = (
+    "amota", "amotp", "recall", "motar", "gt", "mota", "motp", "mt", "ml", "faf", "tp", "fp", "fn", "ids", "frag",
+    "tid", "lgd",
+)  # fmt: skip
+SUMMED_TRACKING_METRICS: frozenset[str] = frozenset({"mt", "ml", "tp", "fp", "fn", "ids", "frag"})
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """The devkit's TrackingConfig with `tracking_nips_2019`'s values, serialised like it (the `cfg` of the summary)."""
+
+    tracking_names: tuple[str, ...] = TRACKING_NAMES
+    pretty_tracking_names: dict[str, str] = field(default_factory=lambda: {n: n.capitalize() for n in TRACKING_NAMES})
+    tracking_colors: dict[str, str] = field(
+        default_factory=lambda: {
+            "bicycle": "C9", "bus": "C2", "car": "C0", "motorcycle": "C6", "pedestrian": "C5", "trailer": "C3",
+            "truck": "C1",
+        }
+    )  # fmt: skip
+    class_range: dict[str, float] = field(
+        default_factory=lambda: {
+            "car": 50, "truck": 50, "bus": 50, "trailer": 50, "pedestrian": 40, "motorcycle": 40, "bicycle": 40,
+        }
+    )  # fmt: skip
+    dist_fcn: str = "center_distance"
+    dist_th_tp: float = 2.0
+    min_recall: float = 0.1
+    max_boxes_per_sample: int = 500
+    metric_worst: dict[str, float] = field(
+        default_factory=lambda: {
+            "amota": 0.0, "amotp": 2.0, "recall": 0.0, "motar": 0.0, "mota": 0.0, "motp": 2.0, "mt": 0.0,
+            "ml": -1.0, "faf": 500, "gt": -1, "tp": 0.0, "fp": -1.0, "fn": -1.0, "ids": -1.0, "frag": -1.0,
+            "tid": 20, "lgd": 20,
+        }
+    )  # fmt: skip
+    num_thresholds: int = 40
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        """Sorted, as the devkit's `TrackingConfig.class_names`: the order of metrics_summary's label_metrics."""
+        return tuple(sorted(self.class_range))
+
+    def serialize(self) -> dict:
+        d = asdict(self)
+        d["tracking_names"] = list(self.tracking_names)
+        return d
+
+
+NIPS_2019 = TrackingConfig()

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pointglip_data.evaluate3d.config import BIKE_RACK_FILTERED, DETECTION_NAMES, DetectionConfig
+from pointglip_data.evaluate3d.config import BIKE_RACK_FILTERED, DETECTION_NAMES, DetectionConfig, TrackingConfig
 from pointglip_data.evaluate3d.geometry import centres_in_boxes
 from pointglip_data.evaluate3d.groundtruth import GroundTruth
 
@@ -38,10 +38,11 @@ def filter_boxes(
     label: np.ndarray,
     num_pts: np.ndarray,
     gt: GroundTruth,
-    config: DetectionConfig,
+    config: DetectionConfig | TrackingConfig,
 ) -> tuple[np.ndarray, FilterCounts]:
-    """(N,) bool mask of the boxes the evaluation keeps, and the counts after each filter."""
-    max_dist = np.array([config.class_range[name] for name in DETECTION_NAMES], dtype=np.float64)
+    """(N,) bool mask of the boxes the evaluation keeps, and the counts after each filter (a class outside
+    `config.class_range` is dropped)."""
+    max_dist = np.array([config.class_range.get(name, 0.0) for name in DETECTION_NAMES], dtype=np.float64)
     dist_ok = ego_distance(translation, box_sample, gt.ego_translation) < max_dist[label]
     pts_ok = dist_ok & (num_pts != 0)
     keep = pts_ok.copy()

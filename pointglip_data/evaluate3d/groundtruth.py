@@ -8,7 +8,7 @@ bicycle racks (for bike-rack filtering).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,6 +39,7 @@ class GroundTruth:
     rack_translation: np.ndarray  # (R, 3)
     rack_size: np.ndarray  # (R, 3)
     rack_rotation: np.ndarray  # (R, 4)
+    instance: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # (M,) instance table row
 
     def __len__(self) -> int:
         return len(self.box_sample)
@@ -104,6 +105,7 @@ def load_ground_truth(reader: NuScenesReader, split: EvalSplit) -> GroundTruth:
         rack_translation=ann["translation"][racks],
         rack_size=ann["size"][racks],
         rack_rotation=ann["rotation"][racks],
+        instance=inst.rows(ann["instance_token"])[keep].astype(np.int64),
     )
 
 

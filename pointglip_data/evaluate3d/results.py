@@ -33,7 +33,7 @@ import math
 import operator
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +42,7 @@ import numpy as np
 import orjson
 
 from pointglip_data.errors import ResultsFormatError
-from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, CVPR_2019, DETECTION_NAMES
+from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, CVPR_2019, DETECTION_NAMES, TRACKING_NAMES
 from pointglip_data.evaluate3d.jsonsplit import split_object_entries
 from pointglip_data.io.jsonio import parse_json, read_bytes
 
@@ -58,6 +58,16 @@ BOX_FIELDS: tuple[str, ...] = (
     "detection_name",
     "detection_score",
     "attribute_name",
+)
+TRACK_BOX_FIELDS: tuple[str, ...] = (
+    "sample_token",
+    "translation",
+    "size",
+    "rotation",
+    "velocity",
+    "tracking_id",
+    "tracking_name",
+    "tracking_score",
 )
 UNIT_TOLERANCE = 1e-6  # |norm(q) - 1| allowed for a rotation quaternion
 _VECTORS = (("translation", 3), ("size", 3), ("rotation", 4), ("velocity", 2))
@@ -80,6 +90,9 @@ class DetectionResults:
     attribute: np.ndarray  # (N,) int64, index into ATTRIBUTE_NAMES, -1 for ""
     num_pts: np.ndarray  # (N,) int64, -1 unless an entry carries `num_pts` (the devkit reads it, and drops 0)
     open_vocabulary: dict[str, int]  # class name -> number of boxes under `open_vocabulary_results`
+    # tracking results only (`tracking=True`): (N,) int64 index into track_ids, and the distinct ids in file order
+    track: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    track_ids: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.score)
@@ -95,8 +108,11 @@ def load_results(
     *,
     sample_tokens: Sequence[str] | None = None,
     max_boxes_per_sample: int = CVPR_2019.max_boxes_per_sample,
+    tracking: bool = False,
 ) -> DetectionResults:
-    """Read and validate a results file; `sample_tokens` (the split's samples) enables the split checks."""
+    """Read and validate a results file; `sample_tokens` (the split's samples) enables the split checks.
+
+    `tracking=True` reads a tracking results file instead (boxes with tracking_id, tracking_name, tracking_score)."""
     p = Path(path)
     raw = read_bytes(p, error=ResultsFormatError, what="results file")
     split = split_object_entries(raw)
@@ -107,7 +123,7 @@ def load_results(
             top = _parse(top_text)
             if isinstance(top, dict) and top.get("results") == {}:
                 pieces = (b"{" + raw[a:b] + b"}" for a, b in spans)  # decoded (typed, or parsed) one by one
-                return _validate(top, pieces, str(p), sample_tokens, max_boxes_per_sample)
+                return _validate(top, pieces, str(p), sample_tokens, max_boxes_per_sample, tracking)
         except _Unparsable:
             pass
     try:
@@ -115,7 +131,9 @@ def load_results(
     except _Unparsable:
         parse_json(raw, p, error=ResultsFormatError)  # raises with the parser's one-line message
         raise  # pragma: no cover - parse_json raised
-    return validate_results(obj, str(p), sample_tokens=sample_tokens, max_boxes_per_sample=max_boxes_per_sample)
+    return validate_results(
+        obj, str(p), sample_tokens=sample_tokens, max_boxes_per_sample=max_boxes_per_sample, tracking=tracking
+    )
 
 
 class _Unparsable(Exception):
@@ -139,14 +157,20 @@ def validate_results(
     *,
     sample_tokens: Sequence[str] | None = None,
     max_boxes_per_sample: int = CVPR_2019.max_boxes_per_sample,
+    tracking: bool = False,
 ) -> DetectionResults:
     """Validate a parsed results object (what `json.load` gives); `source` names it in messages (a path)."""
     pieces = [obj["results"]] if isinstance(obj, dict) and "results" in obj else []
-    return _validate(obj, pieces, source, sample_tokens, max_boxes_per_sample)
+    return _validate(obj, pieces, source, sample_tokens, max_boxes_per_sample, tracking)
 
 
 def _validate(
-    obj: Any, pieces, source: str, sample_tokens: Sequence[str] | None, max_boxes_per_sample: int
+    obj: Any,
+    pieces,
+    source: str,
+    sample_tokens: Sequence[str] | None,
+    max_boxes_per_sample: int,
+    tracking: bool = False,
 ) -> DetectionResults:
     """`obj` the document (its `results` may be emptied), `pieces` an iterable of dicts holding `results`' entries."""
 
@@ -170,11 +194,11 @@ def _validate(
     counts_parts: list[np.ndarray] = []
     column_parts: list[dict[str, np.ndarray]] = []
     for piece in pieces:
-        typed = _typed_columns(piece, max_boxes_per_sample) if isinstance(piece, bytes) else None
+        typed = _typed_columns(piece, max_boxes_per_sample, tracking) if isinstance(piece, bytes) else None
         if typed is None:
             if isinstance(piece, bytes):
                 piece = _parse(piece)
-            typed = _parse_boxes(piece, "results", fail, max_boxes_per_sample, open_vocabulary=False)
+            typed = _parse_boxes(piece, "results", fail, max_boxes_per_sample, open_vocabulary=False, tracking=tracking)
         t, c, cols = typed
         tokens += t
         counts_parts.append(c)
@@ -184,12 +208,12 @@ def _validate(
         dup = next(t for t in tokens if t in seen or seen.add(t))
         fail(f"results[{dup!r}]: the sample token appears twice")
     if not column_parts:
-        _, _, empty = _parse_boxes({}, "results", fail, None, open_vocabulary=False)
+        _, _, empty = _parse_boxes({}, "results", fail, None, open_vocabulary=False, tracking=tracking)
         column_parts, counts_parts = [empty], [np.zeros(0, np.int64)]
     columns = {k: np.concatenate([cp[k] for cp in column_parts]) for k in column_parts[0]}
     counts = np.concatenate(counts_parts)
     open_vocab: dict[str, int] = {}
-    if EXTENSION_RESULTS in obj:
+    if EXTENSION_RESULTS in obj and not tracking:
         ext_tokens, _, ext = _parse_boxes(obj[EXTENSION_RESULTS], EXTENSION_RESULTS, fail, None, open_vocabulary=True)
         names, n = np.unique(np.asarray(ext["detection_name"], dtype=object).astype(str), return_counts=True)
         open_vocab = {str(a): int(b) for a, b in zip(names, n)}
@@ -199,21 +223,64 @@ def _validate(
                 fail(f"{EXTENSION_RESULTS}[{sorted(outside)[0]!r}]: sample token is not in the split")
     if sample_tokens is not None:
         _check_split(tokens, sample_tokens, fail)
+    box_sample = np.repeat(np.arange(len(tokens), dtype=np.int64), counts)
+    track, track_ids = np.zeros(0, dtype=np.int64), ()
+    if tracking:
+        track, track_ids = _check_tracks(columns["tracking_id"], box_sample, columns["label"], tokens, counts, fail)
     return DetectionResults(
         source=source,
         meta=dict(meta),
         sample_tokens=tuple(tokens),
-        box_sample=np.repeat(np.arange(len(tokens), dtype=np.int64), counts),
+        box_sample=box_sample,
         translation=columns["translation"],
         size=columns["size"],
         rotation=columns["rotation"],
         velocity=columns["velocity"],
-        score=columns["detection_score"],
+        score=columns["score"],
         label=columns["label"],
         attribute=columns["attribute"],
         num_pts=columns["num_pts"],
         open_vocabulary=open_vocab,
+        track=track,
+        track_ids=track_ids,
     )
+
+
+def _check_tracks(ids: np.ndarray, box_sample: np.ndarray, label: np.ndarray, tokens, counts, fail):
+    """(N,) track index of each box and the distinct tracking ids; fails on an id twice in one sample or in two
+    classes (the devkit would silently mix them: it averages a track's scores and interpolates it by id)."""
+    track_ids, track = np.unique(ids, return_inverse=True) if len(ids) else (np.zeros(0, dtype=object), ids)
+    track = np.asarray(track, dtype=np.int64).reshape(-1)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+
+    def entry(flat: int) -> str:
+        k = int(box_sample[flat])
+        return f"results[{tokens[k]!r}][{flat - starts[k]}]"
+
+    if len(track):
+        key = box_sample * len(track_ids) + track
+        order = np.argsort(key, kind="stable")
+        dup = np.flatnonzero(key[order][1:] == key[order][:-1])
+        if len(dup):
+            i = int(order[dup[0] + 1])
+            fail(f"{entry(i)}.tracking_id: {ids[i]!r} appears twice in this sample")
+        first_label = np.full(len(track_ids), -1, dtype=np.int64)
+        first_label[track[::-1]] = label[::-1]  # the label of each track's first box
+        bad = np.flatnonzero(first_label[track] != label)
+        if len(bad):
+            i = int(bad[0])
+            first = DETECTION_NAMES[int(first_label[track[i]])]
+            fail(
+                f"{entry(i)}.tracking_name: track {ids[i]!r} is {DETECTION_NAMES[int(label[i])]!r} here but "
+                f"{first!r} elsewhere; a track has one class"
+            )
+    # ids in order of first appearance
+    first_box = np.full(len(track_ids), len(track), dtype=np.int64)
+    np.minimum.at(first_box, track, np.arange(len(track)))
+    order = np.argsort(first_box, kind="stable")
+    remap = np.empty(len(order), dtype=np.int64)
+    remap[order] = np.arange(len(order))
+    return remap[track] if len(track) else track, tuple(str(t) for t in np.asarray(track_ids, dtype=object)[order])
 
 
 def _check_split(tokens: list[str], split: Sequence[str], fail) -> None:
@@ -246,17 +313,35 @@ class _Box(msgspec.Struct, gc=False):
     pointglip: dict[str, Any] | None = None
 
 
+class _TrackBox(msgspec.Struct, gc=False):
+    """One well-formed tracking box entry (the devkit's TrackingBox fields; others ignored)."""
+
+    sample_token: str
+    translation: tuple[float, float, float]
+    size: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    velocity: tuple[float, float]
+    tracking_id: str
+    tracking_name: str
+    tracking_score: float
+    num_pts: int = -1
+
+
 _TYPED = msgspec.json.Decoder(dict[str, list[_Box]])
+_TYPED_TRACK = msgspec.json.Decoder(dict[str, list[_TrackBox]])
+_TRACK_LABEL = {name: DETECTION_NAMES.index(name) for name in TRACKING_NAMES}
 _LABEL = {name: k for k, name in enumerate(DETECTION_NAMES)}
 _ATTRIBUTE = {name: k - 1 for k, name in enumerate(("", *ATTRIBUTE_NAMES))}
 
 
-def _typed_columns(text: bytes, max_boxes: int | None) -> tuple[list[str], np.ndarray, dict[str, np.ndarray]] | None:
+def _typed_columns(
+    text: bytes, max_boxes: int | None, tracking: bool = False
+) -> tuple[list[str], np.ndarray, dict[str, np.ndarray]] | None:
     """The fast path of `_parse_boxes` for a piece of `results` as JSON text: typed decoding straight into small
     structs (msgspec), then arrays. Returns None at the first thing that is not a valid entry; `_parse_boxes` then
     re-reads the piece and names the problem."""
     try:
-        results = _TYPED.decode(text)
+        results = (_TYPED_TRACK if tracking else _TYPED).decode(text)
     except (msgspec.ValidationError, msgspec.DecodeError):
         return None
     tokens = list(results)
@@ -273,13 +358,22 @@ def _typed_columns(text: bytes, max_boxes: int | None) -> tuple[list[str], np.nd
     for name, width in _VECTORS:
         flat = itertools.chain.from_iterable(map(operator.attrgetter(name), boxes))
         columns[name] = np.fromiter(flat, dtype=np.float64, count=n * width).reshape(n, width)
-    columns["detection_score"] = np.fromiter(map(operator.attrgetter("detection_score"), boxes), np.float64, count=n)
+    score_field = "tracking_score" if tracking else "detection_score"
+    columns["score"] = np.fromiter(map(operator.attrgetter(score_field), boxes), np.float64, count=n)
     finite = all(np.isfinite(columns[k]).all() for k in ("translation", "size", "rotation", "velocity"))
-    if not (finite and np.isfinite(columns["detection_score"]).all() and (columns["size"] > 0).all()):
+    if not (finite and np.isfinite(columns["score"]).all() and (columns["size"] > 0).all()):
         return None
     if (np.abs(np.linalg.norm(columns["rotation"], axis=1) - 1.0) > UNIT_TOLERANCE).any():
         return None
     try:
+        if tracking:
+            columns["label"] = np.fromiter(
+                map(_TRACK_LABEL.__getitem__, map(operator.attrgetter("tracking_name"), boxes)), np.int64, count=n
+            )
+            columns["attribute"] = np.full(n, -1, dtype=np.int64)
+            columns["tracking_id"] = np.asarray(list(map(operator.attrgetter("tracking_id"), boxes)), dtype=object)
+            columns["num_pts"] = np.fromiter(map(operator.attrgetter("num_pts"), boxes), np.int64, count=n)
+            return tokens, counts, columns
         columns["label"] = np.fromiter(
             map(_LABEL.__getitem__, map(operator.attrgetter("detection_name"), boxes)), np.int64, count=n
         )
@@ -293,7 +387,7 @@ def _typed_columns(text: bytes, max_boxes: int | None) -> tuple[list[str], np.nd
 
 
 def _parse_boxes(
-    results: Any, where: str, fail, max_boxes: int | None, *, open_vocabulary: bool
+    results: Any, where: str, fail, max_boxes: int | None, *, open_vocabulary: bool, tracking: bool = False
 ) -> tuple[list[str], np.ndarray, dict[str, np.ndarray]]:
     """Turn `{token: [box, ...]}` into column arrays, checking every rule; `fail(msg)` raises.
 
@@ -323,11 +417,16 @@ def _parse_boxes(
         flat = next(i for i, b in enumerate(boxes) if type(b) is not dict)
         fail(f"{entry(flat)}: expected an object, found {_kind(boxes[flat])}")
     values: dict[str, list] = {}
-    for name in BOX_FIELDS:
+    for name in TRACK_BOX_FIELDS if tracking else BOX_FIELDS:
         try:
             values[name] = list(map(operator.itemgetter(name), boxes))
         except KeyError:
             flat = next(i for i, b in enumerate(boxes) if name not in b)
+            if tracking and "detection_name" in boxes[flat]:
+                fail(
+                    f"{entry(flat)}: missing field '{name}'; this is a detection results file (detection_name, "
+                    "detection_score), not tracks: make tracks with `pointglip track` first"
+                )
             fail(f"{entry(flat)}: missing field '{name}'")
     # sample_token equals its key (the devkit matches a box against the GT of its own sample_token field)
     expected = list(itertools.chain.from_iterable(itertools.repeat(t, int(c)) for t, c in zip(tokens, counts)))
@@ -337,9 +436,8 @@ def _parse_boxes(
     columns: dict[str, np.ndarray] = {}
     for name, width in _VECTORS:
         columns[name] = _vectors(values[name], width, lambda i, msg, f=name: fail(f"{entry(i)}.{f}: {msg}"))
-    columns["detection_score"] = _vectors(
-        values["detection_score"], 0, lambda i, msg: fail(f"{entry(i)}.detection_score: {msg}")
-    )
+    score_field = "tracking_score" if tracking else "detection_score"
+    columns["score"] = _vectors(values[score_field], 0, lambda i, msg: fail(f"{entry(i)}.{score_field}: {msg}"))
     size = columns["size"]
     bad_size = np.flatnonzero(~(size > 0).all(axis=1))
     if len(bad_size):
@@ -350,7 +448,19 @@ def _parse_boxes(
     if len(bad_q):
         i = int(bad_q[0])
         fail(f"{entry(i)}.rotation: not a unit quaternion (norm {norm[i]:.9g}, tolerance {UNIT_TOLERANCE:g})")
-    names, attrs = values["detection_name"], values["attribute_name"]
+    if tracking:
+        names, ids = values["tracking_name"], values["tracking_id"]
+        for field_name, vals in (("tracking_name", names), ("tracking_id", ids)):
+            if set(map(type, vals)) - {str}:
+                i = next(i for i, v in enumerate(vals) if type(v) is not str)
+                fail(f"{entry(i)}.{field_name}: expected a string, found {_kind(vals[i])}")
+        columns["label"] = _lookup(names, TRACKING_NAMES, lambda i, v: fail(_unknown(entry(i), "tracking_name", v)))
+        columns["label"] = np.asarray([DETECTION_NAMES.index(t) for t in TRACKING_NAMES], dtype=np.int64)[
+            columns["label"]
+        ]
+        columns["attribute"] = np.full(n, -1, dtype=np.int64)
+        columns["tracking_id"] = np.asarray(ids, dtype=object)
+    names, attrs = values.get("detection_name", []), values.get("attribute_name", [])
     for field_name, vals in (("detection_name", names), ("attribute_name", attrs)):
         if set(map(type, vals)) - {str}:
             i = next(i for i, v in enumerate(vals) if type(v) is not str)
@@ -367,7 +477,7 @@ def _parse_boxes(
         columns["label"] = np.full(n, -1, dtype=np.int64)
         columns["attribute"] = np.full(n, -1, dtype=np.int64)
         columns["detection_name"] = np.asarray(names, dtype=object)
-    else:
+    elif not tracking:
         columns["label"] = _lookup(names, DETECTION_NAMES, lambda i, v: fail(_unknown(entry(i), "detection_name", v)))
         columns["attribute"] = (
             _lookup(attrs, ("", *ATTRIBUTE_NAMES), lambda i, v: fail(_unknown(entry(i), "attribute_name", v))) - 1
@@ -422,7 +532,9 @@ def _lookup(values: list[str], names: Sequence[str], fail) -> np.ndarray:
 
 
 def _unknown(where: str, field_name: str, value: str) -> str:
-    allowed = DETECTION_NAMES if field_name == "detection_name" else ("", *ATTRIBUTE_NAMES)
+    allowed = {"detection_name": DETECTION_NAMES, "tracking_name": TRACKING_NAMES}.get(
+        field_name, ("", *ATTRIBUTE_NAMES)
+    )
     return f"{where}.{field_name}: unknown name {value!r} (expected one of {', '.join(map(repr, allowed))})"
 
 
