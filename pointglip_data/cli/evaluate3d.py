@@ -23,10 +23,17 @@ ATE / ASE / AOE / AVE / AAE at 2 m, NDS).
   --out      a report folder: metrics_summary.json and metrics_details.json (the devkit's files and format),
              report.md, plots/pr_<class>.png, plots/tp_errors.png
 
+With --task tracking: score a nuScenes tracking results file (e.g. from `pointglip track`) the way the devkit's
+TrackingEval does (tracking_nips_2019): AMOTA, AMOTP, RECALL, MOTAR, GT, MOTA, MOTP, MT, ML, FAF, TP, FP, FN, IDS,
+FRAG, TID, LGD per class and overall; --out writes its metrics_summary.json / metrics_details.json, report.md and
+plots/amota.png.
+
 Bad input (a malformed results file, samples outside or missing from the split, an unknown split) stops with one
 line naming the file and entry, and writes nothing.
 Example: pointglip evaluate3d data -V v1.0-synth --results boxes3d.json --split synth_val --out report3d
+         pointglip evaluate3d data -V v1.0-synth --task tracking --results tracks.json --split synth_val
 """
+TASKS = ("detection", "tracking")
 
 
 def register(app: typer.Typer) -> None:
@@ -39,7 +46,13 @@ def evaluate3d_command(
     version: str | None = options.dataset_version(
         "Table folder inside the dataroot, e.g. v1.0-mini, v1.0-trainval, v1.0-synth (default: the only one there)."
     ),
-    results: Path = typer.Option(..., "--results", help="nuScenes detection results file.", show_default=False),
+    results: Path = typer.Option(
+        ...,
+        "--results",
+        help="nuScenes detection (or, with --task tracking, tracking) results file.",
+        show_default=False,
+    ),
+    task: str = typer.Option(TASKS[0], "--task", help="detection or tracking (the devkit's TrackingEval)."),
     split: str | None = typer.Option(
         None,
         "--split",
@@ -54,14 +67,20 @@ def evaluate3d_command(
     json_out: bool = options.json_out("Print metrics_summary.json (the devkit's format, NaN included) on stdout."),
     quiet: bool = options.quiet(),
 ) -> None:
+    from pointglip_data.errors import UsageError
     from pointglip_data.evaluate3d import evaluate3d
     from pointglip_data.evaluate3d.report import check_report_folder, dumps_devkit, write_report
 
+    if task not in TASKS:
+        raise UsageError(f"--task {task}: expected one of {', '.join(TASKS)}")
     version = resolve_version(dataroot, version)
     split = split or default_split(version)
     if out is not None:
         check_report_folder(out, overwrite=overwrite)  # before the work, not after it
     show = not (quiet or json_out) and sys.stderr.isatty()
+    if task == "tracking":
+        _tracking(dataroot, version, results, split, out, plots, overwrite, json_out, quiet, show)
+        return
     with progress_bar(show) as progress:
         task = progress.add_task("evaluate3d", total=2 if out is not None else 1)
         ev = evaluate3d(dataroot, version, results, split)
@@ -72,6 +91,36 @@ def evaluate3d_command(
         sys.stdout.write(dumps_devkit(ev.summary()) + "\n")
     elif not quiet:
         print_tables(ev, files.summary.parent if files else None)
+
+
+def _tracking(dataroot, version, results, split, out, plots, overwrite, json_out, quiet, show) -> None:  # noqa: ANN001
+    from pointglip_data.evaluate3d.config import TRACKING_METRICS
+    from pointglip_data.evaluate3d.report import dumps_devkit
+    from pointglip_data.evaluate3d.tracking import evaluate_tracking
+    from pointglip_data.evaluate3d.tracking_report import fmt, tracking_rows, write_tracking_report
+
+    with progress_bar(show) as progress:
+        task = progress.add_task("evaluate3d tracking", total=2 if out is not None else 1)
+        ev = evaluate_tracking(dataroot, version, results, split)
+        progress.update(task, advance=1, description="evaluate3d: writing report")
+        files = write_tracking_report(ev, out, plots=plots, overwrite=overwrite) if out is not None else None
+        progress.update(task, advance=1 if out is not None else 0, description="evaluate3d: done")
+    if json_out:
+        sys.stdout.write(dumps_devkit(ev.summary()) + "\n")
+        return
+    if quiet:
+        return
+    console = stdout()
+    if not console.is_terminal:
+        console.width = max(console.width, 160)
+    title = (
+        f"evaluate3d tracking: split {ev.split}, {ev.num_samples:,} samples, {ev.num_scenes:,} scenes "
+        f"({ev.eval_time:.2f} s); AMOTA {fmt('amota', ev.overall('amota'))}"
+    )
+    body = [[r[0], *[fmt(m, v) for m, v in zip(TRACKING_METRICS, r[1:])]] for r in tracking_rows(ev)]
+    console.print(make_table(title, ["class", *[m.upper() for m in TRACKING_METRICS]], body))
+    if files is not None:
+        console.print(f"report: {files.summary.parent}")
 
 
 def default_split(version: str) -> str:
