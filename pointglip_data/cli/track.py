@@ -20,6 +20,9 @@ TrackingEval score.
 \b
   --detections  a detection results file (e.g. from `pointglip lift`); boxes of the 7 tracking classes are tracked
   --split       track (and check) every sample of this split (default: the samples of the file)
+  --write-detections  also write a detection results file whose tracked boxes take their velocity (smoothed
+                centred differences along the track), score (blended with the track's mean) and, when moving,
+                heading from the track; `pointglip evaluate3d` scores it
 Example: pointglip track data -V v1.0-synth --detections boxes3d.json --split synth_val --out tracks.json
 """
 
@@ -38,6 +41,12 @@ def track_command(
     max_age: int = typer.Option(D.max_age, "--max-age", help="Keyframes a track survives without a detection."),
     min_hits: int = typer.Option(D.min_hits, "--min-hits", help="Detections a track needs before it is written."),
     min_score: float = typer.Option(D.min_score, "--min-score", help="Ignore detections below this score."),
+    write_detections: Path | None = typer.Option(
+        None,
+        "--write-detections",
+        help="Also write the detections refined by their tracks (velocity, score, heading) to this results file.",
+        show_default=False,
+    ),
     overwrite: bool = options.overwrite("Replace an existing --out file."),
     json_out: bool = options.json_out("Print the run summary as JSON on stdout."),
     quiet: bool = options.quiet(),
@@ -49,7 +58,16 @@ def track_command(
 
     version = resolve_version(dataroot, version)
     settings = dataclasses.replace(D, max_age=max_age, min_hits=min_hits, min_score=min_score)
-    run = track_dataset(dataroot, version, detections, out, split=split, settings=settings, overwrite=overwrite)
+    run = track_dataset(
+        dataroot,
+        version,
+        detections,
+        out,
+        split=split,
+        settings=settings,
+        overwrite=overwrite,
+        write_detections=write_detections,
+    )
     if json_out:
         typer.echo(json.dumps(dataclasses.asdict(run)))
     elif not quiet:

@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,6 +123,8 @@ def accumulate(cf: ClassFrames, threshold: float | None) -> Events:
 
 def _conflict_matches(cf, keep_p, pg, pp, pd, in_conflict, conflict_frames, nc_g, nc_p):
     """Matches of the frames with a conflict, by the accumulator's sequential rules, in time order."""
+    from scipy.optimize import linear_sum_assignment  # heavy import, needed only here
+
     # the latest non-conflict match of each object before a frame: sorted (object, frame) keys
     nc_obj = cf.g_obj[nc_g]
     nc_frame = cf.g_frame[nc_g]
@@ -148,23 +149,23 @@ def _conflict_matches(cf, keep_p, pg, pp, pd, in_conflict, conflict_frames, nc_g
         cols = np.arange(p_lo[k], p_hi[k])
         cols = cols[keep_p[cols]]
         dist = np.full((len(rows), len(cols)), np.nan)
-        col_of = {int(c): j for j, c in enumerate(cols)}
         sl = slice(c_lo[k], c_hi[k])
         ri = cpg[sl] - g_lo[k]
-        ci = np.array([col_of[int(c)] for c in cpp[sl]], dtype=np.int64)
+        ci = np.searchsorted(cols, cpp[sl])
         dist[ri, ci] = cpd[sl]
         oids = cf.g_obj[rows]
         hids = cf.p_hyp[cols]
+        cand = np.unique(ri)  # rows with a candidate: only they can match (in frame order)
         # m[o]: the latest match of each object of the frame before it
-        q = oids * big + f
+        q = oids[cand] * big + f
         pos = np.searchsorted(nc_key, q, side="left") - 1
         ok = pos >= 0
-        ok[ok] = nc_obj[pos[ok]] == oids[ok]
-        o_mask = np.zeros(len(rows), dtype=bool)
+        ok[ok] = nc_obj[pos[ok]] == oids[cand][ok]
         h_mask = np.zeros(len(cols), dtype=bool)
-        for i in range(len(rows)):
+        o_mask = np.zeros(len(rows), dtype=bool)
+        for t, i in enumerate(cand.tolist()):
             o = int(oids[i])
-            prev = (int(nc_frame[pos[i]]), int(nc_hyp[pos[i]])) if ok[i] else None
+            prev = (int(nc_frame[pos[t]]), int(nc_hyp[pos[t]])) if ok[t] else None
             c = latest.get(o)
             if c is not None and (prev is None or c[0] > prev[0]):
                 prev = c
@@ -183,14 +184,14 @@ def _conflict_matches(cf, keep_p, pg, pp, pd, in_conflict, conflict_frames, nc_g
                 latest[o] = (f, int(hids[j]))
         dist[o_mask, :] = np.nan
         dist[:, h_mask] = np.nan
-        if dist.size:
+        if np.isfinite(dist).any():
             rids, cids = linear_sum_assignment(_expensive(dist))
-            for i, j in zip(rids.tolist(), cids.tolist()):
-                if np.isfinite(dist[i, j]):
-                    out_g.append(int(rows[i]))
-                    out_p.append(int(cols[j]))
-                    out_d.append(float(dist[i, j]))
-                    latest[int(oids[i])] = (f, int(hids[j]))
+            fin = np.isfinite(dist[rids, cids])
+            for i, j in zip(rids[fin].tolist(), cids[fin].tolist()):
+                out_g.append(int(rows[i]))
+                out_p.append(int(cols[j]))
+                out_d.append(float(dist[i, j]))
+                latest[int(oids[i])] = (f, int(hids[j]))
     return (
         np.asarray(out_g, dtype=np.int64),
         np.asarray(out_p, dtype=np.int64),

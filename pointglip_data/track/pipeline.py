@@ -18,11 +18,12 @@ from typing import Any
 import numpy as np
 
 from pointglip_data.errors import OutputError
-from pointglip_data.evaluate3d.config import DETECTION_NAMES, TRACKING_NAMES
+from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, DETECTION_NAMES, TRACKING_NAMES
 from pointglip_data.evaluate3d.results import DetectionResults, load_results, validate_results
 from pointglip_data.evaluate3d.splits import resolve_split
 from pointglip_data.io.jsonio import write_json
 from pointglip_data.nuscenes.reader import NuScenesReader, open_dataset
+from pointglip_data.track.refine import DEFAULT_REFINE, RefineSettings, refine_arrays
 from pointglip_data.track.settings import DEFAULT_TRACK_SETTINGS, TrackSettings
 from pointglip_data.track.tracker import track_scene_arrays
 
@@ -38,6 +39,7 @@ class TrackRun:
     boxes: int  # boxes written (with a track)
     tracks: int
     track_seconds: float  # CPU-bound tracker time (association etc.), without reading and writing files
+    refined: str | None = None  # the track-refined detection results file, when asked for
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,6 +131,35 @@ def tracks_document(res: DetectionResults, track: np.ndarray, frames: SceneFrame
     return {"meta": dict(res.meta), "results": results}
 
 
+def refined_document(
+    res: DetectionResults, track: np.ndarray, frames: SceneFrames, settings: RefineSettings = DEFAULT_REFINE
+) -> dict[str, Any]:
+    """The detection results file with each tracked box's velocity, score and heading refined along its track
+    (`refine_arrays`); untracked boxes as they were. Extensions of the input (open-vocabulary boxes, per-box
+    `pointglip` objects) are not carried over."""
+    box_time = frames.time_of_sample[res.box_sample]
+    vel, score, rot = refine_arrays(track, box_time, res.translation, res.velocity, res.score, res.rotation, settings)
+    attrs = ("", *ATTRIBUTE_NAMES)
+    results: dict[str, list[dict[str, Any]]] = {tok: [] for tok in res.sample_tokens}
+    tr, sz = res.translation.tolist(), res.size.tolist()
+    vel_l, rot_l, score_l = vel.tolist(), rot.tolist(), score.tolist()
+    for i in range(len(res)):
+        token = res.sample_tokens[res.box_sample[i]]
+        results[token].append(
+            {
+                "sample_token": token,
+                "translation": tr[i],
+                "size": sz[i],
+                "rotation": rot_l[i],
+                "velocity": vel_l[i],
+                "detection_name": DETECTION_NAMES[res.label[i]],
+                "detection_score": score_l[i],
+                "attribute_name": attrs[res.attribute[i] + 1],
+            }
+        )
+    return {"meta": dict(res.meta), "results": results}
+
+
 def check_output(out: Path, overwrite: bool) -> None:
     """The output file must be new (or overwrite) and its folder writable; checked before any work."""
     if out.is_dir():
@@ -153,10 +184,15 @@ def track_dataset(
     split: str | None = None,
     settings: TrackSettings = DEFAULT_TRACK_SETTINGS,
     overwrite: bool = False,
+    write_detections: str | os.PathLike[str] | None = None,
+    refine: RefineSettings = DEFAULT_REFINE,
 ) -> TrackRun:
-    """Track the detections of a results file (every sample of `split`, or the file's samples) into `out`."""
+    """Track the detections of a results file (every sample of `split`, or the file's samples) into `out`; with
+    `write_detections`, also write the track-refined detection results file there."""
     out = Path(out)
     check_output(out, overwrite)
+    if write_detections is not None:
+        check_output(Path(write_detections), overwrite)
     reader = open_dataset(dataroot, version)
     tokens = resolve_split(reader, split).sample_tokens if split is not None else None
     res = load_results(Path(detections), sample_tokens=tokens)
@@ -164,6 +200,10 @@ def track_dataset(
     track, spent = track_results(res, frames, settings)
     doc = tracks_document(res, track, frames)
     validate_results(doc, str(out), sample_tokens=tokens, tracking=True)
+    if write_detections is not None:
+        refined = refined_document(res, track, frames, refine)
+        validate_results(refined, str(write_detections), sample_tokens=tokens)
+        write_json(write_detections, refined, indent=False)
     write_json(out, doc, indent=False)
     return TrackRun(
         output=str(out),
@@ -173,4 +213,5 @@ def track_dataset(
         boxes=int((track >= 0).sum()),
         tracks=len(np.unique(track[track >= 0])),
         track_seconds=spent,
+        refined=str(write_detections) if write_detections is not None else None,
     )

@@ -142,3 +142,33 @@ def test_candidate_pairs_equal_the_full_matrix(seed) -> None:
     ok = (d_lab[:, None] == t_lab[None]) & (full < gate[d_lab][:, None])
     assert sorted(zip(d.tolist(), t.tolist())) == sorted(zip(*map(list, np.nonzero(ok))))
     assert np.allclose(dist, full[d, t])
+
+
+def test_refine_gives_a_straight_track_its_velocity_heading_and_mean_score() -> None:
+    from pointglip_data.track.refine import refine_arrays
+
+    t = np.arange(5) * 0.5
+    centre = np.c_[3.0 * t, 4.0 * t, np.zeros(5)]  # 5 m/s along (0.6, 0.8)
+    track = np.r_[np.zeros(5, dtype=np.int64), -1]
+    centre = np.r_[centre, [[0.0, 0.0, 0.0]]]
+    times = np.r_[t, 0.0]
+    rot = np.tile([1.0, 0.0, 0.0, 0.0], (6, 1))
+    score = np.r_[0.2, 0.4, 0.6, 0.8, 1.0, 0.33]
+    vel, sc, r = refine_arrays(track, times, centre, np.zeros((6, 2)), score, rot)
+    assert np.allclose(vel[:5], [3.0, 4.0]) and (vel[5] == 0).all()
+    assert np.allclose(sc[:5], 0.6) and sc[5] == 0.33
+    yaw = 2 * np.arctan2(r[:5, 3], r[:5, 0])
+    assert np.allclose(yaw, np.arctan2(4, 3)) and (r[5] == [1, 0, 0, 0]).all()
+
+
+def test_write_detections_is_a_valid_detection_file(synth, tmp_path) -> None:
+    splits = json.loads((synth / "v1.0-synth" / "splits.json").read_text())
+    tokens = scene_samples(synth, "v1.0-synth", splits["synth_train"])
+    (tmp_path / "dets.json").write_text(json.dumps(gt_detections(synth, tokens)))
+    run = track_dataset(
+        synth, "v1.0-synth", tmp_path / "dets.json", tmp_path / "t.json", split="synth_train",
+        write_detections=tmp_path / "refined.json",
+    )  # fmt: skip
+    refined = load_results(tmp_path / "refined.json", sample_tokens=tokens)
+    assert run.refined and len(refined) == len(load_results(tmp_path / "dets.json"))
+    assert np.abs(refined.velocity).max() > 0  # the input's velocities were all zero
