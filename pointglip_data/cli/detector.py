@@ -33,7 +33,7 @@ Example: pointglip detect --checkpoint run/best.pt --images out/coco_val.json --
 
 DEMO_HELP = """Run the whole pipeline on a fresh synthetic dataset and print the evaluation table.
 
-synth -> convert (--scale 0.25) -> fewshot (10-shot, instances) -> train -> detect (and both baselines) -> evaluate -> report, in a few minutes on CPU. Everything stays in --out: data/, converted/, splits/, run/, dets.json, baselines/, report/, demo.json. --tiny runs a minimal version (about a minute), as CI does.
+synth -> convert (--scale 0.25) -> fewshot (10-shot, instances) -> train -> detect (and both baselines) -> evaluate -> report, in a few minutes on CPU. Then lift -> evaluate3d -> track -> evaluate3d --task tracking on the val boxes. Everything stays in --out: data/, converted/, splits/, run/, dets.json, baselines/, report/, boxes3d.json, report3d/, tracks.json, report_tracking/, demo.json. --tiny runs a minimal version (about a minute), as CI does.
 """
 
 
@@ -609,6 +609,10 @@ def demo_table(result):  # noqa: ANN001, ANN201
         from pointglip_data.cli.lift import demo_table3d
 
         lines += demo_table3d(result.scores3d)
+    if getattr(result, "tracking", None) is not None:
+        from pointglip_data.cli.track import demo_table_tracking
+
+        lines += demo_table_tracking(result.tracking)
     if result.short_run:
         lines.append(
             f"note: {cfg.train.epochs} epochs check the chain, they do not train a useful detector "

@@ -81,3 +81,17 @@ def track_command(
             ["tracker CPU ms / keyframe", f"{per_kf:.3f}"],
         ]
         stdout().print(make_table(f"track: {run.output}", ["", "value"], rows))
+
+
+def demo_table_tracking(scores) -> list:  # noqa: ANN001 - workflows.demo.ScoresTracking
+    """The demo's tracking result: the lifted val boxes tracked, AMOTA / AMOTP / MOTA / IDS, the report's path."""
+    head = make_table(
+        f"demo tracking: lifted val boxes tracked ({scores.boxes} boxes, {scores.tracks} tracks), nuScenes tracking metric",
+        ["AMOTA", "AMOTP", "MOTA", "IDS"],
+        [[_f(scores.amota), _f(scores.amotp), _f(scores.mota), "n/a" if scores.ids != scores.ids else int(scores.ids)]],
+    )
+    return [head, f"report_tracking: {scores.report}"]
+
+
+def _f(v: float) -> str:
+    return "n/a" if v != v else f"{v:.3f}"

@@ -1,11 +1,13 @@
 """The demo: every stage once, on a fresh synthetic dataset, ending with the scores of the detector and baselines.
 
 synth -> convert (reduced scale) -> fewshot (K-shot, instances) -> train -> detect (plus both baselines) ->
-evaluate -> report, then lift (the detector's val boxes to 3D) -> evaluate3d (the nuScenes detection metric). Each stage is the library function its command calls; the folders are those a user would make:
+evaluate -> report, then lift (the detector's val boxes to 3D) -> evaluate3d (the nuScenes detection metric) ->
+track (those boxes tracked over the keyframes) scored with the nuScenes tracking metric (evaluate3d --task tracking). Each stage is the library function its command calls; the folders are those a user would make:
 
     OUT/data/ (synth)  OUT/converted/ (convert)  OUT/splits/ (fewshot)  OUT/run/ (train)
     OUT/dets.json, OUT/baselines/*.json (detect)  OUT/report/ (evaluate: report.json, report.md, plots)
     OUT/boxes3d.json (lift)  OUT/report3d/ (evaluate3d: metrics_summary.json, metrics_details.json, report.md)
+    OUT/tracks.json (track)  OUT/report_tracking/ (evaluate3d --task tracking: metrics_summary.json, ...)
     OUT/demo.json (settings, per-stage seconds, the scores of the detector and the baselines)
 
 `run_demo` returns a `DemoResult` (data, no rendering); `pointglip demo` prints it as tables.
@@ -25,9 +27,9 @@ from pointglip_data.detector.config import ModelConfig, TrainConfig, to_dict
 from pointglip_data.errors import OutputError, UsageError
 from pointglip_data.io.jsonio import write_json
 
-STAGES = ("synth", "convert", "fewshot", "train", "detect", "evaluate", "lift", "evaluate3d")
-STAGE_FOLDERS = ("data", "converted", "splits", "run", "baselines", "report", "report3d")
-STAGE_FILES = ("dets.json", "boxes3d.json", "demo.json")
+STAGES = ("synth", "convert", "fewshot", "train", "detect", "evaluate", "lift", "evaluate3d", "track")
+STAGE_FOLDERS = ("data", "converted", "splits", "run", "baselines", "report", "report3d", "report_tracking")
+STAGE_FILES = ("dets.json", "boxes3d.json", "tracks.json", "demo.json")
 MODELS = ("detector", "depth-blob", "random-boxes")
 
 SHORT_RUN_EPOCHS = 5  # below this the scores say nothing about the detector, only that the chain works
@@ -138,6 +140,30 @@ class Scores3D:
 
 
 @dataclass(frozen=True)
+class ScoresTracking:
+    """The lifted val boxes tracked (`track`) and scored with the nuScenes tracking metric."""
+
+    amota: float
+    amotp: float
+    mota: float
+    ids: float
+    boxes: int  # tracked boxes written
+    tracks: int
+    report: Path  # metrics_summary.json
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "AMOTA": self.amota,
+            "AMOTP": self.amotp,
+            "MOTA": self.mota,
+            "IDS": self.ids,
+            "boxes": self.boxes,
+            "tracks": self.tracks,
+            "report": str(self.report),
+        }
+
+
+@dataclass(frozen=True)
 class DemoResult:
     """What the demo produced; `to_dict()` is demo.json."""
 
@@ -154,6 +180,7 @@ class DemoResult:
     per_class: tuple[ClassScores, ...]
     report: Path
     scores3d: Scores3D | None = None
+    tracking: ScoresTracking | None = None
 
     @property
     def short_run(self) -> bool:
@@ -181,6 +208,7 @@ class DemoResult:
                 {"name": c.name, "gt": c.gt, "AP": c.ap, "AP50": c.ap50, "AP75": c.ap75} for c in self.per_class
             ],
             "scores3d": self.scores3d.to_dict() if self.scores3d is not None else None,
+            "tracking": self.tracking.to_dict() if self.tracking is not None else None,
         }
 
 
@@ -207,9 +235,12 @@ def run_demo(
     from pointglip_data.evaluate.writer import write_report
     from pointglip_data.evaluate3d import evaluate3d
     from pointglip_data.evaluate3d.report import write_report as write_report3d
+    from pointglip_data.evaluate3d.tracking import evaluate_tracking
+    from pointglip_data.evaluate3d.tracking_report import write_tracking_report
     from pointglip_data.fewshot import FewshotConfig, make_splits, write_splits
     from pointglip_data.lift import lift_dataset
     from pointglip_data.synth import SynthConfig, generate
+    from pointglip_data.track import track_dataset
 
     say = on_stage or (lambda _name: None)
     out = Path(out)
@@ -312,6 +343,23 @@ def run_demo(
     )
     done("evaluate3d")
 
+    stage("track")
+    tracked = track_dataset(
+        out / "data", synth_cfg.version, out / "boxes3d.json", out / "tracks.json", split="synth_val"
+    )
+    ev_trk = evaluate_tracking(out / "data", synth_cfg.version, out / "tracks.json", "synth_val")
+    files_trk = write_tracking_report(ev_trk, out / "report_tracking", plots=False)
+    scores_trk = ScoresTracking(
+        amota=ev_trk.overall("amota"),
+        amotp=ev_trk.overall("amotp"),
+        mota=ev_trk.overall("mota"),
+        ids=ev_trk.overall("ids"),
+        boxes=tracked.boxes,
+        tracks=tracked.tracks,
+        report=files_trk.summary,
+    )
+    done("track")
+
     result = DemoResult(
         config=cfg,
         out=out,
@@ -330,6 +378,7 @@ def run_demo(
         ),
         report=Path(files.json),
         scores3d=scores3d,
+        tracking=scores_trk,
     )
     write_json(out / "demo.json", result.to_dict())
     return result

@@ -16,7 +16,7 @@ def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path, ci_repor
     res = cli("demo", "--tiny", "--out", out)
     assert res.code == 0, res.err
     ci_report("pointglip demo --tiny: evaluation (the report files stay in the output folder)", res.out)
-    for stage in ("synth", "convert", "fewshot", "train", "detect", "evaluate", "lift", "evaluate3d"):
+    for stage in ("synth", "convert", "fewshot", "train", "detect", "evaluate", "lift", "evaluate3d", "track"):
         assert f"demo: {stage}" in res.err
     for model in ("detector", "depth-blob", "random-boxes"):
         assert model in res.out
@@ -44,3 +44,8 @@ def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path, ci_repor
     assert (out / "converted" / "coco_val.json").is_file()
     again = cli("demo", "--tiny", "--out", out)
     assert again.code == 5 and "pass --overwrite" in again.err
+    # Tracking: the lifted boxes tracked and scored with the nuScenes tracking metric.
+    assert "demo tracking" in res.out and "AMOTA" in res.out and "report_tracking:" in res.out
+    tracking = json.loads((out / "report_tracking" / "metrics_summary.json").read_text())
+    validate(tracking, "tracking_metrics_summary")
+    assert summary["tracking"]["tracks"] > 0 and (out / "tracks.json").is_file()

@@ -172,3 +172,20 @@ def test_write_detections_is_a_valid_detection_file(synth, tmp_path) -> None:
     refined = load_results(tmp_path / "refined.json", sample_tokens=tokens)
     assert run.refined and len(refined) == len(load_results(tmp_path / "dets.json"))
     assert np.abs(refined.velocity).max() > 0  # the input's velocities were all zero
+
+
+def test_max_age_and_min_hits() -> None:
+    # one parked car seen at frames 0, 1, then missed for k frames, seen again at the end
+    def run(gap: int, **kw):
+        frames = [0, 1, 2 + gap]
+        times = np.arange(3 + gap) * 0.5
+        centre = np.array([[5.0, 5.0, 0.0]] * 3)
+        return track_scene_arrays(
+            np.array(frames), times, centre, np.zeros((3, 2)), np.zeros(3, dtype=int), np.ones(3),
+            TrackSettings(**kw),
+        ).track  # fmt: skip
+
+    assert len(set(run(3).tolist())) == 1  # 3 missed keyframes: max_age 3 bridges them
+    assert len(set(run(4).tolist())) == 2  # 4: the track died, a new one starts
+    assert run(0, min_hits=2).tolist() == [-1, 0, 0]  # the first box waits for its second hit
+    assert len(set(run(2, max_age=1).tolist())) == 2
