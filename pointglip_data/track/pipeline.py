@@ -102,8 +102,11 @@ def track_results(
     return out, spent
 
 
-def tracks_document(res: DetectionResults, track: np.ndarray, frames: SceneFrames) -> dict[str, Any]:
-    """The tracking results file: meta, and per sample its boxes that have a track."""
+def tracks_document(
+    res: DetectionResults, track: np.ndarray, frames: SceneFrames, settings: TrackSettings = DEFAULT_TRACK_SETTINGS
+) -> dict[str, Any]:
+    """The tracking results file: meta, per sample its boxes that have a track, and (top-level extension
+    `pointglip`, which the devkit ignores) the tracker's settings."""
     keep = np.flatnonzero(track >= 0)
     box_scene = frames.scene_of_sample[res.box_sample[keep]]
     # ids: "<scene name>-<n>", n counting the scene's tracks from 0 in order of first appearance
@@ -128,7 +131,7 @@ def tracks_document(res: DetectionResults, track: np.ndarray, frames: SceneFrame
                 "tracking_score": score[i],
             }
         )
-    return {"meta": dict(res.meta), "results": results}
+    return {"meta": dict(res.meta), "results": results, "pointglip": {"track_settings": settings.to_dict()}}
 
 
 def refined_document(
@@ -198,7 +201,7 @@ def track_dataset(
     res = load_results(Path(detections), sample_tokens=tokens)
     frames = scene_frames(reader, res.sample_tokens)
     track, spent = track_results(res, frames, settings)
-    doc = tracks_document(res, track, frames)
+    doc = tracks_document(res, track, frames, settings)
     validate_results(doc, str(out), sample_tokens=tokens, tracking=True)
     if write_detections is not None:
         refined = refined_document(res, track, frames, refine)

@@ -53,7 +53,8 @@ class TrackSettings:
         if self.min_hits < 1:
             raise UsageError(f"min_hits must be >= 1, not {self.min_hits}")
 
-    def serialize(self) -> dict:
+    def to_dict(self) -> dict:
+        """The settings as recorded in tracks.json (`pointglip.track_settings`)."""
         return asdict(self)
 
 
