@@ -1,6 +1,11 @@
 """Before / after table for track-refined detections, and the tracker's AMOTA, on a synthetic dataset.
 
-    .venv/bin/python tools/experiments_track.py --work /tmp/trk-exp [--scenes 9] [--seed 7]
+    .venv/bin/python tools/experiments_track.py --work /tmp/trk-exp [--scenes 9] [--seed 7] [--velocity zero|noise]
+    .venv/bin/python tools/experiments_track.py --work /tmp/trk-oracle --oracle-lift
+
+--oracle-lift: instead of simulated detections, the oracle lift of tools/experiments_lift.py (convert's ground-truth
+2D boxes of val lifted with the keyframes' lidar) on a 2-scene x 10-keyframe synthetic dataset with sweeps, split
+synth_val.
 
 Makes a synthetic dataroot (`pointglip synth`: moving and parked actors, consistent instance tokens), simulated
 detections of a split (tests/evaluate3d/evaluate3d_predictions.py "perturbed": ground-truth boxes moved, resized,
@@ -20,6 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "evaluate3d"))
+sys.path.insert(0, str(ROOT / "tools"))
 import numpy as np  # noqa: E402
 from evaluate3d_predictions import META, scene_samples  # noqa: E402
 from tracking_predictions import gt_tracks  # noqa: E402
@@ -78,7 +84,11 @@ def main() -> None:
         "--velocity", choices=("zero", "noise"), default="zero",
         help="detections' velocity: zero (a lift without motion estimate) or the generator's N(0, 2 m/s) noise",
     )  # fmt: skip
+    ap.add_argument("--oracle-lift", action="store_true", help="track the oracle lift's boxes (see above)")
     args = ap.parse_args()
+    if args.oracle_lift:
+        oracle_lift(args.work)
+        return
     root = args.work / "synth"
     if not (root / "v1.0-synth").is_dir():
         cfg = SynthConfig(
@@ -94,10 +104,35 @@ def main() -> None:
         root, version, dets, args.work / "tracks.json", split=split, overwrite=True,
         write_detections=args.work / "refined.json",
     )  # fmt: skip
-    trk = evaluate_tracking(root, version, args.work / "tracks.json", split)
     print(
         f"{len(tokens)} keyframes of {split}, {run.detections} detections, {run.tracks} tracks, velocity {args.velocity}"
     )
+    report(root, version, split, dets, args.work)
+
+
+def oracle_lift(work: Path) -> None:
+    from experiments_lift import oracle_detections  # noqa: PLC0415
+
+    from pointglip_data.convert import ConvertConfig, convert_dataset  # noqa: PLC0415
+    from pointglip_data.lift import lift_dataset  # noqa: PLC0415
+
+    data, conv, version = work / "data", work / "conv", "v1.0-synth"
+    if not (data / version).is_dir():
+        generate(SynthConfig(scenes=2, samples_per_scene=10, camera_images=False), data)
+    if not (conv / "manifest.json").exists():
+        convert_dataset(data, version, conv, ConvertConfig(scale=0.25, classes="detection"))
+    dets = oracle_detections(conv / "coco_val.json", work / "oracle_dets.json")
+    lift_dataset(data, version, conv, dets, work / "boxes3d.json", split="val", overwrite=True)
+    run = track_dataset(
+        data, version, work / "boxes3d.json", work / "tracks.json", split="synth_val", overwrite=True,
+        write_detections=work / "refined.json",
+    )  # fmt: skip
+    print(f"oracle lift, synth_val: {run.samples} keyframes, {run.detections} boxes, {run.tracks} tracks")
+    report(data, version, "synth_val", work / "boxes3d.json", work)
+
+
+def report(root: Path, version: str, split: str, dets: Path, work: Path) -> None:
+    trk = evaluate_tracking(root, version, work / "tracks.json", split)
     print(
         f"tracking: AMOTA {trk.overall('amota'):.3f}, AMOTP {trk.overall('amotp'):.3f}, "
         f"IDS {trk.overall('ids'):.0f}, MOTA {trk.overall('mota'):.3f}"
@@ -105,7 +140,7 @@ def main() -> None:
     print()
     print("| detections | mAP | NDS | mATE | mAOE | mAVE |")
     print("|---|---|---|---|---|---|")
-    for name, path in (("as detected", dets), ("track-refined", args.work / "refined.json")):
+    for name, path in (("as detected", dets), ("track-refined", work / "refined.json")):
         m = evaluate3d(root, version, path, split).metrics
         e = m.tp_errors
         print(
