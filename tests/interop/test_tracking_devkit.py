@@ -83,6 +83,8 @@ def test_perturbed_tracks_match_devkit(synth_root, tmp_path) -> None:
     files = []
     for i, split in enumerate(["synth_train", "synth_val", "synth_train", "synth_val"]):
         doc = make_tracks(synth_root, "v1.0-synth", scene_samples(synth_root, "v1.0-synth", splits[split]), i)
+        if i == 3:  # a class with ground truth but no prediction: the devkit's worst values
+            doc["results"] = {t: [b for b in bs if b["tracking_name"] != "car"] for t, bs in doc["results"].items()}
         path = tmp_path / f"tracks_{i}.json"
         path.write_text(json.dumps(doc))
         files.append((path, split))
@@ -91,6 +93,7 @@ def test_perturbed_tracks_match_devkit(synth_root, tmp_path) -> None:
     total = {m: sum(e.overall(m) for e in evs) for m in ("ids", "frag", "fp", "fn")}
     assert all(v > 0 for v in total.values()), total
     assert 0.3 < evs[0].overall("amota") < 0.98
+    assert evs[3].label_metrics["gt"]["car"] > 0 and evs[3].label_metrics["amota"]["car"] == 0.0
 
 
 def test_our_tracker_output_loads_and_matches_devkit(synth_root, tmp_path) -> None:
