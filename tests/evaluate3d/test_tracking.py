@@ -185,3 +185,13 @@ def test_bad_tracks_exit_9_with_one_line(data, tmp_path, capsys, mutate, message
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err, err
     assert not out.exists()
+
+
+def test_no_tracks_at_all_scores_the_worst(data, tmp_path) -> None:
+    root, _, doc, _ = data
+    empty = {"meta": doc["meta"], "results": {t: [] for t in doc["results"]}}
+    path = tmp_path / "empty.json"
+    path.write_text(json.dumps(empty))
+    ev = evaluate_tracking(root, "v1.0-synth", path, "synth_train")
+    assert ev.overall("amota") == 0.0 and ev.overall("amotp") == 2.0
+    assert ev.overall("fn") == sum(v for v in ev.label_metrics["gt"].values() if v == v)
