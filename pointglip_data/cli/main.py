@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "pointglip_data.cli.evaluate3d",
     "pointglip_data.cli.detector",
     "pointglip_data.cli.pose",
+    "pointglip_data.cli.importers",
 )
 
 

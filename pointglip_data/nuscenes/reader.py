@@ -18,9 +18,9 @@ import numpy as np
 from pointglip_data.errors import DatasetFormatError, PointglipWarning
 from pointglip_data.geometry.transforms import apply_transform
 from pointglip_data.io.gc import gc_paused
+from pointglip_data.nuscenes.cameras import rig_cameras
 from pointglip_data.nuscenes.pcd import load_pcd_bin
 from pointglip_data.nuscenes.records import (
-    CAMERAS,
     LIDAR,
     Annotations,
     Calibration,
@@ -162,6 +162,15 @@ class NuScenesReader:
         ]
 
     @functools.cached_property
+    def cameras(self) -> tuple[str, ...]:
+        """The dataroot's camera channels: nuScenes' six in their order, or another rig's in sensor table order."""
+        sensor = self.tables["sensor"]
+        return rig_cameras(
+            [sensor.text("channel", i) for i in range(len(sensor))],
+            [sensor.text("modality", i) for i in range(len(sensor))],
+        )
+
+    @functools.cached_property
     def category_names(self) -> list[str]:
         c = self.tables["category"]
         return [c.text("name", i) for i in range(len(c))]
@@ -238,14 +247,16 @@ class NuScenesReader:
             num_radar_pts=ann["num_radar_pts"][rows].copy(),
         )
 
-    def keyframe(self, sample_token: str) -> Keyframe:
-        """Everything a converter needs about one keyframe; DatasetFormatError if LIDAR_TOP or a camera is absent."""
+    def keyframe(self, sample_token: str, cameras: tuple[str, ...] | None = None) -> Keyframe:
+        """Everything a converter needs about one keyframe, with `cameras` (default: the dataroot's `cameras`);
+        DatasetFormatError if LIDAR_TOP or one of those cameras is absent."""
+        cameras = self.cameras if cameras is None else cameras
         s = self.tables["sample"]
         row = s.row(sample_token)
         channels = self.keyframe_channels(sample_token)
         if LIDAR not in channels:
             raise DatasetFormatError(f"{s.path}: sample {sample_token} has no {LIDAR} keyframe in sample_data")
-        missing = [c for c in CAMERAS if c not in channels]
+        missing = [c for c in cameras if c not in channels]
         if missing:
             raise DatasetFormatError(
                 f"{s.path}: sample {sample_token} has no keyframe sample_data for {', '.join(missing)}"
@@ -258,13 +269,15 @@ class NuScenesReader:
             scene_name=self.tables["scene"].text("name", scene_row),
             dataroot=self.dataroot,
             lidar=self.sensor_data(channels[LIDAR]),
-            cameras={c: self.sensor_data(channels[c]) for c in CAMERAS},
+            cameras={c: self.sensor_data(channels[c]) for c in cameras},
             annotations=self.annotations(sample_token),
         )
 
-    def keyframes(self, sample_tokens: list[str] | None = None) -> Iterator[Keyframe]:
+    def keyframes(
+        self, sample_tokens: list[str] | None = None, cameras: tuple[str, ...] | None = None
+    ) -> Iterator[Keyframe]:
         for token in self.sample_tokens if sample_tokens is None else sample_tokens:
-            yield self.keyframe(token)
+            yield self.keyframe(token, cameras)
 
     # ------------------------------------------------------------------ point clouds
     def load_lidar(self, data: SensorData) -> np.ndarray:

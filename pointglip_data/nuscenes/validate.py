@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from pointglip_data.errors import DatasetFormatError
+from pointglip_data.nuscenes.cameras import rig_cameras
 from pointglip_data.nuscenes.pcd import load_pcd_bin
-from pointglip_data.nuscenes.records import CAMERAS, LIDAR
+from pointglip_data.nuscenes.records import LIDAR
 from pointglip_data.nuscenes.tables import TABLES, Table
 
 QUAT_EXACT_TOL = 1e-6  # real nuScenes quaternions are unit to ~1e-9: silently accepted
@@ -189,14 +190,19 @@ def _check_camera_sizes(tables: dict[str, Table]) -> list[Problem]:
 
 
 def check_keyframe_sensors(tables: dict[str, Table]) -> list[Problem]:
-    """Every sample needs a keyframe sample_data for LIDAR_TOP and each of the six cameras (convert stops on a
-    sample without them; `open_dataset` leaves this to the keyframe, so `convert --keep-going` can skip it)."""
-    sd, sample = tables["sample_data"], tables["sample"]
+    """Every sample needs a keyframe sample_data for LIDAR_TOP and each camera of the rig (the six nuScenes ones
+    on nuScenes data; see `cameras.rig_cameras`): convert stops on a sample without them; `open_dataset` leaves this
+    to the keyframe, so `convert --keep-going` can skip it."""
+    sd, sample, sensor = tables["sample_data"], tables["sample"], tables["sensor"]
+    cameras = rig_cameras(
+        [sensor.text("channel", i) for i in range(len(sensor))],
+        [sensor.text("modality", i) for i in range(len(sensor))],
+    )
     channel, _ = _sample_data_channels(tables)
     sample_rows = sample.rows(sd["sample_token"])
     key = sd["is_key_frame"].astype(bool) & (sample_rows >= 0)
     problems: list[Problem] = []
-    for ch in (LIDAR, *CAMERAS):
+    for ch in (LIDAR, *cameras):
         has = np.zeros(len(sample), dtype=bool)
         has[sample_rows[key & (channel == ch.encode())]] = True
         where = "keyframe in sample_data" if ch == LIDAR else "keyframe sample_data"

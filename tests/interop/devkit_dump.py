@@ -59,7 +59,9 @@ def main() -> None:
         path, boxes, _ = nusc.get_sample_data(lidar_token)  # boxes in the lidar frame
         pc = LidarPointCloud.from_file(path)
         entry["points_in_box"] = {b.token: int(points_in_box(b, pc.points[:3]).sum()) for b in boxes}
-        for cam in CAMERAS:
+        # the six nuScenes cameras, or every camera of another rig (an `pointglip import` dataroot)
+        cams = [c for c in sample["data"] if nusc.get("sample_data", sample["data"][c])["sensor_modality"] == "camera"]
+        for cam in CAMERAS if set(CAMERAS) <= set(cams) else cams:
             if cam not in sample["data"]:
                 continue
             arrays[f"T_{s_i}_{cam}"] = lidar_to_camera(nusc, lidar_token, sample["data"][cam])
