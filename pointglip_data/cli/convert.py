@@ -105,6 +105,11 @@ def convert(
         False, "--camera-images", help="Also write the camera images at the output resolution."
     ),
     seed: int = options.seed("Seed of the --max-points subsampling."),
+    cameras: str = typer.Option(
+        ConvertConfig().cameras,
+        "--cameras",
+        help="Comma-separated camera channels to convert (default: the dataroot's cameras; nuScenes: the six).",
+    ),
     workers: int = options.workers(
         "Keyframes converted in parallel processes (with 1, where it may use two cores, the process writes each "
         "keyframe's files in a second thread while it computes the next).",
@@ -123,7 +128,7 @@ def convert(
         min_depth=min_depth, max_points=max_points, sweeps=sweeps, interp_points=interp_points, max_gap=max_gap,
         rings=rings, splat=splat, size_x=size_x, size_y=size_y, image_mode=image_mode, scale=scale, format=format,
         box_mode=box_mode, min_visibility=min_visibility, min_points=min_points, classes=classes, max_boxes=max_boxes,
-        camera_images=camera_images, seed=seed, renderings=renderings,
+        camera_images=camera_images, seed=seed, renderings=renderings, cameras=cameras,
     )  # fmt: skip
     splits = [s.strip() for s in split.split(",") if s.strip()] if split else None
     version = resolve_version(dataroot, version, old_version)

@@ -43,6 +43,7 @@ class ConvertConfig:
     max_boxes: int = 0  # rows of the padded box tensors (0 = the largest count in the dataset)
     camera_images: bool = False  # also write the camera RGB, resized to the output resolution
     seed: int = 0  # for the --max-points subsampling
+    cameras: str = ""  # comma-separated camera channels to convert; "" = the dataroot's rig (nuScenes: the six)
 
     def validate(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -82,7 +83,19 @@ class ConvertConfig:
         need(self.max_boxes >= 0, f"--max-boxes must be >= 0, got {self.max_boxes}")
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The settings as the manifest records them; `cameras` only when chosen (so manifests made before the
+        option existed, and every nuScenes one without it, stay byte-identical)."""
+        d = asdict(self)
+        if not self.cameras:
+            del d["cameras"]
+        return d
+
+    @property
+    def camera_list(self) -> tuple[str, ...] | None:
+        """The chosen cameras in order, or None for the dataroot's own set."""
+        if not self.cameras:
+            return None
+        return tuple(c.strip() for c in self.cameras.split(",") if c.strip())
 
     @property
     def writes_png(self) -> bool:

@@ -46,7 +46,7 @@ from pointglip_data.geometry.transforms import (
     invert_transform,
     make_transform,
 )
-from pointglip_data.nuscenes.records import CAMERAS, Keyframe, SensorData
+from pointglip_data.nuscenes.records import Keyframe, SensorData
 
 UV_STEP = 1.0 / 32.0  # projected points are kept on a 1/32 px grid and depths on 1/256 m, so the sparse format
 DEPTH_STEP = 1.0 / 256.0  # (uint16) is lossless and renders exactly the maps the PNG path writes
@@ -302,8 +302,9 @@ def process_keyframe(
     ann = keyframe.annotations
     cls = np.array([classes.class_index(c) for c in ann.category_names], dtype=np.int64)
     converted = np.flatnonzero(cls >= 0)
-    chain = SensorChain(keyframe.lidar, [keyframe.cameras[cam] for cam in CAMERAS])
-    rendered = [_render_view(cam, keyframe.cameras[cam], plan, weights, chain, config, buffers) for cam in CAMERAS]
+    cameras = tuple(keyframe.cameras)  # the rig's cameras in order (nuScenes: CAMERAS)
+    chain = SensorChain(keyframe.lidar, [keyframe.cameras[cam] for cam in cameras])
+    rendered = [_render_view(cam, keyframe.cameras[cam], plan, weights, chain, config, buffers) for cam in cameras]
     views = [view for view, _, _ in rendered]
     boxes, images = _box_geometry(
         ann.translation[converted], ann.size[converted], ann.rotation[converted], chain.T_src_from_global,
@@ -317,7 +318,7 @@ def process_keyframe(
         return KeyframeResult(keyframe, views, [], boxes3d, converted, culled, [])
     seen = _measure_boxes(views, images, boxes, xyz, [index for _, _, index in rendered], len(pts), config, culled)
     rows = converted[seen.box]
-    cams = [CAMERAS[c] for c in seen.camera.tolist()]
+    cams = [cameras[c] for c in seen.camera.tolist()]
     decisions = list(zip(cams, rows.tolist(), seen.kept.tolist(), seen.fractions.tolist()))
     boxes2d = _kept_boxes(cams, seen, images, rows, cls, np.stack([v.intrinsic for v in views]), boxes.sizes)
     return KeyframeResult(keyframe, views, boxes2d, boxes3d, converted, culled, decisions)
@@ -432,7 +433,7 @@ def _box_geometry(
 class _SeenBoxes:
     """The (camera, box) pairs whose image meets the frame, in camera order, and what was measured of each."""
 
-    camera: np.ndarray  # (S,) camera index (into CAMERAS)
+    camera: np.ndarray  # (S,) camera index (into the keyframe's cameras)
     box: np.ndarray  # (S,) row into the M converted boxes
     counts: np.ndarray  # (S,) lidar points in the box that are in the camera's view
     fractions: np.ndarray  # (S,) estimated visible fraction

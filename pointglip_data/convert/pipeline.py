@@ -42,6 +42,7 @@ from pointglip_data.errors import DatasetFormatError, OutputError, PointglipErro
 from pointglip_data.io.atomic import atomic_write_bytes, remove_stale_temporaries
 from pointglip_data.io.images import read_image
 from pointglip_data.io.jsonio import dumps_json, read_json, write_json
+from pointglip_data.nuscenes.cameras import choose_cameras
 from pointglip_data.nuscenes.reader import NuScenesReader, aggregate_sweeps, open_dataset
 from pointglip_data.nuscenes.records import CAMERAS, Keyframe, SensorData
 from pointglip_data.nuscenes.splits import SPLITS, scenes_of_split
@@ -66,8 +67,11 @@ class Job:
 # ---------------------------------------------------------------------------------------------------- splits
 def resolve_splits(reader: NuScenesReader, names: list[str] | None) -> dict[str, list[str]]:
     """split name -> sample tokens, in reader order. Names: nuScenes splits (train, val, test, mini_train,
-    mini_val, ...), the synthetic dataset's own (synthetic/splits.json), or "all". None picks by dataset."""
+    mini_val, ...), the synthetic dataset's own (synthetic/splits.json), an import's (the devkit's custom splits in
+    VERSION/splits.json, e.g. av2_val), or "all". None picks by dataset."""
     synth_splits = reader.dataroot / "synthetic" / "splits.json"
+    if not synth_splits.exists() and (reader.dataroot / reader.version / "splits.json").exists():
+        synth_splits = reader.dataroot / reader.version / "splits.json"
     own: dict[str, list[str]] = read_json(synth_splits, error=DatasetFormatError) if synth_splits.exists() else {}
     if names is None:
         if own:
@@ -235,7 +239,7 @@ def make_record(result: KeyframeResult, job: Job, files: dict[str, dict[str, str
         else np.zeros(0, int)
     )
     boxes3d = result.boxes3d[order]
-    boxes2d = {cam: [] for cam in CAMERAS}
+    boxes2d: dict[str, list[list[float]]] = {cam: [] for cam in kf.cameras}
     for b in sorted(result.boxes2d, key=lambda b: b.depth):
         boxes2d[b.camera].append([*map(float, b.xyxy), float(b.class_index + 1)])
     decisions = []
@@ -295,6 +299,7 @@ def convert_dataset(
         "splits": {k: len(v) for k, v in split_tokens.items()},
         "config": config.as_dict(),
     }
+    cameras = choose_cameras(reader.cameras, config.camera_list)
     prepare_output(out, settings, overwrite)
     gt = load_gt_visibility(reader)
     order = [(name, t) for name, tokens in split_tokens.items() for t in tokens]
@@ -305,7 +310,7 @@ def convert_dataset(
     failures: dict[str, str] = {}
 
     def make_job(name: str, token: str) -> Job:
-        kf = reader.keyframe(token)
+        kf = reader.keyframe(token, cameras)
         return Job(
             kf,
             reader.sweep_chain(kf, config.sweeps),
@@ -329,7 +334,7 @@ def convert_dataset(
     if write_thread is None:
         write_thread = machine_cores() > 1
     _run_jobs(todo, make_job, finished, workers, write_thread)
-    manifest = assemble(out, reader, split_tokens, done, failures, classes, config, settings)
+    manifest = assemble(out, reader, split_tokens, done, failures, classes, config, settings, cameras)
     return manifest
 
 
@@ -495,14 +500,17 @@ def assemble(
     classes: ClassMap,
     config: ConvertConfig,
     settings: dict[str, Any],
+    cameras: tuple[str, ...] = CAMERAS,
 ) -> dict[str, Any]:
-    """Write coco_<split>.json, boxes.parquet and manifest.json from the keyframe records."""
+    """Write coco_<split>.json, boxes.parquet and manifest.json from the keyframe records (of `cameras`)."""
     categories = classes.coco_categories()
     counts: dict[str, Any] = {}
     image_id = 0
     all_tokens = [t for tokens in split_tokens.values() for t in tokens]
     for split, tokens in split_tokens.items():
-        images, annotations, per_class, image_id = _split_images_and_annotations(tokens, done, classes, image_id)
+        images, annotations, per_class, image_id = _split_images_and_annotations(
+            tokens, done, classes, image_id, len(cameras)
+        )
         _write_coco(out, split, settings, images, annotations, categories)
         counts[split] = {
             "keyframes": sum(1 for t in tokens if t in done),
@@ -511,18 +519,20 @@ def assemble(
             "per_class": per_class,
         }
     converted = [t for t in all_tokens if t in done]
-    tensor_info = write_tensors(out, converted, done, config.max_boxes, classes.names)
+    tensor_info = write_tensors(out, converted, done, config.max_boxes, classes.names, cameras)
     culling = {
         **_culling_totals(done[t] for t in converted),
         "score": culling_score(done.values(), config.min_visibility),
     }
     manifest = _manifest(split_tokens, done, failures, config, settings, categories, counts, culling, tensor_info)
+    if cameras != CAMERAS:  # another rig: say which cameras (nuScenes manifests stay as they were)
+        manifest["cameras"] = list(cameras)
     write_json(out / "manifest.json", manifest)
     return manifest
 
 
 def _split_images_and_annotations(
-    tokens: list[str], done: dict[str, dict[str, Any]], classes: ClassMap, image_id: int
+    tokens: list[str], done: dict[str, dict[str, Any]], classes: ClassMap, image_id: int, num_cameras: int = 6
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, int], int]:
     """One split's COCO images and annotations from its keyframe records, in keyframe order.
 
@@ -535,7 +545,7 @@ def _split_images_and_annotations(
     for token in tokens:
         rec = done.get(token)
         if rec is None:
-            image_id += len(CAMERAS)
+            image_id += num_cameras
             continue
         ids = {}
         for cam_i, img in enumerate(rec["images"]):
@@ -548,7 +558,7 @@ def _split_images_and_annotations(
                     "scene_name": rec["scene_name"],
                 }
             )
-        image_id += len(CAMERAS)
+        image_id += num_cameras
         for a in rec["annotations"]:
             fields = {k: v for k, v in a.items() if k != "camera"}
             annotations.append({"id": len(annotations) + 1, "image_id": ids[a["camera"]], "iscrowd": 0, **fields})
@@ -653,17 +663,23 @@ def _image_fields(img: dict[str, Any]) -> dict[str, Any]:
 
 
 def write_tensors(
-    out: Path, tokens: list[str], done: dict[str, dict[str, Any]], max_boxes: int, class_names: list[str]
+    out: Path,
+    tokens: list[str],
+    done: dict[str, dict[str, Any]],
+    max_boxes: int,
+    class_names: list[str],
+    cameras: tuple[str, ...] = CAMERAS,
 ) -> dict[str, Any]:
     largest = max((len(done[t]["boxes3d"]) for t in tokens), default=0)
     m = max_boxes or largest
     b3, n3 = pad_boxes([np.array(done[t]["boxes3d"]).reshape(-1, 11) for t in tokens], 11, m)
-    b2 = np.zeros((len(tokens), len(CAMERAS), m, 5))
-    n2 = np.zeros((len(tokens), len(CAMERAS)), dtype=np.int32)
+    b2 = np.zeros((len(tokens), len(cameras), m, 5))
+    n2 = np.zeros((len(tokens), len(cameras)), dtype=np.int32)
     for i, t in enumerate(tokens):
-        b2[i], n2[i] = pad_boxes([np.array(done[t]["boxes2d"][c]).reshape(-1, 5) for c in CAMERAS], 5, m)
-    write_box_tensors(out / "boxes.parquet", BoxTensors(tokens, b3, n3, b2, n2, class_names=tuple(class_names)))
-    write_boxes2d_table(out / "boxes2d.parquet", (done[t] for t in tokens), class_names)
+        b2[i], n2[i] = pad_boxes([np.array(done[t]["boxes2d"][c]).reshape(-1, 5) for c in cameras], 5, m)
+    tensors = BoxTensors(tokens, b3, n3, b2, n2, class_names=tuple(class_names), cameras=tuple(cameras))
+    write_box_tensors(out / "boxes.parquet", tensors)
+    write_boxes2d_table(out / "boxes2d.parquet", (done[t] for t in tokens), class_names, cameras)
     truncated = sum(1 for t in tokens if len(done[t]["boxes3d"]) > m)
     return {"file": "boxes.parquet", "max_boxes": m, "largest_count": largest, "truncated_keyframes": truncated}
 

@@ -111,7 +111,7 @@ def preview_image(
     mode = image_mode or settings["image_mode"]
     by_cam = {im["camera"]: im for im in images}
     rows, hidden, cameras = [], 0, []
-    for row in GRID:
+    for row in _grid(list(by_cam)):
         tiles = []
         for cam in row:
             im = by_cam.get(cam)
@@ -125,7 +125,8 @@ def preview_image(
             if with_camera:
                 tiles.append(_camera_tile(dataroot, im, tile.shape, mine, scale))
         if tiles:
-            rows.append(np.hstack(tiles))
+            height = max(t.shape[0] for t in tiles)  # another rig's cameras may differ in size (AV2's portrait front)
+            rows.append(np.hstack([np.pad(t, ((0, height - t.shape[0]), (0, 0), (0, 0))) for t in tiles]))
     width = max(r.shape[1] for r in rows)
     body = np.vstack([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows])
     scene = images[0].get("scene_name")
@@ -143,6 +144,14 @@ def preview_image(
     footer = _colour_bar(width, mode, settings["render_min_depth"], settings["render_max_depth"])
     grid = np.vstack([header, body, footer])
     return grid, (sample_token, scene, tuple(cameras), len(anns), hidden)
+
+
+def _grid(cameras: list[str], per_row: int = 3) -> tuple[tuple[str, ...], ...]:
+    """The rows of cameras a preview shows: nuScenes' 2 x 3 layout when its cameras are there, else the
+    conversion's cameras in their order, `per_row` to a row."""
+    if any(cam in cameras for row in GRID for cam in row):
+        return GRID
+    return tuple(tuple(cameras[i : i + per_row]) for i in range(0, len(cameras), per_row))
 
 
 def _text_strip(width: int, lines: list[str]) -> np.ndarray:

@@ -1,8 +1,8 @@
 """Box tables in Parquet: padded tensors (`write_box_tensors` / `load_box_tensors`) and a flat one-box-per-row table.
 
 boxes.parquet has one row per keyframe: `sample_token`, `num_boxes3d` (int32), `boxes3d` (M x 10 float64),
-`class_ids3d` (M int32), `num_boxes2d` (6 int32, camera order of nuScenes CAMERAS), `boxes2d` (6 x M x 4 float64),
-`class_ids2d` (6 x M int32). Rows past a count are ghost boxes: all zeros (class id 0 never names a class). M is the
+`class_ids3d` (M int32), `num_boxes2d` (C int32, the dataroot's camera order: nuScenes CAMERAS on nuScenes data),
+`boxes2d` (C x M x 4 float64), `class_ids2d` (C x M int32). Rows past a count are ghost boxes: all zeros (class id 0 never names a class). M is the
 same for every keyframe and both tensors. The schema metadata names the fields, the camera order and the classes.
 
 boxes2d.parquet has one row per kept 2D box (the COCO annotations of every split, in their order) with plain
@@ -166,7 +166,10 @@ _BOX3D_CAM = ("cam_x", "cam_y", "cam_z", "w", "l", "h", "qw", "qx", "qy", "qz")
 
 
 def write_boxes2d_table(
-    path: str | os.PathLike[str], records: Iterable[dict[str, Any]], class_names: Sequence[str]
+    path: str | os.PathLike[str],
+    records: Iterable[dict[str, Any]],
+    class_names: Sequence[str],
+    cameras: Sequence[str] = CAMERAS,
 ) -> int:
     """Write boxes2d.parquet: one row per kept 2D box of the keyframe records, in record and annotation order (the
     order of the COCO annotations); returns the row count.
@@ -212,7 +215,7 @@ def write_boxes2d_table(
         "instance_token": pa.array([a["instance_token"] for a in anns], pa.string()),
     }
     table = pa.table(columns).replace_schema_metadata(
-        {"format": BOXES2D_TABLE_FORMAT, "cameras": ",".join(CAMERAS), "class_names": json.dumps(list(class_names))}
+        {"format": BOXES2D_TABLE_FORMAT, "cameras": ",".join(cameras), "class_names": json.dumps(list(class_names))}
     )
     _write_parquet(path, table)
     return table.num_rows

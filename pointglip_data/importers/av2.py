@@ -65,7 +65,7 @@ CATEGORY_MAP: dict[str, str] = {
     "BICYCLE": "vehicle.bicycle",
     "MOTORCYCLE": "vehicle.motorcycle",
     "WHEELED_DEVICE": "movable_object.pushable_pullable",
-    "BOLLARD": "movable_object.barrier",
+    "BOLLARD": "static_object.bollard",
     "CONSTRUCTION_CONE": "movable_object.trafficcone",
     "CONSTRUCTION_BARREL": "movable_object.trafficcone",
     "SIGN": "static_object.sign",

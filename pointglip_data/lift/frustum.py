@@ -19,7 +19,7 @@ from pointglip_data.geometry.rectangles import fit_rectangles
 from pointglip_data.geometry.segments import group_order, group_quantile, group_reduce
 from pointglip_data.geometry.transforms import apply_transform, invert_transform
 from pointglip_data.lift.config import LiftConfig
-from pointglip_data.nuscenes.records import CAMERAS, Keyframe, transform_sensor_to_sensor
+from pointglip_data.nuscenes.records import Keyframe, transform_sensor_to_sensor
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,12 +58,12 @@ def frustum_pairs(
     scale: float,
     min_depth: float,
 ) -> FrustumPairs:
-    """Pairs of every detection (camera (D,) index into CAMERAS, xyxy (D, 4)) with the kept points (keep (N,) bool)
+    """Pairs of every detection (camera (D,) index into the keyframe's cameras, xyxy (D, 4)) with the kept points (keep (N,) bool)
     of the keyframe cloud (N, 3) that lie in front of that camera and project inside the box."""
     dets, rows, uvs, depths = [], [], [], []
     kept = np.flatnonzero(keep)
     for c in np.unique(camera):
-        data = keyframe.cameras[CAMERAS[c]]
+        data = list(keyframe.cameras.values())[c]
         _, _, K = output_camera(data, scale)
         T = transform_sensor_to_sensor(keyframe.lidar, data)
         uv, depth, index = project_to_camera(points_lidar, T, K, min_depth, candidates=kept)
@@ -257,7 +257,7 @@ def prior_boxes(
     centers = np.zeros((len(camera), 3))
     for c in np.unique(camera):
         ids = np.flatnonzero(camera == c)
-        data = keyframe.cameras[CAMERAS[c]]
+        data = list(keyframe.cameras.values())[c]
         _, _, K = output_camera(data, scale)
         b = xyxy[ids]
         u = 0.5 * (b[:, 0] + b[:, 2])

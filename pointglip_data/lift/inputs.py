@@ -36,12 +36,13 @@ class ConvertFolder:
     coco_files: dict[str, Path]
     image_ids: np.ndarray  # (I,) int64, sorted
     image_sample: list[str]  # (I,) sample token of each image (same order as image_ids)
-    image_camera: np.ndarray  # (I,) int64 index into CAMERAS
+    image_camera: np.ndarray  # (I,) int64 index into `cameras`
     image_split: list[str]
     image_size: np.ndarray  # (I, 2) width, height
     image_intrinsic: np.ndarray  # (I, 3, 3)
     image_sample_data: list[str]
     categories: dict[int, tuple[str, str]]  # COCO id -> (category name, class name lift writes)
+    cameras: tuple[str, ...] = CAMERAS  # the cameras convert rendered, in order (the manifest's, else nuScenes')
 
     def rows_of(self, ids: np.ndarray) -> np.ndarray:
         """Row of each image id (D,), -1 where the id is not an image of this folder."""
@@ -62,6 +63,7 @@ def load_convert(folder: str | os.PathLike[str]) -> ConvertFolder:
         version = manifest["input"]["version"]
         dataroot = manifest["input"]["dataroot"]
         coco_files = {s: root / f for s, f in manifest["files"]["coco"].items()}
+        cameras = tuple(str(c) for c in manifest.get("cameras") or CAMERAS)
     except (KeyError, TypeError, AttributeError) as exc:
         raise UsageError(f"{mpath}: not a convert manifest (missing {exc})") from None
     ids, samples, cams, splits_of, sizes, intr, sds = [], [], [], [], [], [], []
@@ -76,7 +78,7 @@ def load_convert(folder: str | os.PathLike[str]) -> ConvertFolder:
             try:
                 ids.append(int(im["id"]))
                 samples.append(str(im["sample_token"]))
-                cams.append(CAMERAS.index(im["camera"]))
+                cams.append(cameras.index(im["camera"]))
                 sizes.append((int(im["width"]), int(im["height"])))
                 intr.append(np.asarray(im["cam_intrinsic"], dtype=np.float64).reshape(3, 3))
                 sds.append(str(im["sample_data_token"]))
@@ -111,6 +113,7 @@ def load_convert(folder: str | os.PathLike[str]) -> ConvertFolder:
         image_intrinsic=np.array(intr).reshape(-1, 3, 3)[order],
         image_sample_data=pick(sds),
         categories=categories,
+        cameras=cameras,
     )
 
 
@@ -138,7 +141,7 @@ def check_images(folder: ConvertFolder, rows: np.ndarray, keyframe: Keyframe) ->
     """The images `rows` of one keyframe: their camera's sample_data token, size and intrinsic at convert's
     --scale must be the dataroot's; otherwise the folder was made from another dataroot (DatasetFormatError)."""
     for j in rows:
-        cam = CAMERAS[folder.image_camera[j]]
+        cam = folder.cameras[folder.image_camera[j]]
         data = keyframe.cameras[cam]
         where = f"{folder.coco_files[folder.image_split[j]]}: image {int(folder.image_ids[j])}"
         if data.token != folder.image_sample_data[j]:

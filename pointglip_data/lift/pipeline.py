@@ -42,7 +42,7 @@ from pointglip_data.lift.priors import SizePriors, load_priors_file, priors_from
 from pointglip_data.lift.velocity import centroid_velocity
 from pointglip_data.nuscenes.pcd import load_pcd_bin
 from pointglip_data.nuscenes.reader import NuScenesReader, aggregate_sweeps, open_dataset
-from pointglip_data.nuscenes.records import CAMERAS, Keyframe, SensorData, transform_sensor_to_sensor
+from pointglip_data.nuscenes.records import Keyframe, SensorData, transform_sensor_to_sensor
 
 DETECTION_SET = frozenset(DETECTION_NAMES)
 
@@ -56,7 +56,7 @@ class LiftJob:
     earlier: SensorData | None  # the sweep velocity is measured against
     convert: ConvertConfig
     config: LiftConfig
-    camera: np.ndarray  # (D,) index into CAMERAS
+    camera: np.ndarray  # (D,) index into the keyframe's cameras (the convert folder's, in its order)
     xyxy: np.ndarray  # (D, 4)
     score: np.ndarray  # (D,)
     names: list[str] = field(default_factory=list)
@@ -173,7 +173,7 @@ def run_job(job: LiftJob) -> dict[str, Any]:
                 EXTENSION_BOX: {
                     "score_2d": float(job.score[i]),
                     "quality": float(boxes.quality[i]),
-                    "camera": CAMERAS[int(job.camera[i])],
+                    "camera": list(kf.cameras)[int(job.camera[i])],
                     "bbox_xyxy": job.xyxy[i].tolist(),
                     "num_points": int(boxes.num_points[i]),
                     "coverage": float(boxes.coverage[i]),
@@ -360,7 +360,7 @@ def make_jobs(
         lo, hi = np.searchsorted(sorted_tokens, [token, token + "\x7f"]) if len(order) else (0, 0)
         ids = order[lo:hi]
         ids = ids[sorted_tokens[lo:hi] == token] if len(ids) else ids
-        kf = reader.keyframe(token)
+        kf = reader.keyframe(token, folder.cameras)
         check_images(folder, np.array(image_rows.get(token, []), dtype=np.int64), kf)
         need_earlier = config.velocity and config.method == "cluster" and len(ids)
         jobs.append(
