@@ -10,6 +10,9 @@ Runs:
 - ablations: the oracle again without ground removal, without clustering, without size priors, without the
              cross-camera merge, and the baseline (median frustum depth + class-prior box, no clustering);
 - real:      oracle and ablations on the real fixture's mini_val keyframe (priors from mini_train's box3d);
+- imports:   oracle and ablations on the real Argoverse 2 sweeps and the real KITTI frame (shared/fixtures/av2-real,
+             kitti-real) after `pointglip import`, converted as the real fixture (--scale 0.5, detection classes);
+             priors: nuScenes' per-class mean sizes (neither fixture has a training split of its own);
 - detector:  the built-in detector trained on the experiments tool's 10-shot split (instances, seed 0; --epochs at
              most, patience 8), its val detections scored in 2D (AP50) and lifted and scored in 3D (mAP, NDS).
 Every score is evaluate3d's (identical to the devkit's DetectionEval, detection_cvpr_2019). Each finished run is
@@ -33,6 +36,17 @@ from pointglip_data.io.jsonio import write_json  # noqa: E402
 from pointglip_data.lift import LiftConfig, lift_dataset  # noqa: E402
 
 REAL = ROOT.parent / "shared" / "fixtures" / "nuscenes-real"
+IMPORTS = {  # name: (fixture, version, split lifted and scored)
+    "av2": (ROOT.parent / "shared" / "fixtures" / "av2-real", "v1.0-av2", "av2_val"),
+    "kitti": (ROOT.parent / "shared" / "fixtures" / "kitti-real", "v1.0-kitti", "kitti_training"),
+}
+# nuScenes' per-class mean sizes (w, l, h; the synthetic categories'), the priors on data without a training split
+PRIOR_CATEGORY = {
+    "car": "vehicle.car", "truck": "vehicle.truck", "bus": "vehicle.bus.rigid", "trailer": "vehicle.trailer",
+    "construction_vehicle": "vehicle.construction", "pedestrian": "human.pedestrian.adult",
+    "motorcycle": "vehicle.motorcycle", "bicycle": "vehicle.bicycle", "traffic_cone": "movable_object.trafficcone",
+    "barrier": "movable_object.barrier",
+}  # fmt: skip
 VARIANTS = {
     "lift": {},
     "no ground removal": {"ground_removal": False},
@@ -46,7 +60,7 @@ VARIANTS = {
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--work", type=Path, required=True)
-    p.add_argument("--only", default="oracle,ablations,real,detector")
+    p.add_argument("--only", default="oracle,ablations,real,imports,detector")
     p.add_argument("--epochs", type=int, default=30, help="detector: maximum epochs (early stopping, patience 8)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--workers", type=int, default=1, help="lift processes")
@@ -63,9 +77,13 @@ def oracle_detections(coco_path: Path, out: Path) -> Path:
     return out
 
 
-def lift_and_score(root, version, conv, dets, split, eval_split, out: Path, config: LiftConfig, workers=1) -> dict:
+def lift_and_score(
+    root, version, conv, dets, split, eval_split, out: Path, config: LiftConfig, workers=1, size_priors=None
+) -> dict:
     t0 = time.perf_counter()
-    summary = lift_dataset(root, version, conv, dets, out, config, split=split, workers=workers, overwrite=True)
+    summary = lift_dataset(
+        root, version, conv, dets, out, config, split=split, workers=workers, overwrite=True, size_priors=size_priors
+    )
     seconds = time.perf_counter() - t0
     ev = evaluate3d(root, version, out, eval_split)
     s = ev.summary()
@@ -114,6 +132,23 @@ def real_convert(args) -> Path:
     if not (conv / "manifest.json").exists():
         convert_dataset(REAL, "v1.0-mini", conv, ConvertConfig(scale=0.5, classes="detection"))
     return conv
+
+
+def imported(args, name: str) -> tuple[Path, Path, Path]:
+    """(dataroot, convert folder, priors file) of an imported fixture, made once under WORK/imports/NAME."""
+    from pointglip_data.convert import ConvertConfig, convert_dataset
+    from pointglip_data.importers import import_av2, import_kitti
+    from pointglip_data.synth.categories import CATEGORY_BY_NAME
+
+    src, version, _ = IMPORTS[name]
+    base = args.work / "imports" / name
+    data, conv, priors = base / "data", base / "conv", base / "priors.json"
+    if not (data / version).is_dir():
+        (import_av2 if name == "av2" else import_kitti)(src, data)
+    if not (conv / "manifest.json").exists():
+        convert_dataset(data, version, conv, ConvertConfig(scale=0.5, classes="detection"))
+    priors.write_text(json.dumps({k: list(CATEGORY_BY_NAME[v].size_wlh) for k, v in PRIOR_CATEGORY.items()}))
+    return data, conv, priors
 
 
 def run_detector(args, conv: Path, results: dict, store) -> None:
@@ -179,6 +214,8 @@ def summary_md(results: dict) -> str:
         table_3d(results, "oracle/", "Oracle lift, detector experiments' synthetic val (20 keyframes, no sweeps)"),
         table_3d(results, "sweeps/", "Oracle lift, 2 x 10 synthetic dataset with sweeps (val: 10 keyframes)"),
         table_3d(results, "real/", "Oracle lift, real fixture mini_val (1 keyframe)"),
+        table_3d(results, "av2/", "Oracle lift, real Argoverse 2 sweeps (2 keyframes, 9 cameras; nuScenes priors)"),
+        table_3d(results, "kitti/", "Oracle lift, real KITTI frame (1 keyframe, image_2; nuScenes priors)"),
         table_3d(results, "detector_3d/", "Built-in detector, 10-shot (instances, seed 0), val detections lifted"),
     ]
     d = results.get("detector_2d")
@@ -232,6 +269,19 @@ def main(argv=None) -> None:
                 out = args.work / "real" / f"{len([k for k in results if k.startswith('real/')])}.json"
                 results[key] = lift_and_score(
                     REAL, "v1.0-mini", conv, dets, "mini_val", "mini_val", out, LiftConfig(**kw)
+                )
+                store()
+    for name, (src, version, split) in IMPORTS.items():
+        if "imports" not in only or not src.is_dir():
+            continue
+        data, conv, priors = imported(args, name)
+        dets = oracle_detections(conv / f"coco_{split}.json", args.work / "imports" / f"{name}_oracle.json")
+        for variant, kw in VARIANTS.items():
+            key = f"{name}/{variant}"
+            if key not in results:
+                out = args.work / "imports" / name / f"{variant.split(' ')[0]}-{len(results)}.json"
+                results[key] = lift_and_score(
+                    data, version, conv, dets, split, split, out, LiftConfig(**kw), size_priors=priors
                 )
                 store()
     if "detector" in only:

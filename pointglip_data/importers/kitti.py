@@ -14,7 +14,9 @@ Frames, as KITTI defines them (the object development kit's readme):
   to the ego frame. `occluded` 0/1/2 becomes visibility v80-100 / v60-80 / v0-40 (3, unknown: ""); `truncated`,
   `alpha` and the 2D box have no place in the tables and are dropped; DontCare rows are regions, not objects:
   dropped. Cyclist gets the attribute cycle.with_rider (its KITTI box holds bicycle and rider).
-- rings: KITTI has none; `rings_from_elevation` (convert's `--rings elevation`) estimates them for 64 beams.
+- rings: KITTI stores none, but its files keep the scanner's order, one laser pass after another
+  (`rings_from_scan_order`); a file that does not is given `rings_from_elevation`'s estimate (convert's `--rings
+  elevation`, 64 beams), which agrees with the scan order on only 13% of the fixture's points (docs/import.md).
 """
 
 from __future__ import annotations
@@ -106,8 +108,35 @@ def T_ego_from_velo() -> np.ndarray:
     return T
 
 
+def rings_from_scan_order(points_xyz: np.ndarray, num_rings: int = NUM_RINGS) -> np.ndarray | None:
+    """Ring index (N,) int64 from the order of a KITTI velodyne file, or None when the order is not a scan's.
+
+    KITTI keeps the scanner's order: one laser's points after another, each sweeping the azimuth from -180 to
+    180 degrees (the first pass starts mid-turn). A new ring starts wherever the azimuth wraps from the back-left to
+    the back-right quadrant; the file is taken as scan-ordered when that gives `num_rings` +- 2 passes whose median
+    elevations fall from one pass to the next.
+    """
+    xyz = np.asarray(points_xyz, dtype=np.float64)
+    if len(xyz) < 2:
+        return None
+    az = np.arctan2(xyz[:, 1], xyz[:, 0])
+    wrap = (az[:-1] > 0.5 * np.pi) & (az[1:] < -0.5 * np.pi)
+    ring = np.concatenate([[0], np.cumsum(wrap)]).astype(np.int64)
+    passes = int(ring[-1]) + 1
+    if abs(passes - num_rings) > 2:
+        return None
+    el = np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1]))
+    order = np.argsort(ring, kind="stable")
+    starts = np.searchsorted(ring[order], np.arange(passes))
+    medians = np.array([np.median(el[order[a:b]]) for a, b in zip(starts, [*starts[1:], len(ring)])])
+    if not (np.diff(medians) < 0).all():
+        return None
+    return ring
+
+
 def read_velodyne(path: Path) -> np.ndarray:
-    """A velodyne .bin as (N, 5) float32 in the velodyne frame: x, y, z, reflectance (0-1), ring (estimated)."""
+    """A velodyne .bin as (N, 5) float32 in the velodyne frame: x, y, z, reflectance (0-1), ring (from the scan
+    order, else estimated from elevation by convert's `rings_from_elevation`)."""
     if not path.is_file():
         raise DatasetFormatError(f"{path}: lidar file is missing")
     raw = path.read_bytes()
@@ -120,7 +149,8 @@ def read_velodyne(path: Path) -> np.ndarray:
         raise DatasetFormatError(f"{path}: point {row} has a non-finite value {pts[row].tolist()}")
     out = np.empty((len(pts), 5), dtype=np.float32)
     out[:, :4] = pts
-    out[:, 4] = rings_from_elevation(pts[:, :3], NUM_RINGS)
+    rings = rings_from_scan_order(pts[:, :3])
+    out[:, 4] = rings if rings is not None else rings_from_elevation(pts[:, :3], NUM_RINGS)
     return out
 
 

@@ -161,3 +161,24 @@ def test_imports_are_deterministic(which, request, tmp_path):
     assert files
     for rel in files:
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+
+
+def test_kitti_rings_come_from_the_scan_order_and_the_elevation_estimate_is_documented(kitti_root):
+    """The written ring column is the scan-order pass index (65 passes: the first starts mid-turn), each pass
+    lower than the one before; convert's elevation estimator agrees with it on 13% of the points (docs/import.md)."""
+    from pointglip_data.convert.densify import rings_from_elevation
+    from pointglip_data.importers.kitti import rings_from_scan_order
+
+    reader = open_dataset(kitti_root, "v1.0-kitti")
+    pts = reader.load_lidar(reader.keyframe(reader.sample_tokens[0]).lidar)
+    ring = pts[:, 4].astype(np.int64)
+    assert ring.min() == 0 and ring.max() == 64 and (np.diff(ring) >= 0).all()
+    el = np.arctan2(pts[:, 2], np.hypot(pts[:, 0], pts[:, 1]))
+    medians = np.array([np.median(el[ring == r]) for r in range(65)])
+    assert (np.diff(medians) < 0).all()
+    estimate = rings_from_elevation(pts[:, :3], 64)
+    beam = 64 - ring  # 0 = the lowest pass, as the estimator counts
+    exact, within1 = np.mean(estimate == beam), np.mean(np.abs(estimate - beam) <= 1)
+    assert 0.10 < exact < 0.16 and 0.30 < within1 < 0.38, (exact, within1)
+    shuffled = pts[np.random.default_rng(0).permutation(len(pts)), :3]
+    assert rings_from_scan_order(shuffled) is None  # no scan order: the importer falls back to the estimate
