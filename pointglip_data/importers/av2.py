@@ -267,5 +267,6 @@ def import_av2(
 ) -> dict[str, Any]:
     """Import the Argoverse 2 logs under `src` into the nuScenes-format dataroot `out` (tables in `v1.0-av2`)."""
     settings = settings or ImportSettings()
-    logs = [read_log(p, settings) for p in find_logs(Path(src))]
+    paths = find_logs(Path(src))
+    logs = (read_log(p, settings) for p in paths)  # read and written one log at a time
     return write_dataroot("av2", VERSION, logs, Path(out), overwrite=settings.overwrite)

@@ -275,9 +275,6 @@ def import_kitti(
 ) -> dict[str, Any]:
     """Import the KITTI object-benchmark frames under `src` into the dataroot `out` (tables in `v1.0-kitti`)."""
     settings = settings or ImportSettings()
-    logs = [
-        read_frame(split, fid, i, settings)
-        for split in find_splits(Path(src))
-        for i, fid in enumerate(frame_ids(split))
-    ]
+    frames = [(split, frame_ids(split)) for split in find_splits(Path(src))]
+    logs = (read_frame(split, fid, i, settings) for split, ids in frames for i, fid in enumerate(ids))  # one at a time
     return write_dataroot("kitti", VERSION, logs, Path(out), overwrite=settings.overwrite)

@@ -10,9 +10,11 @@ toolkit's own reader and then renamed into place, so a failed import leaves noth
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import os
 import shutil
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -106,63 +108,87 @@ def count_points_in_boxes(points_lidar: np.ndarray, T_ego_from_lidar: np.ndarray
     return points_in_boxes(points_lidar[:, :3], centers, boxes.size_wlh, rots).sum(axis=1).astype(np.int64)
 
 
-def build_tables(dataset: str, logs: list[SourceLog]) -> tuple[dict[str, list[dict[str, Any]]], dict[str, bytes]]:
-    """The 13 tables and the files to write (relative path -> bytes) for `logs`; tokens derive from `dataset`."""
-    tok = lambda *p: make_token(dataset, *p)  # noqa: E731
-    used_categories = sorted({c for log in logs for f in log.frames for c in f.boxes.categories})
-    extra = [c for c in used_categories if c not in NUSCENES_CATEGORIES]
-    tables: dict[str, list[dict[str, Any]]] = {
-        "category": [{"token": tok("category", c.name), "name": c.name, "description": c.description} for c in CATEGORIES]
-        + [{"token": tok("category", c), "name": c, "description": f"{dataset} class with no nuScenes category"} for c in extra],
-        "attribute": [{"token": tok("attribute", n), "name": n, "description": d} for n, d in ATTRIBUTES],
-        "visibility": [{"token": t, "level": lvl, "description": d} for t, lvl, d, _ in VISIBILITY_LEVELS],
-        "sensor": [],
-        "calibrated_sensor": [],
-        "ego_pose": [],
-        "log": [],
-        "scene": [],
-        "sample": [],
-        "sample_data": [],
-        "sample_annotation": [],
-        "instance": [],
-        "map": [],
-    }  # fmt: skip
+class TableBuilder:
+    """Collects the 13 tables of a dataroot one log at a time (`add`), handing each log's files to `write_file` as
+    it goes, so a dataset never has to be held in memory whole; `tables()` gives the finished tables."""
+
+    def __init__(self, dataset: str, write_file: Callable[[str, bytes], None]) -> None:
+        self.dataset = dataset
+        self.write_file = write_file
+        self.rows: dict[str, list[dict[str, Any]]] = {name: [] for name in _LOG_TABLES}
+        self.sensors: dict[str, str] = {}  # channel -> modality, in first-seen order
+        self.instances: dict[str, dict[str, Any]] = {}
+        self.anns_of: dict[str, list[dict[str, Any]]] = {}
+        self.categories: dict[str, int] = {}  # annotations per category
+        self.splits: dict[str, list[str]] = {}  # the devkit's custom splits: `{dataset}_{split}` -> scene names
+
+    def add(self, log: SourceLog) -> None:
+        """Append one log's rows and write its files."""
+        for s in log.sensors:
+            self.sensors.setdefault(s.channel, s.modality)
+        for f in log.frames:
+            for c in f.boxes.categories:
+                self.categories[c] = self.categories.get(c, 0) + 1
+        self.splits.setdefault(f"{self.dataset}_{log.split}", []).append(log.name)
+        _add_log(self.dataset, log, self.rows, self.write_file, self.instances, self.anns_of)
+
+    def tables(self) -> dict[str, list[dict[str, Any]]]:
+        """The 13 tables: the static ones, the sensors seen, every log's rows, instances and their linked annotations."""
+        tok = functools.partial(make_token, self.dataset)
+        extra = sorted(c for c in self.categories if c not in NUSCENES_CATEGORIES)
+        tables: dict[str, list[dict[str, Any]]] = {
+            "category": [{"token": tok("category", c.name), "name": c.name, "description": c.description} for c in CATEGORIES]
+            + [{"token": tok("category", c), "name": c, "description": f"{self.dataset} class with no nuScenes category"} for c in extra],
+            "attribute": [{"token": tok("attribute", n), "name": n, "description": d} for n, d in ATTRIBUTES],
+            "visibility": [{"token": t, "level": lvl, "description": d} for t, lvl, d, _ in VISIBILITY_LEVELS],
+            "sensor": [{"token": tok("sensor", ch), "channel": ch, "modality": m} for ch, m in self.sensors.items()],
+            **self.rows,
+        }  # fmt: skip
+        annotations = []
+        for inst_token, inst in self.instances.items():
+            anns = self.anns_of[inst_token]
+            _link(anns)
+            inst.update(
+                nbr_annotations=len(anns),
+                first_annotation_token=anns[0]["token"],
+                last_annotation_token=anns[-1]["token"],
+            )
+            annotations += anns
+        tables["sample_annotation"] = annotations
+        tables["instance"] = list(self.instances.values())
+        tables["map"] = [
+            {
+                "token": tok("map", "none"),
+                "log_tokens": [r["token"] for r in tables["log"]],
+                "category": "semantic_prior",
+                "filename": "",
+            }
+        ]
+        return tables
+
+
+_LOG_TABLES = ("calibrated_sensor", "ego_pose", "log", "scene", "sample", "sample_data")
+
+
+def build_tables(dataset: str, logs: Iterable[SourceLog]) -> tuple[dict[str, list[dict[str, Any]]], dict[str, bytes]]:
+    """The 13 tables and the files (relative path -> bytes) of `logs`, in memory (for tests and small sources)."""
     files: dict[str, bytes] = {}
-    channels = list(dict.fromkeys(s.channel for log in logs for s in log.sensors))
-    modality = {s.channel: s.modality for log in logs for s in log.sensors}
-    tables["sensor"] = [{"token": tok("sensor", ch), "channel": ch, "modality": modality[ch]} for ch in channels]
-    instances: dict[str, dict[str, Any]] = {}
-    anns_of: dict[str, list[dict[str, Any]]] = {}
+    builder = TableBuilder(dataset, files.__setitem__)
     for log in logs:
-        _add_log(dataset, log, tables, files, instances, anns_of)
-    for inst_token, inst in instances.items():
-        anns = anns_of[inst_token]
-        _link(anns)
-        inst.update(
-            nbr_annotations=len(anns), first_annotation_token=anns[0]["token"], last_annotation_token=anns[-1]["token"]
-        )
-        tables["sample_annotation"] += anns
-    tables["instance"] = list(instances.values())
-    tables["map"] = [
-        {
-            "token": tok("map", "none"),
-            "log_tokens": [r["token"] for r in tables["log"]],
-            "category": "semantic_prior",
-            "filename": "",
-        }
-    ]
-    return tables, files
+        builder.add(log)
+    return builder.tables(), files
 
 
 def _add_log(
     dataset: str,
     log: SourceLog,
     tables: dict[str, list[dict[str, Any]]],
-    files: dict[str, bytes],
+    write_file: Callable[[str, bytes], None],
     instances: dict[str, dict[str, Any]],
     anns_of: dict[str, list[dict[str, Any]]],
 ) -> None:
-    """Append one log's rows (calibration, log, scene, samples, sample_data, ego poses, annotations) in place."""
+    """Append one log's rows (calibration, log, scene, samples, sample_data, ego poses, annotations) in place and
+    write its files (the sweeps, the images present)."""
     tok = lambda *p: make_token(dataset, *p)  # noqa: E731
     cs_token: dict[str, str] = {}
     for s in log.sensors:
@@ -220,7 +246,7 @@ def _add_log(
             {"token": ep_token, "timestamp": ts, "rotation": rotation, "translation": translation}
         )
         lidar_file = f"samples/{LIDAR}/{log.name}__{LIDAR}__{ts}.pcd.bin"
-        files[lidar_file] = encode_pcd_bin(frame.points_lidar)
+        write_file(lidar_file, encode_pcd_bin(frame.points_lidar))
         chains[LIDAR].append(_sample_data(tok("sample_data", log.name, LIDAR, ts), sample_token, ep_token,
                                           cs_token[LIDAR], ts, "pcd", 0, 0, lidar_file))  # fmt: skip
         for cam in cameras:
@@ -233,7 +259,7 @@ def _add_log(
                 )
             name = f"samples/{cam.channel}/{log.name}__{cam.channel}__{cam_ts}.{ext}"
             if image:
-                files[name] = image
+                write_file(name, image)
             chains[cam.channel].append(_sample_data(tok("sample_data", log.name, cam.channel, ts), sample_token, cam_ep,
                                                     cs_token[cam.channel], cam_ts, ext, cam.width, cam.height, name))  # fmt: skip
         _add_annotations(dataset, log, frame, sample_token, lidar, tables, instances, anns_of)
@@ -315,14 +341,6 @@ def _link(rows: list[dict[str, Any]]) -> None:
         b["prev"] = a["token"]
 
 
-def custom_splits(dataset: str, logs: list[SourceLog]) -> dict[str, list[str]]:
-    """The devkit's custom splits (VERSION/splits.json): `{dataset}_{split}` -> scene names, for each source split."""
-    out: dict[str, list[str]] = {}
-    for log in logs:
-        out.setdefault(f"{dataset}_{log.split}", []).append(log.name)
-    return out
-
-
 def prepare_output(out: Path, overwrite: bool) -> None:
     """Refuse an existing, non-empty `out` unless `overwrite` (OutputError); the parent must be creatable."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
@@ -335,32 +353,31 @@ def prepare_output(out: Path, overwrite: bool) -> None:
         raise OutputError(f"{out.parent}: output folder is not writable")
 
 
-def write_dataroot(dataset: str, version: str, logs: list[SourceLog], out: Path, *, overwrite: bool) -> dict[str, Any]:
-    """Write `logs` as the nuScenes-format dataroot `out` (tables in `out/version`), atomically; return a summary.
+def write_dataroot(
+    dataset: str, version: str, logs: Iterable[SourceLog], out: Path, *, overwrite: bool
+) -> dict[str, Any]:
+    """Write `logs` (read one at a time) as the nuScenes-format dataroot `out` (tables in `out/version`),
+    atomically; return a summary.
 
     Everything goes to a temporary sibling folder, which the toolkit's reader must open without an error, and is
     then renamed onto `out` (an existing `out` is replaced only with `overwrite`)."""
     prepare_output(out, overwrite)
-    if not logs or not any(log.frames for log in logs):
-        raise DatasetFormatError(f"{dataset}: the source holds no lidar keyframe to import")
-    tables, files = build_tables(dataset, logs)
     tmp = out.parent / f".{out.name}.importing-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     try:
+        builder = TableBuilder(dataset, lambda rel, data: atomic_write_bytes(tmp / rel, data, fsync=False))
+        for log in logs:
+            builder.add(log)
+        tables = builder.tables()
+        if not tables["sample"]:
+            raise DatasetFormatError(f"{dataset}: the source holds no lidar keyframe to import")
         for name, records in tables.items():
             atomic_write_bytes(tmp / version / f"{name}.json", dumps_json(records), fsync=False)
-        atomic_write_bytes(tmp / version / "splits.json", dumps_json(custom_splits(dataset, logs)), fsync=False)
-        for rel, data in files.items():
-            atomic_write_bytes(tmp / rel, data, fsync=False)
+        atomic_write_bytes(tmp / version / "splits.json", dumps_json(builder.splits), fsync=False)
         open_dataset(tmp, version)  # the toolkit's own reader: an error here is the importer's bug, not the user's
         _replace(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    per_cat: dict[str, int] = {}
-    for log in logs:
-        for f in log.frames:
-            for c in f.boxes.categories:
-                per_cat[c] = per_cat.get(c, 0) + 1
     return {
         "dataroot": str(out),
         "version": version,
@@ -369,8 +386,8 @@ def write_dataroot(dataset: str, version: str, logs: list[SourceLog], out: Path,
         "annotations": len(tables["sample_annotation"]),
         "instances": len(tables["instance"]),
         "cameras": [s["channel"] for s in tables["sensor"] if s["modality"] == "camera"],
-        "categories": dict(sorted(per_cat.items())),
-        "splits": {k: len(v) for k, v in custom_splits(dataset, logs).items()},
+        "categories": dict(sorted(builder.categories.items())),
+        "splits": {k: len(v) for k, v in builder.splits.items()},
     }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pyarrow as pa
 import pyarrow.feather as feather
 import pytest
 
+from pointglip_data.nuscenes import open_dataset
 from tests.importers.conftest import AV2_LOG
 
 
@@ -198,3 +200,16 @@ def test_info_reads_the_imports(cli, av2_root, kitti_root):
         assert res.code == 0, res.err
         assert "error:" not in res.err
         assert res.out.count('"camera"') == cams
+
+
+def test_av2_several_logs_and_splits_stream_into_one_dataroot(cli, av2_copy, tmp_path):
+    """Two logs (the fixture's, and a copy of it under train/) become two scenes with their own instances, one custom
+    split each; the tables still load in the toolkit's reader."""
+    shutil.copytree(av2_copy, tmp_path / "src" / "sensor" / "train" / "0000-copy")
+    res = cli("import", "av2", tmp_path / "src", "--out", tmp_path / "out", "--json")
+    assert res.code == 0, res.err
+    reader = open_dataset(tmp_path / "out", "v1.0-av2")
+    assert sorted(reader.scene_names()) == ["0000-copy", AV2_LOG.name]
+    assert len(reader.sample_tokens) == 4 and len(reader.tables["instance"]) == 2 * 81
+    splits = json.loads((tmp_path / "out" / "v1.0-av2" / "splits.json").read_text())
+    assert splits == {"av2_train": ["0000-copy"], "av2_val": [AV2_LOG.name]}
