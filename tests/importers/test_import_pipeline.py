@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -133,3 +134,16 @@ def test_cameras_option_on_nuscenes_layout(tiny_synth, tmp_path, cli):
     res = cli("convert", tiny_synth, "--out", tmp_path / "c3", "--scale", "0.25", "--quiet")
     manifest = json.loads((tmp_path / "c3" / "manifest.json").read_text())
     assert "cameras" not in manifest and "cameras" not in manifest["settings"]
+
+
+def test_preview_of_another_rig(av2_root, tmp_path, cli):
+    """preview lays the 9 AV2 cameras out 3 to a row, the portrait front camera padded to its row's height."""
+    conv = tmp_path / "conv"
+    convert_dataset(av2_root, "v1.0-av2", conv, ConvertConfig(scale=0.25, interp_points=0))
+    token = next(iter(json.loads((conv / "manifest.json").read_text())["keyframes"]))
+    res = cli("preview", conv, "--sample", token, "--out", tmp_path / "p.png", "--no-camera", "--json")
+    assert res.code == 0, res.err
+    info = json.loads(res.out)
+    assert info["cameras"] == list(open_dataset(av2_root, "v1.0-av2").cameras)
+    img = cv2.imread(str(tmp_path / "p.png"))
+    assert img is not None and img.shape[1] >= 3 * 387  # three 0.25-scale tiles side by side
