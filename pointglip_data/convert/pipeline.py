@@ -671,7 +671,7 @@ def write_tensors(
     cameras: tuple[str, ...] = CAMERAS,
 ) -> dict[str, Any]:
     largest = max((len(done[t]["boxes3d"]) for t in tokens), default=0)
-    m = max_boxes or largest
+    m = max_boxes or largest or 1  # one ghost row where no keyframe has a box (an unlabelled split): Arrow needs >= 1
     b3, n3 = pad_boxes([np.array(done[t]["boxes3d"]).reshape(-1, 11) for t in tokens], 11, m)
     b2 = np.zeros((len(tokens), len(cameras), m, 5))
     n2 = np.zeros((len(tokens), len(cameras)), dtype=np.int32)

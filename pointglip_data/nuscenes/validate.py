@@ -108,6 +108,8 @@ def check_geometry(tables: dict[str, Table]) -> list[Problem]:
             if f.kind not in ("vec3", "vec4", "intrinsic") or f.name not in table.columns:
                 continue
             col = table[f.name]
+            if len(col) == 0:  # an empty table (v1.0-test's annotations, an unlabelled import): nothing to check
+                continue
             values = col.reshape(len(col), -1)
             finite = np.isfinite(values)
             if f.kind == "intrinsic":

@@ -213,3 +213,31 @@ def test_av2_several_logs_and_splits_stream_into_one_dataroot(cli, av2_copy, tmp
     assert len(reader.sample_tokens) == 4 and len(reader.tables["instance"]) == 2 * 81
     splits = json.loads((tmp_path / "out" / "v1.0-av2" / "splits.json").read_text())
     assert splits == {"av2_train": ["0000-copy"], "av2_val": [AV2_LOG.name]}
+
+
+def test_unlabelled_splits_import_without_boxes(cli, av2_copy, kitti_source, tmp_path):
+    """AV2's test split has no annotations.feather and KITTI's testing/ no label_2: keyframes without boxes."""
+    test_log = tmp_path / "src" / "sensor" / "test" / "0000-test"
+    shutil.copytree(av2_copy, test_log)
+    (test_log / "annotations.feather").unlink()
+    res = cli("import", "av2", tmp_path / "src" / "sensor" / "test", "--out", tmp_path / "a", "--json")
+    assert res.code == 0, res.err
+    assert json.loads(res.out)["annotations"] == 0 and json.loads(res.out)["splits"] == {"av2_test": 1}
+    kitti = tmp_path / "k"
+    shutil.copytree(kitti_source / "training", kitti / "testing", ignore=shutil.ignore_patterns("label_2"))
+    res = cli("import", "kitti", kitti, "--out", tmp_path / "b", "--json")
+    assert res.code == 0, res.err
+    assert json.loads(res.out)["annotations"] == 0 and json.loads(res.out)["splits"] == {"kitti_testing": 1}
+    assert cli("info", tmp_path / "b").code == 0
+    # convert runs on a dataroot without a single box (boxes.parquet keeps one ghost row: Arrow lists need one)
+    res = cli("convert", tmp_path / "b", "--out", tmp_path / "conv", "--scale", "0.25", "--json")
+    assert res.code == 0, res.err
+    assert json.loads((tmp_path / "conv" / "manifest.json").read_text())["box_tensors"]["max_boxes"] == 1
+
+
+def test_av2_val_log_without_annotations_fails(cli, av2_copy, tmp_path):
+    (av2_copy / "annotations.feather").unlink()
+    _assert_failed(
+        cli("import", "av2", tmp_path / "src", "--out", tmp_path / "out"), 3, "annotations.feather", "missing"
+    )
+    _nothing_written(tmp_path)
