@@ -13,6 +13,9 @@ Runs:
 - imports:   oracle and ablations on the real Argoverse 2 sweeps and the real KITTI frame (shared/fixtures/av2-real,
              kitti-real) after `pointglip import`, converted as the real fixture (--scale 0.5, detection classes);
              priors: nuScenes' per-class mean sizes (neither fixture has a training split of its own);
+- ground:    a candidate fix measured, not a lift setting: the RANSAC ground plane fitted on the points within 25 m
+             of the ego only (lift fits the whole cloud), against the whole-cloud fit, for lift's seeds 0-2, on the
+             imports, the 2 x 10 synthetic set with sweeps and the real nuScenes keyframe;
 - detector:  the built-in detector trained on the experiments tool's 10-shot split (instances, seed 0; --epochs at
              most, patience 8), its val detections scored in 2D (AP50) and lifted and scored in 3D (mAP, NDS).
 Every score is evaluate3d's (identical to the devkit's DetectionEval, detection_cvpr_2019). Each finished run is
@@ -151,6 +154,63 @@ def imported(args, name: str) -> tuple[Path, Path, Path]:
     return data, conv, priors
 
 
+def ground_experiment(args, results: dict, store, radius: float = 25.0) -> None:
+    """Oracle lift with the ground plane fitted on the points within `radius` m (in-process patch of
+    lift.pipeline.ground_plane) against the whole-cloud fit, for seeds 0-2: results["ground/..."] = mAP."""
+    import numpy as np
+
+    import pointglip_data.lift.pipeline as lift_pipeline
+
+    whole = lift_pipeline.ground_plane
+
+    def near(points_ego, token, config):  # noqa: ANN001, ANN202
+        return whole(points_ego[np.hypot(points_ego[:, 0], points_ego[:, 1]) <= radius], token, config)
+
+    runs = {}  # name: (dataroot, convert folder, version, split, size priors file or None)
+    for name, (src, version, split) in IMPORTS.items():
+        if src.is_dir():
+            data, conv, priors = imported(args, name)
+            runs[name] = (data, conv, version, split, priors)
+    data, conv = sweeps_dataset(args)
+    runs["synthetic sweeps"] = (data, conv, "v1.0-synth", "val", None)
+    if (REAL / "v1.0-mini").is_dir():
+        runs["nuscenes mini_val"] = (REAL, real_convert(args), "v1.0-mini", "mini_val", None)
+    (args.work / "ground").mkdir(parents=True, exist_ok=True)
+    for name, (data, conv, version, split, priors) in runs.items():
+        dets = oracle_detections(conv / f"coco_{split}.json", args.work / "ground" / f"{name.replace(' ', '_')}.json")
+        eval_split = {"val": "synth_val"}.get(split, split)
+        for fit, fn in (("whole cloud", whole), (f"within {radius:g} m", near)):
+            for seed in (0, 1, 2):
+                key = f"ground/{name}/{fit}/seed {seed}"
+                if key in results:
+                    continue
+                lift_pipeline.ground_plane = fn
+                try:
+                    out = args.work / "ground" / f"{len(results)}.json"
+                    r = lift_and_score(
+                        data, version, conv, dets, split, eval_split, out, LiftConfig(seed=seed), size_priors=priors
+                    )
+                finally:
+                    lift_pipeline.ground_plane = whole
+                results[key] = r["mAP"]
+                store()
+
+
+def ground_md(results: dict) -> str:
+    rows: dict[tuple[str, str], list[float]] = {}
+    for key, v in results.items():
+        if key.startswith("ground/"):
+            _, name, fit, _ = key.split("/")
+            rows.setdefault((name, fit), []).append(v)
+    if not rows:
+        return ""
+    lines = ["**Ground plane fitted on the whole cloud or within 25 m (oracle lift mAP, lift seeds 0 / 1 / 2)**", "",
+             "| data | fit | seed 0 | seed 1 | seed 2 | mean |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for (name, fit), v in rows.items():
+        lines.append(f"| {name} | {fit} | " + " | ".join(f"{x:.3f}" for x in v) + f" | {sum(v) / len(v):.3f} |")
+    return "\n".join(lines) + "\n"
+
+
 def run_detector(args, conv: Path, results: dict, store) -> None:
     import experiments_detector as ed
 
@@ -218,6 +278,7 @@ def summary_md(results: dict) -> str:
         table_3d(results, "kitti/", "Oracle lift, real KITTI frame (1 keyframe, image_2; nuScenes priors)"),
         table_3d(results, "detector_3d/", "Built-in detector, 10-shot (instances, seed 0), val detections lifted"),
     ]
+    parts.append(ground_md(results))
     d = results.get("detector_2d")
     if d:
         per = ", ".join(f"{k} {v:.3f}" for k, v in d["per_class_AP50"].items())
@@ -284,6 +345,8 @@ def main(argv=None) -> None:
                     data, version, conv, dets, split, split, out, LiftConfig(**kw), size_priors=priors
                 )
                 store()
+    if "ground" in only:
+        ground_experiment(args, results, store)
     if "detector" in only:
         run_detector(args, experiments_dataset(args), results, store)
     md = summary_md(results)
