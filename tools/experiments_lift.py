@@ -15,7 +15,7 @@ Runs:
              priors: nuScenes' per-class mean sizes (neither fixture has a training split of its own);
 - ground:    a candidate fix measured, not a lift setting: the RANSAC ground plane fitted on the points within 25 m
              of the ego only (lift fits the whole cloud), against the whole-cloud fit, for lift's seeds 0-2, on the
-             imports, the 2 x 10 synthetic set with sweeps and the real nuScenes keyframe;
+             imports, both synthetic sets and the real nuScenes keyframe;
 - detector:  the built-in detector trained on the experiments tool's 10-shot split (instances, seed 0; --epochs at
              most, patience 8), its val detections scored in 2D (AP50) and lifted and scored in 3D (mAP, NDS).
 Every score is evaluate3d's (identical to the devkit's DetectionEval, detection_cvpr_2019). Each finished run is
@@ -173,6 +173,8 @@ def ground_experiment(args, results: dict, store, radius: float = 25.0) -> None:
             runs[name] = (data, conv, version, split, priors)
     data, conv = sweeps_dataset(args)
     runs["synthetic sweeps"] = (data, conv, "v1.0-synth", "val", None)
+    conv = experiments_dataset(args)
+    runs["synthetic val (20 keyframes)"] = (conv.parent / "data", conv, "v1.0-synth", "val", None)
     if (REAL / "v1.0-mini").is_dir():
         runs["nuscenes mini_val"] = (REAL, real_convert(args), "v1.0-mini", "mini_val", None)
     (args.work / "ground").mkdir(parents=True, exist_ok=True)
