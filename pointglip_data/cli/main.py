@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "pointglip_data.cli.track",
     "pointglip_data.cli.detector",
     "pointglip_data.cli.pose",
+    "pointglip_data.cli.importers",
 )
 
 

@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from pointglip_data.errors import DatasetFormatError
+from pointglip_data.nuscenes.cameras import rig_cameras
 from pointglip_data.nuscenes.pcd import load_pcd_bin
-from pointglip_data.nuscenes.records import CAMERAS, LIDAR
+from pointglip_data.nuscenes.records import LIDAR
 from pointglip_data.nuscenes.tables import TABLES, Table
 
 QUAT_EXACT_TOL = 1e-6  # real nuScenes quaternions are unit to ~1e-9: silently accepted
@@ -110,6 +111,8 @@ def check_geometry(tables: dict[str, Table]) -> list[Problem]:
             if f.kind not in ("vec3", "vec4", "intrinsic") or f.name not in table.columns:
                 continue
             col = table[f.name]
+            if len(col) == 0:  # an empty table (v1.0-test's annotations, an unlabelled import): nothing to check
+                continue
             values = col.reshape(len(col), -1)
             finite = np.isfinite(values)
             if f.kind == "intrinsic":
@@ -195,19 +198,24 @@ def _check_camera_sizes(tables: dict[str, Table]) -> list[Problem]:
 def check_keyframe_sensors(
     tables: dict[str, Table], *, channel: np.ndarray | None = None, sample_rows: np.ndarray | None = None
 ) -> list[Problem]:
-    """Every sample needs a keyframe sample_data for LIDAR_TOP and each of the six cameras (convert stops on a
-    sample without them; `open_dataset` leaves this to the keyframe, so `convert --keep-going` can skip it).
+    """Every sample needs a keyframe sample_data for LIDAR_TOP and each camera of the rig (the six nuScenes ones
+    on nuScenes data; see `cameras.rig_cameras`): convert stops on a sample without them; `open_dataset` leaves this
+    to the keyframe, so `convert --keep-going` can skip it.
 
     `channel` and `sample_rows` (per sample_data row: its channel, its sample row) spare the token look-ups where a
     reader has them (`NuScenesReader.sample_data_channel` / `.sample_data_sample`)."""
-    sd, sample = tables["sample_data"], tables["sample"]
+    sd, sample, sensor = tables["sample_data"], tables["sample"], tables["sensor"]
+    cameras = rig_cameras(
+        [sensor.text("channel", i) for i in range(len(sensor))],
+        [sensor.text("modality", i) for i in range(len(sensor))],
+    )
     if channel is None:
         channel, _ = _sample_data_channels(tables)
     if sample_rows is None:
         sample_rows = sample.rows(sd["sample_token"])
     key = sd["is_key_frame"].astype(bool) & (sample_rows >= 0)
     problems: list[Problem] = []
-    for ch in (LIDAR, *CAMERAS):
+    for ch in (LIDAR, *cameras):
         has = np.zeros(len(sample), dtype=bool)
         has[sample_rows[key & (channel == ch.encode())]] = True
         where = "keyframe in sample_data" if ch == LIDAR else "keyframe sample_data"

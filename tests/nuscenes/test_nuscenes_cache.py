@@ -345,3 +345,13 @@ def test_every_command_writes_the_same_bytes_with_and_without_the_cache(cli, tmp
     assert runs["parsed"].keys() == runs["built"].keys() == runs["hit"].keys()
     for name in runs["parsed"]:
         assert runs["parsed"][name] == runs["built"][name] == runs["hit"][name], name
+
+
+def test_empty_tables_round_trip(synth_copy):
+    # an unlabelled log (Argoverse 2's test split, KITTI's testing/): no instances, no annotations
+    for name in ("sample_annotation", "instance"):
+        (synth_copy / VERSION / f"{name}.json").write_text("[]")
+    parsed = open_dataset(synth_copy, VERSION, cache=False)
+    built, hit = open_dataset(synth_copy, VERSION), open_dataset(synth_copy, VERSION)
+    assert (built.cache.state, hit.cache.state) == ("built", "hit") and len(hit.tables["sample_annotation"]) == 0
+    assert_same_reader(parsed, hit)
