@@ -385,7 +385,7 @@ def _from_arrow(col: pa.Array, meta: Mapping[bytes, bytes]) -> Any:
         return np.array(col.to_pylist(), dtype=object)
     if kind == "refs":
         width = int(meta[b"width"])
-        offsets = col.offsets.to_numpy(zero_copy_only=True)
+        offsets = _buffer_view(col.offsets, np.dtype(np.int64))  # not .to_numpy(): its first call imports pandas
         values = _buffer_view(col.values.values, np.dtype(np.uint8)).view(f"S{width}")
         return TokenLists(values, offsets)
     dtype = np.dtype(meta[b"dtype"].decode())
