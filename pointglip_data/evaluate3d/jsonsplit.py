@@ -67,12 +67,13 @@ def _key_before(raw: bytes, pos: int) -> bytes | None:
 
 
 def split_object_entries(
-    raw: bytes, key: bytes = b"results", piece_bytes: int = 8 << 20
+    raw: bytes, key: bytes = b"results", piece_bytes: int = 8 << 20, entry_counts: list[int] | None = None
 ) -> tuple[bytes, list[tuple[int, int]]] | None:
     """(the document with `key`'s object emptied, [(start, end)] byte spans of its entries) or None.
 
     Each span holds whole entries (`"token": [...], ...`, about `piece_bytes` long); `b"{" + raw[start:end] + b"}"`
-    is a JSON object of them.
+    is a JSON object of them. `entry_counts`, when given, receives the number of entries (containers) of each span:
+    a parsed piece with fewer keys holds a key twice.
     """
     arr = np.frombuffer(raw, dtype=np.uint8)
     fast = b"\\" not in raw
@@ -122,6 +123,8 @@ def split_object_entries(
             prev = m
             if quotes & 1:
                 return None
+    if entry_counts is not None:
+        entry_counts[:] = [int(np.searchsorted(ends, b) - np.searchsorted(ends, a)) for a, b in spans]
     return raw[:rs] + b"{}" + raw[re + 1 :], spans
 
 

@@ -39,7 +39,6 @@ from typing import Any
 
 import msgspec
 import numpy as np
-import orjson
 
 from pointglip_data.errors import ResultsFormatError
 from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, CVPR_2019, DETECTION_NAMES
@@ -99,38 +98,61 @@ def load_results(
     """Read and validate a results file; `sample_tokens` (the split's samples) enables the split checks."""
     p = Path(path)
     raw = read_bytes(p, error=ResultsFormatError, what="results file")
-    split = split_object_entries(raw)
+    counts: list[int] = []
+    split = split_object_entries(raw, entry_counts=counts)
     if split is not None:
         # parse and convert a few thousand samples at a time: the whole file as Python objects is ~7x its size
         top_text, spans = split
         try:
-            top = _parse(top_text)
+            top = _parse_checking_keys(top_text, str(p))
             if isinstance(top, dict) and top.get("results") == {}:
-                pieces = (b"{" + raw[a:b] + b"}" for a, b in spans)  # decoded (typed, or parsed) one by one
+                pieces = ((b"{" + raw[a:b] + b"}", k) for (a, b), k in zip(spans, counts))  # decoded one by one
                 return _validate(top, pieces, str(p), sample_tokens, max_boxes_per_sample)
         except _Unparsable:
             pass
     try:
-        obj = _parse(raw)
+        obj = _parse_checking_keys(raw, str(p))
     except _Unparsable:
         parse_json(raw, p, error=ResultsFormatError)  # raises with the parser's one-line message
         raise  # pragma: no cover - parse_json raised
     return validate_results(obj, str(p), sample_tokens=sample_tokens, max_boxes_per_sample=max_boxes_per_sample)
 
 
+def _parse_checking_keys(raw: bytes, source: str, *, piece: bool = False) -> Any:
+    """Parse a document, refusing a key that appears twice in the top-level object, in `results` or in
+    `open_vocabulary_results` (a parser keeps the last value of a repeated key, so a repeated sample token would
+    lose the boxes listed first). `piece`: `raw` is an object of some of `results`' entries."""
+    repeated: list[tuple[dict, str]] = []
+
+    def pairs(items: list[tuple[str, Any]]) -> dict:
+        d = dict(items)
+        if len(d) != len(items):
+            seen: set[str] = set()
+            for k, _ in items:
+                if k in seen:
+                    repeated.append((d, k))
+                    break
+                seen.add(k)
+        return d
+
+    try:
+        obj = json.loads(raw, object_pairs_hook=pairs)
+    except ValueError:
+        raise _Unparsable from None
+    for d, key in repeated:
+        if d is obj and piece:
+            raise ResultsFormatError(f"{source}: results[{key!r}]: the sample token appears twice")
+        if d is obj:
+            raise ResultsFormatError(f"{source}: the field {key!r} appears twice")
+        if isinstance(obj, dict):
+            for name in ("results", EXTENSION_RESULTS):
+                if d is obj.get(name):
+                    raise ResultsFormatError(f"{source}: {name}[{key!r}]: the sample token appears twice")
+    return obj
+
+
 class _Unparsable(Exception):
     pass
-
-
-def _parse(raw: bytes) -> Any:
-    try:
-        return orjson.loads(raw)
-    except orjson.JSONDecodeError:
-        # Python's json (what the devkit uses) also reads NaN / Infinity literals: parse them to name the entry
-        try:
-            return json.loads(raw)
-        except ValueError:
-            raise _Unparsable from None
 
 
 def validate_results(
@@ -170,10 +192,15 @@ def _validate(
     counts_parts: list[np.ndarray] = []
     column_parts: list[dict[str, np.ndarray]] = []
     for piece in pieces:
+        entries = -1
+        if isinstance(piece, tuple):  # (JSON text of some entries of `results`, how many entries it holds)
+            piece, entries = piece
         typed = _typed_columns(piece, max_boxes_per_sample) if isinstance(piece, bytes) else None
+        if typed is not None and entries >= 0 and len(typed[0]) != entries:
+            typed = None  # fewer keys than entries: a sample token appears twice (named below)
         if typed is None:
             if isinstance(piece, bytes):
-                piece = _parse(piece)
+                piece = _parse_checking_keys(piece, source, piece=True)
             typed = _parse_boxes(piece, "results", fail, max_boxes_per_sample, open_vocabulary=False)
         t, c, cols = typed
         tokens += t
@@ -403,7 +430,7 @@ def _vectors(values: list, width: int, fail) -> np.ndarray:
         out = np.fromiter(itertools.chain.from_iterable(values), dtype=np.float64, count=n * width).reshape(n, width)
     else:
         out = np.fromiter(values, dtype=np.float64, count=n)
-    bad = np.flatnonzero(~np.isfinite(out).reshape(n, -1).all(axis=1))
+    bad = np.flatnonzero(~np.isfinite(out).reshape(n, max(width, 1)).all(axis=1))  # n may be 0
     if len(bad):
         i = int(bad[0])
         fail(i, f"NaN or infinity in {values[i]}")

@@ -85,3 +85,13 @@ def test_bad_input_one_line_and_nothing_written(data, tmp_path, capsys, edit, sp
     err = capsys.readouterr().err
     assert err.startswith("error: ") and message in err and err.count("\n") == 1 and "Traceback" not in err
     assert not out.exists()
+
+
+def test_a_results_file_without_any_box_scores_zero(data, tmp_path, capsys) -> None:
+    root, _, results = data
+    empty = {"meta": results["meta"], "results": {token: [] for token in results["results"]}}
+    path = tmp_path / "empty.json"
+    path.write_text(json.dumps(empty))
+    assert main(["evaluate3d", str(root), "--results", str(path), "--split", "synth_val", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mean_ap"] == 0.0

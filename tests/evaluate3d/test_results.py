@@ -175,3 +175,71 @@ def test_large_files_are_read_in_pieces_with_the_same_result(tmp_path) -> None:
     )  # a piece that does not parse: the whole file is parsed
     with pytest.raises(ResultsFormatError, match="malformed JSON"):
         load_results(bad)
+
+
+def test_a_file_without_any_box_is_valid(tmp_path) -> None:
+    # every validation path (typed pieces, the whole-document parse, an already parsed object) takes zero boxes
+    obj = good()
+    obj["results"] = {"s1": [], "s2": []}
+    obj[EXTENSION_RESULTS] = {"s1": []}
+    path = tmp_path / "empty.json"
+    for text in (json.dumps(obj), json.dumps(obj).replace('"s1"', '"s\\u0031"'), json.dumps({**obj, "results": {}})):
+        path.write_text(text)
+        res = load_results(path)
+        assert len(res) == 0 and res.translation.shape == (0, 3) and res.rotation.shape == (0, 4)
+        assert res.boxes_per_sample.tolist() == [0] * len(res.sample_tokens)
+    assert len(validate_results(obj, "x.json", sample_tokens=["s1", "s2"])) == 0
+    assert len(validate_results({**obj, "results": {}}, "x.json")) == 0
+
+
+def _duplicate_layouts(n: int, dup_at: int) -> list[tuple[str, str]]:
+    """The same file with sample 't<dup_at>' listed twice, written in the layouts the reader takes different paths
+    for: compact, indented, with a backslash (the exact bracket scan), and as the second of two `results` keys."""
+    entries = [f'"t{i}": {json.dumps([box(f"t{i}", score=i / 100)] * (1 + i % 2))}' for i in range(n)]
+    entries.insert(dup_at + 1 if dup_at + 1 < n else n, f'"t{dup_at}": {json.dumps([box(f"t{dup_at}")])}')
+    meta = json.dumps(good()["meta"])
+    body = "{" + ", ".join(entries) + "}"
+    indented = body.replace(", ", ",\n    ")
+    return [
+        ("compact", f'{{"meta": {meta}, "results": {body}}}'),
+        ("indented", f'{{\n  "meta": {meta},\n  "results": {indented}\n}}'),
+        ("backslash", f'{{"meta": {meta}, "note": "a \\\\ b", "results": {body}}}'),
+    ]
+
+
+@pytest.mark.parametrize("dup_at", [0, 17, 39])
+@pytest.mark.parametrize("piece_bytes", [64, 8 << 20])
+def test_a_sample_token_listed_twice_is_refused_wherever_it_is(tmp_path, monkeypatch, dup_at, piece_bytes) -> None:
+    # a parser keeps the last of two equal keys: the boxes listed first would be dropped without a word
+    from pointglip_data.evaluate3d import jsonsplit, results
+
+    split = jsonsplit.split_object_entries
+    monkeypatch.setattr(results, "split_object_entries", lambda raw, **kw: split(raw, piece_bytes=piece_bytes, **kw))
+    for layout, text in _duplicate_layouts(40, dup_at):
+        path = tmp_path / f"{layout}.json"
+        path.write_text(text)
+        with pytest.raises(ResultsFormatError) as info:
+            load_results(path)
+        assert str(info.value) == f"{path}: results['t{dup_at}']: the sample token appears twice", layout
+
+
+def test_keys_listed_twice_elsewhere(tmp_path) -> None:
+    meta = json.dumps(good()["meta"])
+    cases = {
+        # two `results` objects: the reader cannot split the file and parses it whole
+        f'{{"meta": {meta}, "results": {{"s1": []}}, "results": {{"s2": []}}}}': "the field 'results' appears twice",
+        f'{{"meta": {meta}, "results": {{"s1": []}}, "{EXTENSION_RESULTS}": {{"s1": [], "s1": []}}}}': (
+            f"{EXTENSION_RESULTS}['s1']: the sample token appears twice"
+        ),
+    }
+    for text, message in cases.items():
+        path = tmp_path / "r.json"
+        path.write_text(text)
+        with pytest.raises(ResultsFormatError) as info:
+            load_results(path)
+        assert str(info.value) == f"{path}: {message}"
+    # equal keys inside a box are the parser's business, as in the devkit (the last one wins)
+    path.write_text(
+        f'{{"meta": {meta}, "results": {{"s1": [{json.dumps(box("s1"))[:-1]}, "detection_score": 0.7}}]}}}}'
+    )
+    assert load_results(path).score.tolist() == [0.7]

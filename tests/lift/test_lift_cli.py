@@ -121,3 +121,15 @@ def test_bad_options(cli, lift_data, tmp_path):
     one_line_error(cli(*lift_args(lift_data, out, "--size-priors", bad)), 2, str(bad), "'car'")
     assert not out.exists()
     one_line_error(cli(*lift_args(lift_data, out, convert=tmp_path)), 2, "manifest.json")
+
+
+def test_no_detection_gives_a_valid_file_without_boxes(cli, lift_data, tmp_path):
+    # a detector that found nothing (an empty results list): every sample of the split, each with no box
+    path = tmp_path / "dets.json"
+    path.write_text("[]")
+    out = tmp_path / "boxes3d.json"
+    r = cli(*lift_args(lift_data, out, "--json", "--split", "val", dets=path))
+    assert r.code == 0, r.err
+    written = json.loads(out.read_text())["results"]
+    assert written and all(v == [] for v in written.values())
+    assert json.loads(r.out)["boxes"] == 0
