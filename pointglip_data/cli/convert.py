@@ -14,7 +14,7 @@ from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, print_json, progress_bar, resolve_version, stdout
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.pipeline import convert_dataset
-from pointglip_data.convert.preview import write_preview
+from pointglip_data.convert.preview import default_sample, read_conversion_manifest, write_preview
 from pointglip_data.errors import OutputError, caused_by_interrupt
 
 
@@ -192,12 +192,9 @@ def preview(
 ) -> int:
     """Draw one keyframe's six depth maps with their 2D boxes and labels, camera images beside them (boxes drawn
     there too), a title naming the sample and explaining the labels, and a depth colour bar."""
-    from pointglip_data.errors import OutputError
-    from pointglip_data.io.jsonio import read_json
-
-    manifest = read_json(out_dir / "manifest.json", error=OutputError, what="conversion manifest")
+    manifest = read_conversion_manifest(out_dir)
     if sample is None:
-        sample = next((t for t, k in manifest["keyframes"].items() if k["status"] == "done"), None)
+        sample = default_sample(manifest)
     info = write_preview(out_dir, sample, out, image_mode=image_mode, with_camera=camera)
     if as_json:
         print_json(info.to_dict())

@@ -237,8 +237,12 @@ def encode_rendering_png(depth_m: np.ndarray, mode: str, min_depth: float, max_d
 
 
 def decode_depth_png(data: bytes | np.ndarray) -> np.ndarray:
-    """(H, W) float32 metres from 16-bit PNG bytes."""
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    """(H, W) float32 metres from 16-bit PNG bytes; ValueError for anything else (empty, truncated, 8-bit)."""
+    buf = np.frombuffer(data, np.uint8)
+    try:
+        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+    except cv2.error:
+        img = None
     if img is None or img.dtype != np.uint16 or img.ndim != 2:
         raise ValueError("not a 16-bit single-channel PNG")
     return img.astype(np.float32) / DEPTH_SCALE

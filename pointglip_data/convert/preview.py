@@ -10,7 +10,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from pointglip_data.coco import load_dataset
 from pointglip_data.convert.encode import decode_depth_png, render_depth
+from pointglip_data.convert.sparse import render_sparse
 from pointglip_data.errors import OutputError, UsageError
 from pointglip_data.io.atomic import atomic_write_bytes
 from pointglip_data.io.images import read_image
@@ -92,12 +94,10 @@ def preview_image(
     on it too; a colour bar maps the rendering back to metres.
     """
     out = Path(out_dir)
-    manifest = read_json(
-        out / "manifest.json", error=OutputError, what="conversion manifest (run pointglip convert first)"
-    )
+    manifest = read_conversion_manifest(out)
     images, anns, cats = [], [], {}
     for coco_file in manifest["files"]["coco"].values():
-        coco = read_json(out / coco_file, error=OutputError, what="COCO file")
+        coco = load_dataset(out / coco_file, keep_records=True, what="COCO file of the conversion").raw
         cats.update({c["id"]: c["name"] for c in coco["categories"]})
         mine = [im for im in coco["images"] if im.get("sample_token") == sample_token]
         ids = {im["id"] for im in mine}
@@ -194,15 +194,22 @@ def _depth_tile(
     """(tile, scale from output pixels to tile pixels, labels left out)."""
     if image_mode is not None or "file_name" not in im:
         if "depth_file" in im:
-            depth = decode_depth_png((out / im["depth_file"]).read_bytes())
+            path = out / im["depth_file"]
+            data = _read_file(path, "depth PNG")
+            try:
+                depth = decode_depth_png(data)
+            except ValueError as exc:
+                raise UsageError(f"{path}: {exc} (a depth PNG convert writes)") from None
         else:
-            from pointglip_data.convert.sparse import render_sparse
-
-            depth = render_sparse(out / "sparse" / f"{im['sample_token']}.npz", im["camera"])
+            depth = render_sparse(out / "sparse" / f"{im['sample_token']}.npz", im["camera"])  # UsageError if broken
         s = manifest["settings"]
         img = render_depth(depth, image_mode or s["image_mode"], s["render_min_depth"], s["render_max_depth"])
     else:
-        img = cv2.imread(str(out / im["file_name"]), cv2.IMREAD_COLOR)
+        path = out / im["file_name"]
+        _read_file(path, "rendering")  # a missing one is named as such
+        img = read_image(path)
+        if img is None:
+            raise UsageError(f"{path}: not a readable image (a rendering convert writes)")
     scale = TILE_WIDTH / img.shape[1]
     # thicken sparse rings so they survive the downscale: a max filter keeps the nearest (brightest) return
     img = cv2.dilate(img, np.ones((3, 3), np.uint8), iterations=max(1, int(round(1 / scale)) // 2))
@@ -211,6 +218,47 @@ def _depth_tile(
     hidden = _draw_labels(tile, anns, cats, scale)
     cv2.putText(tile, im["camera"], (6, 16), FONT, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     return tile, scale, hidden
+
+
+def _read_file(path: Path, what: str) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise UsageError(f"{path}: {what} not found (was the conversion folder changed after convert?)") from None
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+
+
+def read_conversion_manifest(out_dir: str | os.PathLike[str]) -> dict:
+    """A conversion folder's manifest.json with the fields preview reads; UsageError (a bad argument, as in lift)
+    for a folder that is not a conversion."""
+    path = Path(out_dir) / "manifest.json"
+    manifest = read_json(path, error=UsageError, what="conversion manifest (is it a convert output folder?)")
+    try:
+        if not isinstance(manifest, dict):
+            raise TypeError("not an object")
+        for section, fields in _MANIFEST_FIELDS.items():
+            for f in fields:
+                manifest[section][f]  # noqa: B018 - present
+        if not isinstance(manifest["files"]["coco"], dict) or not isinstance(manifest["keyframes"], dict):
+            raise TypeError("files.coco and keyframes must be objects")
+    except (KeyError, TypeError) as exc:
+        raise UsageError(f"{path}: not a convert manifest (missing or malformed {exc})") from None
+    return manifest
+
+
+_MANIFEST_FIELDS = {
+    "input": ("dataroot",),
+    "settings": ("image_mode", "render_min_depth", "render_max_depth"),
+    "files": ("coco",),
+}
+
+
+def default_sample(manifest: dict) -> str | None:
+    """The first keyframe a conversion finished, the one preview draws without --sample."""
+    return next(
+        (t for t, k in manifest["keyframes"].items() if isinstance(k, dict) and k.get("status") == "done"), None
+    )
 
 
 def _draw_boxes(tile: np.ndarray, anns: list[dict], scale: float) -> None:

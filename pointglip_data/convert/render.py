@@ -23,6 +23,8 @@ from pointglip_data.convert.encode import (
     rendering_from_depth_png,
 )
 from pointglip_data.convert.png import SIGNATURE, read_text
+from pointglip_data.convert.sparse import read_meta, sparse_view
+from pointglip_data.errors import UsageError
 
 
 def image_source(record: dict[str, Any]) -> str | None:
@@ -57,19 +59,33 @@ def source_exists(path: Path) -> bool:
     return Path(path).is_file() or _sparse_member(path) is not None
 
 
+def check_sparse_sources(paths: list[Path]) -> None:
+    """Open each sparse file named by a member path among `paths` once (its zip directory and meta) and check it
+    holds the cameras asked of it: UsageError naming the file for a truncated, foreign or camera-less one, before a
+    long run reaches it. Other paths are left alone."""
+    wanted: dict[Path, list[str]] = {}
+    for path in paths:
+        member = _sparse_member(path)
+        if member is not None:
+            wanted.setdefault(member[0], []).append(member[1])
+    for npz, cameras in wanted.items():
+        held = read_meta(npz)["cameras"]
+        missing = [c for c in cameras if c not in held]
+        if missing:
+            raise UsageError(
+                f"{npz}: no camera {missing[0]} in this sparse depth file (it holds {', '.join(held) or 'none'})"
+            )
+
+
 def read_rendering(path: Path) -> np.ndarray | None:
     """(H, W, 3) uint8 BGR rendering of a convert depth PNG or sparse member at `path`; None for any other file
     (read it as an image)."""
     member = _sparse_member(path)
     if member is not None:
-        from pointglip_data.convert.sparse import load_sparse, read_meta
-
         npz, camera = member
-        views = load_sparse(npz)
-        if camera not in views:
-            return None
+        view = sparse_view(npz, camera)  # UsageError naming the file for a broken one, or one without `camera`
         settings = read_meta(npz).get("rendering") or {}
-        depth = quantise_depth(views[camera].render()).astype(np.float32) / DEPTH_SCALE
+        depth = quantise_depth(view.render()).astype(np.float32) / DEPTH_SCALE
         return render_depth(
             depth,
             settings.get("image_mode", "inverse"),
@@ -87,7 +103,10 @@ def read_rendering(path: Path) -> np.ndarray | None:
     # 16-bit greyscale with our tEXt entry (IHDR: bit depth at byte 24, colour type at 25)
     if not head.startswith(SIGNATURE) or head[24:26] != b"\x10\x00" or RENDER_KEY not in read_text(head):
         return None
-    return rendering_from_depth_png(p.read_bytes())
+    try:
+        return rendering_from_depth_png(p.read_bytes())
+    except (OSError, ValueError, KeyError, TypeError) as exc:  # truncated, or its recorded settings are not ours
+        raise UsageError(f"{p}: not a readable 16-bit depth PNG ({type(exc).__name__}: {exc})") from None
 
 
 def rendering_settings(data: bytes) -> dict[str, Any] | None:

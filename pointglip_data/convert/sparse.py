@@ -18,7 +18,10 @@ import io
 import json
 import os
 import struct
+import zipfile
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +29,7 @@ import numpy as np
 
 from pointglip_data.convert.png import LEVEL, _deflater
 from pointglip_data.convert.splat import splat_depth
+from pointglip_data.errors import PointglipError, UsageError
 
 FORMAT_1 = "pointglip-sparse-depth/1"
 FORMAT = "pointglip-sparse-depth/2"
@@ -160,21 +164,34 @@ def encode_sparse(views: list, size_x: int, size_y: int, splat: str, rendering: 
 
 
 def read_meta(path: str | os.PathLike[str]) -> dict:
-    """The `meta` record of a sparse file (format, scales, splat and rendering settings, cameras)."""
-    with np.load(Path(path), allow_pickle=False) as z:
-        return json.loads(bytes(z["meta"]).decode())
+    """The `meta` record of a sparse file (format, scales, splat and rendering settings, cameras); UsageError
+    naming the file for a missing, truncated or foreign one."""
+    p = Path(path)
+    with _opened(p) as z:
+        return _meta(z, p)
 
 
 def load_sparse(path: str | os.PathLike[str]) -> dict[str, SparseView]:
-    """camera -> SparseView of one keyframe's sparse file."""
-    with np.load(Path(path), allow_pickle=False) as z:
-        meta = json.loads(bytes(z["meta"]).decode())
+    """camera -> SparseView of one keyframe's sparse file. A missing, truncated or foreign file, or one whose
+    members do not fit its meta, raises UsageError naming the file (and the member)."""
+    p = Path(path)
+    with _opened(p) as z:
+        meta = _meta(z, p)
         out = {}
         for cam, info in meta["cameras"].items():
-            if meta["format"] == FORMAT_1:
-                raw = {k: z[f"{cam}/{k}"] for k in ("u", "v", "depth")}
-            else:
-                raw = {k: _unpack(z[f"{cam}/{k}"], meta["dtypes"][f"{cam}/{k}"]) for k in ("u", "v", "depth")}
+            raw = {}
+            for k in ("u", "v", "depth"):
+                member = f"{cam}/{k}"
+                if member not in z.files:
+                    raise UsageError(f"{p}: member {member!r} is missing (the meta lists camera {cam})")
+                if meta["format"] == FORMAT_1:
+                    raw[k] = z[member]
+                else:
+                    raw[k] = _unpack(z[member], meta["dtypes"][member])
+            if not (raw["u"].ndim == raw["v"].ndim == raw["depth"].ndim == 1) or not (
+                len(raw["u"]) == len(raw["v"]) == len(raw["depth"])
+            ):
+                raise UsageError(f"{p}: camera {cam}: u, v and depth hold different numbers of points")
             u = (raw["u"].astype(np.float64) - meta["uv_offset"]) / meta["uv_scale"]
             v = (raw["v"].astype(np.float64) - meta["uv_offset"]) / meta["uv_scale"]
             d = raw["depth"].astype(np.float64) / meta["depth_scale"]
@@ -185,6 +202,72 @@ def load_sparse(path: str | os.PathLike[str]) -> dict[str, SparseView]:
     return out
 
 
+def sparse_view(path: str | os.PathLike[str], camera: str) -> SparseView:
+    """One camera of a sparse file; UsageError naming the file and the camera when the file lacks it."""
+    views = load_sparse(path)
+    if camera not in views:
+        held = ", ".join(views) or "none"
+        raise UsageError(f"{path}: no camera {camera} in this sparse depth file (it holds {held})")
+    return views[camera]
+
+
+_META_FIELDS = {"format": str, "uv_scale": (int, float), "uv_offset": (int, float), "depth_scale": (int, float),
+                "size_x": int, "size_y": int, "splat": str, "cameras": dict}  # fmt: skip
+
+
+def _meta(z, path: Path) -> dict:  # noqa: ANN001 - an NpzFile
+    """The checked `meta` record of an open sparse file."""
+    if "meta" not in z.files:
+        raise UsageError(f"{path}: not a sparse depth file (no 'meta' member)")
+    try:
+        meta = json.loads(bytes(z["meta"]).decode())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{path}: meta: not a JSON record ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") not in (FORMAT, FORMAT_1):
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise UsageError(f"{path}: meta.format: {found!r} is not {FORMAT!r} or {FORMAT_1!r}")
+    for key, kind in _META_FIELDS.items():
+        if not isinstance(meta.get(key), kind) or isinstance(meta.get(key), bool):
+            raise UsageError(f"{path}: meta.{key}: missing or not a {getattr(kind, '__name__', 'number')}")
+    for cam, info in meta["cameras"].items():
+        ok = isinstance(info, dict) and all(type(info.get(k)) is int and info[k] > 0 for k in ("width", "height"))
+        if not ok or np.asarray(info.get("intrinsic"), dtype=object).shape != (3, 3):
+            raise UsageError(f"{path}: meta.cameras.{cam}: expected width, height and a 3x3 intrinsic")
+    if meta["format"] == FORMAT and not isinstance(meta.get("dtypes"), dict):
+        raise UsageError(f"{path}: meta.dtypes: missing")
+    return meta
+
+
+@contextmanager
+def _opened(path: Path) -> Iterator:
+    """np.load of a sparse file; whatever numpy or zipfile raise for a missing, truncated or foreign file (or a
+    member that does not decode) becomes one UsageError naming the file."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(4)
+        if head != b"PK\x03\x04":
+            raise UsageError(f"{path}: not a sparse depth file (not an .npz archive: it does not start as a zip file)")
+        z = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise UsageError(f"{path}: sparse depth file not found") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        if isinstance(exc, PointglipError):
+            raise
+        raise UsageError(f"{path}: not a readable sparse depth file (truncated? {_why(exc)})") from None
+    try:
+        with z:
+            yield z
+    except PointglipError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise UsageError(f"{path}: not a readable sparse depth file ({_why(exc)})") from None
+
+
+def _why(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{type(exc).__name__}: {text[:160]}" if text else type(exc).__name__
+
+
 def render_sparse(path: str | os.PathLike[str], camera: str, **overrides) -> np.ndarray:
     """Dense depth map (float32 metres) of one camera of a sparse file, splatted on the fly."""
-    return load_sparse(path)[camera].render(**overrides)
+    return sparse_view(path, camera).render(**overrides)

@@ -16,7 +16,7 @@ import numpy as np
 
 from pointglip_data.coco import CocoDataset, load_dataset
 from pointglip_data.coco.fields import FieldProblem, pluck, string_column
-from pointglip_data.convert.render import source_exists, with_image_sources
+from pointglip_data.convert.render import check_sparse_sources, source_exists, with_image_sources
 from pointglip_data.detector.depthgeom import hha_image
 from pointglip_data.detector.prompt import normalize_name
 from pointglip_data.detector.records import CocoImage, read_image_rgb  # re-exported: the leaf module holds them
@@ -91,6 +91,7 @@ def load_coco(
                 f"{path}: {len(missing)} of {len(images)} images are missing on disk, first: image {missing[0].id} "
                 f"at {missing[0].path} (check --images, the folder '{image_field}' is relative to)"
             )
+        check_sparse_sources([im.path for im in images])  # a broken sparse file is named before the run starts
     return CocoSet(path, images, categories, boxes, raw)
 
 

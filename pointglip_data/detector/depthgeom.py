@@ -13,6 +13,7 @@ import numpy as np
 
 from pointglip_data.detector.records import CocoImage, read_image_rgb
 from pointglip_data.errors import UsageError
+from pointglip_data.io.images import read_image
 
 ROAD_ROWS = 0.2  # the lowest fifth of the image is taken to show the road
 MAX_GAP = 0.06  # row gaps up to this share of the image height are closed (lidar rings on the near road)
@@ -23,7 +24,7 @@ def read_depth(image: CocoImage) -> tuple[np.ndarray, bool]:
     depth file where the COCO image names one (`depth_file`, metres x 256), else the reciprocal of the 8-bit
     inverse-depth rendering's grey level (depth up to a scale, which heights relative to the camera's do not need)."""
     if image.depth_path is not None and image.depth_path.is_file():
-        raw = cv2.imread(str(image.depth_path), cv2.IMREAD_UNCHANGED)
+        raw = read_image(image.depth_path, cv2.IMREAD_UNCHANGED)  # None (reported below) without OpenCV's warning
         if raw is not None and raw.ndim == 2:
             depth = raw.astype(np.float64) / 256.0
             if depth.shape != (image.height, image.width):

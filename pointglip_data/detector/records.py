@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from pointglip_data.errors import UsageError
+from pointglip_data.io.images import read_image
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,7 @@ def read_image_rgb(path: Path) -> np.ndarray:
 
     img = read_rendering(path)
     if img is None:
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        img = read_image(path)  # without OpenCV's own warning line: the error below names the file
     if img is None:
         raise UsageError(f"{path}: cannot read image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)

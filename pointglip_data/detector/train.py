@@ -210,6 +210,8 @@ def check_run_folder(
     or `overwrite` (then `entries` are deleted, by the process with `may_delete`).
     """
     existing = [name for name in entries if (out / name).exists()]
+    if existing == ["config.json"]:
+        existing = []  # written as a run starts: that run failed or was stopped before its first epoch ended
     if not existing:
         if resume:
             raise OutputError(f"{out}: nothing to resume (no {resume_point})")
@@ -267,12 +269,30 @@ def train(
     try:
         cfg.validate()
         torch.set_num_threads(cfg.threads or default_train_threads())
+        fresh = not Path(out_dir).exists()
         run = _setup(
             cfg, train_json, val_json, images_root, out_dir, val_images_root, backbone_weights, resume, overwrite
         )
-        return _run_epochs(run, on_plan, on_step, on_epoch)
+        try:
+            return _run_epochs(run, on_plan, on_step, on_epoch)
+        except BaseException:
+            _remove_unstarted_run(run.out, fresh)
+            raise
     finally:
         torch.set_num_threads(threads)  # the thread count is process-wide; leave it as found
+
+
+def _remove_unstarted_run(out: Path, fresh: bool) -> None:
+    """After a failure before the first epoch's checkpoint: remove the config.json the run wrote (and the folder,
+    when this run made it and it is empty), so the failed run leaves nothing behind."""
+    if any((out / name).exists() for name in RUN_FILES if name != "config.json"):
+        return
+    (out / "config.json").unlink(missing_ok=True)
+    if fresh:
+        try:
+            out.rmdir()
+        except OSError:
+            pass  # not empty: something else is in it
 
 
 @dataclass
