@@ -253,14 +253,14 @@ def _opened(path: Path) -> Iterator:
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         if isinstance(exc, PointglipError):
             raise
-        raise UsageError(f"{path}: not a readable sparse depth file (truncated? {_why(exc)})") from None
+        raise UsageError(f"{path}: not a readable sparse depth file (damaged or truncated: {_why(exc)})") from None
     try:
         with z:
             yield z
     except PointglipError:
         raise
     except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-        raise UsageError(f"{path}: not a readable sparse depth file ({_why(exc)})") from None
+        raise UsageError(f"{path}: not a readable sparse depth file (damaged: {_why(exc)})") from None
 
 
 def _why(exc: BaseException) -> str:

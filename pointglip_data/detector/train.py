@@ -269,30 +269,44 @@ def train(
     try:
         cfg.validate()
         torch.set_num_threads(cfg.threads or default_train_threads())
-        fresh = not Path(out_dir).exists()
+        made = _first_missing(Path(out_dir))
         run = _setup(
             cfg, train_json, val_json, images_root, out_dir, val_images_root, backbone_weights, resume, overwrite
         )
         try:
             return _run_epochs(run, on_plan, on_step, on_epoch)
         except BaseException:
-            _remove_unstarted_run(run.out, fresh)
+            _remove_unstarted_run(run.out, made)
             raise
     finally:
         torch.set_num_threads(threads)  # the thread count is process-wide; leave it as found
 
 
-def _remove_unstarted_run(out: Path, fresh: bool) -> None:
-    """After a failure before the first epoch's checkpoint: remove the config.json the run wrote (and the folder,
-    when this run made it and it is empty), so the failed run leaves nothing behind."""
+def _first_missing(path: Path) -> Path | None:
+    """The outermost folder of `path` that does not exist yet (what a run creates), or None."""
+    missing = None
+    for p in (path, *path.parents):
+        if p.exists():
+            break
+        missing = p
+    return missing
+
+
+def _remove_unstarted_run(out: Path, made: Path | None) -> None:
+    """After a failure before the first epoch's checkpoint: remove the config.json the run wrote (and the folders
+    this run made, when empty), so the failed run leaves nothing behind."""
     if any((out / name).exists() for name in RUN_FILES if name != "config.json"):
         return
     (out / "config.json").unlink(missing_ok=True)
-    if fresh:
+    if made is None:
+        return
+    for p in (out, *out.parents):
         try:
-            out.rmdir()
+            p.rmdir()
         except OSError:
-            pass  # not empty: something else is in it
+            return  # not empty: something else is in it
+        if p == made:
+            return
 
 
 @dataclass

@@ -36,11 +36,18 @@ def _without_camera(good: bytes, tmp) -> bytes:
     return encode_sparse(views, meta["size_x"], meta["size_y"], meta["splat"], meta.get("rendering"))
 
 
+def _damaged(good: bytes, tmp) -> bytes:
+    """Bytes of a camera's member flipped: the zip directory and meta still read, the member does not."""
+    at = int(len(good) * 0.6)
+    return good[:at] + bytes(b ^ 0x5A for b in good[at : at + 16]) + good[at + 16 :]
+
+
 # name -> (new bytes of the keyframe's sparse file from the good ones (None: delete it), message after "<file>: ")
 SPARSE_CASES = {
     "missing": (lambda good, tmp: None, "sparse depth file not found"),  # detect, train: among the missing images
     "empty": (lambda good, tmp: b"", "not a sparse depth file (not an .npz archive"),
-    "truncated": (lambda good, tmp: good[: len(good) // 2], "not a readable sparse depth file (truncated?"),
+    "truncated": (lambda good, tmp: good[: len(good) // 2], "not a readable sparse depth file (damaged or truncated"),
+    "a damaged member": (_damaged, "not a readable sparse depth file (damaged: BadZipFile: Bad CRC-32"),
     "random bytes": (lambda good, tmp: NOISE, "not a sparse depth file (not an .npz archive"),
     "without the camera": (_without_camera, f"no camera {CAMERA} in this sparse depth file (it holds CAM_BACK"),
     "an npz without meta": (lambda good, tmp: _npz(x=np.arange(3)), "not a sparse depth file (no 'meta' member)"),
@@ -124,6 +131,8 @@ def _check_all(cli, folder, token, broken, message, tmp_path, checkpoint=None, s
         if label in skip:
             continue
         r = cli(*args)
+        if label == "train":  # a member that fails to decode is met during the run, after the plan line
+            r.err = "".join(ln for ln in r.err.splitlines(keepends=True) if not ln.startswith("plan: "))
         line = assert_one_line_error(r, UsageError.exit_code, str(broken), warnings_allowed=True)
         if message is not None and (label == "preview" or "missing" not in line):
             assert f"{broken}: {message}" in line, (label, line)
@@ -144,7 +153,9 @@ def test_a_broken_sparse_file_gives_one_line_in_every_reader(cli, conversions, t
         assert len(ran) == (2 if HAS_DETECTOR else 1)
         readers = [lambda p: sparse_view(p, CAMERA), lambda p: render_sparse(p, CAMERA)]
         if case != "without the camera":
-            readers += [load_sparse, read_meta]
+            readers.append(load_sparse)
+        if case not in ("without the camera", "a damaged member"):
+            readers.append(read_meta)
         for read in readers:  # the library readers say the same
             with pytest.raises(UsageError) as exc:
                 read(npz)
@@ -155,7 +166,7 @@ def test_a_broken_sparse_file_gives_one_line_in_every_reader(cli, conversions, t
 
 @pytest.mark.slow
 @pytest.mark.skipif(not HAS_DETECTOR, reason="needs the detector extra")
-@pytest.mark.parametrize("case", ["missing", "truncated", "without the camera", "pickled meta"])
+@pytest.mark.parametrize("case", ["missing", "truncated", "without the camera", "pickled meta", "a damaged member"])
 def test_a_broken_sparse_file_in_training_and_the_builtin_detector(cli, conversions, checkpoint, tmp_path, case):
     made, token = conversions
     make, message = SPARSE_CASES[case]
