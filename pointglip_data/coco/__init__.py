@@ -4,7 +4,16 @@ validated with one set of rules and one-line CocoFormatError messages, and held 
 convert writes files this layer accepts; fewshot, the detector (train / detect) and evaluate read through it.
 """
 
-from pointglip_data.coco.dataset import CocoDataset, load_dataset, read_coco_json
-from pointglip_data.coco.results import RESULT_FIELDS, CocoResults, load_results
+from pointglip_data.coco.dataset import CocoDataset, load_dataset, parse_coco_json, read_coco_json
+from pointglip_data.coco.results import RESULT_FIELDS, CocoResults, load_results, result_problem
 
-__all__ = ["RESULT_FIELDS", "CocoDataset", "CocoResults", "load_dataset", "load_results", "read_coco_json"]
+__all__ = [
+    "RESULT_FIELDS",
+    "CocoDataset",
+    "CocoResults",
+    "load_dataset",
+    "load_results",
+    "parse_coco_json",
+    "read_coco_json",
+    "result_problem",
+]

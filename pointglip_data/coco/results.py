@@ -232,6 +232,12 @@ def _split_malformed(records: list[Any]) -> tuple[list[int], list[str]]:
     return good, reasons
 
 
+def result_problem(index: int, record: Any) -> FieldProblem | None:
+    """What is wrong with one entry of a results list by the rules `load_results` applies ("[index].field:
+    problem"), or None; for readers that check entries against something other than a ground truth (lift)."""
+    return _record_problem(index, record)
+
+
 def _record_problem(index: int, record: Any) -> FieldProblem | None:
     if not isinstance(record, Mapping):
         return FieldProblem(index, None, f"the entry is {kind(record)}, not an object")

@@ -94,6 +94,36 @@ def remove_stale_temporaries(folder: str | os.PathLike[str]) -> int:
     return removed
 
 
+def remove_stale_temporaries_of(target: str | os.PathLike[str]) -> int:
+    """Delete the temporaries of `target` (`.tmp-<name>.*` next to it) that a killed writer left; other files of
+    its folder are not touched. Returns how many were removed."""
+    path = Path(target)
+    removed = 0
+    if not path.parent.is_dir():
+        return 0
+    for tmp in path.parent.glob(f"{TMP_PREFIX}{path.name}.*"):
+        if tmp.is_file():
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+                removed += 1
+    return removed
+
+
+def writable_folder_problem(folder: str | os.PathLike[str]) -> str | None:
+    """Why files cannot be created in `folder` (or in the folders that would be made for it), or None; nothing
+    is created: an output is checked before the work, and made only when it is written."""
+    p = Path(folder) if str(folder) else Path(".")
+    while not p.exists():
+        if p.parent == p:
+            break
+        p = p.parent
+    if not p.is_dir():
+        return f"{p} is not a folder"
+    if not os.access(p, os.W_OK | os.X_OK):
+        return f"{p} is not writable"
+    return None
+
+
 def _suffix(target: Path) -> str:
     # ".pcd.bin" and ".json" alike: keep every suffix so encoders recognise the format.
     return "".join(target.suffixes)

@@ -14,10 +14,11 @@ from typing import Any
 
 import numpy as np
 
+from pointglip_data.coco import load_dataset, parse_coco_json, result_problem
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.keyframe import output_camera
 from pointglip_data.errors import CocoFormatError, DatasetFormatError, UsageError
-from pointglip_data.io.jsonio import read_json
+from pointglip_data.io.jsonio import read_bytes, read_json
 from pointglip_data.lift.priors import detection_name
 from pointglip_data.nuscenes.reader import NuScenesReader
 from pointglip_data.nuscenes.records import CAMERAS, Keyframe
@@ -68,9 +69,7 @@ def load_convert(folder: str | os.PathLike[str]) -> ConvertFolder:
     splits: dict[str, list[str]] = {}
     categories: dict[int, tuple[str, str]] = {}
     for split, path in coco_files.items():
-        coco = read_json(path, error=CocoFormatError, what="COCO file")
-        if not isinstance(coco, dict) or not isinstance(coco.get("images"), list):
-            raise CocoFormatError(f"{path}: not a COCO file (no 'images' list)")
+        coco = load_dataset(path, keep_records=True, what="COCO file of the conversion").raw  # the COCO layer's rules
         tokens: dict[str, None] = {}
         for i, im in enumerate(coco["images"]):
             try:
@@ -173,7 +172,7 @@ def load_detections(path: str | os.PathLike[str], folder: ConvertFolder) -> Dete
     """A COCO results list `[{image_id, category_id, bbox [x, y, w, h], score, category_name?}]` for images of
     `folder`; the first bad entry raises CocoFormatError naming the file, the entry index and the field."""
     p = Path(path)
-    dets = read_json(p, error=CocoFormatError, what="detections file")
+    dets = parse_coco_json(read_bytes(p, error=CocoFormatError, what="detections file"), p)  # NaN named below
     if not isinstance(dets, list):
         raise CocoFormatError(f"{p}: expected a JSON list of detections, found {type(dets).__name__}")
     n = len(dets)
@@ -182,31 +181,21 @@ def load_detections(path: str | os.PathLike[str], folder: ConvertFolder) -> Dete
     scores = np.zeros(n)
     names: list[str] = []
     for i, d in enumerate(dets):
-        if not isinstance(d, dict):
-            raise CocoFormatError(f"{p}: [{i}]: the entry is a {type(d).__name__}, not an object")
-        for key in ("image_id", "category_id", "bbox", "score"):
-            if key not in d:
-                raise CocoFormatError(f"{p}: [{i}]: missing field '{key}'")
-        if not isinstance(d["image_id"], int) or isinstance(d["image_id"], bool):
-            raise CocoFormatError(f"{p}: [{i}].image_id: expected an integer, found {d['image_id']!r}")
+        problem = result_problem(i, d)  # the COCO layer's rules, in its words (as evaluate --results says it)
+        if problem is not None:
+            raise CocoFormatError(f"{p}{problem}")
         b = d["bbox"]
-        if not (isinstance(b, list) and len(b) == 4 and all(_number(v) for v in b)):
-            raise CocoFormatError(f"{p}: [{i}].bbox: expected [x, y, width, height], four finite numbers")
-        if b[2] < 0 or b[3] < 0:
-            raise CocoFormatError(f"{p}: [{i}].bbox: negative width or height {b!r}")
-        if not _number(d["score"]):
-            raise CocoFormatError(f"{p}: [{i}].score: expected a finite number, found {d['score']!r}")
-        cat = d["category_id"]
+        cat = int(d["category_id"])
         if cat in folder.categories:
             names.append(folder.categories[cat][1])
         elif isinstance(d.get("category_name"), str) and d["category_name"].strip():
             names.append(detection_name(d["category_name"]))
         else:
             raise CocoFormatError(
-                f"{p}: [{i}].category_id: {cat!r} is not a category of {folder.path}'s COCO files "
+                f"{p}[{i}].category_id: {cat!r} is not a category of {folder.path}'s COCO files "
                 "(and the entry has no category_name)"
             )
-        ids[i] = d["image_id"]
+        ids[i] = int(d["image_id"])  # an integral float such as 3.0 is accepted, as in evaluate
         boxes[i] = b
         scores[i] = d["score"]
     rows = folder.rows_of(ids)
@@ -214,13 +203,9 @@ def load_detections(path: str | os.PathLike[str], folder: ConvertFolder) -> Dete
     if len(bad):
         i = int(bad[0])
         raise CocoFormatError(
-            f"{p}: [{i}].image_id: {int(ids[i])} is not an image of the convert folder {folder.path} "
+            f"{p}[{i}].image_id: {int(ids[i])} is not an image of the convert folder {folder.path} "
             f"(its COCO files: {', '.join(f.name for f in folder.coco_files.values())})"
         )
     xyxy = boxes.copy()
     xyxy[:, 2:] += xyxy[:, :2]
     return Detections(rows, xyxy, scores, names)
-
-
-def _number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))

@@ -26,6 +26,7 @@ from pointglip_data.errors import OutputError, UsageError
 from pointglip_data.evaluate3d import DETECTION_NAMES, EXTENSION_BOX, EXTENSION_RESULTS, validate_results
 from pointglip_data.geometry.planes import PlaneFit, fit_plane_ransac, plane_distance
 from pointglip_data.geometry.transforms import apply_transform, matrix_to_quaternion, yaw_to_quaternion
+from pointglip_data.io.atomic import remove_stale_temporaries_of, writable_folder_problem
 from pointglip_data.io.jsonio import write_json
 from pointglip_data.lift.config import LiftConfig
 from pointglip_data.lift.frustum import fit_boxes, lift_boxes
@@ -295,6 +296,7 @@ def lift_dataset(
                 raise
     obj, summary = assemble(results, tokens, config, folder, priors)
     validate_results(obj, str(out), sample_tokens=tokens)
+    remove_stale_temporaries_of(out)  # a killed run's half-written file
     write_json(out, obj, indent=False)
     summary.update(
         output=str(out), splits=lifted, seconds=time.perf_counter() - started, workers=workers, keyframes=len(tokens)
@@ -312,13 +314,9 @@ def check_output(out: Path, overwrite: bool) -> None:
         raise OutputError(f"{out}: is a folder; --out names the results file (e.g. boxes3d.json)")
     if out.exists() and not overwrite:
         raise OutputError(f"{out}: already exists; use --overwrite to replace it")
-    parent = out.parent if str(out.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{parent}: cannot create output folder ({exc.strerror or exc})") from None
-    if not os.access(parent, os.W_OK):
-        raise OutputError(f"{parent}: output folder is not writable")
+    problem = writable_folder_problem(out.parent)  # nothing is created before the file is written
+    if problem is not None:
+        raise OutputError(f"{out}: cannot write the results file here ({problem})")
 
 
 def lifted_splits(folder: ConvertFolder, dets: Detections, split: str | None) -> list[str]:

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pointglip_data.coco import load_dataset
 from pointglip_data.convert.classes import RAW_PROMPT_NAMES
-from pointglip_data.errors import UsageError
+from pointglip_data.errors import CocoFormatError, UsageError
 from pointglip_data.evaluate3d.config import CATEGORY_TO_DETECTION, DETECTION_NAMES
 from pointglip_data.io.jsonio import read_json
 
@@ -78,12 +79,8 @@ def priors_from_sizes(names: list[str], sizes_wlh: np.ndarray, source: str) -> S
 
 def priors_from_coco(path: str | os.PathLike[str]) -> SizePriors:
     """Priors from a COCO file whose annotations carry convert's `box3d` (centre, size w l h, rotation)."""
-    from pointglip_data.errors import CocoFormatError
-
     p = Path(path)
-    coco = read_json(p, error=CocoFormatError, what="COCO file")
-    if not isinstance(coco, dict) or not isinstance(coco.get("annotations"), list):
-        raise CocoFormatError(f"{p}: not a COCO file (no 'annotations' list)")
+    coco = load_dataset(p, keep_records=True).raw  # the COCO layer's rules: every category has an id and a name
     cats = {c["id"]: detection_name(c["name"], c.get("nuscenes_name")) for c in coco.get("categories", [])}
     names, sizes = [], []
     for i, a in enumerate(coco["annotations"]):

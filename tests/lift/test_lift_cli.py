@@ -60,14 +60,14 @@ def test_unknown_image_id(cli, lift_data, tmp_path):
     path = tmp_path / "dets.json"
     path.write_text(json.dumps(dets))
     out = tmp_path / "boxes3d.json"
-    one_line_error(cli(*lift_args(lift_data, out, dets=path)), 4, str(path), "[7].image_id", "987654")
+    one_line_error(cli(*lift_args(lift_data, out, dets=path)), 4, f"{path}[7].image_id", "987654")
     assert not out.exists()
 
 
 @pytest.mark.parametrize(
     ("edit", "needle"),
     [
-        (lambda d: d.pop(3)["bbox"] and d[2].pop("bbox"), "[2]: missing field 'bbox'"),
+        (lambda d: d.pop(3)["bbox"] and d[2].pop("bbox"), "[2].bbox: missing"),
         (lambda d: d[0].update(score="high"), "[0].score"),
         (lambda d: d[1].update(bbox=[0, 0, -3, 4]), "[1].bbox"),
         (lambda d: d[4].update(category_id=77), "[4].category_id"),
@@ -133,3 +133,67 @@ def test_no_detection_gives_a_valid_file_without_boxes(cli, lift_data, tmp_path)
     written = json.loads(out.read_text())["results"]
     assert written and all(v == [] for v in written.values())
     assert json.loads(r.out)["boxes"] == 0
+
+
+# the same malformed detections file gives the same line in lift --detections and evaluate --results (one COCO
+# layer); (edit of the oracle list, message after the file name)
+RESULT_CASES = {
+    "boolean category_id": (
+        lambda d: d[1].update(category_id=True),
+        "[1].category_id: True is a boolean, not a number",
+    ),
+    "boolean image_id": (lambda d: d[0].update(image_id=False), "[0].image_id: False is a boolean, not a number"),
+    "NaN score": (lambda d: d[3].update(score=float("nan")), "[3].score: NaN is not a finite number"),
+    "infinite box": (lambda d: d[2].update(bbox=[1, float("inf"), 3, 4]), "[2].bbox: y = inf is not a finite number"),
+    "fractional image_id": (lambda d: d[4].update(image_id=2.5), "[4].image_id: 2.5 is not an integer"),
+    "string score": (lambda d: d[0].update(score="0.5"), "[0].score: '0.5' is a string, not a number"),
+    "negative height": (lambda d: d[1].update(bbox=[1, 1, 3, -4]), "[1].bbox: negative width or height (w=3, h=-4)"),
+    "entry not an object": (lambda d: d.__setitem__(2, [1, 2]), "[2]: the entry is a list, not an object"),
+}
+
+
+@pytest.mark.parametrize("case", list(RESULT_CASES))
+def test_lift_and_evaluate_give_the_same_line_for_malformed_detections(cli, lift_data, tmp_path, case):
+    edit, message = RESULT_CASES[case]
+    dets = json.loads(lift_data.oracle.read_text())
+    edit(dets)
+    path = tmp_path / "dets.json"
+    path.write_text(json.dumps(dets))  # Python's json writes NaN and Infinity, as users' tools do
+    out = tmp_path / "out"
+    commands = {
+        "lift": lift_args(lift_data, out / "boxes3d.json", dets=path),
+        "evaluate": ["evaluate", "--gt", lift_data.convert / "coco_val.json", "--results", path, "--out", out],
+    }
+    for label, args in commands.items():
+        r = cli(*args)
+        assert r.code == 4 and r.err == f"error: {path}{message}\n", (label, r.code, r.err)
+        assert not out.exists(), label
+
+
+def test_integral_float_ids_are_accepted_as_in_evaluate(cli, lift_data, tmp_path):
+    # format.md: results ids are integers, integral floats such as 3.0 accepted
+    dets = json.loads(lift_data.oracle.read_text())
+    for d in dets:
+        d["image_id"] = float(d["image_id"])
+        d["category_id"] = float(d["category_id"])
+    path = tmp_path / "dets.json"
+    path.write_text(json.dumps(dets))
+    ref = tmp_path / "ref.json"
+    assert cli(*lift_args(lift_data, ref, "--json")).code == 0
+    r = cli(*lift_args(lift_data, tmp_path / "boxes3d.json", "--json", dets=path))
+    assert r.code == 0, r.err
+    assert json.loads((tmp_path / "boxes3d.json").read_text()) == json.loads(ref.read_text())
+
+
+def test_a_category_without_a_name(cli, lift_data, tmp_path):
+    conv = copy_convert_json(lift_data, tmp_path / "conv")
+    coco = json.loads((conv / "coco_val.json").read_text())
+    del coco["categories"][1]["name"]
+    (conv / "coco_val.json").write_text(json.dumps(coco))
+    out = tmp_path / "boxes3d.json"
+    r = cli(*lift_args(lift_data, out, convert=conv))
+    one_line_error(r, 4, f"{conv / 'coco_val.json'}: categories[1].name: missing")
+    # the same file as a size-priors source
+    r = cli(*lift_args(lift_data, out, "--size-priors", conv / "coco_val.json"))
+    one_line_error(r, 4, f"{conv / 'coco_val.json'}: categories[1].name: missing")
+    assert not out.exists()
