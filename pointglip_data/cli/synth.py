@@ -51,6 +51,7 @@ def synth(
         camera_images=camera_images,
         val_scenes=val_scenes,
     )
+    config.validate()  # before the progress bar: a refusal is one line
     start = time.perf_counter()
     with progress_bar(enabled=not (quiet or as_json)) as progress:
         task = progress.add_task("simulating scenes", total=scenes)

@@ -50,3 +50,20 @@ def check_mesh(vertices: np.ndarray, triangles: np.ndarray, where: str = "mesh")
             f"{where}: mesh is degenerate (total area {area:.3g} m^2, extent {np.round(extent, 6).tolist()} m)"
         )
     return vertices, triangles
+
+
+MAX_TEMPLATE_EXTENT_M = 3.0  # the largest object a template may describe; a mesh in millimetres is ~1000x more
+
+
+def check_template_extent(points_obj: np.ndarray, where: str) -> None:
+    """PoseInputError naming `where` when the object spans more than MAX_TEMPLATE_EXTENT_M (a mesh or template
+    written in millimetres, whose voxel field would ask for terabytes)."""
+    pts = np.asarray(points_obj, dtype=np.float64).reshape(-1, 3)
+    if not len(pts):
+        return
+    extent = float((pts.max(axis=0) - pts.min(axis=0)).max())
+    if extent > MAX_TEMPLATE_EXTENT_M:
+        raise PoseInputError(
+            f"{where}: the object is {extent:.4g} units across, more than the {MAX_TEMPLATE_EXTENT_M:g} m a template "
+            "may span; coordinates must be in metres (is it in millimetres?)"
+        )

@@ -25,7 +25,12 @@ import orjson
 from pointglip_data.errors import PointglipWarning, PoseInputError, UsageError, require
 from pointglip_data.io.atomic import atomic_path
 from pointglip_data.io.jsonio import dumps_json, read_json
-from pointglip_data.pose.checks import check_mesh, check_ply_magic, open3d_quiet  # noqa: F401 - also importable from io
+from pointglip_data.pose.checks import (  # noqa: F401 - also importable from io
+    check_mesh,
+    check_ply_magic,
+    check_template_extent,
+    open3d_quiet,
+)
 from pointglip_data.pose.records import Template, check_intrinsic
 from pointglip_data.pose.scenes import SYMMETRIES, ColoredMesh
 
@@ -282,6 +287,7 @@ def load_template(path: str | os.PathLike[str]) -> Template:
     symmetry = header.get("symmetry", "none")
     if symmetry not in SYMMETRIES:
         raise PoseInputError(f"{p}: header field 'symmetry' is {symmetry!r}")
+    check_template_extent(values["points_obj"], f"{p}: array 'points_obj'")
     return Template(
         values["points_obj"],
         values["colors"],

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.cluster.vq import kmeans2
 from scipy.spatial import cKDTree
 
-from pointglip_data.errors import require
+from pointglip_data.errors import PoseInputError, require
 from pointglip_data.pose.config import LikelihoodSettings
 from pointglip_data.pose.features import hsv_coherence, rgb_to_hsv
 from pointglip_data.pose.kernels import anneal_beta, score_packed
@@ -126,6 +126,9 @@ def _pack(
     return (level << np.uint16(code_bits)) | codes.astype(np.uint16), table, code_bits
 
 
+MAX_FIELD_VOXELS = 60_000_000  # about 4 GB while the field is built
+
+
 def build_field(template: Template, settings: LikelihoodSettings) -> TemplateField:
     """Precompute the template's voxel field (once per template; about 0.1 s for a 10 cm object at 2 mm)."""
     res = settings.field_resolution_m
@@ -133,6 +136,13 @@ def build_field(template: Template, settings: LikelihoodSettings) -> TemplateFie
     lo = template.points_obj.min(axis=0) - margin
     hi = template.points_obj.max(axis=0) + margin
     shape = np.ceil((hi - lo) / res).astype(np.int64) + 1
+    voxels = int(np.prod(shape.astype(np.float64)))
+    if voxels > MAX_FIELD_VOXELS:  # ~60 bytes a voxel while it is built
+        raise PoseInputError(
+            f"template {template.name!r}: its voxel field would hold {voxels:.3g} voxels of {res * 1000:g} mm "
+            f"(shape {shape.tolist()}), more than the {MAX_FIELD_VOXELS:.3g} allowed; the template spans "
+            f"{(hi - lo - 2 * margin).max():.4g} m (in metres? a coarser field_resolution_m?)"
+        )
     axes = [lo[i] + res * (np.arange(shape[i]) + 0.5) for i in range(3)]
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     dist, idx = cKDTree(template.points_obj).query(centres)

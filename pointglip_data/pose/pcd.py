@@ -106,9 +106,16 @@ def _parse_header(raw: bytes, where: str) -> tuple[_Header, int]:
     for f, s, t, c in zip(fields, sizes, types, counts):
         if (t, s) not in _TYPES or c < 1:
             raise PoseInputError(f"{where}: PCD field {f!r} has an unsupported TYPE {t} / SIZE {s} / COUNT {c}")
-    (width,) = ints("WIDTH")[:1] or [0]
-    height = ints("HEIGHT", [1])[0]
-    points = ints("POINTS", [width * height])[0]
+
+    def one_int(key: str, default: int | None = None) -> int:
+        values = ints(key, None if default is None else [default])
+        if len(values) != 1:
+            raise PoseInputError(f"{where}: PCD header field {key} must be one integer, got {entries[key] or 'none'}")
+        return values[0]
+
+    width = one_int("WIDTH")
+    height = one_int("HEIGHT", 1)
+    points = one_int("POINTS", width * height)
     if width < 0 or height < 1 or points != width * height:
         raise PoseInputError(f"{where}: PCD header POINTS {points} is not WIDTH {width} x HEIGHT {height}")
     vp = entries.get("VIEWPOINT", ["0", "0", "0", "1", "0", "0", "0"])

@@ -11,7 +11,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pointglip_data.errors import PoseInputError, require
-from pointglip_data.pose.checks import check_mesh, open3d_quiet
+from pointglip_data.pose.checks import check_mesh, check_template_extent, open3d_quiet
 from pointglip_data.pose.config import TemplateSettings
 from pointglip_data.pose.features import farthest_point_sampling, normals_and_curvature, voxel_filter
 from pointglip_data.pose.records import Template
@@ -128,6 +128,7 @@ def template_from_mesh(
     template and each scan's ICP fitness.
     """
     vertices, triangles = check_mesh(vertices, triangles, where)
+    check_template_extent(vertices[triangles.reshape(-1)], where)
     points, colors, normals = sample_mesh(vertices, triangles, face_colors, settings.samples, rng)
     fitness = []
     all_points, all_colors, all_normals = [points], [colors], [normals]

@@ -17,6 +17,7 @@ import dataclasses
 import functools
 import hashlib
 import os
+import re
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -57,6 +58,13 @@ SCENE_START_US = 1_600_000_000_000_000
 ANNOTATION_RANGE = 70.0  # metres from the ego within which objects are annotated (if seen by lidar or a camera)
 
 
+MAX_SCENES = 1000
+MAX_SAMPLES_PER_SCENE = 400
+MAX_OBJECTS_PER_SCENE = 2000
+MAX_KEYFRAMES = 50_000  # scenes x samples per scene
+VERSION_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
 @dataclass(frozen=True)
 class SynthConfig:
     """Settings of one synthetic dataset (recorded in synthetic/config.json)."""
@@ -79,8 +87,28 @@ class SynthConfig:
             raise UsageError(f"--samples-per-scene must be >= 1, got {self.samples_per_scene}")
         if self.objects_per_scene < 0:
             raise UsageError(f"--objects must be >= 0, got {self.objects_per_scene}")
+        for option, value, most, why in (
+            ("--scenes", self.scenes, MAX_SCENES, "nuScenes trainval has 850"),
+            ("--samples-per-scene", self.samples_per_scene, MAX_SAMPLES_PER_SCENE, "a nuScenes scene has about 40"),
+            ("--objects", self.objects_per_scene, MAX_OBJECTS_PER_SCENE, "a busy nuScenes scene has about 300"),
+        ):
+            if value > most:
+                raise UsageError(f"{option} {value} is more than the {most} allowed ({why})")
+        if self.scenes * self.samples_per_scene > MAX_KEYFRAMES:
+            raise UsageError(
+                f"--scenes {self.scenes} x --samples-per-scene {self.samples_per_scene} = "
+                f"{self.scenes * self.samples_per_scene} keyframes, more than the {MAX_KEYFRAMES} allowed "
+                "(nuScenes trainval has about 34,000)"
+            )
         if self.visibility_stride < 1:
             raise UsageError(f"visibility_stride must be >= 1, got {self.visibility_stride}")
+        if not 0 <= self.jpeg_quality <= 100:
+            raise UsageError(f"jpeg_quality must be between 0 and 100, got {self.jpeg_quality}")
+        if not VERSION_NAME.fullmatch(self.version) or self.version in (".", ".."):
+            raise UsageError(
+                f"--version {self.version!r}: the table folder's name must be one plain name (letters, digits, '.', "
+                "'_', '-'; no path separator), e.g. v1.0-synth"
+            )
         if self.val_scenes is not None and not 0 <= self.val_scenes <= self.scenes:
             raise UsageError(f"--val-scenes must be between 0 and {self.scenes}, got {self.val_scenes}")
 

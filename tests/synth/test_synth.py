@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from helpers import assert_one_line_error
 
 from pointglip_data.nuscenes import open_dataset
 from pointglip_data.synth import SynthConfig, generate
@@ -99,3 +100,24 @@ def test_every_class_is_in_train_and_val(tmp_path):
         all_names = {c.name for c in CATEGORIES}
         assert set().union(*names[: scenes - n_val]) == all_names
         assert set().union(*names[scenes - n_val :]) == all_names
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--samples-per-scene", 100000), "--samples-per-scene 100000 is more than the 400 allowed"),
+        (("--scenes", 100000), "--scenes 100000 is more than the 1000 allowed"),
+        (("--objects", 1000000), "--objects 1000000 is more than the 2000 allowed"),
+        (("--scenes", 1000, "--samples-per-scene", 400), "400000 keyframes, more than the 50000 allowed"),
+        (("--version", "../escape"), "--version '../escape': the table folder's name must be one plain name"),
+        (("--version", "a/b"), "--version 'a/b'"),
+        (("--version", ".."), "--version '..'"),
+        (("--version", ""), "--version ''"),
+    ],
+)
+def test_cli_synth_refuses_what_cannot_finish_or_escapes_out(cli, tmp_path, args, message):
+    # checked before anything is written: the run would take days, or write tables outside --out
+    out = tmp_path / "sub" / "d"
+    r = cli("synth", "--out", out, *args)
+    assert_one_line_error(r, 2, message)
+    assert not (tmp_path / "sub").exists() and not (tmp_path / "escape").exists()
