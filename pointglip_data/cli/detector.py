@@ -292,7 +292,14 @@ def train(
     elif not quiet:
         rows = [[k, f"{v:.1f} s" if k == "seconds" else v] for k, v in summary.items()]
         stdout().print(make_table(f"train: {train_json.name} -> {out}", ["", "value"], rows))
-        stdout().print(f"next: pointglip detect --checkpoint {out / 'best.pt'} --images {val_json} --out dets.json")
+        stdout().print(f"next: {detect_hint(model, out)} --images {val_json} --out dets.json")
+
+
+def detect_hint(model: str, out: Path) -> str:
+    """The detect command that reads the run in `out` (the built-in run's best.pt, or an HF run's best/ folder)."""
+    if model == "builtin":
+        return f"pointglip detect --checkpoint {out / 'best.pt'}"
+    return f"pointglip detect --backend {model} --weights {out / 'best'}"
 
 
 def _builtin_config(

@@ -17,6 +17,8 @@ WEIGHT_FILES = (
     "pytorch_model.bin",
     "pytorch_model.bin.index.json",
 )
+TOKENIZER_FILES = ("tokenizer.json", "vocab.txt", "vocab.json", "tokenizer.model")  # fast, BERT, CLIP, sentencepiece
+IMAGE_PROCESSOR_FILES = ("preprocessor_config.json", "processor_config.json")
 
 
 def load_hf_folder(weights: str | Path, model_type: str, model_class: str, device: str | None) -> tuple[Any, Any, Any]:
@@ -41,17 +43,42 @@ def load_hf_folder(weights: str | Path, model_type: str, model_class: str, devic
     found = config.get("model_type") if isinstance(config, dict) else None
     if found != model_type:
         raise ModelError(f"{folder}: holds a {found!r} model, but this backend needs {model_type!r}")
+    if not any((folder / f).is_file() for f in TOKENIZER_FILES):
+        raise ModelError(
+            f"{folder}: no tokenizer files in this folder (needs one of {', '.join(TOKENIZER_FILES)}, as the "
+            "processor's save_pretrained writes beside the model)"
+        )
+    if not any((folder / f).is_file() for f in IMAGE_PROCESSOR_FILES):
+        raise ModelError(
+            f"{folder}: no image processor settings in this folder (needs {' or '.join(IMAGE_PROCESSOR_FILES)}, "
+            "as the processor's save_pretrained writes)"
+        )
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     try:
         with hf_quiet():
-            model = getattr(transformers, model_class).from_pretrained(str(folder), local_files_only=True)
             processor = transformers.AutoProcessor.from_pretrained(str(folder), local_files_only=True)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ModelError(
-            f"{folder}: cannot load the {model_type} model or its processor offline "
-            f"({type(exc).__name__}: {str(exc).splitlines()[0][:160]})"
-        ) from None
+    except Exception as exc:  # noqa: BLE001 - whatever transformers raises for a broken processor folder
+        raise ModelError(f"{folder}: cannot load the processor (tokenizer files) offline ({_why(exc)})") from None
+    try:
+        with hf_quiet():
+            model = getattr(transformers, model_class).from_pretrained(str(folder), local_files_only=True)
+    except Exception as exc:  # noqa: BLE001 - safetensors, torch and transformers raise many kinds for bad weights
+        raise ModelError(f"{folder}: {_weights_problem(exc)}") from None
     return model.to(dev).eval(), processor, dev
+
+
+def _why(exc: BaseException) -> str:
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return f"{type(exc).__name__}: {lines[0][:160]}" if lines else type(exc).__name__
+
+
+def _weights_problem(exc: BaseException) -> str:
+    text = f"{type(exc).__name__} {exc}"
+    if "ignore_mismatched_sizes" in text or "size mismatch" in text:
+        return "the weights do not fit config.json (tensors of other shapes: a config.json of another model size?)"
+    if "Safetensor" in text or "deserializ" in text or "header" in text:
+        return f"the weights file is not readable (truncated or another kind of file? {_why(exc)})"
+    return f"cannot load the model's weights offline ({_why(exc)})"
 
 
 def query_candidates(boxes_xyxy: Any, scores: Any) -> Any:

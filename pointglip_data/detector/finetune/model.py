@@ -17,6 +17,7 @@ from typing import Any
 
 from pointglip_data import __version__
 from pointglip_data.detector.prompt import normalize_name
+from pointglip_data.detector.text import hf_quiet
 from pointglip_data.errors import ModelError, OutputError, require
 from pointglip_data.io.jsonio import read_json, write_json
 
@@ -173,8 +174,9 @@ def save_folder(
     except OSError as exc:
         raise OutputError(f"{target.parent}: cannot write output here ({exc.strerror or exc})") from exc
     try:
-        model.save_pretrained(str(tmp), safe_serialization=True)
-        processor.save_pretrained(str(tmp))
+        with hf_quiet():  # no "Writing model shards" bars on stderr
+            model.save_pretrained(str(tmp), safe_serialization=True)
+            processor.save_pretrained(str(tmp))
         doc = {"format": RECORD_FORMAT, "format_version": 1, "toolkit_version": __version__, **record}
         doc["prompt_tuning"] = {"names": list(prompt.names), "file": OFFSET_FILE} if prompt is not None else None
         write_json(tmp / RECORD_FILE, doc)
