@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from pointglip_data.errors import OutputError
 from pointglip_data.evaluate3d.config import TP_METRIC_SHORT, TP_METRICS
 from pointglip_data.evaluate3d.evaluator import Evaluation3D
-from pointglip_data.io.atomic import atomic_path, atomic_write_text
+from pointglip_data.io.atomic import TMP_PREFIX, atomic_path, atomic_write_text, remove_stale_temporaries
 from pointglip_data.io.schema import validate
 
 SUMMARY_JSON = "metrics_summary.json"
@@ -23,6 +26,7 @@ DETAILS_JSON = "metrics_details.json"
 REPORT_MD = "report.md"
 PLOTS_DIR = "plots"
 SCHEMA = "metrics_summary"
+OLD_PREFIX = ".old-"  # a report moved aside while its replacement is renamed in
 
 
 @dataclass(frozen=True)
@@ -33,13 +37,27 @@ class ReportFiles:
     plots: tuple[Path, ...]
 
 
+REPORT_ENTRIES = (SUMMARY_JSON, DETAILS_JSON, REPORT_MD, PLOTS_DIR)
+
+
 def check_report_folder(out_dir: str | Path, *, overwrite: bool) -> None:
-    """Raise OutputError if `out_dir` is a file, or already holds a report and `overwrite` is False."""
+    """Raise OutputError unless `out_dir` can take a report: a new or empty folder, or one holding only a report's
+    files and `overwrite`. A folder holding anything else is refused even with `overwrite` (the report replaces the
+    folder as a whole, which would delete it); a killed run's temporaries do not count."""
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: exists and is not a folder")
-    if (out / SUMMARY_JSON).exists() and not overwrite:
-        raise OutputError(f"{out}: already holds a report ({SUMMARY_JSON}); pass --overwrite to replace it")
+    if not out.is_dir():
+        return
+    entries = sorted(p.name for p in out.iterdir() if not p.name.startswith(TMP_PREFIX))
+    foreign = [name for name in entries if name not in REPORT_ENTRIES]
+    if foreign:
+        raise OutputError(
+            f"{out}: holds files that are not an evaluate3d report ({', '.join(foreign[:3])}"
+            f"{', ...' if len(foreign) > 3 else ''}); --out must be a new or empty folder, or a report to --overwrite"
+        )
+    if entries and not overwrite:
+        raise OutputError(f"{out}: already holds a report ({', '.join(entries)}); pass --overwrite to replace it")
 
 
 def dumps_devkit(obj: dict) -> str:
@@ -48,18 +66,66 @@ def dumps_devkit(obj: dict) -> str:
 
 
 def write_report(ev: Evaluation3D, out_dir: str | Path, *, plots: bool = True, overwrite: bool = False) -> ReportFiles:
-    """Write the report folder; the summary is validated against its schema before anything is written."""
+    """Write the report folder as a whole: every file goes into a temporary folder beside `out_dir`, which is then
+    renamed onto it, so an interrupted run leaves the old report (or none), never part of one; a rerun removes what
+    a killed one left. The summary is validated against its schema before anything is written."""
     out = Path(out_dir)
     check_report_folder(out, overwrite=overwrite)
     summary = ev.summary()
     validate(json.loads(dumps_devkit(summary)), SCHEMA)
-    plot_files: list[Path] = []
-    if plots:
-        plot_files = write_plots(ev, out / PLOTS_DIR)
-    atomic_write_text(out / REPORT_MD, render_markdown(ev, [p.relative_to(out).as_posix() for p in plot_files]))
-    atomic_write_text(out / DETAILS_JSON, dumps_devkit(ev.details()))
-    atomic_write_text(out / SUMMARY_JSON, dumps_devkit(summary))
-    return ReportFiles(out / SUMMARY_JSON, out / DETAILS_JSON, out / REPORT_MD, tuple(plot_files))
+    _remove_leftovers(out)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{out.name}.", dir=_made_parent(out)))
+    except OSError as exc:
+        raise OutputError(f"{out.parent}: cannot write output here ({exc.strerror or exc})") from exc
+    try:
+        plot_files: list[Path] = []
+        if plots:
+            plot_files = write_plots(ev, tmp / PLOTS_DIR)
+        markdown = render_markdown(ev, [p.relative_to(tmp).as_posix() for p in plot_files])
+        atomic_write_text(tmp / REPORT_MD, markdown, fsync=False)
+        atomic_write_text(tmp / DETAILS_JSON, dumps_devkit(ev.details()), fsync=False)
+        atomic_write_text(tmp / SUMMARY_JSON, dumps_devkit(summary), fsync=False)
+        _swap_in(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    files = tuple(out / p.relative_to(tmp) for p in plot_files)
+    return ReportFiles(out / SUMMARY_JSON, out / DETAILS_JSON, out / REPORT_MD, files)
+
+
+def _made_parent(out: Path) -> Path:
+    parent = out.parent if str(out.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{parent}: cannot create the report's folder ({exc.strerror or exc})") from exc
+    return parent
+
+
+def _remove_leftovers(out: Path) -> None:
+    """What a killed run left: its temporary report folders beside `out`, a report it had moved aside, and the
+    temporaries an older version wrote inside `out`."""
+    parent = out.parent if str(out.parent) else Path(".")
+    if parent.is_dir():
+        for p in [*parent.glob(f"{TMP_PREFIX}{out.name}.*"), *parent.glob(f"{OLD_PREFIX}{out.name}.*")]:
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+    if out.is_dir():
+        remove_stale_temporaries(out)
+
+
+def _swap_in(tmp: Path, out: Path) -> None:
+    """Rename the finished folder `tmp` onto `out` (an empty folder, or a report being overwritten)."""
+    try:
+        if out.is_dir():
+            old = out.with_name(f"{OLD_PREFIX}{out.name}.{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot put the report in place ({exc.strerror or exc})") from exc
 
 
 def summary_rows(ev: Evaluation3D) -> list[list]:

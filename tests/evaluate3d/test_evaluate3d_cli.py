@@ -95,3 +95,71 @@ def test_a_results_file_without_any_box_scores_zero(data, tmp_path, capsys) -> N
     assert main(["evaluate3d", str(root), "--results", str(path), "--split", "synth_val", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["mean_ap"] == 0.0
+
+
+def _report_args(data, out, *extra):
+    root, path, _ = data
+    return ["evaluate3d", str(root), "--results", str(path), "--split", "synth_val", "--out", str(out), *extra]
+
+
+def test_out_folders_that_are_not_a_report_are_refused(data, tmp_path, capsys) -> None:
+    cases = {
+        "a user's file": ({"notes.txt": "mine"}, (), "holds files that are not an evaluate3d report (notes.txt)"),
+        "a user's file, --overwrite": (
+            {"notes.txt": "mine"},
+            ("--overwrite",),
+            "holds files that are not an evaluate3d report",
+        ),
+        "a user's report.md": ({"report.md": "my notes"}, (), "already holds a report (report.md); pass --overwrite"),
+    }
+    for label, (files, extra, message) in cases.items():
+        out = tmp_path / label.replace(" ", "_").replace("'", "").replace(",", "")
+        out.mkdir()
+        for name, text in files.items():
+            (out / name).write_text(text)
+        assert main(_report_args(data, out, *extra)) == 5, label
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {out}: {message}") and err.count("\n") == 1, (label, err)
+        assert {p.name: p.read_text() for p in out.iterdir()} == files, label  # nothing changed
+    # an empty folder takes a report
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(_report_args(data, empty, "--no-plots")) == 0
+    assert sorted(p.name for p in empty.iterdir()) == ["metrics_details.json", "metrics_summary.json", "report.md"]
+
+
+def test_the_report_is_written_as_a_whole(data, tmp_path, capsys, monkeypatch) -> None:
+    from pointglip_data.evaluate3d import report
+
+    out = tmp_path / "report"
+    real = report.atomic_write_text
+
+    def interrupted(path, text, **kw):
+        if path.name == "metrics_summary.json":  # the last file: plots, report.md and details are written
+            raise KeyboardInterrupt
+        return real(path, text, **kw)
+
+    monkeypatch.setattr(report, "atomic_write_text", interrupted)
+    assert main(_report_args(data, out)) == 130
+    assert not out.exists() and not list(tmp_path.iterdir())  # absent, and no temporary left
+    monkeypatch.setattr(report, "atomic_write_text", real)
+    assert main(_report_args(data, out, "--no-plots")) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    monkeypatch.setattr(report, "atomic_write_text", interrupted)
+    assert main(_report_args(data, out, "--overwrite")) == 130
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the old report, whole
+    monkeypatch.setattr(report, "atomic_write_text", real)
+    # what a SIGKILL leaves (a temporary report beside, an old one moved aside, temporaries inside) goes on rerun
+    (tmp_path / ".tmp-report.999").mkdir()
+    (tmp_path / ".tmp-report.999" / "report.md").write_text("half")
+    (tmp_path / ".old-report.999").mkdir()
+    (out / ".tmp-metrics_summary.json.999-0.json").write_text("{")
+    capsys.readouterr()
+    assert main(_report_args(data, out, "--overwrite")) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "metrics_details.json",
+        "metrics_summary.json",
+        "plots",
+        "report.md",
+    ]

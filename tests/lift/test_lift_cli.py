@@ -197,3 +197,23 @@ def test_a_category_without_a_name(cli, lift_data, tmp_path):
     r = cli(*lift_args(lift_data, out, "--size-priors", conv / "coco_val.json"))
     one_line_error(r, 4, f"{conv / 'coco_val.json'}: categories[1].name: missing")
     assert not out.exists()
+
+
+def test_a_rerun_removes_what_a_killed_lift_left(cli, lift_data, tmp_path):
+    out = tmp_path / "res" / "boxes3d.json"
+    out.parent.mkdir()
+    stale = out.parent / ".tmp-boxes3d.json.999-0.json"  # the name atomic writes use, from a SIGKILLed run
+    stale.write_text('{"meta": ')
+    other = out.parent / ".tmp-other.json.999-0.json"  # another output's: not lift's to remove
+    other.write_text("{}")
+    r = cli(*lift_args(lift_data, out, "-q"))
+    assert r.code == 0, r.err
+    assert not stale.exists() and other.exists() and out.is_file()
+
+
+def test_nothing_is_created_before_the_inputs_are_checked(cli, lift_data, tmp_path):
+    path = tmp_path / "dets.json"
+    path.write_text("[1,")
+    out = tmp_path / "new" / "deeper" / "boxes3d.json"
+    one_line_error(cli(*lift_args(lift_data, out, dets=path)), 4, str(path), "malformed JSON")
+    assert not (tmp_path / "new").exists()
