@@ -8,7 +8,8 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,7 @@ import numpy as np
 from pointglip_data.coco import load_dataset, parse_coco_json, result_problem
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.keyframe import output_camera
-from pointglip_data.errors import CocoFormatError, DatasetFormatError, UsageError
+from pointglip_data.errors import CocoFormatError, DatasetFormatError, PointglipWarning, UsageError
 from pointglip_data.io.jsonio import read_bytes, read_json
 from pointglip_data.lift.priors import detection_name
 from pointglip_data.nuscenes.reader import NuScenesReader
@@ -43,6 +44,9 @@ class ConvertFolder:
     image_intrinsic: np.ndarray  # (I, 3, 3)
     image_sample_data: list[str]
     categories: dict[int, tuple[str, str]]  # COCO id -> (category name, class name lift writes)
+    annotation_tokens: tuple[str, ...] = ()  # (A,) sample_annotation_token of each COCO annotation that has one
+    annotation_size: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (A, 3) its box3d size w, l, h
+    annotation_where: tuple[str, ...] = ()  # (A,) "coco_<split>.json: annotation <id>", for messages
 
     def rows_of(self, ids: np.ndarray) -> np.ndarray:
         """Row of each image id (D,), -1 where the id is not an image of this folder."""
@@ -66,6 +70,9 @@ def load_convert(folder: str | os.PathLike[str]) -> ConvertFolder:
     except (KeyError, TypeError, AttributeError) as exc:
         raise UsageError(f"{mpath}: not a convert manifest (missing {exc})") from None
     ids, samples, cams, splits_of, sizes, intr, sds = [], [], [], [], [], [], []
+    ann_tokens: list[str] = []
+    ann_sizes: list[list[float]] = []
+    ann_where: list[str] = []
     splits: dict[str, list[str]] = {}
     categories: dict[int, tuple[str, str]] = {}
     for split, path in coco_files.items():
@@ -86,6 +93,12 @@ def load_convert(folder: str | os.PathLike[str]) -> ConvertFolder:
             splits_of.append(split)
             tokens[samples[-1]] = None
         splits[split] = list(tokens)
+        for a in coco["annotations"]:
+            box3d = a.get("box3d")
+            if isinstance(a.get("sample_annotation_token"), str) and isinstance(box3d, list) and len(box3d) == 10:
+                ann_tokens.append(a["sample_annotation_token"])
+                ann_sizes.append(box3d[3:6])
+                ann_where.append(f"{path}: annotation {a['id']}")
         for c in coco.get("categories", []):
             categories[int(c["id"])] = (str(c["name"]), detection_name(str(c["name"]), c.get("nuscenes_name")))
     order = np.argsort(np.array(ids, dtype=np.int64), kind="stable")
@@ -110,6 +123,9 @@ def load_convert(folder: str | os.PathLike[str]) -> ConvertFolder:
         image_intrinsic=np.array(intr).reshape(-1, 3, 3)[order],
         image_sample_data=pick(sds),
         categories=categories,
+        annotation_tokens=tuple(ann_tokens),
+        annotation_size=np.asarray(ann_sizes, dtype=np.float64).reshape(-1, 3),
+        annotation_where=tuple(ann_where),
     )
 
 
@@ -130,6 +146,50 @@ def check_convert(folder: ConvertFolder, reader: NuScenesReader) -> None:
         raise DatasetFormatError(
             f"{mpath}: sample {missing[0]} of the convert folder is not in {reader.dataroot}/{reader.version}{more} "
             f"(the folder was made from {folder.dataroot})"
+        )
+    _check_annotations(folder, reader)
+    if _resolved(folder.dataroot) != _resolved(reader.dataroot):
+        warnings.warn(
+            PointglipWarning(
+                f"{mpath}: input.dataroot: the convert folder was made from {folder.dataroot}, not "
+                f"{reader.dataroot}; its samples and boxes match this dataroot, so it is taken as a copy of it"
+            ),
+            stacklevel=2,
+        )
+
+
+def _resolved(path: str | os.PathLike[str]) -> str:
+    try:
+        return str(Path(path).resolve())
+    except OSError:
+        return str(path)
+
+
+def _check_annotations(folder: ConvertFolder, reader: NuScenesReader) -> None:
+    """Each box the convert folder's COCO files record (its sample_annotation_token and box3d size) must be the
+    dataroot's: another dataroot can share the sample tokens (a synthetic dataset made with the same seed) and not
+    the boxes. DatasetFormatError naming the first box that differs."""
+    if not folder.annotation_tokens:
+        return
+    table = reader.tables["sample_annotation"]
+    rows = table.rows(np.array([t.encode("ascii", "replace") for t in folder.annotation_tokens]))
+    where = f"the convert folder was made from another dataroot ({folder.dataroot}) than {reader.dataroot}"
+    missing = np.flatnonzero(rows < 0)
+    if len(missing):
+        k = int(missing[0])
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise DatasetFormatError(
+            f"{folder.annotation_where[k]}: sample_annotation_token {folder.annotation_tokens[k]} is not in "
+            f"{reader.dataroot}/{reader.version}{more}: {where}"
+        )
+    size = np.asarray(table["size"])[rows]
+    differ = np.flatnonzero(np.abs(size - folder.annotation_size).max(axis=1) > 1e-3)
+    if len(differ):
+        k = int(differ[0])
+        raise DatasetFormatError(
+            f"{folder.annotation_where[k]}: box3d size {np.round(folder.annotation_size[k], 3).tolist()} is not "
+            f"the size of {folder.annotation_tokens[k]} in {reader.dataroot} ({np.round(size[k], 3).tolist()}): "
+            f"{where}"
         )
 
 
@@ -209,3 +269,57 @@ def load_detections(path: str | os.PathLike[str], folder: ConvertFolder) -> Dete
     xyxy = boxes.copy()
     xyxy[:, 2:] += xyxy[:, :2]
     return Detections(rows, xyxy, scores, names)
+
+
+BEYOND = 0.05  # a box may reach this share of the image size past its edge (detectors clip; rounding does not)
+MISMATCH_SHARE = 0.2  # more boxes than this beyond their image: the detections were made at another size
+
+
+def check_detection_geometry(dets: Detections, folder: ConvertFolder, path: str | os.PathLike[str]) -> None:
+    """Boxes against their image's size (the conversion's, at its --scale): UsageError when many reach past the
+    image (detections made on images of another size, e.g. full-size images and a --scale 0.25 conversion); a
+    warning naming those that lie wholly outside their image (no point can fall in them)."""
+    n = len(dets)
+    if n == 0:
+        return
+    wh = folder.image_size[dets.image_row].astype(np.float64)  # (D, 2)
+    x1, y1, x2, y2 = dets.xyxy.T
+    w, h = wh[:, 0], wh[:, 1]
+    beyond = (x2 > w * (1 + BEYOND) + 1) | (y2 > h * (1 + BEYOND) + 1) | (x1 < -w * BEYOND - 1) | (y1 < -h * BEYOND - 1)
+    if beyond.sum() >= 3 and beyond.mean() > MISMATCH_SHARE:
+        i = int(np.flatnonzero(beyond)[0])
+        factor = float(np.median(np.maximum(x2[beyond] / w[beyond], y2[beyond] / h[beyond])))
+        raise UsageError(
+            f"{path}: {int(beyond.sum())} of {n} boxes reach past their image (e.g. [{i}] on image "
+            f"{int(folder.image_ids[dets.image_row[i]])}, {int(w[i])}x{int(h[i])} px at the conversion's --scale "
+            f"{folder.config.scale:g}, reaches x {x2[i]:.0f}, y {y2[i]:.0f}; typically {factor:.2g}x the image): the "
+            "detections were made on images of another size; run detect on this conversion's COCO file"
+        )
+    outside = (x1 >= w) | (y1 >= h) | (x2 <= 0) | (y2 <= 0)
+    if outside.any():
+        i = int(np.flatnonzero(outside)[0])
+        warnings.warn(
+            PointglipWarning(
+                f"{path}: {int(outside.sum())} of {n} boxes lie wholly outside their image (first: [{i}] on image "
+                f"{int(folder.image_ids[dets.image_row[i]])}, {int(w[i])}x{int(h[i])} px); no lidar point can fall "
+                "in them, so they are lifted from the size prior alone"
+            ),
+            stacklevel=2,
+        )
+
+
+def check_priors_cover(priors_sizes: dict, source: str, dets: Detections) -> None:
+    """UsageError when a size-priors file names none of the detected classes (names must match exactly)."""
+    detected = sorted(set(dets.name))
+    if not detected or any(name in priors_sizes for name in detected):
+        return
+    lower = {k.lower().replace("_", " "): k for k in priors_sizes}
+    near = [
+        f"{lower[d.lower().replace('_', ' ')]!r} for {d!r}" for d in detected if d.lower().replace("_", " ") in lower
+    ]
+    hint = f"; names must match exactly ({', '.join(near[:3])})" if near else ""
+    raise UsageError(
+        f"{source}: none of its classes ({', '.join(map(repr, sorted(priors_sizes)[:5]))}"
+        f"{', ...' if len(priors_sizes) > 5 else ''}) is a detected class "
+        f"({', '.join(map(repr, detected[:5]))}{', ...' if len(detected) > 5 else ''}){hint}"
+    )

@@ -34,7 +34,9 @@ from pointglip_data.lift.inputs import (
     ConvertFolder,
     Detections,
     check_convert,
+    check_detection_geometry,
     check_images,
+    check_priors_cover,
     load_convert,
     load_detections,
 )
@@ -270,8 +272,11 @@ def lift_dataset(
     folder = load_convert(convert)
     check_convert(folder, reader)
     dets = load_detections(detections, folder)
+    check_detection_geometry(dets, folder, detections)
     lifted = lifted_splits(folder, dets, split)
     priors = resolve_priors(folder, reader, lifted, size_priors)
+    if size_priors is not None:
+        check_priors_cover(priors.sizes, str(size_priors), dets)
     tokens = [t for s in lifted for t in folder.splits[s]]
     jobs = make_jobs(reader, folder, dets, tokens, priors, config)
     if on_start:

@@ -217,3 +217,68 @@ def test_nothing_is_created_before_the_inputs_are_checked(cli, lift_data, tmp_pa
     out = tmp_path / "new" / "deeper" / "boxes3d.json"
     one_line_error(cli(*lift_args(lift_data, out, dets=path)), 4, str(path), "malformed JSON")
     assert not (tmp_path / "new").exists()
+
+
+def _scaled_detections(data, tmp_path, factor):
+    dets = json.loads(data.oracle.read_text())
+    for d in dets:
+        d["bbox"] = [v * factor for v in d["bbox"]]
+    path = tmp_path / "dets.json"
+    path.write_text(json.dumps(dets))
+    return path
+
+
+def test_detections_made_at_another_image_size_are_refused(cli, lift_data, tmp_path):
+    # boxes of the full-size images (4x) against the --scale 0.25 conversion: most would come from the prior alone
+    path = _scaled_detections(lift_data, tmp_path, 4.0)
+    out = tmp_path / "boxes3d.json"
+    r = cli(*lift_args(lift_data, out, dets=path))
+    one_line_error(r, 2, f"{path}: ", "boxes reach past their image", "at the conversion's --scale 0.25",
+                   "made on images of another size")  # fmt: skip
+    assert not out.exists()
+    # boxes a little past the edge (rounding, a detector that does not clip) are fine
+    assert cli(*lift_args(lift_data, out, "-q", dets=_scaled_detections(lift_data, tmp_path, 1.02))).code == 0
+
+
+def test_boxes_wholly_outside_their_image_are_named(cli, lift_data, tmp_path):
+    dets = json.loads(lift_data.oracle.read_text())
+    image = next(im for im in lift_data.coco_val["images"] if im["id"] == dets[3]["image_id"])
+    dets[3]["bbox"] = [image["width"] + 10, 5, 20, 20]
+    path = tmp_path / "dets.json"
+    path.write_text(json.dumps(dets))
+    r = cli(*lift_args(lift_data, tmp_path / "boxes3d.json", "-q", dets=path))
+    assert r.code == 0
+    assert r.err == (
+        f"warning: {path}: 1 of {len(dets)} boxes lie wholly outside their image (first: [3] on image "
+        f"{image['id']}, {image['width']}x{image['height']} px); no lidar point can fall in them, so they are lifted "
+        "from the size prior alone\n"
+    )
+
+
+def test_size_priors_matching_no_detected_class(cli, lift_data, tmp_path):
+    priors = tmp_path / "priors.json"
+    priors.write_text(json.dumps({"Car": [1.9, 4.6, 1.7], "Pedestrian": [0.7, 0.7, 1.8]}))
+    out = tmp_path / "boxes3d.json"
+    r = cli(*lift_args(lift_data, out, "--size-priors", priors))
+    one_line_error(r, 2, f"{priors}: none of its classes ('Car', 'Pedestrian') is a detected class",
+                   "names must match exactly ('Car' for 'car', 'Pedestrian' for 'pedestrian')")  # fmt: skip
+    assert not out.exists()
+
+
+def test_a_convert_folder_of_another_dataroot_with_the_same_tokens(cli, lift_data, tmp_path):
+    # the same synthetic seed and layout of scenes, other objects: the same sample tokens, other boxes
+    from pointglip_data.synth import SynthConfig, generate
+
+    other = tmp_path / "other"
+    generate(SynthConfig(scenes=2, samples_per_scene=3, camera_images=False, objects_per_scene=20, seed=3), other)
+    out = tmp_path / "boxes3d.json"
+    r = cli(*lift_args(lift_data, out, root=other))
+    one_line_error(r, 3, "coco_", "sample_annotation_token", f"is not in {other}",
+                   "the convert folder was made from another dataroot")  # fmt: skip
+    assert not out.exists()
+    # a copy of the dataroot it was made from: lifted, with a warning naming both places
+    copy = tmp_path / "copy"
+    shutil.copytree(lift_data.root, copy)
+    r = cli(*lift_args(lift_data, out, "-q", root=copy))
+    assert r.code == 0, r.err
+    assert r.err.startswith(f"warning: {lift_data.convert / 'manifest.json'}: input.dataroot: the convert folder")
