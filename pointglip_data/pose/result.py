@@ -60,9 +60,20 @@ def read_pose(path: str | os.PathLike[str]) -> np.ndarray:
         T = np.asarray(data["pose"]["T_cam_from_obj"], dtype=np.float64)
     except (KeyError, TypeError, ValueError):
         raise PoseInputError(f"{path}: field 'pose.T_cam_from_obj' missing or not numbers") from None
+    check_rigid(T, f"{path}: field 'pose.T_cam_from_obj'")
+    return T
+
+
+def check_rigid(T: np.ndarray, where: str) -> None:
+    """PoseInputError naming `where` unless T (4, 4) is a finite rigid transform: an orthonormal, right-handed
+    rotation block and a bottom row [0, 0, 0, 1] (a transposed matrix has the translation there)."""
+    T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise PoseInputError(f"{path}: field 'pose.T_cam_from_obj' must be a finite 4x4 matrix")
+        raise PoseInputError(f"{where} must be a finite 4x4 matrix")
+    if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6:
+        raise PoseInputError(
+            f"{where}: the bottom row is {np.round(T[3], 6).tolist()}, not [0, 0, 0, 1] (a transposed matrix?)"
+        )
     R = T[:3, :3]
     if np.abs(R.T @ R - np.eye(3)).max() > 1e-4 or np.linalg.det(R) < 0:
-        raise PoseInputError(f"{path}: field 'pose.T_cam_from_obj' does not hold a rotation")
-    return T
+        raise PoseInputError(f"{where} does not hold a rotation (its 3x3 block is not orthonormal with det +1)")

@@ -314,7 +314,7 @@ def score_pose_file(pose: PathLike, truth: PathLike, symmetry: str | None = None
     The rotation error honours the object's symmetry (`symmetry`, else the truth's "symmetry" field)."""
     from pointglip_data.io.jsonio import read_json
     from pointglip_data.pose.metrics import SUCCESS_POSITION_M, SUCCESS_ROTATION_RAD, rotation_error
-    from pointglip_data.pose.result import read_pose
+    from pointglip_data.pose.result import check_rigid, read_pose
     from pointglip_data.pose.scenes import SYMMETRIES
 
     if symmetry is not None and symmetry not in SYMMETRIES:
@@ -324,8 +324,9 @@ def score_pose_file(pose: PathLike, truth: PathLike, symmetry: str | None = None
     if not isinstance(data, dict) or "T_cam_from_obj" not in data:
         raise PoseInputError(f"{truth}: field 'T_cam_from_obj' missing (expected gt_pose.json from `pose render`)")
     T_true = np.asarray(data["T_cam_from_obj"], dtype=np.float64) if _numeric(data["T_cam_from_obj"]) else None
-    if T_true is None or T_true.shape != (4, 4) or not np.all(np.isfinite(T_true)):
+    if T_true is None:
         raise PoseInputError(f"{truth}: field 'T_cam_from_obj' must be a finite 4x4 matrix")
+    check_rigid(T_true, f"{truth}: field 'T_cam_from_obj'")  # a transposed or zero-rotation truth is not scored
     sym = symmetry or data.get("symmetry", "none")
     if sym not in SYMMETRIES:
         raise PoseInputError(f"{truth}: field 'symmetry' is {sym!r}; expected one of {', '.join(SYMMETRIES)}")

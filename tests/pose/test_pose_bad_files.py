@@ -88,3 +88,41 @@ def test_the_field_guard_names_the_template():
     tpl = Template(pts, np.ones((2, 3)) / 2, np.eye(3)[:2], np.zeros(2), np.arange(2), 0.004, 0.012, name="big")
     with pytest.raises(PoseInputError, match="template 'big': its voxel field would hold"):
         build_field(tpl, LikelihoodSettings(field_resolution_m=0.0005))
+
+
+_T = np.eye(4)
+_T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+_T[:3, 3] = [0.05, -0.02, 0.6]
+_REFLECT = _T.copy()
+_REFLECT[:3, 2] *= -1
+_ZERO = _T.copy()
+_ZERO[:3, :3] = 0
+
+# a bad T_cam_from_obj -> the message after "<file>: field '<field>'"
+MATRIX_CASES = {
+    "transposed": (_T.T, ": the bottom row is [0.05, -0.02, 0.6, 1.0], not [0, 0, 0, 1] (a transposed matrix?)"),
+    "zero rotation": (_ZERO, " does not hold a rotation"),
+    "a reflection": (_REFLECT, " does not hold a rotation"),
+    "3x3": (_T[:3, :3], " must be a finite 4x4 matrix"),
+}
+
+
+@pytest.mark.parametrize("case", list(MATRIX_CASES))
+def test_pose_score_checks_both_matrices(cli, tmp_path, case):
+    import json
+
+    matrix, message = MATRIX_CASES[case]
+    good_pose, good_truth = tmp_path / "pose.json", tmp_path / "gt_pose.json"
+    good_pose.write_text(json.dumps({"pose": {"T_cam_from_obj": _T.tolist()}}))
+    good_truth.write_text(json.dumps({"T_cam_from_obj": _T.tolist(), "symmetry": "none"}))
+    assert cli("pose", "score", good_pose, good_truth, "--json").code == 0
+    bad_pose, bad_truth = tmp_path / "bad_pose.json", tmp_path / "bad_truth.json"
+    bad_pose.write_text(json.dumps({"pose": {"T_cam_from_obj": matrix.tolist()}}))
+    bad_truth.write_text(json.dumps({"T_cam_from_obj": matrix.tolist(), "symmetry": "none"}))
+    for args, where in (
+        ((good_pose, bad_truth), f"{bad_truth}: field 'T_cam_from_obj'"),
+        ((bad_pose, good_truth), f"{bad_pose}: field 'pose.T_cam_from_obj'"),
+    ):
+        r = cli("pose", "score", *args)
+        line = assert_one_line_error(r, PoseInputError.exit_code)
+        assert line.startswith(f"error: {where}{message}"), line
