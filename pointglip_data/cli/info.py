@@ -28,7 +28,8 @@ def info(
     deep: bool = typer.Option(
         False,
         "--deep",
-        help="Also read every keyframe's lidar points and report non-finite values (reads every sweep file).",
+        help="Also read the points of every lidar file, keyframes and the sweeps between them, and report "
+        "unreadable or non-finite ones (a bad sweep is a warning: only convert --sweeps > 1 reads sweeps).",
     ),
     as_json: bool = options.json_out("Print the summary as JSON."),
     quiet: bool = options.quiet("Print only problems."),

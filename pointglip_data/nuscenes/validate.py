@@ -206,8 +206,8 @@ def check_keyframe_sensors(tables: dict[str, Table]) -> list[Problem]:
 
 def check_keyframe_files(dataroot: Path, tables: dict[str, Table], *, deep: bool = False) -> list[Problem]:
     """The keyframe files convert reads: each LIDAR_TOP .pcd.bin exists and holds whole, non-zero points (`deep`:
-    also reads every point and requires finite values, as convert does); missing camera images are one warning
-    (depth maps do not need them)."""
+    also reads every point and requires finite values, as convert does, and reads every non-keyframe sweep too,
+    whose problems are one warning); missing camera images are one warning (depth maps do not need them)."""
     sd = tables["sample_data"]
     channel, modality = _sample_data_channels(tables)
     key = sd["is_key_frame"].astype(bool)
@@ -222,6 +222,8 @@ def check_keyframe_files(dataroot: Path, tables: dict[str, Table], *, deep: bool
                 why = str(exc)
         if why:
             problems.append(Problem("error", why))
+    if deep:
+        problems += _check_sweep_files(dataroot, sd, np.flatnonzero(~key & (channel == LIDAR.encode())))
     missing = [
         dataroot / sd.text("filename", row)
         for row in np.flatnonzero(key & (modality == b"camera")).tolist()
@@ -231,6 +233,31 @@ def check_keyframe_files(dataroot: Path, tables: dict[str, Table], *, deep: bool
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
         problems.append(Problem("warning", f"{missing[0]}: camera image is missing{more}"))
     return problems
+
+
+def _check_sweep_files(dataroot: Path, sd: Table, rows: np.ndarray) -> list[Problem]:
+    """Every non-keyframe LIDAR_TOP sweep read as convert and lift read it with --sweeps > 1: one warning for the
+    first bad one (and how many more), since a run of keyframes alone does not need them."""
+    bad: list[str] = []
+    for row in rows.tolist():
+        path = dataroot / sd.text("filename", row)
+        why = check_lidar_file(path)
+        if why is None:
+            try:
+                load_pcd_bin(path, context=f"sweep of sample {sd.text('sample_token', row)}")
+            except DatasetFormatError as exc:
+                why = str(exc)
+        if why:
+            bad.append(why)
+    if not bad:
+        return []
+    more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+    return [
+        Problem(
+            "warning",
+            f"{bad[0]}{more}; a run that aggregates sweeps (convert --sweeps > 1, and lift of its output) stops on it",
+        )
+    ]
 
 
 def check_lidar_file(path: Path) -> str | None:

@@ -105,3 +105,27 @@ def test_the_untouched_dataset_has_no_problem_for_convert(cli, tiny_synth):
     r = cli("info", tiny_synth, "--version", VERSION, "--quiet", "--deep")
     assert r.code == 0 and _errors(r) == []
     assert open_dataset(tiny_synth, VERSION).problems == []
+
+
+def test_info_deep_reads_the_sweeps_between_keyframes(cli, tmp_path):
+    # a bad non-keyframe sweep: info --deep names it (a warning: only --sweeps > 0 reads it), convert --sweeps stops
+    from pointglip_data.synth import SynthConfig, generate
+
+    root = tmp_path / "data"
+    generate(SynthConfig(scenes=1, samples_per_scene=2, camera_images=False, objects_per_scene=10), root)
+    rows = json.loads((root / VERSION / "sample_data.json").read_text())
+    by_token = {r["token"]: r for r in rows}
+    key = [r for r in rows if r["is_key_frame"] and "LIDAR_TOP" in r["filename"] and r["prev"]]
+    sweep = by_token[key[0]["prev"]]  # the sweep just before a keyframe: what --sweeps 3 aggregates
+    assert not sweep["is_key_frame"]
+    path = root / sweep["filename"]
+    points = np.frombuffer(path.read_bytes(), dtype="<f4").reshape(-1, 5).copy()
+    points[3, 0] = np.nan
+    path.write_bytes(points.astype("<f4").tobytes())
+    assert cli("info", root, "--version", VERSION, "--quiet").code == 0
+    r = cli("info", root, "--version", VERSION, "--quiet", "--deep")
+    assert r.code == 0 and _errors(r) == []
+    (warning,) = [ln for ln in r.err.splitlines() if ln.startswith(f"warning: {path}: point 3 has a non-finite")]
+    assert warning.endswith("a run that aggregates sweeps (convert --sweeps > 1, and lift of its output) stops on it")
+    r = cli("convert", root, *CONVERT, "--sweeps", "3", "--out", tmp_path / "conv")
+    assert r.code == 3 and str(path) in r.err and "point 3 has a non-finite" in r.err
