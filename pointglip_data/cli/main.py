@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
-import importlib
 import sys
-import warnings
-from collections.abc import Sequence
 
-import click
-import typer
+try:  # a Ctrl-C while the CLI loads (its imports take a moment) is an interrupt too: one line, exit 130
+    import importlib
+    import warnings
+    from collections.abc import Sequence
 
-from pointglip_data import __version__
-from pointglip_data.cli.console import tidy_help_types
-from pointglip_data.errors import PointglipError, caused_by_interrupt
+    import click
+    import typer
+
+    from pointglip_data import __version__
+    from pointglip_data.cli.console import tidy_help_types
+    from pointglip_data.errors import PointglipError, caused_by_interrupt
+except KeyboardInterrupt:
+    sys.stderr.write("error: interrupted\n")
+    raise SystemExit(130) from None
 
 # One module per command group; each defines `register(app: typer.Typer) -> None`.
 COMMAND_MODULES = (
@@ -69,8 +74,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 1-8 a PointglipError subclass, 2 usage, 130 interrupted)."""
     warnings.showwarning = _show_warning
-    app = build_app()
     try:
+        app = build_app()  # imports every command module: interruptible like the command itself
         rv = app(args=list(argv) if argv is not None else None, prog_name="pointglip", standalone_mode=False)
     except PointglipError as exc:
         sys.stderr.write(f"error: {_one_line(str(exc))}\n")
@@ -102,7 +107,12 @@ def _one_line(text: str) -> str:
 
 
 def entry() -> None:  # pragma: no cover - thin wrapper
-    sys.exit(main())
+    try:
+        code = main()
+    except KeyboardInterrupt:  # between the imports and main's own handler
+        sys.stderr.write("error: interrupted\n")
+        code = 130
+    sys.exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover
