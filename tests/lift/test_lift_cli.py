@@ -282,3 +282,35 @@ def test_a_convert_folder_of_another_dataroot_with_the_same_tokens(cli, lift_dat
     r = cli(*lift_args(lift_data, out, "-q", root=copy))
     assert r.code == 0, r.err
     assert r.err.startswith(f"warning: {lift_data.convert / 'manifest.json'}: input.dataroot: the convert folder")
+
+
+def test_the_same_problem_gets_the_same_exit_code_in_every_command(cli, lift_data, tmp_path):
+    # a folder that is not a conversion: a bad argument (2) wherever a conversion folder is given
+    token = lift_data.coco_val["images"][0]["sample_token"]
+    not_conv = tmp_path / "not_a_conversion"
+    not_conv.mkdir()
+    out = tmp_path / "out"
+    for label, args in {
+        "lift": lift_args(lift_data, out / "b.json", convert=not_conv),
+        "preview": ("preview", not_conv, "--sample", token, "--out", out / "p.png"),
+    }.items():
+        r = cli(*args)
+        assert r.code == 2 and r.err.startswith(f"error: {not_conv / 'manifest.json'}: "), (label, r.err)
+    # a malformed coco_train.json of a conversion: a malformed COCO file (4) in every command that reads it
+    conv = tmp_path / "conv"
+    shutil.copytree(lift_data.convert, conv)
+    bad = conv / "coco_train.json"
+    coco = json.loads(bad.read_text())
+    coco["annotations"][0]["bbox"] = [1, 2, 3]
+    bad.write_text(json.dumps(coco))
+    message = f"error: {bad}: annotations[0].bbox: 3 values, expected 4 [x, y, w, h]\n"
+    train_token = coco["images"][0]["sample_token"]
+    for label, args in {
+        "lift": lift_args(lift_data, out / "b.json", convert=conv),
+        "preview": ("preview", conv, "--sample", train_token, "--out", out / "p.png"),
+        "fewshot": ("fewshot", bad, "--out", out / "splits", "--shots", "1"),
+        "evaluate": ("evaluate", "--gt", bad, "--results", lift_data.oracle, "--out", out / "report"),
+    }.items():
+        r = cli(*args)
+        assert (r.code, r.err) == (4, message), label
+    assert not out.exists()
