@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import sys
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -128,3 +129,38 @@ def resolve_version(dataroot: Any, version: str | None, old_flag: str | None = N
     if len(found) > 1:
         raise UsageError(f"{root}: holds several table folders ({', '.join(found)}); pick one with --version")
     return found[0] if found else DEFAULT_VERSION  # none: the reader names what is missing
+
+
+def reflow_help(text: str | None) -> str | None:
+    """A command's help with each paragraph on one line, so rich wraps it at the terminal's width (typer keeps the
+    source's line breaks, written at ~115 columns, and rich then breaks those lines again: ragged at 80 or 100).
+    Paragraphs are separated by a blank line; a `\\b` paragraph (a table of options) keeps its lines, and an
+    `Example:` line starts a paragraph of its own."""
+    if not text:
+        return text
+    out = []
+    for para in inspect.cleandoc(text).split("\n\n"):
+        if para.startswith("\b"):
+            out.append(para)
+            continue
+        lines, current = [], []
+        for line in para.splitlines():
+            if line.startswith("Example:") and current:
+                lines.append(" ".join(current))
+                current = []
+            current.append(line.strip())
+        lines.append(" ".join(current))
+        out.append("\n\n".join(lines))
+    return "\n\n".join(out)
+
+
+def reflow_app_help(app: Any) -> None:
+    """`reflow_help` on every command and group of a typer app (their `help=` or their docstring)."""
+    for info in app.registered_commands:
+        info.help = reflow_help(info.help if info.help is not None else inspect.getdoc(info.callback))
+    for group in app.registered_groups:
+        group.help = reflow_help(group.help) if group.help is not None else None
+        sub = group.typer_instance
+        if sub.info.help is not None:
+            sub.info.help = reflow_help(sub.info.help)
+        reflow_app_help(sub)

@@ -13,7 +13,7 @@ try:  # a Ctrl-C while the CLI loads (its imports take a moment) is an interrupt
     import typer
 
     from pointglip_data import __version__
-    from pointglip_data.cli.console import tidy_help_types
+    from pointglip_data.cli.console import reflow_app_help, tidy_help_types
     from pointglip_data.errors import PointglipError, caused_by_interrupt
 except KeyboardInterrupt:
     sys.stderr.write("error: interrupted\n")
@@ -63,6 +63,7 @@ def build_app() -> typer.Typer:
 
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(app)
+    reflow_app_help(app)
     tidy_help_types()
     return app
 

@@ -107,3 +107,23 @@ def test_a_missing_camera_image_is_our_one_line_not_opencvs(tiny_synth, tmp_path
     err = capfd.readouterr().err  # file-descriptor level: OpenCV logs from C++, past sys.stderr
     assert code == 3 and "camera image is missing or unreadable" in err
     assert "WARN" not in err and "imread_" not in err
+
+
+def test_help_paragraphs_are_reflowed_for_rich_to_wrap():
+    # typer keeps the source's line breaks (written at ~115 columns), which rich then wraps again: ragged at 80
+    from pointglip_data.cli.console import reflow_help
+    from pointglip_data.cli.main import build_app
+
+    text = "First line\nstill first.\n\nA paragraph\nwritten on\nthree lines.\nExample: pointglip x\n\n\b\n  --a  kept\n  --b  as is"
+    assert reflow_help(text) == (
+        "First line still first.\n\nA paragraph written on three lines.\n\nExample: pointglip x\n\n\b\n  --a  kept\n  --b  as is"
+    )
+    app = build_app()
+    infos = list(app.registered_commands)
+    for group in app.registered_groups:
+        infos += group.typer_instance.registered_commands
+    assert len(infos) > 12
+    for info in infos:
+        for para in (info.help or "").split("\n\n"):
+            if not para.startswith("\b"):
+                assert "\n" not in para, (info.name, para)

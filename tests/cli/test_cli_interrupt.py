@@ -4,6 +4,7 @@ SIGINT raised by an import hook), not raced against the clock."""
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -46,6 +47,8 @@ def test_sigint_during_the_cli_imports_is_one_line_and_130(tmp_path, target):
         timeout=120,
         cwd=ROOT,
         env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+        # as in a terminal: a job started in the background inherits SIGINT ignored, and Python then keeps it so
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     assert r.returncode == 130, (r.returncode, r.stderr)
     assert r.stderr == "error: interrupted\n"
