@@ -59,6 +59,19 @@ def test_resume_repeats_an_uninterrupted_run_exactly(toy_data, tmp_path, toy_run
     assert read_metrics(tmp_path / "b")["epochs"][1]["val_ap50"] == read_metrics(toy_run)["epochs"][1]["val_ap50"]
 
 
+def test_two_fresh_runs_give_the_same_weights(toy_data, tmp_path, toy_run):
+    # what must not drift: on one machine, with the same settings and thread count, training is deterministic (the
+    # README's numbers depend on the machine beyond that: tools/check_train_reproducibility.py)
+    train(tiny_config(), toy_data.train, toy_data.val, toy_data.root, tmp_path / "again")
+    for name in ("last.pt", "best.pt"):
+        assert_same_weights(weights(tmp_path / "again" / name), weights(toy_run / name))
+
+    def losses(run):
+        return [{k: v for k, v in r.items() if not k.endswith("_seconds")} for r in read_metrics(run)["epochs"]]
+
+    assert losses(tmp_path / "again") == losses(toy_run)
+
+
 def test_another_seed_gives_other_weights(toy_data, tmp_path, toy_run):
     train(tiny_config(epochs=1, seed=1), toy_data.train, toy_data.val, toy_data.root, tmp_path / "s1")
     a, b = weights(tmp_path / "s1" / "last.pt"), weights(toy_run / "best.pt")
