@@ -63,6 +63,9 @@ class _Header:
     data: str
 
 
+LZF_MAX_RATIO = 88  # a 3-byte LZF back reference copies at most 264 bytes
+
+
 def _parse_header(raw: bytes, where: str) -> tuple[_Header, int]:
     """The header and the byte offset of the body."""
     entries: dict[str, list[str]] = {}
@@ -180,6 +183,11 @@ def _body(raw: bytes, offset: int, h: _Header, where: str) -> np.ndarray:
     if size != n * dtype.itemsize:
         raise PoseInputError(
             f"{where}: PCD binary_compressed raw size {size} bytes, expected {n * dtype.itemsize} for {n} points"
+        )
+    if size > LZF_MAX_RATIO * compressed + 64:  # before allocating `size` bytes for a stream that cannot hold them
+        raise PoseInputError(
+            f"{where}: PCD binary_compressed body announces {size} bytes from {compressed} compressed, more than "
+            f"LZF can expand ({LZF_MAX_RATIO}x): corrupt, or POINTS is wrong"
         )
     stream = raw[offset + 8 : offset + 8 + compressed]
     if len(stream) < compressed:

@@ -126,3 +126,15 @@ def test_pose_score_checks_both_matrices(cli, tmp_path, case):
         r = cli("pose", "score", *args)
         line = assert_one_line_error(r, PoseInputError.exit_code)
         assert line.startswith(f"error: {where}{message}"), line
+
+
+def test_a_compressed_pcd_announcing_more_than_lzf_can_hold(tmp_path):
+    # POINTS of a billion points over a few bytes of stream: refused before numpy is asked for gigabytes
+    import struct
+
+    n = 200_000_000
+    head = HEADER.format(w=n, h=1, p=n).replace("DATA ascii", "DATA binary_compressed").encode()
+    bad = tmp_path / "huge.pcd"
+    bad.write_bytes(head + struct.pack("<II", 16, n * 16) + b"\x00" * 16)
+    with pytest.raises(PoseInputError, match="more than LZF can expand"):
+        read_pcd(bad)
