@@ -273,7 +273,7 @@ def lift_dataset(
     check_convert(folder, reader)
     dets = load_detections(detections, folder)
     check_detection_geometry(dets, folder, detections)
-    lifted = lifted_splits(folder, dets, split)
+    lifted = lifted_splits(folder, dets, split, str(detections))
     priors = resolve_priors(folder, reader, lifted, size_priors)
     if size_priors is not None:
         check_priors_cover(priors.sizes, str(size_priors), dets)
@@ -324,7 +324,7 @@ def check_output(out: Path, overwrite: bool) -> None:
         raise OutputError(f"{out}: cannot write the results file here ({problem})")
 
 
-def lifted_splits(folder: ConvertFolder, dets: Detections, split: str | None) -> list[str]:
+def lifted_splits(folder: ConvertFolder, dets: Detections, split: str | None, source: str = "detections") -> list[str]:
     """The split(s) whose samples the results file covers: --split, else those holding the detections' images."""
     if split is not None:
         if split not in folder.splits:
@@ -333,12 +333,12 @@ def lifted_splits(folder: ConvertFolder, dets: Detections, split: str | None) ->
         if outside:
             r = int(dets.image_row[outside[0]])
             raise UsageError(
-                f"detection [{outside[0]}]: image {int(folder.image_ids[r])} is in split "
+                f"{source}[{outside[0]}]: image {int(folder.image_ids[r])} is in split "
                 f"'{folder.image_split[r]}', not --split {split}"
             )
         return [split]
     if len(dets) == 0:
-        raise UsageError("the detections file is empty; give --split to write a results file with no boxes")
+        raise UsageError(f"{source}: the detections file is empty; give --split to write a results file with no boxes")
     present = {folder.image_split[r] for r in dets.image_row}
     return [s for s in folder.splits if s in present]
 

@@ -314,3 +314,10 @@ def test_the_same_problem_gets_the_same_exit_code_in_every_command(cli, lift_dat
         r = cli(*args)
         assert (r.code, r.err) == (4, message), label
     assert not out.exists()
+
+
+def test_an_empty_detections_file_without_split_names_the_file(cli, lift_data, tmp_path):
+    path = tmp_path / "dets.json"
+    path.write_text("[]")
+    r = cli(*lift_args(lift_data, tmp_path / "boxes3d.json", dets=path))
+    one_line_error(r, 2, f"{path}: the detections file is empty; give --split")
