@@ -39,6 +39,7 @@ from typing import Any
 
 import msgspec
 import numpy as np
+import orjson
 
 from pointglip_data.errors import ResultsFormatError
 from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, CVPR_2019, DETECTION_NAMES
@@ -104,7 +105,7 @@ def load_results(
         # parse and convert a few thousand samples at a time: the whole file as Python objects is ~7x its size
         top_text, spans = split
         try:
-            top = _parse_checking_keys(top_text, str(p))
+            top = _parse_top(top_text, str(p))
             if isinstance(top, dict) and top.get("results") == {}:
                 pieces = ((b"{" + raw[a:b] + b"}", k) for (a, b), k in zip(spans, counts))  # decoded one by one
                 return _validate(top, pieces, str(p), sample_tokens, max_boxes_per_sample)
@@ -116,6 +117,23 @@ def load_results(
         parse_json(raw, p, error=ResultsFormatError)  # raises with the parser's one-line message
         raise  # pragma: no cover - parse_json raised
     return validate_results(obj, str(p), sample_tokens=sample_tokens, max_boxes_per_sample=max_boxes_per_sample)
+
+
+def _parse_top(raw: bytes, source: str) -> Any:
+    """The document without `results`' entries, parsed fast (orjson); parsed again by `_parse_checking_keys` only
+    when `open_vocabulary_results` may hold a key twice (fewer keys than the entries the bracket scan counts)."""
+    try:
+        top = orjson.loads(raw)
+    except orjson.JSONDecodeError:
+        return _parse_checking_keys(raw, source)  # NaN / Infinity, or not JSON
+    extension = top.get(EXTENSION_RESULTS) if isinstance(top, dict) else None
+    if isinstance(extension, dict):
+        counts: list[int] = []
+        if split_object_entries(raw, EXTENSION_RESULTS.encode(), entry_counts=counts) is None or sum(counts) != len(
+            extension
+        ):
+            return _parse_checking_keys(raw, source)
+    return top
 
 
 def _parse_checking_keys(raw: bytes, source: str, *, piece: bool = False) -> Any:
