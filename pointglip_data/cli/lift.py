@@ -16,9 +16,11 @@ detection results file (it loads in the devkit's load_prediction unchanged; `poi
 Per detection: the points (convert's sweeps and point cap) that project inside the box, minus a RANSAC ground plane; Euclidean clustering (voxel connected components); the cluster that best covers the box (the nearest on ties); an L-shape rectangle in bird's-eye view; sizes blended with the class prior, the centre pushed back from the sensor; a cross-camera merge; velocity from an earlier sweep. Score = 2D score x geometric quality (see docs/lift.md).
 
 \b
-  --convert      the output folder of `pointglip convert` (its manifest says how the depth maps were made)
+  --convert      the output folder of `pointglip convert` (its manifest says how the
+                 depth maps were made)
   --detections   COCO results on that folder's images: \\[{image_id, category_id, bbox, score}]
-  --size-priors  JSON {"class": \\[w, l, h]} (or a COCO file with box3d); default: a training split's box3d sizes
+  --size-priors  JSON {"class": \\[w, l, h]} (or a COCO file with box3d); default: a
+                 training split's box3d sizes
 
 Example: pointglip lift data --version v1.0-synth --convert conv --detections dets.json --out boxes3d.json
 """
