@@ -34,12 +34,15 @@ TEMPLATE_HELP = """Build a template point cloud (points, colours, normals, curva
 from coloured scans alone.
 
 \b
---mesh M [--scan S ...]   sample the mesh (PLY/OBJ/STL) by area with its face colours; scans (PLY/PCD, roughly
-                          in the mesh's frame) are aligned to it by point-to-plane ICP and merged.
---cloud A [--cloud B ...] coloured point clouds (PCD or PLY) only: one is used as it is; several are registered to
-                          the first by coloured ICP (from --cloud-pose or identity) and a pose graph, and merged.
-                          The template's origin is the merged cloud's centroid (axes of the first scan); the
-                          summary's T_first_from_obj says where that lies in the first scan's frame.
+--mesh M [--scan S ...]   sample the mesh (PLY/OBJ/STL) by area with its face colours;
+                          scans (PLY/PCD, roughly in the mesh's frame) are aligned to it
+                          by point-to-plane ICP and merged.
+--cloud A [--cloud B ...] coloured point clouds (PCD or PLY) only: one is used as it is;
+                          several are registered to the first by coloured ICP (from
+                          --cloud-pose or identity) and a pose graph, and merged.
+
+The template's origin is the merged cloud's centroid (axes of the first scan); the summary's T_first_from_obj says
+where that lies in the first scan's frame.
 
 Then voxel filter, normals, curvature (l0 / (l0 + l1 + l2) of the local covariance) and --keypoints by farthest
 point sampling. Writes --out (.npz) and a .ply point cloud beside it. A scan that registers with no other scan
@@ -50,12 +53,16 @@ ESTIMATE_HELP = """Estimate the pose of a template in an RGB-D frame and write p
 
 \b
   --color       colour image, PNG or JPG
-  --depth       depth: 16-bit PNG in millimetres (--depth-scale units per metre, 0 = no reading) or .npy in metres
-  --intrinsics  JSON 3x3 matrix \\[\\[fx, 0, cx], \\[0, fy, cy], \\[0, 0, 1]] (or {"camera_intrinsic": ...})
-  --cloud       instead of the three above: an organized XYZRGB/XYZRGBA PCD (ascii, binary or binary_compressed;
-                NaN = no reading); intrinsics recovered by least squares (or --intrinsics)
-  --box         JSON \\[x1, y1, x2, y2] in pixels, or a COCO results list \\[{"bbox": \\[x, y, w, h], "category_id",
-                "score"}] (the best-scoring detection of --category is used)
+  --depth       depth: 16-bit PNG in millimetres (--depth-scale units per metre,
+                0 = no reading) or .npy in metres
+  --intrinsics  JSON 3x3 matrix \\[\\[fx, 0, cx], \\[0, fy, cy], \\[0, 0, 1]]
+                (or {"camera_intrinsic": ...})
+  --cloud       instead of the three above: an organized XYZRGB/XYZRGBA PCD (ascii,
+                binary or binary_compressed; NaN = no reading); intrinsics recovered
+                by least squares (or --intrinsics)
+  --box         JSON \\[x1, y1, x2, y2] in pixels, or a COCO results list
+                \\[{"bbox": \\[x, y, w, h], "category_id", "score"}] (the best-scoring
+                detection of --category is used)
   --template    a template .npz from `pointglip pose template`
 
 Steps: back-project the box's pixels, voxel filter, remove the table (RANSAC on a ring of pixels around the box),
@@ -68,7 +75,6 @@ preprocessing). --prior tracks from a previous pose.json. Bad input: one line na
 RENDER_HELP = """Render a synthetic RGB-D frame of a benchmark object (l_block, box, cylinder) on a table with
 distractors and maybe an occluder (Open3D CPU ray casting, Kinect-like depth noise and dropouts).
 
-\b
 Writes into --out: color.png, depth.png (16-bit, millimetres), intrinsics.json, box.json (the object's tight
 visible box), mesh.ply (the object's coloured mesh), scene.pcd (the same frame as an organized XYZRGB cloud) and
 gt_pose.json (true T_cam_from_obj; `pointglip pose score` compares a pose.json with it).
