@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
-import importlib
 import sys
-import warnings
-from collections.abc import Sequence
 
-import click
-import typer
+try:  # a Ctrl-C while the CLI loads (its imports take a moment) is an interrupt too: one line, exit 130
+    import importlib
+    import warnings
+    from collections.abc import Sequence
 
-from pointglip_data import __version__
-from pointglip_data.cli import options
-from pointglip_data.cli.console import tidy_help_types
-from pointglip_data.errors import PointglipError, caused_by_interrupt
+    import click
+    import typer
+
+    from pointglip_data import __version__
+    from pointglip_data.cli import options
+    from pointglip_data.cli.console import reflow_app_help, tidy_help_types
+    from pointglip_data.errors import PointglipError, caused_by_interrupt
+except KeyboardInterrupt:
+    sys.stderr.write("error: interrupted\n")
+    raise SystemExit(130) from None
 
 # One module per command group; each defines `register(app: typer.Typer) -> None`.
 COMMAND_MODULES = (
@@ -62,6 +67,7 @@ def build_app() -> typer.Typer:
 
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(app)
+    reflow_app_help(app)
     tidy_help_types()
     return app
 
@@ -73,8 +79,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 1-8 a PointglipError subclass, 2 usage, 130 interrupted)."""
     warnings.showwarning = _show_warning
-    app = build_app()
     try:
+        app = build_app()  # imports every command module: interruptible like the command itself
         with options.scoped_environment():
             rv = app(args=list(argv) if argv is not None else None, prog_name="pointglip", standalone_mode=False)
     except PointglipError as exc:
@@ -107,7 +113,12 @@ def _one_line(text: str) -> str:
 
 
 def entry() -> None:  # pragma: no cover - thin wrapper
-    sys.exit(main())
+    try:
+        code = main()
+    except KeyboardInterrupt:  # between the imports and main's own handler
+        sys.stderr.write("error: interrupted\n")
+        code = 130
+    sys.exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -26,6 +26,7 @@ from pointglip_data.errors import OutputError, UsageError
 from pointglip_data.evaluate3d import DETECTION_NAMES, EXTENSION_BOX, EXTENSION_RESULTS, validate_results
 from pointglip_data.geometry.planes import PlaneFit, fit_plane_ransac, plane_distance
 from pointglip_data.geometry.transforms import apply_transform, matrix_to_quaternion, yaw_to_quaternion
+from pointglip_data.io.atomic import remove_stale_temporaries_of, writable_folder_problem
 from pointglip_data.io.jsonio import write_json
 from pointglip_data.lift.config import LiftConfig
 from pointglip_data.lift.frustum import fit_boxes, lift_boxes
@@ -33,7 +34,9 @@ from pointglip_data.lift.inputs import (
     ConvertFolder,
     Detections,
     check_convert,
+    check_detection_geometry,
     check_images,
+    check_priors_cover,
     load_convert,
     load_detections,
 )
@@ -269,8 +272,11 @@ def lift_dataset(
     folder = load_convert(convert)
     check_convert(folder, reader)
     dets = load_detections(detections, folder)
-    lifted = lifted_splits(folder, dets, split)
+    check_detection_geometry(dets, folder, detections)
+    lifted = lifted_splits(folder, dets, split, str(detections))
     priors = resolve_priors(folder, reader, lifted, size_priors)
+    if size_priors is not None:
+        check_priors_cover(priors.sizes, str(size_priors), dets)
     tokens = [t for s in lifted for t in folder.splits[s]]
     jobs = make_jobs(reader, folder, dets, tokens, priors, config)
     if on_start:
@@ -295,6 +301,7 @@ def lift_dataset(
                 raise
     obj, summary = assemble(results, tokens, config, folder, priors)
     validate_results(obj, str(out), sample_tokens=tokens)
+    remove_stale_temporaries_of(out)  # a killed run's half-written file
     write_json(out, obj, indent=False)
     summary.update(
         output=str(out), splits=lifted, seconds=time.perf_counter() - started, workers=workers, keyframes=len(tokens)
@@ -312,16 +319,12 @@ def check_output(out: Path, overwrite: bool) -> None:
         raise OutputError(f"{out}: is a folder; --out names the results file (e.g. boxes3d.json)")
     if out.exists() and not overwrite:
         raise OutputError(f"{out}: already exists; use --overwrite to replace it")
-    parent = out.parent if str(out.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{parent}: cannot create output folder ({exc.strerror or exc})") from None
-    if not os.access(parent, os.W_OK):
-        raise OutputError(f"{parent}: output folder is not writable")
+    problem = writable_folder_problem(out.parent)  # nothing is created before the file is written
+    if problem is not None:
+        raise OutputError(f"{out}: cannot write the results file here ({problem})")
 
 
-def lifted_splits(folder: ConvertFolder, dets: Detections, split: str | None) -> list[str]:
+def lifted_splits(folder: ConvertFolder, dets: Detections, split: str | None, source: str = "detections") -> list[str]:
     """The split(s) whose samples the results file covers: --split, else those holding the detections' images."""
     if split is not None:
         if split not in folder.splits:
@@ -330,12 +333,12 @@ def lifted_splits(folder: ConvertFolder, dets: Detections, split: str | None) ->
         if outside:
             r = int(dets.image_row[outside[0]])
             raise UsageError(
-                f"detection [{outside[0]}]: image {int(folder.image_ids[r])} is in split "
+                f"{source}[{outside[0]}]: image {int(folder.image_ids[r])} is in split "
                 f"'{folder.image_split[r]}', not --split {split}"
             )
         return [split]
     if len(dets) == 0:
-        raise UsageError("the detections file is empty; give --split to write a results file with no boxes")
+        raise UsageError(f"{source}: the detections file is empty; give --split to write a results file with no boxes")
     present = {folder.image_split[r] for r in dets.image_row}
     return [s for s in folder.splits if s in present]
 

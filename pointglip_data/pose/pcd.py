@@ -63,6 +63,9 @@ class _Header:
     data: str
 
 
+LZF_MAX_RATIO = 88  # a 3-byte LZF back reference copies at most 264 bytes
+
+
 def _parse_header(raw: bytes, where: str) -> tuple[_Header, int]:
     """The header and the byte offset of the body."""
     entries: dict[str, list[str]] = {}
@@ -106,9 +109,16 @@ def _parse_header(raw: bytes, where: str) -> tuple[_Header, int]:
     for f, s, t, c in zip(fields, sizes, types, counts):
         if (t, s) not in _TYPES or c < 1:
             raise PoseInputError(f"{where}: PCD field {f!r} has an unsupported TYPE {t} / SIZE {s} / COUNT {c}")
-    (width,) = ints("WIDTH")[:1] or [0]
-    height = ints("HEIGHT", [1])[0]
-    points = ints("POINTS", [width * height])[0]
+
+    def one_int(key: str, default: int | None = None) -> int:
+        values = ints(key, None if default is None else [default])
+        if len(values) != 1:
+            raise PoseInputError(f"{where}: PCD header field {key} must be one integer, got {entries[key] or 'none'}")
+        return values[0]
+
+    width = one_int("WIDTH")
+    height = one_int("HEIGHT", 1)
+    points = one_int("POINTS", width * height)
     if width < 0 or height < 1 or points != width * height:
         raise PoseInputError(f"{where}: PCD header POINTS {points} is not WIDTH {width} x HEIGHT {height}")
     vp = entries.get("VIEWPOINT", ["0", "0", "0", "1", "0", "0", "0"])
@@ -173,6 +183,11 @@ def _body(raw: bytes, offset: int, h: _Header, where: str) -> np.ndarray:
     if size != n * dtype.itemsize:
         raise PoseInputError(
             f"{where}: PCD binary_compressed raw size {size} bytes, expected {n * dtype.itemsize} for {n} points"
+        )
+    if size > LZF_MAX_RATIO * compressed + 64:  # before allocating `size` bytes for a stream that cannot hold them
+        raise PoseInputError(
+            f"{where}: PCD binary_compressed body announces {size} bytes from {compressed} compressed, more than "
+            f"LZF can expand ({LZF_MAX_RATIO}x): corrupt, or POINTS is wrong"
         )
     stream = raw[offset + 8 : offset + 8 + compressed]
     if len(stream) < compressed:
