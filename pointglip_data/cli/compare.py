@@ -42,15 +42,8 @@ def compare_command(
     out: Path | None = typer.Option(
         None, "--out", help="Write the comparison as JSON (schemas/compare.schema.json).", show_default=False
     ),
-    summary_md: Path | None = typer.Option(
-        None,
-        "--summary-md",
-        help="Write a Markdown summary for a CI job page (also appended to $GITHUB_STEP_SUMMARY when set).",
-        show_default=False,
-    ),
-    junit: Path | None = typer.Option(
-        None, "--junit", help="Write JUnit XML, one test case per gate.", show_default=False
-    ),
+    summary_md: Path | None = options.summary_md(),
+    junit: Path | None = options.junit(),
     overwrite: bool = options.overwrite("Replace an existing --out file."),
     json_out: bool = options.json_out("Print the comparison as JSON on stdout (no tables)."),
     quiet: bool = options.quiet("Print nothing but warnings and errors."),

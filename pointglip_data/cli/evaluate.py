@@ -107,15 +107,8 @@ def evaluate_command(
         help="Gates: METRIC=VALUE comma list (e.g. AP50=0.30,AP=0.2); exit 10 if a metric is below its value.",
         show_default=False,
     ),
-    summary_md: Path | None = typer.Option(
-        None,
-        "--summary-md",
-        help="Write a Markdown summary for a CI job page (also appended to $GITHUB_STEP_SUMMARY when set).",
-        show_default=False,
-    ),
-    junit: Path | None = typer.Option(
-        None, "--junit", help="Write JUnit XML, one test case per gate.", show_default=False
-    ),
+    summary_md: Path | None = options.summary_md(),
+    junit: Path | None = options.junit(),
     overwrite: bool = options.overwrite("Replace a report already in --out."),
     json_out: bool = options.json_out("Print the report as JSON on stdout (no tables)."),
     quiet: bool = options.quiet("Print nothing but warnings and errors."),

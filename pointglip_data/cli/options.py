@@ -27,6 +27,8 @@ SCORE_THRESHOLD_FLAG = "--score-threshold"
 VERSION_FLAGS = ("--version", "-V")
 CACHE_DIR_FLAG = "--cache-dir"
 NO_CACHE_FLAG = "--no-cache"
+SUMMARY_MD_FLAG = "--summary-md"
+JUNIT_FLAG = "--junit"
 VERSION_HELP = (
     "Table folder inside the dataroot, e.g. v1.0-mini, v1.0-trainval, v1.0-synth "
     "(default: the only one there; -v is its old spelling)."
@@ -70,6 +72,21 @@ def hidden_alias(flag: str, kind_default: Any = None) -> Any:
 def pick(value: Any, alias_value: Any) -> Any:
     """The value of a flag given either under its name or under its hidden old spelling."""
     return value if alias_value is None else alias_value
+
+
+def summary_md() -> Any:
+    """`--summary-md FILE`: the CI job page summary of `evaluate` and `compare`."""
+    return typer.Option(
+        None,
+        SUMMARY_MD_FLAG,
+        help="Write a Markdown summary for a CI job page (also appended to $GITHUB_STEP_SUMMARY when set).",
+        show_default=False,
+    )
+
+
+def junit() -> Any:
+    """`--junit FILE`: the gates of `evaluate` and `compare` as JUnit XML."""
+    return typer.Option(None, JUNIT_FLAG, help="Write JUnit XML, one test case per gate.", show_default=False)
 
 
 def cache_dir() -> Any:

@@ -22,12 +22,13 @@ import numpy as np
 from pointglip_data import __version__
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.keyframe import prepare_points
-from pointglip_data.errors import OutputError, UsageError
+from pointglip_data.errors import UsageError
 from pointglip_data.evaluate3d import DETECTION_NAMES, EXTENSION_BOX, EXTENSION_RESULTS, validate_results
 from pointglip_data.geometry.planes import PlaneFit, fit_plane_ransac, plane_distance
 from pointglip_data.geometry.transforms import apply_transform, matrix_to_quaternion, yaw_to_quaternion
-from pointglip_data.io.atomic import remove_stale_temporaries_of, writable_folder_problem
+from pointglip_data.io.atomic import remove_stale_temporaries_of
 from pointglip_data.io.jsonio import write_json
+from pointglip_data.io.outputs import check_output_file
 from pointglip_data.lift.config import LiftConfig
 from pointglip_data.lift.frustum import fit_boxes, lift_boxes
 from pointglip_data.lift.inputs import (
@@ -315,13 +316,7 @@ def _worker_init() -> None:
 
 def check_output(out: Path, overwrite: bool) -> None:
     """The results file must be new (or --overwrite) and its folder writable; checked before any work."""
-    if out.is_dir():
-        raise OutputError(f"{out}: is a folder; --out names the results file (e.g. boxes3d.json)")
-    if out.exists() and not overwrite:
-        raise OutputError(f"{out}: already exists; use --overwrite to replace it")
-    problem = writable_folder_problem(out.parent)  # nothing is created before the file is written
-    if problem is not None:
-        raise OutputError(f"{out}: cannot write the results file here ({problem})")
+    check_output_file(out, overwrite, what="results file", example="boxes3d.json")
 
 
 def lifted_splits(folder: ConvertFolder, dets: Detections, split: str | None, source: str = "detections") -> list[str]:

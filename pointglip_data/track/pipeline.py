@@ -22,6 +22,7 @@ from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, DETECTION_NAMES, T
 from pointglip_data.evaluate3d.results import DetectionResults, load_results, validate_results
 from pointglip_data.evaluate3d.splits import resolve_split
 from pointglip_data.io.jsonio import write_json
+from pointglip_data.io.outputs import check_output_file
 from pointglip_data.nuscenes.reader import NuScenesReader, open_dataset
 from pointglip_data.track.refine import DEFAULT_REFINE, RefineSettings, refine_arrays
 from pointglip_data.track.settings import DEFAULT_TRACK_SETTINGS, TrackSettings
@@ -163,19 +164,9 @@ def refined_document(
     return {"meta": dict(res.meta), "results": results}
 
 
-def check_output(out: Path, overwrite: bool) -> None:
+def check_output(out: Path, overwrite: bool, what: str = "tracks file", example: str = "tracks.json") -> None:
     """The output file must be new (or overwrite) and its folder writable; checked before any work."""
-    if out.is_dir():
-        raise OutputError(f"{out}: is a folder; --out names the tracks file (e.g. tracks.json)")
-    if out.exists() and not overwrite:
-        raise OutputError(f"{out}: already exists; use --overwrite to replace it")
-    parent = out.parent if str(out.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{parent}: cannot create output folder ({exc.strerror or exc})") from None
-    if not os.access(parent, os.W_OK):
-        raise OutputError(f"{parent}: output folder is not writable")
+    check_output_file(out, overwrite, what=what, example=example)
 
 
 def track_dataset(
@@ -195,7 +186,7 @@ def track_dataset(
     out = Path(out)
     check_output(out, overwrite)
     if write_detections is not None:
-        check_output(Path(write_detections), overwrite)
+        check_output(Path(write_detections), overwrite, "refined detections file", "refined.json")
     reader = open_dataset(dataroot, version)
     tokens = resolve_split(reader, split).sample_tokens if split is not None else None
     res = load_results(Path(detections), sample_tokens=tokens)
