@@ -73,6 +73,13 @@ class GateFailedError(PointglipError):
     exit_code = 10
 
 
+class Interrupted(PointglipError):
+    """A Ctrl-C that a command reports in its own words (what was kept, how to resume); exit 130, the shell's code
+    for SIGINT. Commands that say nothing of their own are reported as `error: interrupted` by the CLI."""
+
+    exit_code = 130
+
+
 def caused_by_interrupt(exc: BaseException) -> bool:
     """Whether `exc` is a KeyboardInterrupt or was raised because of one.
 

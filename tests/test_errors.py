@@ -18,6 +18,7 @@ EXPECTED = {
     "MissingDependencyError": (8, ImportError),
     "ResultsFormatError": (9, ValueError),
     "GateFailedError": (10, None),
+    "Interrupted": (130, None),
 }
 
 

@@ -15,7 +15,7 @@ from pointglip_data.cli.console import make_table, print_json, progress_bar, res
 from pointglip_data.convert.config import ConvertConfig
 from pointglip_data.convert.pipeline import convert_dataset
 from pointglip_data.convert.preview import default_sample, read_conversion_manifest, write_preview
-from pointglip_data.errors import OutputError, caused_by_interrupt
+from pointglip_data.errors import Interrupted, OutputError, caused_by_interrupt
 
 
 def register(app: typer.Typer) -> None:
@@ -37,12 +37,10 @@ def _resumable(command: Callable[..., int]) -> Callable[..., int]:
         except BaseException as exc:
             if not caused_by_interrupt(exc):
                 raise
-            typer.echo(
-                f"error: convert interrupted; the keyframes finished so far are kept in {out}, "
-                "run the same command again to resume",
-                err=True,
-            )
-            return 130
+            raise Interrupted(
+                f"convert interrupted; the keyframes finished so far are kept in {out}, "
+                "run the same command again to resume"
+            ) from None
 
     return run
 

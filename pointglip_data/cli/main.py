@@ -99,6 +99,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         sys.stderr.write("error: interrupted\n")
         return 130
+    if rv == 130:  # typer turns a Ctrl-C inside a command into a return of 130, saying nothing; commands with
+        # words of their own raise errors.Interrupted instead, so 130 here is always this case
+        sys.stderr.write("error: interrupted\n")
     return rv if isinstance(rv, int) else 0
 
 

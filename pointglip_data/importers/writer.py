@@ -24,7 +24,7 @@ import numpy as np
 from pointglip_data.errors import DatasetFormatError, OutputError
 from pointglip_data.geometry.boxes3d import points_in_boxes, transform_boxes
 from pointglip_data.geometry.transforms import invert_transform, matrix_to_quaternion
-from pointglip_data.io.atomic import atomic_write_bytes
+from pointglip_data.io.atomic import atomic_write_bytes, pid_alive
 from pointglip_data.io.jsonio import dumps_json
 from pointglip_data.nuscenes.pcd import encode_pcd_bin
 from pointglip_data.nuscenes.reader import open_dataset
@@ -362,6 +362,7 @@ def write_dataroot(
     Everything goes to a temporary sibling folder, which the toolkit's reader must open without an error, and is
     then renamed onto `out` (an existing `out` is replaced only with `overwrite`)."""
     prepare_output(out, overwrite)
+    _remove_leftovers(out)
     tmp = out.parent / f".{out.name}.importing-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     try:
@@ -391,6 +392,18 @@ def write_dataroot(
         "categories": dict(sorted(builder.categories.items())),
         "splits": {k: len(v) for k, v in builder.splits.items()},
     }
+
+
+def _remove_leftovers(out: Path) -> None:
+    """Remove what a killed import of `out` left beside it: its temporary folder and an older `out` moved aside
+    (`.OUT.importing-PID`, `.OUT.replaced-PID` of processes no longer running)."""
+    if not out.parent.is_dir():
+        return
+    for kind in ("importing", "replaced"):
+        for p in out.parent.glob(f".{out.name}.{kind}-*"):
+            pid = p.name.rsplit("-", 1)[-1]
+            if p.is_dir() and not (pid.isdigit() and pid_alive(int(pid))):
+                shutil.rmtree(p, ignore_errors=True)
 
 
 def _replace(tmp: Path, out: Path) -> None:

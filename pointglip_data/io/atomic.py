@@ -109,6 +109,19 @@ def remove_stale_temporaries_of(target: str | os.PathLike[str]) -> int:
     return removed
 
 
+def pid_alive(pid: int) -> bool:
+    """Whether a process `pid` runs on this machine (a leftover named by a live writer's pid is not stale)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # it exists, owned by someone else
+    return True
+
+
 def writable_folder_problem(folder: str | os.PathLike[str]) -> str | None:
     """Why files cannot be created in `folder` (or in the folders that would be made for it), or None; nothing
     is created: an output is checked before the work, and made only when it is written."""

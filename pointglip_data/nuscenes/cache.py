@@ -39,6 +39,7 @@ import numpy as np
 
 from pointglip_data import __version__
 from pointglip_data.errors import PointglipWarning
+from pointglip_data.io.atomic import pid_alive
 from pointglip_data.nuscenes.tables import TABLE_NAMES, TABLES, Table, TokenLists
 from pointglip_data.nuscenes.validate import REPAIRED_FIELDS, Problem
 
@@ -419,20 +420,12 @@ def _remove_stale(parent: Path, keep: str) -> None:
         for p in parent.iterdir():
             if p.name.startswith(ENTRY_PREFIX) and p.name != keep:
                 shutil.rmtree(p, ignore_errors=True)
-            elif p.name.startswith(TMP_PREFIX) and not _pid_alive(p.name[len(TMP_PREFIX) :].split("-")[0]):
+            elif p.name.startswith(TMP_PREFIX) and not _pid_alive_of(p.name[len(TMP_PREFIX) :].split("-")[0]):
                 shutil.rmtree(p, ignore_errors=True)
 
 
-def _pid_alive(pid: str) -> bool:
-    if not pid.isdigit():
-        return False
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True  # exists, owned by someone else
-    return True
+def _pid_alive_of(pid: str) -> bool:
+    return pid.isdigit() and pid_alive(int(pid))
 
 
 def _size(entry: Path) -> int:

@@ -21,6 +21,7 @@ from pointglip_data.errors import OutputError
 from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, DETECTION_NAMES, TRACKING_NAMES
 from pointglip_data.evaluate3d.results import DetectionResults, load_results, validate_results
 from pointglip_data.evaluate3d.splits import resolve_split
+from pointglip_data.io.atomic import remove_stale_temporaries_of
 from pointglip_data.io.jsonio import write_json
 from pointglip_data.io.outputs import check_output_file
 from pointglip_data.nuscenes.reader import NuScenesReader, open_dataset
@@ -197,7 +198,9 @@ def track_dataset(
     if write_detections is not None:
         refined = refined_document(res, track, frames, refine)
         validate_results(refined, str(write_detections), sample_tokens=tokens)
+        remove_stale_temporaries_of(write_detections)  # a killed run's half-written file
         write_json(write_detections, refined, indent=False)
+    remove_stale_temporaries_of(out)
     write_json(out, doc, indent=False)
     return TrackRun(
         output=str(out),
