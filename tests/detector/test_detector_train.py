@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import replace
 
 import pytest
@@ -10,13 +11,16 @@ torch = pytest.importorskip("torch")
 
 from detector_scenes import tiny_config  # noqa: E402
 
-from pointglip_data.detector import train as train_module  # noqa: E402
 from pointglip_data.detector.checkpoint import load_checkpoint  # noqa: E402
 from pointglip_data.detector.config import ModelConfig, TrainConfig  # noqa: E402
 from pointglip_data.detector.scoring import Scores  # noqa: E402
 from pointglip_data.detector.train import lr_at, read_metrics, train  # noqa: E402
 from pointglip_data.errors import OutputError, UsageError  # noqa: E402
 from pointglip_data.io.schema import validate  # noqa: E402
+
+# the module itself: `from pointglip_data.detector import train` gives the module or the function of that name,
+# depending on whether something imported the submodule first (the package's lazy __getattr__ names the function)
+train_module = sys.modules["pointglip_data.detector.train"]
 
 
 def weights(path):
