@@ -9,6 +9,7 @@ import typer
 
 from pointglip_data.cli import options
 from pointglip_data.cli.console import make_table, progress_bar, resolve_version, stdout
+from pointglip_data.evaluate3d.splits import default_split
 
 HELP = """Score a nuScenes detection results file (3D boxes) on a split of a nuScenes-format dataroot: the nuScenes
 detection metric with the detection_cvpr_2019 settings, number for number what nuscenes-devkit's DetectionEval gives
@@ -56,7 +57,7 @@ def evaluate3d_command(
     split: str | None = typer.Option(
         None,
         "--split",
-        help="Split to evaluate (default: val for *trainval, mini_val for *mini, else synth_val).",
+        help="Split to evaluate (default: val for *trainval, mini_val for *mini, else the splits file's *val split or its only one).",
         show_default=False,
     ),
     out: Path | None = typer.Option(
@@ -77,7 +78,7 @@ def evaluate3d_command(
         raise UsageError(f"--task {task}: expected one of {', '.join(TASKS)}")
     version = resolve_version(dataroot, version)
     options.use_table_cache(cache_dir, no_cache)
-    split = split or default_split(version)
+    split = split or default_split(dataroot, version)
     if out is not None:
         check_report_folder(out, overwrite=overwrite)  # before the work, not after it
     show = not (quiet or json_out) and sys.stderr.isatty()
@@ -124,14 +125,6 @@ def _tracking(dataroot, version, results, split, out, plots, overwrite, json_out
     console.print(make_table(title, ["class", *[m.upper() for m in TRACKING_METRICS]], body))
     if files is not None:
         console.print(f"report: {files.summary.parent}")
-
-
-def default_split(version: str) -> str:
-    if version.endswith("trainval"):
-        return "val"
-    if version.endswith("mini"):
-        return "mini_val"
-    return "synth_val"
 
 
 def print_tables(ev, out: Path | None) -> None:  # noqa: ANN001 - Evaluation3D

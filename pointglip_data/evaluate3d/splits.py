@@ -43,6 +43,26 @@ def custom_splits_path(dataroot: str | Path, version: str) -> Path:
     return Path(dataroot) / version / CUSTOM_SPLITS_FILE
 
 
+def default_split(dataroot: str | Path, version: str) -> str:
+    """The split evaluated when none is named: val for *trainval, mini_val for *mini; otherwise the custom splits
+    file's split ending in "val" (synth_val, av2_val), else its only split (kitti_training), else synth_val."""
+    if version.endswith("trainval"):
+        return "val"
+    if version.endswith("mini"):
+        return "mini_val"
+    path = custom_splits_path(dataroot, version)
+    try:
+        names = list(read_json(path, error=DatasetFormatError)) if path.is_file() else []
+    except (DatasetFormatError, TypeError):
+        names = []  # resolve_split names the problem with the file
+    val = [n for n in names if isinstance(n, str) and n.endswith("val")]
+    if len(val) == 1:
+        return val[0]
+    if len(names) == 1 and isinstance(names[0], str):
+        return names[0]
+    return "synth_val"
+
+
 def resolve_split(reader: NuScenesReader, name: str) -> EvalSplit:
     """The samples of split `name` in `reader`'s dataroot, as the devkit's DetectionEval selects them."""
     if name in SPLITS:
