@@ -48,9 +48,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pointglip_data.convert import ConvertConfig, class_map, convert_dataset  # noqa: E402
-from pointglip_data.convert.allocator import keep_freed_memory  # noqa: E402
-from pointglip_data.convert.encode import (  # noqa: E402
+from pointglip_data.convert import ConvertConfig, class_map, convert_dataset
+from pointglip_data.convert.allocator import keep_freed_memory
+from pointglip_data.convert.encode import (
     PNG_PARAMS,
     PngRows,
     _colours,
@@ -61,11 +61,11 @@ from pointglip_data.convert.encode import (  # noqa: E402
     quantise_depth,
     render_depth,
 )
-from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe  # noqa: E402
-from pointglip_data.convert.png import LEVEL, _deflater  # noqa: E402
-from pointglip_data.convert.sparse import encode_sparse  # noqa: E402
-from pointglip_data.cores import machine_cores  # noqa: E402
-from pointglip_data.nuscenes import open_dataset  # noqa: E402
+from pointglip_data.convert.keyframe import DepthBuffers, process_keyframe
+from pointglip_data.convert.png import LEVEL, _deflater
+from pointglip_data.convert.sparse import encode_sparse
+from pointglip_data.cores import machine_cores
+from pointglip_data.nuscenes import open_dataset
 
 DEVKIT_SCRIPT = r"""
 import json, sys, time, resource
@@ -129,7 +129,7 @@ _READERS: dict = {}
 _BUFFERS = DepthBuffers()
 
 
-def _reader(root: str, version: str):  # noqa: ANN202
+def _reader(root: str, version: str):
     if (root, version) not in _READERS:
         _READERS[(root, version)] = open_dataset(root, version)
     return _READERS[(root, version)]
@@ -444,7 +444,7 @@ def encoders(root: Path, version: str) -> list[tuple[str, float, float]]:
     rows = []
     rows_skipped: list[str] = []
 
-    def bench(name: str, fn) -> None:  # noqa: ANN001
+    def bench(name: str, fn) -> None:
         fn()
         t0 = time.process_time()  # CPU time: steadier than wall time on a shared machine
         for _ in range(10):

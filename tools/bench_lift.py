@@ -32,13 +32,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pointglip_data.convert import ConvertConfig, convert_dataset  # noqa: E402
-from pointglip_data.convert.keyframe import output_camera, project_to_camera  # noqa: E402
-from pointglip_data.lift import LiftConfig  # noqa: E402
-from pointglip_data.lift.inputs import load_convert, load_detections  # noqa: E402
-from pointglip_data.lift.pipeline import keyframe_points, make_jobs, run_job  # noqa: E402
-from pointglip_data.lift.priors import priors_from_coco  # noqa: E402
-from pointglip_data.nuscenes import CAMERAS, open_dataset, transform_sensor_to_sensor  # noqa: E402
+from pointglip_data.convert import ConvertConfig, convert_dataset
+from pointglip_data.convert.keyframe import output_camera, project_to_camera
+from pointglip_data.lift import LiftConfig
+from pointglip_data.lift.inputs import load_convert, load_detections
+from pointglip_data.lift.pipeline import keyframe_points, make_jobs, run_job
+from pointglip_data.lift.priors import priors_from_coco
+from pointglip_data.nuscenes import CAMERAS, open_dataset, transform_sensor_to_sensor
 
 
 def make_detections(coco: dict, per_keyframe: int, seed: int) -> list[dict]:
@@ -80,7 +80,7 @@ def make_detections(coco: dict, per_keyframe: int, seed: int) -> list[dict]:
     return out
 
 
-def peer_keyframe(job) -> int:  # noqa: ANN001 - a LiftJob
+def peer_keyframe(job) -> int:
     """The per-detection way: Open3D ground plane, then per box: mask, DBSCAN, largest cluster, minAreaRect."""
     import cv2
     import open3d as o3d

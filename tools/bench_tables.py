@@ -27,10 +27,10 @@ import numpy as np
 import orjson
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES  # noqa: E402
-from pointglip_data.nuscenes.detection import CATEGORY_TO_DETECTION, DETECTION_NAMES  # noqa: E402
-from pointglip_data.nuscenes.splits import scenes_of_split  # noqa: E402
-from pointglip_data.synth.categories import CATEGORIES  # noqa: E402
+from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES
+from pointglip_data.nuscenes.detection import CATEGORY_TO_DETECTION, DETECTION_NAMES
+from pointglip_data.nuscenes.splits import scenes_of_split
+from pointglip_data.synth.categories import CATEGORIES
 
 ROOT = Path(__file__).resolve().parents[1]
 VERSION = "v1.0-trainval"
@@ -266,7 +266,7 @@ def make_tables(root: Path, scale: float) -> dict[str, int]:
 FALSE_POSITIVES = 40  # per val sample, beside ~19 detections of ground-truth boxes
 
 
-def add_results(results, chunk, cats, instances, rng, keyframe_xy, s, per_scene, scene_samples) -> None:  # noqa: ANN001
+def add_results(results, chunk, cats, instances, rng, keyframe_xy, s, per_scene, scene_samples) -> None:
     """Detections of one val scene: each detection-class box found with probability 0.75, jittered, plus false
     positives near the ego; every sample of the scene gets a key (the devkit wants them all)."""
     det_of_cat = {c["token"]: CATEGORY_TO_DETECTION.get(c["name"]) for c in cats}
@@ -293,7 +293,7 @@ def add_results(results, chunk, cats, instances, rng, keyframe_xy, s, per_scene,
             )
 
 
-def _box(token, translation, size, rotation, name, rng) -> dict:  # noqa: ANN001
+def _box(token, translation, size, rotation, name, rng) -> dict:
     attrs = {"pedestrian": "pedestrian.moving", "bicycle": "cycle.with_rider", "motorcycle": "cycle.with_rider"}
     attr = attrs.get(name, "" if name in ("barrier", "traffic_cone") else "vehicle.moving")
     return {

@@ -49,7 +49,7 @@ def run(cmd: list[str], what: str) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def max_diff(a, b) -> float:  # noqa: ANN001
+def max_diff(a, b) -> float:
     if isinstance(a, dict):
         return max([max_diff(a[k], b[k]) for k in a if k != "eval_time"] or [0.0])
     if isinstance(a, list):

@@ -87,7 +87,7 @@ def main() -> None:
     print("| ---: | --- | --- | --- | --- |")
     for threads in args.threads:
         rs = [r for r in rows if r["threads"] == threads]
-        fmt = lambda key: ", ".join(str(r[key]) for r in rs)  # noqa: E731
+        fmt = lambda key: ", ".join(str(r[key]) for r in rs)
         loads = ", ".join(f"{r['load_before']} -> {r['load_after']}" for r in rs)
         print(f"| {threads} | {fmt('wall_s')} | {fmt('cpu_s')} | {fmt('train_loop_s')} | {loads} |")
 

@@ -40,7 +40,7 @@ DEFLATERS = {  # name: (module, call)
 }
 
 
-def _rle(m, b: bytes) -> bytes:  # noqa: ANN001
+def _rle(m, b: bytes) -> bytes:
     c = m.compressobj(2, m.DEFLATED, 15, 8, m.Z_RLE)
     return c.compress(b) + c.flush()
 

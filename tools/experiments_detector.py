@@ -32,8 +32,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pointglip_data.detector.config import ModelConfig, TrainConfig, to_dict  # noqa: E402
-from pointglip_data.io.jsonio import write_json  # noqa: E402
+from pointglip_data.detector.config import ModelConfig, TrainConfig, to_dict
+from pointglip_data.io.jsonio import write_json
 
 
 def parse_args(argv=None):

@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
-from pointglip_data.io.jsonio import write_json  # noqa: E402
+from pointglip_data.io.jsonio import write_json
 
 
 def parse_args(argv=None):

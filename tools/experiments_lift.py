@@ -34,9 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
-from pointglip_data.evaluate3d import DETECTION_NAMES, evaluate3d  # noqa: E402
-from pointglip_data.io.jsonio import write_json  # noqa: E402
-from pointglip_data.lift import LiftConfig, lift_dataset  # noqa: E402
+from pointglip_data.evaluate3d import DETECTION_NAMES, evaluate3d
+from pointglip_data.io.jsonio import write_json
+from pointglip_data.lift import LiftConfig, lift_dataset
 
 REAL = ROOT.parent / "shared" / "fixtures" / "nuscenes-real"
 IMPORTS = {  # name: (fixture, version, split lifted and scored)
@@ -163,7 +163,7 @@ def ground_experiment(args, results: dict, store, radius: float = 25.0) -> None:
 
     whole = lift_pipeline.ground_plane
 
-    def near(points_ego, token, config):  # noqa: ANN001, ANN202
+    def near(points_ego, token, config):
         return whole(points_ego[np.hypot(points_ego[:, 0], points_ego[:, 1]) <= radius], token, config)
 
     runs = {}  # name: (dataroot, convert folder, version, split, size priors file or None)

@@ -26,14 +26,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "evaluate3d"))
 sys.path.insert(0, str(ROOT / "tools"))
-import numpy as np  # noqa: E402
-from evaluate3d_predictions import META, scene_samples  # noqa: E402
-from tracking_predictions import gt_tracks  # noqa: E402
+import numpy as np
+from evaluate3d_predictions import META, scene_samples
+from tracking_predictions import gt_tracks
 
-from pointglip_data.evaluate3d import evaluate3d  # noqa: E402
-from pointglip_data.evaluate3d.tracking import evaluate_tracking  # noqa: E402
-from pointglip_data.synth import SynthConfig, generate  # noqa: E402
-from pointglip_data.track import track_dataset  # noqa: E402
+from pointglip_data.evaluate3d import evaluate3d
+from pointglip_data.evaluate3d.tracking import evaluate_tracking
+from pointglip_data.synth import SynthConfig, generate
+from pointglip_data.track import track_dataset
 
 
 def simulated_detections(root: Path, version: str, tokens: list[str], seed: int, velocity: str) -> dict:
@@ -64,7 +64,7 @@ def simulated_detections(root: Path, version: str, tokens: list[str], seed: int,
     return {"meta": META, "results": results}
 
 
-def _det(token, xyz, a, yaw, score, rng, velocity) -> dict:  # noqa: ANN001
+def _det(token, xyz, a, yaw, score, rng, velocity) -> dict:
     vel = [0.0, 0.0] if velocity == "zero" else rng.normal(0, 2, 2).tolist()
     return {
         "sample_token": token, "translation": [float(v) for v in xyz], "size": a["size"],
@@ -111,10 +111,10 @@ def main() -> None:
 
 
 def oracle_lift(work: Path) -> None:
-    from experiments_lift import oracle_detections  # noqa: PLC0415
+    from experiments_lift import oracle_detections
 
-    from pointglip_data.convert import ConvertConfig, convert_dataset  # noqa: PLC0415
-    from pointglip_data.lift import lift_dataset  # noqa: PLC0415
+    from pointglip_data.convert import ConvertConfig, convert_dataset
+    from pointglip_data.lift import lift_dataset
 
     data, conv, version = work / "data", work / "conv", "v1.0-synth"
     if not (data / version).is_dir():

@@ -25,8 +25,8 @@ import numpy as np
 import orjson
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, DETECTION_NAMES  # noqa: E402
-from pointglip_data.nuscenes.splits import scenes_of_split  # noqa: E402
+from pointglip_data.evaluate3d.config import ATTRIBUTE_NAMES, DETECTION_NAMES
+from pointglip_data.nuscenes.splits import scenes_of_split
 
 # category, detection class (None: not evaluated), share of objects, size (w, l, h), speed m/s when moving
 CLASSES = [

@@ -88,7 +88,7 @@ def _report_file(path: Path) -> Path:
     return path / "report.json" if path.is_dir() else path
 
 
-def _print_tables(c) -> None:  # noqa: ANN001 - Comparison
+def _print_tables(c) -> None:
     console = stdout()
     if not console.is_terminal:
         console.width = max(console.width, 120)

@@ -318,7 +318,7 @@ def _builtin_config(
     val_max_images,
     min_epochs,
     threads,
-):  # noqa: ANN001, ANN202
+):
     from pointglip_data.detector.config import ModelConfig, TrainConfig
 
     base = ModelConfig()
@@ -345,7 +345,7 @@ def _builtin_config(
 
 def run_finetune(
     cfg, train_json, val_json, images, out, *, resume=False, overwrite=False, show_progress=False, quiet=False
-):  # noqa: ANN001, ANN201
+):
     """The library's `detector.finetune.loop.finetune` with the same progress bar or log lines as `run_training`."""
     from pointglip_data.detector.finetune.loop import finetune
 
@@ -378,7 +378,7 @@ def run_training(
     show_progress=False,
     quiet=False,
     val_images_root=None,
-):  # noqa: ANN001
+):
     """The library's `detector.train.train`, with a progress bar (loss, validation AP50, ETA) or a line per epoch."""
     from pointglip_data.detector.train import train as train_detector
 
@@ -400,12 +400,12 @@ def run_training(
         )
 
 
-def training_callbacks(progress, epochs: int, *, show_progress: bool, quiet: bool):  # noqa: ANN001, ANN201
+def training_callbacks(progress, epochs: int, *, show_progress: bool, quiet: bool):
     """`(on_step, on_epoch)` of `training_log` (for callers without a plan callback)."""
     return training_log(progress, epochs, show_progress=show_progress, quiet=quiet)[1:]
 
 
-def training_log(progress, epochs: int, *, show_progress: bool, quiet: bool):  # noqa: ANN001, ANN201
+def training_log(progress, epochs: int, *, show_progress: bool, quiet: bool):
     """`(on_plan, on_step, on_epoch)` for the training loops: the plan as one line on stderr before the first step,
     then `progress` (a rich Progress) or, without a bar (a log file), one line per epoch with its time and the ETA
     of the remaining epochs (nothing but the bar, or nothing at all, when `quiet`)."""
@@ -414,7 +414,7 @@ def training_log(progress, epochs: int, *, show_progress: bool, quiet: bool):  #
     task = progress.add_task("training", total=None)
     state: dict = {"best": None, "epochs": epochs, "start": time.perf_counter(), "first": 0}
 
-    def on_plan(plan) -> None:  # noqa: ANN001
+    def on_plan(plan) -> None:
         state["epochs"], state["first"], state["start"] = plan.epochs, plan.start_epoch, time.perf_counter()
         if quiet:
             return
@@ -591,7 +591,7 @@ def demo(
     stdout().print(demo_table(result))
 
 
-def demo_table(result):  # noqa: ANN001, ANN201
+def demo_table(result):
     """The demo's result as rich renderables: AP, AP50, AP75 of the detector and both baselines, then the
     detector's AP per class, the report's path, and a note when the run was too short to mean anything."""
     from rich.console import Group

@@ -199,7 +199,7 @@ def evaluate_command(
         raise GateFailedError(failed)
 
 
-def _prompted_names(record: dict | None, results: Path, truth, notes: list[str]) -> list[str]:  # noqa: ANN001
+def _prompted_names(record: dict | None, results: Path, truth, notes: list[str]) -> list[str]:
     """The prompted classes that the ground truth has (by name), for --prompted-only."""
     from pointglip_data.evaluate.provenance import prompted_names, sidecar_path
 
@@ -225,7 +225,7 @@ def warn(message: str) -> None:
     sys.stderr.write(f"warning: {message}\n")
 
 
-def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalReport
+def _print_tables(report, out: Path | None) -> None:
     from pointglip_data.evaluate.report import stat_labels
     from pointglip_data.evaluate.summary import STAT_NAMES
 
@@ -338,7 +338,7 @@ def _print_tables(report, out: Path | None) -> None:  # noqa: ANN001 - EvalRepor
         console.print(f"next: open {out / 'report.md'} (plots in {out / 'plots'})")
 
 
-def _print_analysis(console, a) -> None:  # noqa: ANN001 - Console, Analysis
+def _print_analysis(console, a) -> None:
     from pointglip_data.evaluate.tide import ERROR_NAMES, MAIN_ERRORS, SPECIAL_ERRORS
 
     t = a.tide
@@ -363,11 +363,11 @@ def _print_analysis(console, a) -> None:  # noqa: ANN001 - Console, Analysis
         )
 
 
-def _iv(v) -> str:  # noqa: ANN001 - Interval
+def _iv(v) -> str:
     return "-" if v.low is None else f"[{v.low:.4f}, {v.high:.4f}]"
 
 
-def _count_cells(c) -> list:  # noqa: ANN001 - Counts
+def _count_cells(c) -> list:
     return [c.tp, c.fp, c.fn, *("-" if v is None else f"{v:.4f}" for v in (c.precision, c.recall, c.f1))]
 
 

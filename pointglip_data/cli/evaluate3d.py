@@ -97,7 +97,7 @@ def evaluate3d_command(
         print_tables(ev, files.summary.parent if files else None)
 
 
-def _tracking(dataroot, version, results, split, out, plots, overwrite, json_out, quiet, show) -> None:  # noqa: ANN001
+def _tracking(dataroot, version, results, split, out, plots, overwrite, json_out, quiet, show) -> None:
     from pointglip_data.evaluate3d.config import TRACKING_METRICS
     from pointglip_data.evaluate3d.report import dumps_devkit
     from pointglip_data.evaluate3d.tracking import evaluate_tracking
@@ -127,7 +127,7 @@ def _tracking(dataroot, version, results, split, out, plots, overwrite, json_out
         console.print(f"report: {files.summary.parent}")
 
 
-def print_tables(ev, out: Path | None) -> None:  # noqa: ANN001 - Evaluation3D
+def print_tables(ev, out: Path | None) -> None:
     from pointglip_data.evaluate3d.config import TP_METRIC_SHORT, TP_METRICS
     from pointglip_data.evaluate3d.report import summary_rows
 

@@ -129,7 +129,7 @@ def _print_summary(s: dict) -> None:
     console.print(f"size priors: {s['size_priors']['source']}")
 
 
-def demo_table3d(scores3d) -> list:  # noqa: ANN001 - workflows.demo.Scores3D
+def demo_table3d(scores3d) -> list:
     """The demo's 3D result as rich renderables: mAP, NDS and the TP errors, AP per class, the report's path."""
     from pointglip_data.evaluate3d.config import TP_METRIC_SHORT
 

@@ -83,7 +83,7 @@ def track_command(
         stdout().print(make_table(f"track: {run.output}", ["", "value"], rows))
 
 
-def demo_table_tracking(scores) -> list:  # noqa: ANN001 - workflows.demo.ScoresTracking
+def demo_table_tracking(scores) -> list:
     """The demo's tracking result: the lifted val boxes tracked, AMOTA / AMOTP / MOTA / IDS, the report's path."""
     head = make_table(
         f"demo tracking: lifted val boxes tracked ({scores.boxes} boxes, {scores.tracks} tracks), nuScenes tracking metric",

@@ -354,7 +354,7 @@ def _assemble(
     }
 
 
-class _in:  # noqa: N801 - a context manager read as a phrase: `with _in("images"):`
+class _in:
     """Turn a FieldProblem raised inside into a _TableProblem naming `table`."""
 
     def __init__(self, table: str) -> None:

@@ -31,14 +31,14 @@ OUTLINE_POINTS = (20, 8)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _dot3(a0, a1, a2, b0, b1, b2):  # noqa: ANN001, ANN202
+def _dot3(a0, a1, a2, b0, b1, b2):
     """a . b as `np.einsum` sums a 3-term contraction of contiguous operands: first and last product, then the
     middle one."""
     return (a0 * b0 + a2 * b2) + a1 * b1
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _quaternion_to_matrix(q, out):  # noqa: ANN001, ANN202
+def _quaternion_to_matrix(q, out):
     """`quaternion_to_matrix` of one quaternion q (4,) wxyz into out (3, 3) (normalised first)."""
     n = np.sqrt(((q[0] * q[0] + q[1] * q[1]) + q[2] * q[2]) + q[3] * q[3])
     w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
@@ -57,13 +57,13 @@ def _quaternion_to_matrix(q, out):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _maximum(a, b):  # noqa: ANN001, ANN202
+def _maximum(a, b):
     """np.maximum of two floats: NaN wins."""
     return a if (a >= b or a != a) else b
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _matrix_to_quaternion(m, out):  # noqa: ANN001, ANN202
+def _matrix_to_quaternion(m, out):
     """`matrix_to_quaternion` of one rotation matrix m (3, 3) into out (4,): Shepperd's method, w >= 0."""
     tr = (m[0, 0] + m[1, 1]) + m[2, 2]
     # np.argmax over (tr, m00, m11, m22): the first maximum, or the first NaN
@@ -97,7 +97,7 @@ def _matrix_to_quaternion(m, out):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def box_poses(translation, rotation, R, t):  # noqa: ANN001, ANN201
+def box_poses(translation, rotation, R, t):
     """Box centres (M, 3) and quaternions (M, 4) wxyz in the global frame -> their centres in each of F frames
     (rotation R (F, 3, 3), translation t (F, 3)) (F, M, 3), as `apply_transform` per frame, and their rotation
     matrices (M, 3, 3) (`quaternion_to_matrix`), for the frames' matmul R[f] @ R_box."""
@@ -115,7 +115,7 @@ def box_poses(translation, rotation, R, t):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
-def box_outlines(centers, matrices, size, z_near, mode):  # noqa: ANN001, ANN201
+def box_outlines(centers, matrices, size, z_near, mode):
     """Boxes in F frames (centres (F, M, 3), rotation matrices (F, M, 3, 3), sizes w l h (M, 3)) -> their
     quaternions (F, M, 4) (`matrix_to_quaternion`), `_box_test` of frame 0's corners (corner 0 (M, 3), edges
     (M, 3, 3), squared edge lengths (M, 3), centre (M, 3), bounding radius (M,)), and the outline of every box
@@ -169,7 +169,7 @@ def box_outlines(centers, matrices, size, z_near, mode):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _box_test_of(corners, size, j, p1, axes, sq, centre, radius):  # noqa: ANN001, ANN202
+def _box_test_of(corners, size, j, p1, axes, sq, centre, radius):
     """Row j of `_box_test` for one box's corners (8, 3) and size (3,)."""
     for i in range(3):
         p1[j, i] = corners[0, i]
@@ -184,7 +184,7 @@ def _box_test_of(corners, size, j, p1, axes, sq, centre, radius):  # noqa: ANN00
 
 
 @njit(cache=True, nogil=True)
-def box_bounds(uvw, valid, z, widths, heights):  # noqa: ANN001, ANN201
+def box_bounds(uvw, valid, z, widths, heights):
     """Projected outlines uvw (C, M, k, 3) (K @ point per camera), their validity (C, M, k) and depths z (C, M, k)
     in images widths (C,) x heights (C,) -> image-clipped bounds xyxy (C, M, 4), ok (C, M) (the image meets the
     frame with a positive area), behind (C, M) (no valid point) and the nearest valid depth (C, M) (inf if none).

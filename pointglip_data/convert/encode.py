@@ -32,7 +32,7 @@ def quantise_depth(depth_m: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _quantise1(d):  # noqa: ANN001, ANN202
+def _quantise1(d):
     """`quantise_depth` of one float32 value (float32 arithmetic, as numpy's)."""
     d = max(d, np.float32(0.0))
     d = min(d, np.float32(65535.0 / DEPTH_SCALE))
@@ -40,7 +40,7 @@ def _quantise1(d):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def _grey_lut(linear, c0, c1):  # noqa: ANN001, ANN202
+def _grey_lut(linear, c0, c1):
     """(65536,) uint8: the rendering's grey level of each 16-bit depth value (0 = no return stays 0).
 
     inverse: value = (1/d - c0) / c1 with c0 = 1/max, c1 = 1/min - 1/max; linear: value = 1 - (d - c0) / c1
@@ -62,7 +62,7 @@ _COLOURS: dict[tuple[str, float, float], np.ndarray] = {}
 
 
 @njit(cache=True, nogil=True)
-def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):  # noqa: ANN001, ANN202
+def _tile_rows(depth, tiles, tile, clear, depth_rows, render_rows, colour):
     """Sub-filtered PNG scanlines of the row tiles `tiles` (row * tiles per row + tile, each `tile` px) of the
     (H, W) float32 depth map: 16-bit big-endian into `depth_rows` (H, 1 + 2W) and, if `render_rows` has rows,
     the rendering (`colour[q]` of the 16-bit value q: r | g << 8 | b << 16, see `_colours`) into `render_rows`:

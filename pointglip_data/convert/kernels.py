@@ -22,7 +22,7 @@ TILE = 32  # pixels per row tile: the splat marks the tiles it writes, and finis
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _mark(lit, r, x0, sx, width):  # noqa: ANN001, ANN202
+def _mark(lit, r, x0, sx, width):
     """Mark the tiles of band row `r` that the window columns [x0, x0 + sx) meet within the image (`lit`:
     (tiles per row, band rows) uint8, a tile's rows adjacent)."""
     for t in range(max(x0, 0) // TILE, (min(x0 + sx, width) - 1) // TILE + 1):
@@ -30,7 +30,7 @@ def _mark(lit, r, x0, sx, width):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _splat_point(acc_w, acc_d, lit, wx, u, v, d, width, y_lo, y_hi, sx, sy, mode):  # noqa: ANN001, ANN202
+def _splat_point(acc_w, acc_d, lit, wx, u, v, d, width, y_lo, y_hi, sx, sy, mode):
     """Add one point's window rows in [y_lo, y_hi) to the band accumulators (weight `acc_w`, weighted depth
     `acc_d`: (y_hi - y_lo) * width float32, row 0 = image row y_lo) and mark them in `lit`.
 
@@ -70,13 +70,13 @@ TABLE_MAX = 64  # windows of at most this many pixels use the table (32 * 32 * 6
 
 
 @njit(cache=True, nogil=True)
-def no_table():  # noqa: ANN201
+def no_table():
     """An empty float32 (1, 1, 0, 0) array: no weight table (`splat_into` makes one if it needs it)."""
     return np.zeros((1, 1, 0, 0), dtype=np.float32)
 
 
 @njit(cache=True, nogil=True)
-def weight_table(sx, sy):  # noqa: ANN001, ANN201
+def weight_table(sx, sy):
     """(GRID, GRID, sy, sx) float32 tent weights of a point whose window origin offsets are (fy, fx) / GRID px
     (`splat_into` takes them; making them costs ~0.07 ms, so a caller splatting many maps keeps them).
 
@@ -100,7 +100,7 @@ def weight_table(sx, sy):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _grid_cell(u, v, sx, sy):  # noqa: ANN001, ANN202
+def _grid_cell(u, v, sx, sy):
     """(x0, y0, fx, fy): a point's window origin (pixels) and its offset on the 1/GRID grid; fx = -1 if off it."""
     gx = u - sx / 2.0 + 0.5
     gy = v - sy / 2.0 + 0.5
@@ -116,7 +116,7 @@ def _grid_cell(u, v, sx, sy):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def _splat_band(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi, sx, sy, mode):  # noqa: ANN001, ANN202
+def _splat_band(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi, sx, sy, mode):
     """Splat the points `idx` (in order) into the band of image rows [y_lo, y_hi) (see `_splat_point`); with a
     weight `table`, points on its grid look their weights up."""
     use_table = table.shape[2] == sy and table.shape[3] == sx
@@ -144,14 +144,14 @@ def _contiguous_1d(dtype: types.Type, *arrays: types.Type) -> bool:
     return all(isinstance(a, types.Array) and a.dtype == dtype and a.ndim == 1 and a.layout == "C" for a in arrays)
 
 
-def _element_at(context, builder, array_type, array, index, as_type):  # noqa: ANN001, ANN202
+def _element_at(context, builder, array_type, array, index, as_type):
     """An intrinsic's LLVM pointer to array[index] (a `_contiguous_1d` array), cast to point at `as_type`."""
     data = context.make_array(array_type)(context, builder, array).data
     return builder.bitcast(builder.gep(data, [index], inbounds=True), as_type.as_pointer())
 
 
 @intrinsic
-def _add_4_lanes(typingctx, acc_w, acc_d, table, k, tj, df):  # noqa: ANN001, ANN202, ARG001
+def _add_4_lanes(typingctx, acc_w, acc_d, table, k, tj, df):
     """acc_w[k:k + 4] += table[tj:tj + 4] and acc_d[k:k + 4] += table[tj:tj + 4] * df (float32 1-D arrays,
     unsigned k and tj, float32 df), each as one 4-lane load, multiply, add and store.
 
@@ -162,7 +162,7 @@ def _add_4_lanes(typingctx, acc_w, acc_d, table, k, tj, df):  # noqa: ANN001, AN
         return None
     sig = types.void(acc_w, acc_d, table, k, tj, df)
 
-    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+    def codegen(context, builder, signature, args):
         lanes = ir.VectorType(ir.FloatType(), 4)
         w_at, d_at, t_at = (
             _element_at(context, builder, t, a, i, lanes)
@@ -181,13 +181,13 @@ def _add_4_lanes(typingctx, acc_w, acc_d, table, k, tj, df):  # noqa: ANN001, AN
 
 
 @intrinsic
-def _mark_4_rows(typingctx, flat_lit, at):  # noqa: ANN001, ANN202, ARG001
+def _mark_4_rows(typingctx, flat_lit, at):
     """flat_lit[at:at + 4] = 1 (uint8 1-D array, unsigned at) as one 4-byte store: a tile's four window rows."""
     if not _contiguous_1d(types.uint8, flat_lit):
         return None
     sig = types.void(flat_lit, at)
 
-    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+    def codegen(context, builder, signature, args):
         word = _element_at(context, builder, signature.args[0], args[0], args[1], ir.IntType(32))
         builder.store(ir.IntType(32)(0x01010101), word, align=1)
         return context.get_dummy_value()
@@ -196,7 +196,7 @@ def _mark_4_rows(typingctx, flat_lit, at):  # noqa: ANN001, ANN202, ARG001
 
 
 @njit(cache=True, nogil=True)
-def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi):  # noqa: ANN001, ANN202
+def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo, y_hi):
     """`_splat_band` for the default 4 x 4 window with a table: each window row is one 4-lane update
     (`_add_4_lanes`), and a window wholly inside the band marks each of its (one or two) tiles' four rows with
     one store (`lit` keeps a tile's rows adjacent); a window that crosses the band's edge adds only its rows
@@ -247,7 +247,7 @@ def _splat_band_4x4(acc_w, acc_d, lit, table, wx, idx, u, v, depth, width, y_lo,
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _finish_run(acc_w, acc_d, out):  # noqa: ANN001, ANN202
+def _finish_run(acc_w, acc_d, out):
     """out = acc_d / acc_w where acc_w != 0 (else 0) over one tile, which is left zero in the accumulators.
     Branch-free (IEEE division, 0 / 0 discarded), so the compiler can vectorise it."""
     for xi in range(acc_w.shape[0]):
@@ -262,7 +262,7 @@ def _finish_run(acc_w, acc_d, out):  # noqa: ANN001, ANN202
 STREAM_ALIGN = 32  # bytes: a map whose rows start at multiples of this is written with non-temporal stores
 
 
-def _store_streamed(builder, value, pointer):  # noqa: ANN001, ANN202
+def _store_streamed(builder, value, pointer):
     """A non-temporal store of `value` (8 float32 lanes) at `pointer` (STREAM_ALIGN-aligned)."""
     store = builder.store(value, pointer, align=STREAM_ALIGN)
     store.set_metadata("nontemporal", builder.module.add_metadata([ir.IntType(32)(1)]))
@@ -278,14 +278,14 @@ def stream_aligned_zeros(height: int, width: int) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _streams(out, width):  # noqa: ANN001, ANN202
+def _streams(out, width):
     """Whether the whole tiles of the (H * W) map `out` are written with non-temporal stores: its rows start
     at STREAM_ALIGN-byte boundaries (`stream_aligned_zeros`)."""
     return out.ctypes.data % STREAM_ALIGN == 0 and (4 * width) % STREAM_ALIGN == 0
 
 
 @intrinsic
-def _finish_tile_streamed(typingctx, acc_w, acc_d, out, a, o):  # noqa: ANN001, ANN202, ARG001
+def _finish_tile_streamed(typingctx, acc_w, acc_d, out, a, o):
     """`_finish_run` over one whole tile: out[o:o + TILE] = acc_d[a:a + TILE] / acc_w[a:a + TILE] where
     acc_w != 0, else 0, and the accumulators' tile zeroed (float32 1-D arrays, unsigned a and o; out[o] must
     be STREAM_ALIGN-aligned). The same IEEE divisions, 8 lanes at a time; `out` is written with non-temporal
@@ -296,11 +296,11 @@ def _finish_tile_streamed(typingctx, acc_w, acc_d, out, a, o):  # noqa: ANN001, 
         return None
     sig = types.void(acc_w, acc_d, out, a, o)
 
-    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+    def codegen(context, builder, signature, args):
         lanes = ir.VectorType(ir.FloatType(), 8)
         zero = ir.Constant(lanes, [0.0] * 8)
 
-        def at(i, index):  # noqa: ANN001, ANN202
+        def at(i, index):
             return _element_at(context, builder, signature.args[i], args[i], index, lanes)
 
         for c in range(TILE // 8):
@@ -321,13 +321,13 @@ _X86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
 
 
 @intrinsic
-def _store_fence(typingctx):  # noqa: ANN001, ANN202, ARG001
+def _store_fence(typingctx):
     """A store fence: non-temporal stores before it are seen by every load after it, in any thread. On x86 an
     `sfence` (LLVM lowers a seq_cst fence to a locked instruction there, which need not order them); elsewhere
     a seq_cst fence."""
     sig = types.void()
 
-    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+    def codegen(context, builder, signature, args):
         if _X86:
             sfence = builder.module.declare_intrinsic("llvm.x86.sse.sfence", fnty=ir.FunctionType(ir.VoidType(), []))
             builder.call(sfence, [])
@@ -339,7 +339,7 @@ def _store_fence(typingctx):  # noqa: ANN001, ANN202, ARG001
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _finish(acc_w, acc_d, lit, y_lo, rows, width, out, tiles, nt):  # noqa: ANN001, ANN202
+def _finish(acc_w, acc_d, lit, y_lo, rows, width, out, tiles, nt):
     """The marked tiles of the band of `rows` rows from image row `y_lo` into `out` (the weighted mean; a
     z-buffer's weight is 1, so its depth; pixels no point fell on stay 0, as `out` is there), cleared in the
     accumulators and `lit` for the next band; each tile's image index (row * tiles per row + tile) is appended to
@@ -365,14 +365,14 @@ def _finish(acc_w, acc_d, lit, y_lo, rows, width, out, tiles, nt):  # noqa: ANN0
 
 
 @intrinsic
-def _zero_tile_streamed(typingctx, out, o):  # noqa: ANN001, ANN202, ARG001
+def _zero_tile_streamed(typingctx, out, o):
     """out[o:o + TILE] = 0 (float32 1-D array, unsigned o, out[o] STREAM_ALIGN-aligned) with non-temporal
     stores (see `_finish_tile_streamed`)."""
     if not _contiguous_1d(types.float32, out):
         return None
     sig = types.void(out, o)
 
-    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202, ARG001
+    def codegen(context, builder, signature, args):
         lanes = ir.VectorType(ir.FloatType(), 8)
         for c in range(TILE // 8):
             at = builder.add(args[1], ir.IntType(64)(8 * c))
@@ -384,7 +384,7 @@ def _zero_tile_streamed(typingctx, out, o):  # noqa: ANN001, ANN202, ARG001
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _clear_tile(out, tile, per_row, width, streamed):  # noqa: ANN001, ANN202
+def _clear_tile(out, tile, per_row, width, streamed):
     y = tile // per_row
     a = y * width + (tile - y * per_row) * TILE
     e = min(a + TILE, (y + 1) * width)
@@ -396,7 +396,7 @@ def _clear_tile(out, tile, per_row, width, streamed):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def clear_tiles(out, tiles, width):  # noqa: ANN001, ANN201
+def clear_tiles(out, tiles, width):
     """Zero the row tiles `tiles` (`splat_into`'s list) of the (H * W) map `out`: a reused map is cleared where
     it was written instead of over all its pixels."""
     per_row = (width + TILE - 1) // TILE
@@ -407,7 +407,7 @@ def clear_tiles(out, tiles, width):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
-def clear_tiles_not_in(out, old, new, width):  # noqa: ANN001, ANN201
+def clear_tiles_not_in(out, old, new, width):
     """Zero the row tiles of `old` that are not in `new` (both ascending, as `splat_into` lists them) of the
     (H * W) map `out`; all of `old` if `new` is not ascending."""
     per_row = (width + TILE - 1) // TILE
@@ -427,7 +427,7 @@ def clear_tiles_not_in(out, old, new, width):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
-def _band_order(u, v, width, height, sx, sy, band):  # noqa: ANN001, ANN202
+def _band_order(u, v, width, height, sx, sy, band):
     """The points of each band of `band` image rows that their windows meet, in input order: (start (B + 1,),
     order) with band b's points order[start[b]:start[b + 1]]; points whose window misses the image are in none.
 
@@ -491,7 +491,7 @@ def _band_order(u, v, width, height, sx, sy, band):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, table):  # noqa: ANN001, ANN201
+def splat_into(u, v, depth, width, height, sx, sy, mode, acc, tiles, out, table):
     """Splat points u, v (pixels), depth (metres) into `out` (H * W float32: the map, 0 = empty; zeros, except
     that row tiles the splat writes may hold anything: they are written whole).
 
@@ -541,7 +541,7 @@ def accumulator_size(width: int, height: int) -> int:
 
 
 @njit(cache=True, nogil=True)
-def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa: ANN001, ANN201
+def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):
     """Splat points u, v (pixels), depth (metres) into `out` (H * W float32 zeros: the map, 0 = empty); `acc_w`
     (H * W float32) is unused scratch kept for the signature (see `splat_into`, which reuses its accumulator)."""
     acc = np.zeros(accumulator_size(width, height), dtype=np.float32)
@@ -550,7 +550,7 @@ def splat_points(u, v, depth, width, height, sx, sy, mode, acc_w, out):  # noqa:
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _project_point(xc, yc, zc, K, width, height, margin_x, margin_y, uv_q, depth_q, min_depth, max_depth):  # noqa: ANN001, ANN202, PLR0913
+def _project_point(xc, yc, zc, K, width, height, margin_x, margin_y, uv_q, depth_q, min_depth, max_depth):
     """(u, v, depth, kept) of one camera-frame point: the devkit's arithmetic (K @ p over its third
     coordinate), uv rounded to 1/uv_q px and depth to 1/depth_q m (0: exact); kept if depth is in
     [min_depth, max_depth) and the pixel within the image plus the margins (tested as uw against the margins
@@ -581,7 +581,7 @@ PAIR_BLOCK = 32  # consecutive ring pairs (an arc of one ring) bounded together
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _grow(box, points, i, c, s):  # noqa: ANN001, ANN202
+def _grow(box, points, i, c, s):
     """`box` (x', y', z lo, then hi) grown to hold points[i] in the frame turned by (cos, sin) = (c, s) about z."""
     x, y, z = points[i, 0], points[i, 1], points[i, 2]
     xr = c * x + s * y
@@ -590,7 +590,7 @@ def _grow(box, points, i, c, s):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _store_box(out, b, box, c, s):  # noqa: ANN001, ANN202
+def _store_box(out, b, box, c, s):
     out[b, 0] = c
     out[b, 1] = s
     for j in range(6):
@@ -598,7 +598,7 @@ def _store_box(out, b, box, c, s):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _turn(points, i):  # noqa: ANN001, ANN202
+def _turn(points, i):
     """(cos, sin) of the azimuth of points[i] ((1, 0) at the z axis)."""
     x, y = points[i, 0], points[i, 1]
     r = np.sqrt(x * x + y * y)
@@ -608,7 +608,7 @@ def _turn(points, i):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def _point_block_boxes(points, rows, block):  # noqa: ANN001, ANN202
+def _point_block_boxes(points, rows, block):
     """`block_bounds` rows of the points rows[b * block : (b + 1) * block] for each block b, turned towards the
     block's first point."""
     m = rows.shape[0]
@@ -623,7 +623,7 @@ def _point_block_boxes(points, rows, block):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def _pair_block_boxes(points, i0, i1, i2, i3, block):  # noqa: ANN001, ANN202
+def _pair_block_boxes(points, i0, i1, i2, i3, block):
     """`block_bounds` rows of the control points i0..i3 of the pairs [b * block, (b + 1) * block) for each block
     b, turned towards its first pair's i0.
 
@@ -650,7 +650,7 @@ def _pair_block_boxes(points, i0, i1, i2, i3, block):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def block_bounds(points, rows, i0, i1, i2, i3):  # noqa: ANN001, ANN201
+def block_bounds(points, rows, i0, i1, i2, i3):
     """Bounds, lidar frame, of the points (N, 3) of each block of POINT_BLOCK of `rows` (N,) (all the rows, in
     ring order: consecutive ones are an arc of a ring): (ceil(N / POINT_BLOCK), 8); and of the control points
     i0..i3 of each block of PAIR_BLOCK pairs (consecutive pairs of a ring): (ceil(P / PAIR_BLOCK), 8). Made once
@@ -663,7 +663,7 @@ def block_bounds(points, rows, i0, i1, i2, i3):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
-def _view_halfspaces(R, t, K, width, height, margin_x, margin_y, min_depth, max_depth):  # noqa: ANN001, ANN202
+def _view_halfspaces(R, t, K, width, height, margin_x, margin_y, min_depth, max_depth):
     """(6, 4) the half-spaces a . p + b >= 0, lidar frame p, that every point `_project_point` keeps lies in (up to
     rounding): u >= -mx and u < W + mx (as uw + mx w and (W + mx) w - uw), the same for v, and
     min_depth <= z < max_depth. Rows: a (3), b."""
@@ -686,7 +686,7 @@ def _view_halfspaces(R, t, K, width, height, margin_x, margin_y, min_depth, max_
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _box_outside(box, H, overshoot):  # noqa: ANN001, ANN202
+def _box_outside(box, H, overshoot):
     """True if no point of the box `box` (a `block_bounds` row) lies in one of the half-spaces H (6, 4), or,
     with `overshoot`, no Catmull-Rom point of control points in it (at most 1.125 max - 0.125 min of theirs).
 
@@ -714,7 +714,7 @@ def _box_outside(box, H, overshoot):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _to_camera(points, i, R, t, K, width, margin_x, pc, lim):  # noqa: ANN001, ANN202
+def _to_camera(points, i, R, t, K, width, margin_x, pc, lim):
     """Point i into the camera frame (pc[i]) with its two column margins (lim[i], float32)."""
     px, py, pz = points[i, 0], points[i, 1], points[i, 2]
     xc = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
@@ -753,7 +753,7 @@ def project_densify(
     pair_box,
     scratch,
     iscratch,
-):  # noqa: ANN001, ANN201, PLR0913
+):
     """One camera: lidar-frame points (N, 3) and the Catmull-Rom points between ring pairs (i0..i3, weights
     W (k, 4)) -> camera (R, t) -> pixels (K) -> quantised. Returns uv (n, 2), depth (n,), row index (n,).
 
@@ -919,7 +919,7 @@ def project_densify_splat_into(
     table,
     scratch,
     iscratch,
-):  # noqa: ANN001, ANN201, PLR0913
+):
     """`project_densify` (points in ring order with their `positions`, the blocks `point_box`, `pair_box` of
     `block_bounds` and the working memory `scratch`, `iscratch`), then `splat_into` the map `out` (H * W float32 zeros) with the accumulator
     `acc`, the tile list `tiles` and the weights `table` (see `splat_into`). Returns uv, depth, row index (as `project_densify`) and
@@ -956,7 +956,7 @@ def project_densify_splat(
     max_depth,
     acc_w,
     out,
-):  # noqa: ANN001, ANN201, PLR0913
+):
     """`project_densify_splat_into` with fresh accumulators; `acc_w` (H * W float32) is unused, kept for the
     signature. Returns uv, depth and row index of the kept points."""
     acc = np.zeros(accumulator_size(width, height), dtype=np.float32)
@@ -998,7 +998,7 @@ def project_densify_splat(
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _border_chord(pts, valid, i, axis, value, span):  # noqa: ANN001, ANN202
+def _border_chord(pts, valid, i, axis, value, span):
     """(lo, hi) of the chord of set i's hull along the image border pts[..., axis] = value, clipped to
     [0, span]: the crossings of every segment between two valid points (and of each point with itself) with it.
     Empty if lo > hi."""
@@ -1029,7 +1029,7 @@ def _border_chord(pts, valid, i, axis, value, span):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def image_bounds(points_uv, valid, width, height):  # noqa: ANN001, ANN201
+def image_bounds(points_uv, valid, width, height):
     """`geometry.boxes2d.convex_bounds_in_image` (boxes_xyxy (M, 4), ok (M,)) of point sets (M, k, 2) with
     `valid` (M, k) in images width (M,) x height (M,), compiled: the same arithmetic, one set at a time.
 
@@ -1080,7 +1080,7 @@ VIEW_BLOCK = 32  # a view's points (consecutive ones: an arc of a ring, or one f
 
 
 @njit(cache=True, nogil=True)
-def visible_fractions(uv, depth, boxes, near_z, margin, ok):  # noqa: ANN001, ANN201
+def visible_fractions(uv, depth, boxes, near_z, margin, ok):
     """Per box (M, 4 xyxy): the share of the points uv (n, 2) pixels, depth (n,) inside it not nearer than
     near_z - margin; 0 with no points (or where not `ok`).
 
@@ -1133,19 +1133,19 @@ def visible_fractions(uv, depth, boxes, near_z, margin, ok):  # noqa: ANN001, AN
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _before(a, x, y):  # noqa: ANN001, ANN202
+def _before(a, x, y):
     """Row x sorts before row y: by a, ties by row."""
     return a[x] < a[y] or (a[x] == a[y] and x < y)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _bucket(x, lo, scale, n):  # noqa: ANN001, ANN202
+def _bucket(x, lo, scale, n):
     """Bucket of value x among n buckets over [lo, lo + (n - 1) / scale]: monotone in x."""
     return min(max(int((x - lo) * scale), 0), n - 1)
 
 
 @njit(cache=True, nogil=True)
-def _sort_group(seg, a, work, count):  # noqa: ANN001, ANN202
+def _sort_group(seg, a, work, count):
     """Sort the rows `seg` (ascending) in place by (a, row): a counting sort into as many buckets as rows over
     the range of a (a bucket is a monotone function of a, so the buckets are in order and each keeps its rows
     ascending), then a sort of each bucket: an insertion sort for the few rows a bucket holds when a is spread
@@ -1189,7 +1189,7 @@ def _sort_group(seg, a, work, count):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def ring_order(g, a):  # noqa: ANN001, ANN201
+def ring_order(g, a):
     """Rows sorted by (g, a), ties in row order: `np.lexsort((a, g))` for integer groups g (N,) and finite
     a (N,), as a counting sort by group, then a sort of each group by a that is linear for azimuths (see
     `_sort_group`; a lidar ring's azimuths are spread over a full turn)."""
@@ -1217,7 +1217,7 @@ def ring_order(g, a):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
-def clean_points(raw):  # noqa: ANN001, ANN201
+def clean_points(raw):
     """The rows of raw (N, C >= 3) points (float32 or float64) that are finite with range sqrt(x^2 + y^2 + z^2)
     >= 0.1 m, copied as float64 (N', C), in one pass, with what `ring_column_usable` needs of column 4 of the
     kept rows (C >= 5): (rows, all whole, min, max)."""
@@ -1248,7 +1248,7 @@ def clean_points(raw):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
-def ring_pairs(r, a, g, nominal, max_gap):  # noqa: ANN001, ANN201
+def ring_pairs(r, a, g, nominal, max_gap):
     """Control points of every bridged pair along rings sorted by (group g, azimuth a), ranges r.
 
     Returns (i0, i1, i2, i3) int64 arrays of sorted-order rows: the pair (i1, i2) and its neighbours; a pair is
@@ -1290,7 +1290,7 @@ def ring_pairs(r, a, g, nominal, max_gap):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
-def positive_median(values):  # noqa: ANN001, ANN201
+def positive_median(values):
     """`np.median` of `values` (n >= 1,) float64, all positive and finite, bit for bit: the middle value, or
     (a + b) / 2 of the two middle ones, as numba and numpy compute it.
 
@@ -1339,7 +1339,7 @@ def positive_median(values):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True)
-def ring_plan(xyz, groups, az, max_gap):  # noqa: ANN001, ANN201
+def ring_plan(xyz, groups, az, max_gap):
     """`ring_pairs` for points xyz (N, 3) with ring groups (N,) int64 and azimuths az (N,), in ring order: (the
     row at each ring position (`ring_order`), the ring position of each row, the points in ring order (N, 3),
     the ring positions i0, i1, i2, i3 of every bridged pair, and `block_bounds` of the points in ring order and
@@ -1382,7 +1382,7 @@ def ring_plan(xyz, groups, az, max_gap):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _in_box(points, i, b, p1, axes, sq, centre, r2):  # noqa: ANN001, ANN202
+def _in_box(points, i, b, p1, axes, sq, centre, r2):
     """points[i] passes box b's bounding-sphere test and the devkit's corner-vector test."""
     dx = points[i, 0] - centre[b, 0]
     dy = points[i, 1] - centre[b, 1]
@@ -1403,7 +1403,7 @@ STRIPS_PER_POINT = 1 / 16  # points are bucketed into strips of x, about 16 poin
 
 
 @njit(cache=True, nogil=True)
-def count_points_in_boxes(points, p1, axes, sq, centre, radius, rows):  # noqa: ANN001, ANN201
+def count_points_in_boxes(points, p1, axes, sq, centre, radius, rows):
     """Per box: how many of points[rows] pass the devkit's corner-vector test (see geometry.points_in_boxes).
 
     The rows are bucketed into strips of x (a counting sort), so a box tests only the strips its bounding sphere
@@ -1455,7 +1455,7 @@ def count_points_in_boxes(points, p1, axes, sq, centre, radius, rows):  # noqa: 
 @njit(cache=True, nogil=True)
 def measure_seen_boxes(
     points, p1, axes, sq, centre, radius, uvs, depths, indexes, n_orig, camera, box, xyxy, near_z, margin
-):  # noqa: ANN001, ANN201, PLR0913
+):
     """`count_points_in_boxes` and `visible_fractions` of every seen (camera, box) pair, in one call.
 
     points (N, 3) and the boxes' test data (`_box_test`, M boxes) in the lidar frame; per camera c (tuples of C

@@ -566,7 +566,7 @@ def _split_images_and_annotations(
     return images, annotations, per_class, image_id
 
 
-def _culling_totals(records) -> dict[str, Any]:  # noqa: ANN001
+def _culling_totals(records) -> dict[str, Any]:
     """{"kept": boxes kept, "culled": {reason: boxes culled}} summed over keyframe records."""
     culled = dict.fromkeys(CULL_REASONS, 0)
     kept = 0
@@ -684,7 +684,7 @@ def write_tensors(
     return {"file": "boxes.parquet", "max_boxes": m, "largest_count": largest, "truncated_keyframes": truncated}
 
 
-def culling_score(records, threshold: float) -> dict[str, Any] | None:  # noqa: ANN001
+def culling_score(records, threshold: float) -> dict[str, Any] | None:
     """Precision and recall of "kept" against the synthetic ground truth "visible fraction >= threshold"."""
     rows = [d for r in records for d in r.get("decisions", [])]
     if not rows:

@@ -58,7 +58,7 @@ def png_bytes(
 
 
 @njit(cache=True, nogil=True)
-def _rows_bgr8(img, out):  # noqa: ANN001, ANN202
+def _rows_bgr8(img, out):
     """(H, W, 3) uint8 BGR -> Sub-filtered RGB scanlines (H, 1 + 3W)."""
     h, w, _ = img.shape
     for y in range(h):

@@ -248,7 +248,7 @@ def read_conversion_manifest(out_dir: str | os.PathLike[str]) -> dict:
             raise TypeError("not an object")
         for section, fields in _MANIFEST_FIELDS.items():
             for f in fields:
-                manifest[section][f]  # noqa: B018 - present
+                manifest[section][f]
         if not isinstance(manifest["files"]["coco"], dict) or not isinstance(manifest["keyframes"], dict):
             raise TypeError("files.coco and keyframes must be objects")
     except (KeyError, TypeError) as exc:

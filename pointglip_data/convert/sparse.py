@@ -215,7 +215,7 @@ _META_FIELDS = {"format": str, "uv_scale": (int, float), "uv_offset": (int, floa
                 "size_x": int, "size_y": int, "splat": str, "cameras": dict}  # fmt: skip
 
 
-def _meta(z, path: Path) -> dict:  # noqa: ANN001 - an NpzFile
+def _meta(z, path: Path) -> dict:
     """The checked `meta` record of an open sparse file."""
     if "meta" not in z.files:
         raise UsageError(f"{path}: not a sparse depth file (no 'meta' member)")

@@ -107,7 +107,7 @@ def _boxes_by_image(data: CocoDataset) -> dict[int, ImageBoxes]:
     return out
 
 
-def _intrinsic(value) -> tuple[tuple[float, ...], ...] | None:  # noqa: ANN001
+def _intrinsic(value) -> tuple[tuple[float, ...], ...] | None:
     try:
         k = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):

@@ -39,7 +39,7 @@ def score_detections(gt: dict[str, Any], results: list[dict[str, Any]]) -> Score
     return _with_pycocotools(gt, results)
 
 
-def _with_toolkit(evaluate, gt, results) -> Scores:  # noqa: ANN001
+def _with_toolkit(evaluate, gt, results) -> Scores:
     report = evaluate(gt, results, allow_empty=True)
     per = {c.name: float(c.ap50) for c in report.categories}
     return Scores(float(report.stats[0]), float(report.stats[1]), float(report.stats[2]), per, "pointglip")

@@ -325,7 +325,7 @@ class _Run:
     start_epoch: int
 
 
-def _setup(cfg, train_json, val_json, images_root, out_dir, val_images_root, backbone_weights, resume, overwrite):  # noqa: ANN001, ANN202
+def _setup(cfg, train_json, val_json, images_root, out_dir, val_images_root, backbone_weights, resume, overwrite):
     """Check the inputs and the run folder (before anything is written), build the model and optimiser, and
     restore them from last.pt when resuming."""
     torch = require("torch", "detector")
@@ -377,7 +377,7 @@ def _setup(cfg, train_json, val_json, images_root, out_dir, val_images_root, bac
     return _Run(cfg, data, data_record, out, model, opt, params, metrics, stop, start_epoch)
 
 
-def _run_epochs(run: _Run, on_plan, on_step, on_epoch) -> TrainResult:  # noqa: ANN001
+def _run_epochs(run: _Run, on_plan, on_step, on_epoch) -> TrainResult:
     torch = require("torch", "detector")
     cfg, data, model = run.cfg, run.data, run.model
     train_images = sorted(data.train.images, key=lambda im: im.id)
@@ -459,7 +459,7 @@ def _run_epochs(run: _Run, on_plan, on_step, on_epoch) -> TrainResult:  # noqa: 
     )
 
 
-def _train_epoch(run: _Run, epoch, iters, order, rng, train_images, cache, canvas, on_step):  # noqa: ANN001, ANN202
+def _train_epoch(run: _Run, epoch, iters, order, rng, train_images, cache, canvas, on_step):
     """One epoch of optimiser steps; returns the summed losses and the last learning rate."""
     torch = require("torch", "detector")
     from pointglip_data.detector.losses import detection_loss

@@ -109,7 +109,7 @@ def read_report(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise UsageError(f"{p}: not a pointglip evaluate report (format {got!r}, expected {REPORT_FORMAT!r})")
     try:
         validate(data, "report")
-    except Exception as exc:  # noqa: BLE001 - jsonschema's ValidationError: name the field
+    except Exception as exc:
         if isinstance(exc, PointglipError):
             raise
         where = "/".join(str(x) for x in getattr(exc, "absolute_path", ())) or "(top level)"

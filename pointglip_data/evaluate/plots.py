@@ -27,7 +27,7 @@ def write_plots(report: EvalReport, folder: str | Path) -> dict[str, str]:
     return {"Precision-recall curves per category": PR_CURVES, "AP per category": AP_PER_CLASS}
 
 
-def _pr_curves_figure(report: EvalReport):  # noqa: ANN202 - matplotlib Figure
+def _pr_curves_figure(report: EvalReport):
     """One panel per category that has detections (or no ground truth); the others are named in a note."""
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
@@ -116,7 +116,7 @@ def _hidden_note(report: EvalReport) -> str | None:
     return "Not shown, " + "; ".join(parts)
 
 
-def _ap_per_class_figure(report: EvalReport):  # noqa: ANN202 - matplotlib Figure
+def _ap_per_class_figure(report: EvalReport):
     from matplotlib.figure import Figure
 
     cats = sorted(report.categories, key=lambda c: (c.ap, c.ap50))
@@ -153,7 +153,7 @@ def _ap_per_class_figure(report: EvalReport):  # noqa: ANN202 - matplotlib Figur
     return fig
 
 
-def _save(fig, path: Path) -> None:  # noqa: ANN001 - matplotlib Figure
+def _save(fig, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)

@@ -220,7 +220,7 @@ def write_plots(ev: Evaluation3D, folder: Path) -> list[Path]:
     return paths
 
 
-def _save(fig, path: Path) -> Path:  # noqa: ANN001 - matplotlib Figure
+def _save(fig, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)

@@ -88,7 +88,7 @@ def fit_rectangles(
     return Rectangles(center, extent, angle)
 
 
-def _search(local, row, starts, theta, criterion, d0):  # noqa: ANN001, ANN202
+def _search(local, row, starts, theta, criterion, d0):
     """Best orientation index per group among theta (G, K) (each group its own K angles), and the extents."""
     c, sn = np.cos(theta)[row], np.sin(theta)[row]  # (P, K)
     p1 = local[:, :1] * c + local[:, 1:] * sn

@@ -189,7 +189,7 @@ def _add_log(
 ) -> None:
     """Append one log's rows (calibration, log, scene, samples, sample_data, ego poses, annotations) in place and
     write its files (the sweeps, the images present)."""
-    tok = lambda *p: make_token(dataset, *p)  # noqa: E731
+    tok = lambda *p: make_token(dataset, *p)
     cs_token: dict[str, str] = {}
     for s in log.sensors:
         cs_token[s.channel] = tok("calibrated_sensor", log.name, s.channel)
@@ -278,7 +278,7 @@ def _add_annotations(
     instances: dict[str, dict[str, Any]],
     anns_of: dict[str, list[dict[str, Any]]],
 ) -> None:
-    tok = lambda *p: make_token(dataset, *p)  # noqa: E731
+    tok = lambda *p: make_token(dataset, *p)
     boxes = frame.boxes
     if not len(boxes):
         return

@@ -212,7 +212,7 @@ def fit_boxes(
     w_p, l_p, h_p = (np.nan_to_num(prior_wlh[:, i], nan=1.0) for i in range(3))
     # which rectangle side is the length: the assignment closer to the prior in log ratio (sides floored at 30% of
     # the prior: a partly seen side says little); without a prior, the longer side
-    f = lambda m, p: np.abs(np.log(np.maximum(m, 0.3 * p) / p))  # noqa: E731
+    f = lambda m, p: np.abs(np.log(np.maximum(m, 0.3 * p) / p))
     first_is_length = np.where(
         use_prior,
         f(ext[:, 0], l_p) + f(ext[:, 1], w_p) <= f(ext[:, 0], w_p) + f(ext[:, 1], l_p),

@@ -108,7 +108,7 @@ def load_convert(folder: str | os.PathLike[str]) -> ConvertFolder:
     if len(image_ids) > 1 and (np.diff(image_ids) == 0).any():
         dup = int(image_ids[np.flatnonzero(np.diff(image_ids) == 0)[0]])
         raise CocoFormatError(f"{root}: image id {dup} appears twice in the COCO files")
-    pick = lambda seq: [seq[i] for i in order]  # noqa: E731
+    pick = lambda seq: [seq[i] for i in order]
     return ConvertFolder(
         path=root,
         manifest=manifest,

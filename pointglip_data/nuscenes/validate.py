@@ -43,7 +43,7 @@ def _summarise(count: int) -> str:
     return f" (and {count - 1} more like it)" if count > 1 else ""
 
 
-def _first(level: str, table: Table, rows: np.ndarray, describe, count: int | None = None) -> list[Problem]:  # noqa: ANN001
+def _first(level: str, table: Table, rows: np.ndarray, describe, count: int | None = None) -> list[Problem]:
     """One problem for the first of `rows` (row indices of `table`), naming file, table and token; `describe(i)`
     says what is wrong with row i. Empty when `rows` is."""
     if rows.size == 0:

@@ -25,7 +25,7 @@ import orjson
 from pointglip_data.errors import PointglipWarning, PoseInputError, UsageError, require
 from pointglip_data.io.atomic import atomic_path
 from pointglip_data.io.jsonio import dumps_json, read_json
-from pointglip_data.pose.checks import (  # noqa: F401 - also importable from io
+from pointglip_data.pose.checks import (
     check_mesh,
     check_ply_magic,
     check_template_extent,

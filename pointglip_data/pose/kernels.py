@@ -13,7 +13,7 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _slot(table_keys, table_used, key):  # noqa: ANN001, ANN202
+def _slot(table_keys, table_used, key):
     mask = len(table_keys) - 1
     h = (key * np.int64(-7046029254386353131)) >> np.int64(20)  # a multiplicative hash (wrapping arithmetic)
     i = h & mask
@@ -27,7 +27,7 @@ def _table_size(n: int) -> int:
 
 
 @njit(cache=True, nogil=True)
-def _voxel_groups(keys, table_keys, table_used, table_value, inverse):  # noqa: ANN001, ANN202
+def _voxel_groups(keys, table_keys, table_used, table_value, inverse):
     n_groups = 0
     for i in range(len(keys)):
         s = _slot(table_keys, table_used, keys[i])
@@ -51,7 +51,7 @@ def voxel_groups(keys: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 @njit(cache=True, nogil=True)
-def _kld_count(keys, min_particles, two_eps, z):  # noqa: ANN001, ANN202
+def _kld_count(keys, min_particles, two_eps, z):
     n = len(keys)
     size = 16
     while size < 2 * n:
@@ -80,7 +80,7 @@ def kld_count(keys: np.ndarray, min_particles: int, epsilon: float, z: float) ->
 
 
 @njit(cache=True, nogil=True)
-def _perturb(rot, noise, out):  # noqa: ANN001, ANN202
+def _perturb(rot, noise, out):
     for p in range(len(rot)):
         x, y, z = noise[p, 0], noise[p, 1], noise[p, 2]
         angle2 = x * x + y * y + z * z
@@ -110,7 +110,7 @@ def perturb(rot: np.ndarray, noise: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _ess(shifted, beta):  # noqa: ANN001, ANN202
+def _ess(shifted, beta):
     s1 = 0.0
     s2 = 0.0
     for i in range(len(shifted)):
@@ -121,7 +121,7 @@ def _ess(shifted, beta):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def _anneal(shifted, target):  # noqa: ANN001, ANN202
+def _anneal(shifted, target):
     lo, hi = 0.0, 1.0
     while _ess(shifted, hi) > target and hi < 1e7:
         lo, hi = hi, hi * 4
@@ -141,7 +141,7 @@ def anneal_beta(shifted_scores: np.ndarray, target: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def score_packed(rows, points, packed, levels, code_bits, lut, n_codes, shape, out):  # noqa: ANN001, ANN202
+def score_packed(rows, points, packed, levels, code_bits, lut, n_codes, shape, out):
     """Scores (P,) into `out` from voxel transform rows (3 P, 4), points (N, 3) and the packed field, one loop over
     particles and points without temporaries or branches (data-dependent branches mispredict half the time on
     the first iterations' random poses): coordinates clamp to the grid, whose border voxels are beyond the gate

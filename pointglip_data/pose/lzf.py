@@ -27,7 +27,7 @@ class LzfError(ValueError):
 
 
 @njit(cache=True, nogil=True)
-def _decompress(src, dst):  # noqa: ANN001, ANN202
+def _decompress(src, dst):
     n, m = len(src), len(dst)
     ip = 0
     op = 0
@@ -68,13 +68,13 @@ def _decompress(src, dst):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _hash(src, i):  # noqa: ANN001, ANN202
+def _hash(src, i):
     v = (np.uint32(src[i]) << 16) | (np.uint32(src[i + 1]) << 8) | np.uint32(src[i + 2])
     return np.int64(((v * np.uint32(2654435761)) >> np.uint32(32 - _HASH_LOG)) & np.uint32((1 << _HASH_LOG) - 1))
 
 
 @njit(cache=True, nogil=True)
-def _compress(src, dst):  # noqa: ANN001, ANN202
+def _compress(src, dst):
     n = len(src)
     table = np.full(1 << _HASH_LOG, -1, dtype=np.int64)
     op = 1  # room for the first literal run's control byte

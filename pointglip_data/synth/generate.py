@@ -225,7 +225,7 @@ def _occluders_of(world: World, T_cam: np.ndarray, K: np.ndarray, obj: int, hit:
     return {int(h) for h in np.unique(hit[mask]) if h >= 0 and h != obj}
 
 
-def _renumber_scenery(scenery, offset: int):  # noqa: ANN001, ANN202
+def _renumber_scenery(scenery, offset: int):
     sh = scenery.shapes
     return dataclasses.replace(
         scenery, shapes=dataclasses.replace(sh, box_obj=sh.box_obj + offset, cyl_obj=sh.cyl_obj + offset)
@@ -522,7 +522,7 @@ def _keyframe(
     add_ego_pose,
     jitter_rng,
     out,
-) -> None:  # noqa: ANN001, PLR0913
+) -> None:
     """Cameras, visibility and annotations of keyframe k (lidar already simulated at `ts`)."""
     n_actors = len(layout.actors)
     visible = np.zeros(n_actors, dtype=np.int64)
@@ -547,7 +547,7 @@ def _keyframe(
 
 def _camera_frame(
     config, layout, spec, ts, start_us, roads, logfile, jitter_rng, out
-) -> tuple[int, np.ndarray, str, np.ndarray, np.ndarray]:  # noqa: ANN001, PLR0913
+) -> tuple[int, np.ndarray, str, np.ndarray, np.ndarray]:
     """Render (and write) one camera of a keyframe; return (timestamp, T_global_from_ego, filename, visible, unoccluded).
 
     Draws the camera's timestamp jitter from `jitter_rng` (one draw per call, in rig order).
@@ -570,7 +570,7 @@ def _camera_frame(
 
 def _camera_sample_data_row(
     config, index, k, channel, sd_token, sample_token, cs_tokens, cam_ts, filename
-) -> dict[str, Any]:  # noqa: ANN001, PLR0913
+) -> dict[str, Any]:
     """The sample_data row of camera `channel` at keyframe k (prev/next tokens are the neighbouring keyframes')."""
     seed = config.seed
     return {
@@ -620,7 +620,7 @@ def _sample_boxes(
 
 def _annotate(
     config, layout, index, k, sample_token, boxes, visible, unoccluded, per_camera, ann_by_actor, vis_rows
-) -> None:  # noqa: ANN001, PLR0913
+) -> None:
     """Append an annotation (and its per-camera visibility rows) for each near actor seen by lidar or a camera."""
     seed = config.seed
     attr_tokens = {name: token(seed, "attribute", name) for name, _ in ATTRIBUTES}

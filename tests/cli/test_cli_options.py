@@ -20,7 +20,7 @@ SHARED = {
 OLD = {"--score-thr", "--json-out", "--workers-count", "--thr"}
 
 
-def commands(group, prefix: str = "pointglip"):  # noqa: ANN001 - typer's click (it may vendor its own)
+def commands(group, prefix: str = "pointglip"):
     if hasattr(group, "commands"):
         for name, cmd in group.commands.items():
             yield from commands(cmd, f"{prefix} {name}")

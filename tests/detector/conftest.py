@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from detector_scenes import make_depth_dataset, tiny_config  # noqa: F401  (tiny_config: used by the fixtures below)
+from detector_scenes import make_depth_dataset, tiny_config
 
 pytest.importorskip("torch")
 

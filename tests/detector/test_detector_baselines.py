@@ -9,11 +9,11 @@ import pytest
 
 pytest.importorskip("torch")
 
-from pointglip_data.detector.baselines import DepthBlobBaseline, RandomBoxesBaseline, depth_blobs  # noqa: E402
-from pointglip_data.detector.data import CocoImage, load_coco  # noqa: E402
-from pointglip_data.detector.depthgeom import fill_row_gaps, hha_image, lift  # noqa: E402
-from pointglip_data.errors import UsageError  # noqa: E402
-from pointglip_data.io.schema import validate  # noqa: E402
+from pointglip_data.detector.baselines import DepthBlobBaseline, RandomBoxesBaseline, depth_blobs
+from pointglip_data.detector.data import CocoImage, load_coco
+from pointglip_data.detector.depthgeom import fill_row_gaps, hha_image, lift
+from pointglip_data.errors import UsageError
+from pointglip_data.io.schema import validate
 
 K = np.array([[200.0, 0, 160], [0, 200.0, 90], [0, 0, 1]])
 CAM_HEIGHT = 1.6

@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("torch")
 
-from pointglip_data.io.schema import validate  # noqa: E402
+from pointglip_data.io.schema import validate
 
 
 def test_tiny_demo_runs_every_stage_and_prints_the_table(cli, tmp_path, ci_report):

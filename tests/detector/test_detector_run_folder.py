@@ -9,8 +9,8 @@ import pytest
 
 pytest.importorskip("torch")
 
-from pointglip_data.detector.train import RUN_FILES, check_run_folder  # noqa: E402
-from pointglip_data.errors import OutputError  # noqa: E402
+from pointglip_data.detector.train import RUN_FILES, check_run_folder
+from pointglip_data.errors import OutputError
 
 
 def _check(out, **kw):

@@ -98,7 +98,7 @@ def test_doc_snippet_runs(doc, index, code, doc_folder, tmp_path, monkeypatch):
     work = tmp_path / "work"
     shutil.copytree(doc_folder, work, symlinks=True, ignore=shutil.ignore_patterns(*WRITES.get(doc, ())))
     monkeypatch.chdir(work)
-    exec(compile(code, f"docs/{doc}#{index}", "exec"), {"__name__": f"docs_{doc[:-3]}_{index}"})  # noqa: S102
+    exec(compile(code, f"docs/{doc}#{index}", "exec"), {"__name__": f"docs_{doc[:-3]}_{index}"})
 
 
 def test_results_print_short_in_a_repl(doc_folder):

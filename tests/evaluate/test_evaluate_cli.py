@@ -187,7 +187,7 @@ def test_evaluate_cli_on_a_convert_style_coco_file(cli, tmp_path) -> None:
     assert subset["settings"]["category_ids"] == [1, 3]
 
 
-def pycocotools_on_files(gt_path: Path, res_path: Path):  # noqa: ANN201 - COCOeval
+def pycocotools_on_files(gt_path: Path, res_path: Path):
     """pycocotools' COCO(path) and loadRes(path) on the very files, as a user would run it."""
     import contextlib
     import io

@@ -17,7 +17,7 @@ from pointglip_data.nuscenes.splits import SPLITS
 from pointglip_data.synth import SynthConfig, generate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from evaluate3d_predictions import META, make_results, scene_samples  # noqa: E402
+from evaluate3d_predictions import META, make_results, scene_samples
 
 
 def reference_match(pred_sample, pred_xy, score, gt_sample, gt_xy, th):

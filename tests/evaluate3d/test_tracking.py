@@ -60,7 +60,7 @@ def test_track_then_evaluate_from_the_cli(data, tmp_path, capsys) -> None:
 
 def test_perfect_tracks_score_one(data, tmp_path) -> None:
     root, _, _, tokens = data
-    from tracking_predictions import META, gt_tracks  # noqa: PLC0415
+    from tracking_predictions import META, gt_tracks
 
     results: dict[str, list] = {t: [] for t in tokens}
     for k, boxes in enumerate(gt_tracks(root, "v1.0-synth", tokens).values()):

@@ -43,7 +43,7 @@ def _nothing_written(tmp_path: Path) -> None:
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
 
 
-def _edit_feather(path: Path, edit) -> None:  # noqa: ANN001
+def _edit_feather(path: Path, edit) -> None:
     table = feather.read_table(path).to_pandas()
     edit(table)
     feather.write_feather(pa.Table.from_pandas(table, preserve_index=False), path)
@@ -70,7 +70,7 @@ def test_av2_missing_lidar(cli, av2_copy, tmp_path):
 def test_av2_sweep_with_nan(cli, av2_copy, tmp_path):
     sweep = sorted((av2_copy / "sensors" / "lidar").glob("*.feather"))[1]
 
-    def poison(t):  # noqa: ANN001, ANN202
+    def poison(t):
         t.loc[7, "y"] = np.nan
 
     _edit_feather(sweep, poison)
@@ -85,7 +85,7 @@ def test_av2_non_positive_size(cli, av2_copy, tmp_path):
     ts = int(sorted((av2_copy / "sensors" / "lidar").glob("*.feather"))[0].stem)
     holder = {}
 
-    def shrink(t):  # noqa: ANN001, ANN202
+    def shrink(t):
         row = t.index[t.timestamp_ns == ts][3]
         t.loc[row, "width_m"] = 0.0
         holder["track"] = t.loc[row, "track_uuid"]
@@ -104,7 +104,7 @@ def test_av2_non_positive_size(cli, av2_copy, tmp_path):
 def test_av2_unknown_category_fails_or_maps_to_the_fallback(cli, av2_copy, tmp_path):
     path = av2_copy / "annotations.feather"
 
-    def rename(t):  # noqa: ANN001, ANN202
+    def rename(t):
         t.loc[t.category == "STROLLER", "category"] = "HOVERBOARD"
 
     _edit_feather(path, rename)

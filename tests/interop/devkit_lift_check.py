@@ -12,11 +12,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-from nuscenes import NuScenes  # noqa: E402
-from nuscenes.eval.common.config import config_factory  # noqa: E402
-from nuscenes.eval.common.loaders import load_prediction  # noqa: E402
-from nuscenes.eval.detection.data_classes import DetectionBox  # noqa: E402
-from nuscenes.eval.detection.evaluate import DetectionEval  # noqa: E402
+from nuscenes import NuScenes
+from nuscenes.eval.common.config import config_factory
+from nuscenes.eval.common.loaders import load_prediction
+from nuscenes.eval.detection.data_classes import DetectionBox
+from nuscenes.eval.detection.evaluate import DetectionEval
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ from pointglip_data.evaluate3d import evaluate3d
 from pointglip_data.synth import SynthConfig, generate
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluate3d"))
-from evaluate3d_predictions import make_results, scene_samples  # noqa: E402
+from evaluate3d_predictions import make_results, scene_samples
 
 ROOT = Path(__file__).resolve().parents[2]
 DRIVER = Path(__file__).with_name("devkit_detection_eval.py")

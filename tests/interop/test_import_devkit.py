@@ -90,7 +90,7 @@ def test_convert_devkit_boxes_equal_the_devkits_projection_on_an_import(which, v
     np.testing.assert_allclose(np.array([ours[k] for k in keys]), np.array([want[k] for k in keys]), atol=1e-6)
 
 
-def _annotation_categories(reader) -> dict[str, str]:  # noqa: ANN001
+def _annotation_categories(reader) -> dict[str, str]:
     out = {}
     for token in reader.sample_tokens:
         ann = reader.annotations(token)

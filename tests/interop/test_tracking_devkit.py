@@ -22,9 +22,9 @@ from pointglip_data.track import track_dataset
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluate3d"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from evaluate3d_predictions import make_results, scene_samples  # noqa: E402
-from test_evaluate3d_devkit import FIXTURE, assert_same, devkit_python  # noqa: E402
-from tracking_predictions import make_tracks  # noqa: E402
+from evaluate3d_predictions import make_results, scene_samples
+from test_evaluate3d_devkit import FIXTURE, assert_same, devkit_python
+from tracking_predictions import make_tracks
 
 DRIVER = Path(__file__).with_name("devkit_tracking_eval.py")
 # metrics_details.json holds every threshold's MOTP, a mean of few distances at high thresholds: the devkit computes a

@@ -144,7 +144,7 @@ def _open_in_process(args: tuple[str, object]) -> tuple[str, int]:
     return reader.cache.state, len(reader.tables["sample_annotation"])
 
 
-def _cold_open_worker(root: str, barrier, queue) -> None:  # noqa: ANN001 - multiprocessing primitives
+def _cold_open_worker(root: str, barrier, queue) -> None:
     queue.put(_open_in_process((root, barrier)))
 
 

@@ -20,5 +20,5 @@ def test_the_library_snippet_runs(demo_files, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for code in blocks:
         namespace: dict = {}
-        exec(compile(code, str(DOC), "exec"), namespace)  # noqa: S102 - the documentation's own code
+        exec(compile(code, str(DOC), "exec"), namespace)
     assert "estimate" in namespace and namespace["fit"].rms_px < 1e-3

@@ -18,7 +18,7 @@ from pointglip_data.track import DEFAULT_TRACK_SETTINGS, greedy_pairs, track_dat
 from pointglip_data.track.settings import TrackSettings
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluate3d"))
-from evaluate3d_predictions import META, scene_samples  # noqa: E402
+from evaluate3d_predictions import META, scene_samples
 
 
 def _loop_greedy(det, trk, dist):
@@ -80,7 +80,7 @@ def synth(tmp_path_factory) -> Path:
 
 def gt_detections(root: Path, tokens: list[str]) -> dict:
     """The ground truth of `tokens` as a detection results file (plain json, not our reader)."""
-    from evaluate3d_predictions import _table  # noqa: PLC0415
+    from evaluate3d_predictions import _table
 
     from pointglip_data.evaluate3d.config import CATEGORY_TO_DETECTION
 

@@ -33,7 +33,7 @@ class GroundingDinoBackend:
         load_prompt_offset(weights, self.model)
 
     @classmethod
-    def from_model(cls, model, processor, device, record) -> GroundingDinoBackend:  # noqa: ANN001
+    def from_model(cls, model, processor, device, record) -> GroundingDinoBackend:
         """A backend over a model already in memory (validation while fine-tuning), with `record`'s settings."""
         backend = cls.__new__(cls)
         backend.model, backend.processor, backend.device, backend.record = model, processor, device, record

@@ -81,7 +81,7 @@ class TrainModule(torch.nn.Module):
         self.hf = model
         self.prompt = prompt
 
-    def forward(self, inputs: dict[str, Any], labels: list[dict[str, Any]]):  # noqa: ANN201
+    def forward(self, inputs: dict[str, Any], labels: list[dict[str, Any]]):
         out = self.hf(**inputs, labels=labels)
         return out.loss, out.loss_dict
 
@@ -143,7 +143,7 @@ def finetune(
         close(dist)
 
 
-def _setup(cfg, dist, train_json, val_json, images_root, out_dir, val_images_root, resume, overwrite) -> _Run:  # noqa: ANN001
+def _setup(cfg, dist, train_json, val_json, images_root, out_dir, val_images_root, resume, overwrite) -> _Run:
     """Check data, weights, caption and run folder before anything is written; build model, optimiser, scaler."""
     from pointglip_data.detector.finetune.model import (
         PromptOffset,
@@ -245,7 +245,7 @@ def _load_state(path: Path) -> dict:
     return {**state, "config": to_dict(finetune_config_from_dict(state["config"]))}
 
 
-def _run_epochs(run: _Run, on_plan, on_step, on_epoch) -> TrainResult:  # noqa: ANN001
+def _run_epochs(run: _Run, on_plan, on_step, on_epoch) -> TrainResult:
     cfg, dist = run.cfg, run.dist
     train_images = sorted(run.data.train.images, key=lambda im: im.id)
     cache = fin.InputCache("rendering" if cfg.image_field == "camera_file_name" else cfg.input_encoding)

@@ -65,7 +65,7 @@ class PromptOffset(nn.Module):
     def attach(self, model: Any) -> PromptOffset:
         """Add the offset to `model.model.text_projection`'s output from now on."""
 
-        def hook(module, args, output):  # noqa: ANN001, ARG001
+        def hook(module, args, output):
             t = output.shape[1]
             if t != self.offset.shape[0]:
                 raise ModelError(
