@@ -52,6 +52,7 @@ def _fmt(v: Any) -> str:
 @contextmanager
 def progress_bar(enabled: bool = True) -> Iterator[Progress]:
     """A rich progress bar on stderr (disabled with --quiet/--json or when stderr is not a terminal)."""
+    console = stderr()
     progress = Progress(
         TextColumn("[progress.description]{task.description}"),
         BarColumn(),
@@ -59,8 +60,9 @@ def progress_bar(enabled: bool = True) -> Iterator[Progress]:
         TimeElapsedColumn(),
         TextColumn("eta"),
         TimeRemainingColumn(),
-        console=stderr(),
-        disable=not enabled,
+        console=console,
+        # off the terminal rich would still print the bar's last frame: a log or a script's stderr gets none
+        disable=not enabled or not console.is_terminal,
         transient=False,
     )
     # The display starts with the first task, so a run refused before its work (a rerun with other settings, a

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import assert_one_line_error
 
 from pointglip_data.convert import ConvertConfig, convert_dataset
 from pointglip_data.synth import SynthConfig, generate
@@ -164,10 +165,10 @@ def test_a_keyframe_with_incomplete_tables_fails_alone_in_every_run_mode(eight_k
 
 
 def one_line(r, code, *needles):
-    assert r.code == code, (r.code, r.err)
-    assert "Traceback" not in r.err
+    """The README's one-line error (tests/helpers.py), holding every one of `needles`."""
+    line = assert_one_line_error(r, code)
     for n in needles:
-        assert n in r.err, (n, r.err)
+        assert n in line, (n, line)
 
 
 def test_missing_lidar_file_names_keyframe_and_file(synth_copy, tmp_path, cli):

@@ -17,10 +17,6 @@ from pointglip_data.io.schema import validate  # noqa: E402
 TINY_TRAIN = ("--image-size", "128", "--batch", "4", "--val-max-images", "0", "--threads", "1")
 
 
-def one_line_error(res, code: int, match: str) -> None:
-    assert_one_line_error(res, code, match)
-
-
 def detect_args(toy_data, out, *extra):
     return ("detect", "--images", toy_data.val, "--out", out, "--threads", "1", *extra)
 
@@ -64,7 +60,7 @@ def test_detect_prints_a_table_and_refuses_to_overwrite(cli, toy_data, toy_run, 
     out = tmp_path / "d.json"
     res = cli(*detect_args(toy_data, out, "--checkpoint", toy_run))  # a run folder means its best.pt
     assert res.code == 0 and "traffic cone" in res.out
-    one_line_error(cli(*detect_args(toy_data, out, "--checkpoint", toy_run)), OutputError.exit_code, "exists")
+    assert_one_line_error(cli(*detect_args(toy_data, out, "--checkpoint", toy_run)), OutputError.exit_code, "exists")
 
 
 def test_prompt_with_a_class_absent_from_the_coco_file(cli, toy_data, toy_run, tmp_path):
@@ -94,7 +90,7 @@ def test_prompt_with_a_class_absent_from_the_coco_file(cli, toy_data, toy_run, t
 @pytest.mark.parametrize("prompt", ["", " . , "])
 def test_empty_prompt(cli, toy_data, toy_run, tmp_path, prompt):
     res = cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", toy_run, "--prompt", prompt))
-    one_line_error(res, UsageError.exit_code, "names no class")
+    assert_one_line_error(res, UsageError.exit_code, "names no class")
     assert not (tmp_path / "d.json").exists()
 
 
@@ -116,7 +112,7 @@ def closed_set_run(toy_data, tmp_path_factory):
 
 def test_closed_set_checkpoint_and_unknown_names(cli, toy_data, closed_set_run, tmp_path):
     res = cli(*detect_args(toy_data, tmp_path / "a.json", "--checkpoint", closed_set_run, "--prompt", "bus. tram"))
-    one_line_error(res, ModelError.exit_code, "names no class this builtin checkpoint knows")
+    assert_one_line_error(res, ModelError.exit_code, "names no class this builtin checkpoint knows")
     res = cli(*detect_args(toy_data, tmp_path / "b.json", "--checkpoint", closed_set_run, "--prompt", "car. tram"))
     assert res.code == 0 and "ignores names it was not trained on: ['tram']" in res.err
 
@@ -138,21 +134,23 @@ def _rewrite_checkpoint(src, dst, **changes):
 def test_checkpoint_from_another_version_or_backend(cli, toy_data, toy_run, tmp_path, changes, match):
     bad = tmp_path / "bad.pt"
     _rewrite_checkpoint(toy_run / "best.pt", bad, **changes)
-    one_line_error(cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", bad)), ModelError.exit_code, match)
+    assert_one_line_error(
+        cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", bad)), ModelError.exit_code, match
+    )
 
 
 def test_files_that_are_not_checkpoints(cli, toy_data, tmp_path):
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"\x00" * 64)
-    one_line_error(
+    assert_one_line_error(
         cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", junk)), ModelError.exit_code, "not a torch file"
     )
-    one_line_error(
+    assert_one_line_error(
         cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", tmp_path / "none.pt")),
         ModelError.exit_code,
         "checkpoint not found",
     )
-    one_line_error(
+    assert_one_line_error(
         cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", tmp_path)),
         ModelError.exit_code,
         "holds no checkpoint",
@@ -161,9 +159,9 @@ def test_files_that_are_not_checkpoints(cli, toy_data, tmp_path):
 
 def test_builtin_checkpoint_given_to_another_backend(cli, toy_data, toy_run, tmp_path):
     res = cli(*detect_args(toy_data, tmp_path / "d.json", "--backend", "hf-owlv2", "--checkpoint", toy_run / "best.pt"))
-    one_line_error(res, ModelError.exit_code, "is a builtin checkpoint")
+    assert_one_line_error(res, ModelError.exit_code, "is a builtin checkpoint")
     res = cli(*detect_args(toy_data, tmp_path / "d.json", "--backend", "nope"))
-    one_line_error(res, UsageError.exit_code, "--backend 'nope'")
+    assert_one_line_error(res, UsageError.exit_code, "--backend 'nope'")
 
 
 def test_weights_folder_without_a_model(cli, toy_data, tmp_path):
@@ -172,9 +170,9 @@ def test_weights_folder_without_a_model(cli, toy_data, tmp_path):
     (empty / "README.md").write_text("no model here")
     for backend in ("hf-grounding-dino", "hf-owlv2"):
         res = cli(*detect_args(toy_data, tmp_path / "d.json", "--backend", backend, "--weights", empty))
-        one_line_error(res, ModelError.exit_code, "no model in this folder")
+        assert_one_line_error(res, ModelError.exit_code, "no model in this folder")
     res = cli(*detect_args(toy_data, tmp_path / "d.json", "--backend", "hf-owlv2", "--weights", tmp_path / "nowhere"))
-    one_line_error(res, ModelError.exit_code, "must be a folder")
+    assert_one_line_error(res, ModelError.exit_code, "must be a folder")
 
 
 def _coco_with_missing_images(toy_data, tmp_path):
@@ -190,7 +188,7 @@ def test_images_missing_on_disk(cli, toy_data, toy_run, tmp_path):
     res = cli(
         "detect", "--images", coco, "--image-root", toy_data.root, "--out", tmp_path / "d.json", "--checkpoint", toy_run
     )
-    one_line_error(res, UsageError.exit_code, "1 of 6 images are missing on disk")
+    assert_one_line_error(res, UsageError.exit_code, "1 of 6 images are missing on disk")
     assert "gone.png" in res.err and not (tmp_path / "d.json").exists()
     res = cli(
         "train",
@@ -204,11 +202,11 @@ def test_images_missing_on_disk(cli, toy_data, toy_run, tmp_path):
         tmp_path / "r",
         *TINY_TRAIN,
     )
-    one_line_error(res, UsageError.exit_code, "missing on disk")
+    assert_one_line_error(res, UsageError.exit_code, "missing on disk")
     assert not (tmp_path / "r").exists()
     # Without --images, file names resolve against the split's own folder.
     res = cli("train", "--train", coco, "--val", toy_data.val, "--out", tmp_path / "r", *TINY_TRAIN)
-    one_line_error(res, UsageError.exit_code, "check --images")
+    assert_one_line_error(res, UsageError.exit_code, "check --images")
 
 
 def test_training_input_errors(cli, toy_data, tmp_path):
@@ -227,7 +225,7 @@ def test_training_input_errors(cli, toy_data, tmp_path):
         tmp_path / "r",
         *TINY_TRAIN,
     )
-    one_line_error(res, UsageError.exit_code, "no annotations")
+    assert_one_line_error(res, UsageError.exit_code, "no annotations")
     other = tmp_path / "other_val.json"
     val = json.loads(toy_data.val.read_text())
     other.write_text(json.dumps({**val, "categories": [{"id": 1, "name": "tram"}], "annotations": []}))
@@ -243,7 +241,7 @@ def test_training_input_errors(cli, toy_data, tmp_path):
         tmp_path / "r",
         *TINY_TRAIN,
     )
-    one_line_error(res, UsageError.exit_code, "no categories named")
+    assert_one_line_error(res, UsageError.exit_code, "no categories named")
     broken = tmp_path / "broken.json"
     broken.write_text(json.dumps({**data, "annotations": [{"image_id": 1, "category_id": 1}]}))
     res = cli(
@@ -258,13 +256,13 @@ def test_training_input_errors(cli, toy_data, tmp_path):
         tmp_path / "r",
         *TINY_TRAIN,
     )
-    one_line_error(res, 4, "annotations[0].id: missing")
+    assert_one_line_error(res, 4, "annotations[0].id: missing")
     res = cli(
         "train", "--train", toy_data.train, "--val", toy_data.val, "--out", tmp_path / "r", "--resume", "--overwrite"
     )
-    one_line_error(res, UsageError.exit_code, "exclude each other")
+    assert_one_line_error(res, UsageError.exit_code, "exclude each other")
     res = cli("train", "--train", toy_data.train, "--val", toy_data.val, "--out", tmp_path / "r", "--text-encoder", "x")
-    one_line_error(res, UsageError.exit_code, "text encoder 'x'")
+    assert_one_line_error(res, UsageError.exit_code, "text encoder 'x'")
 
 
 @pytest.mark.parametrize(
@@ -277,7 +275,7 @@ def test_training_input_errors(cli, toy_data, tmp_path):
 )
 def test_bad_detect_settings(cli, toy_data, toy_run, tmp_path, args, match):
     res = cli(*detect_args(toy_data, tmp_path / "d.json", "--checkpoint", toy_run, *args))
-    one_line_error(res, UsageError.exit_code, match)
+    assert_one_line_error(res, UsageError.exit_code, match)
 
 
 def test_help_texts(cli):
