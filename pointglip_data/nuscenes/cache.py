@@ -243,9 +243,13 @@ class EntryBuilder:
                 if not entry.is_dir():
                     raise
                 shutil.rmtree(self.tmp, ignore_errors=True)  # another process put the same entry in place first
-        except OSError as exc:
+        except OSError as exc:  # a full disk, a folder removed under us: no cache this time
             self.abort()
             return CacheInfo("unavailable", None, 0, f"{self.parent}: {exc.strerror or exc}")
+        except Exception as exc:  # noqa: BLE001 - the cache must never fail an open: the tables are in memory
+            self.abort()
+            warnings.warn(f"table cache not written ({_reason(exc)})", PointglipWarning, stacklevel=3)
+            return CacheInfo("unavailable", None, 0, f"{self.parent}: {_reason(exc)}")
         finally:
             self._pool.shutdown(wait=True)
         _remove_stale(self.parent, keep=entry.name)

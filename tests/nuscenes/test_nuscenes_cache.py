@@ -355,3 +355,15 @@ def test_empty_tables_round_trip(synth_copy):
     built, hit = open_dataset(synth_copy, VERSION), open_dataset(synth_copy, VERSION)
     assert (built.cache.state, hit.cache.state) == ("built", "hit") and len(hit.tables["sample_annotation"]) == 0
     assert_same_reader(parsed, hit)
+
+
+def test_a_cache_that_cannot_be_written_never_fails_the_open(synth_copy, monkeypatch):
+    def broken(*args, **kwargs):
+        raise ValueError("an Arrow conversion that fails")
+
+    monkeypatch.setattr(table_cache, "_write_batch", broken)
+    with pytest.warns(PointglipWarning, match="table cache not written .an Arrow conversion that fails"):
+        reader = open_dataset(synth_copy, VERSION)
+    assert reader.cache.state == "unavailable" and _entries(synth_copy / VERSION) == []
+    monkeypatch.undo()
+    assert_same_reader(open_dataset(synth_copy, VERSION, cache=False), reader)
