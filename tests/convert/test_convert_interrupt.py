@@ -7,9 +7,9 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
+from helpers import CONVERT_PAUSED, wait_for
 
 from pointglip_data.errors import OutputError
 from pointglip_data.synth import SynthConfig, generate
@@ -26,25 +26,32 @@ def six_keyframes(tmp_path_factory):
 
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_ctrl_c_says_interrupted_and_a_rerun_resumes(six_keyframes, tmp_path, workers):
-    out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "pointglip_data", "convert", str(six_keyframes), *ARGS, "--quiet", "--out", str(out)]
+    out, hold = tmp_path / "out", tmp_path / "hold"
+    hold.mkdir()
+    args = ["convert", str(six_keyframes), *ARGS, "--quiet", "--out", str(out)]
+    # every writer holds after its first record: the run is midway for certain when Ctrl-C comes
     proc = subprocess.Popen(
-        [*cmd, "--workers", workers], start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-c", CONVERT_PAUSED, str(hold), *args, "--workers", workers],
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
-    records = out / ".work" / "records"
-    deadline = time.time() + 300
-    while time.time() < deadline and not (records.is_dir() and any(records.iterdir())) and proc.poll() is None:
-        time.sleep(0.01)
+    wait_for(hold / "paused", proc)
     os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole foreground group
+    (hold / "go").touch()  # let the held writers go: the keyframe being written is finished whole
     _, err = proc.communicate(timeout=300)
-    if (out / "manifest.json").exists():
-        pytest.skip("the run finished before it could be interrupted")
     assert proc.returncode == 130, err
     assert err == (
         f"error: convert interrupted; the keyframes finished so far are kept in {out}, "
         "run the same command again to resume\n"
     )
-    rerun = subprocess.run([*cmd, "--workers", "1"], capture_output=True, text=True, timeout=600)
+    assert not (out / "manifest.json").exists()
+    # at least the held keyframe is kept (with workers, the pool may finish the jobs it had already handed out)
+    assert len(list((out / ".work" / "records").iterdir())) >= 1
+    rerun = subprocess.run(
+        [sys.executable, "-m", "pointglip_data", *args, "--workers", "1"], capture_output=True, text=True, timeout=600
+    )
     assert rerun.returncode == 0, rerun.stderr
     assert (out / "manifest.json").is_file()
 

@@ -8,11 +8,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
-from helpers import assert_one_line_error
+from helpers import CONVERT_PAUSED, assert_one_line_error, wait_for
 
 from pointglip_data.convert import ConvertConfig, convert_dataset
 from pointglip_data.synth import SynthConfig, generate
@@ -39,14 +38,15 @@ def test_kill_9_then_rerun_gives_identical_bytes(eight_keyframes, tmp_path):
     clean, killed = tmp_path / "clean", tmp_path / "killed"
     cmd = [sys.executable, "-m", "pointglip_data", "convert", str(eight_keyframes), *ARGS, "--quiet"]
     subprocess.run([*cmd, "--out", str(clean)], check=True, timeout=600)
-    proc = subprocess.Popen([*cmd, "--out", str(killed)], start_new_session=True)
-    records = killed / ".work" / "records"
-    deadline = time.time() + 300
-    while time.time() < deadline and not (records.is_dir() and any(records.iterdir())):
-        time.sleep(0.01)
+    hold, records = tmp_path / "hold", killed / ".work" / "records"
+    hold.mkdir()
+    # every writer holds after its first record, so the kill lands midway for certain
+    paused = [sys.executable, "-c", CONVERT_PAUSED, str(hold), *cmd[3:], "--out", str(killed)]
+    proc = subprocess.Popen(paused, start_new_session=True)
+    wait_for(hold / "paused", proc)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    assert not (killed / "manifest.json").exists(), "the run finished before it could be killed"
+    assert not (killed / "manifest.json").exists()
     done_before = len(list(records.iterdir()))
     assert 1 <= done_before < 8
     subprocess.run([*cmd, "--out", str(killed)], check=True, timeout=600)
